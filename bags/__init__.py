@@ -1,0 +1,1 @@
+"""rosbag2 tools: EndoNeRF -> bag conversion, playing bags into the graph, recording topics."""

@@ -1,0 +1,218 @@
+"""`tadf-play BAG`: publish a rosbag2 into the ROS graph by recorded time, like `ros2 bag play`.
+
+Payloads are forwarded as the recorded CDR bytes, never deserialised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rosbags.rosbag2 import Reader
+
+from bags.qos import to_rclpy
+from msg_adapters.flavours import rclpy_class
+from tadf_ros.cli import CommandError, run_command
+
+
+class BagError(CommandError):
+    """A bag that cannot be opened or read."""
+
+
+@dataclass
+class PlayOptions:
+    rate: float = 1.0
+    loop: bool = False
+    start_offset_s: float = 0.0
+    topics: list[str] | None = None
+    remap: dict[str, str] = field(default_factory=dict)
+    clock_hz: float | None = None
+    delay_s: float = 0.0
+    wait_for_subscribers_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.rate <= 0:
+            raise CommandError(f'--rate must be positive, got {self.rate}')
+        if self.start_offset_s < 0:
+            raise CommandError(f'--start-offset must not be negative, got {self.start_offset_s}')
+        if self.clock_hz is not None and self.clock_hz <= 0:
+            raise CommandError(f'--clock must be positive, got {self.clock_hz}')
+
+
+def open_bag(path: Path) -> Reader:
+    """An opened rosbag2 Reader, or a BagError that says what is wrong with the bag."""
+    if not Path(path).exists():
+        raise BagError(f'bag {path} does not exist')
+    reader = Reader(path)
+    try:
+        reader.open()
+    except Exception as error:  # rosbags raises several types for damaged bags
+        raise BagError(f'cannot open bag {path}: {error} (truncated or not a rosbag2?)') from None
+    return reader
+
+
+def parse_remap(items: list[str]) -> dict[str, str]:
+    remap = {}
+    for item in items:
+        old, separator, new = item.partition(':=')
+        if not separator or not old or not new:
+            raise CommandError(f'--remap needs OLD:=NEW, got {item!r}')
+        remap[old] = new
+    return remap
+
+
+class BagPlayer:
+    """Plays one bag through ``node``'s publishers (one per selected topic)."""
+
+    def __init__(self, node: Any, bag: Path, options: PlayOptions) -> None:
+        self.node = node
+        self.options = options
+        self.reader = open_bag(bag)
+        self.published = 0
+        available = {c.topic for c in self.reader.connections}
+        wanted = set(options.topics) if options.topics else available
+        missing = wanted - available
+        if missing:
+            self.reader.close()
+            raise BagError(f'bag {bag} has no topic(s) {sorted(missing)}')
+        self.connections = [c for c in self.reader.connections if c.topic in wanted]
+        self.publishers: dict[int, Any] = {}
+        by_topic: dict[str, Any] = {}
+        for connection in self.connections:
+            name = options.remap.get(connection.topic, connection.topic)
+            if name not in by_topic:
+                qos_profiles = getattr(connection.ext, 'offered_qos_profiles', None) or [None]
+                by_topic[name] = node.create_publisher(rclpy_class(connection.msgtype), name,
+                                                       to_rclpy(qos_profiles[0]))
+            self.publishers[connection.id] = by_topic[name]
+        self.clock_publisher = None
+        if options.clock_hz:
+            from rclpy.qos import QoSProfile
+
+            self.clock_publisher = node.create_publisher(rclpy_class('rosgraph_msgs/msg/Clock'),
+                                                         '/clock', QoSProfile(depth=1))
+
+    def close(self) -> None:
+        self.reader.close()
+
+    def _wait_for_subscribers(self, stop: threading.Event) -> None:
+        deadline = time.monotonic() + self.options.wait_for_subscribers_s
+        publishers = set(self.publishers.values())
+        while time.monotonic() < deadline and not stop.is_set():
+            if all(p.get_subscription_count() > 0 for p in publishers):
+                return
+            time.sleep(0.05)
+
+    def _publish_clock(self, bag_time_ns: int) -> None:
+        from rclpy.time import Time
+
+        message = rclpy_class('rosgraph_msgs/msg/Clock')()
+        message.clock = Time(nanoseconds=bag_time_ns).to_msg()
+        self.clock_publisher.publish(message)
+
+    def _sleep_until(self, wall_target: float, bag_of_wall, stop: threading.Event) -> None:
+        period = 1.0 / self.options.clock_hz if self.clock_publisher else None
+        while not stop.is_set():
+            remaining = wall_target - time.monotonic()
+            if remaining <= 0:
+                return
+            if period is None:
+                stop.wait(remaining)
+                continue
+            stop.wait(min(remaining, period))
+            self._publish_clock(bag_of_wall(time.monotonic()))
+
+    def play_once(self, stop: threading.Event) -> int:
+        start_ns = self.reader.start_time + round(self.options.start_offset_s * 1e9)
+        wall_start = time.monotonic()
+        rate = self.options.rate
+
+        def bag_of_wall(wall: float) -> int:
+            return start_ns + round((wall - wall_start) * rate * 1e9)
+
+        count = 0
+        for connection, timestamp, data in self.reader.messages(connections=self.connections,
+                                                                 start=start_ns):
+            target = wall_start + (timestamp - start_ns) / 1e9 / rate
+            self._sleep_until(target, bag_of_wall, stop)
+            if stop.is_set():
+                break
+            if self.clock_publisher is not None:
+                self._publish_clock(timestamp)
+            self.publishers[connection.id].publish(bytes(data))
+            count += 1
+        self.published += count
+        return count
+
+    def play(self, stop: threading.Event | None = None) -> int:
+        """Publish the bag (repeatedly with ``loop``) until done or ``stop`` is set."""
+        stop = stop or threading.Event()
+        if self.options.wait_for_subscribers_s > 0:
+            self._wait_for_subscribers(stop)
+        if self.options.delay_s > 0:
+            stop.wait(self.options.delay_s)
+        while not stop.is_set():
+            try:
+                played = self.play_once(stop)
+            except Exception as error:
+                if isinstance(error, CommandError):
+                    raise
+                raise BagError(f'bag ends early or is damaged after {self.published} '
+                               f'messages: {error}') from None
+            if not self.options.loop or played == 0:
+                break
+        return self.published
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='tadf-play', description='Publish a rosbag2 into the ROS graph by recorded time, '
+        'forwarding the recorded CDR payloads with the recorded QoS.')
+    parser.add_argument('bag', type=Path, help='rosbag2 folder (mcap or sqlite3)')
+    parser.add_argument('--rate', type=float, default=1.0, help='playback speed (default 1.0)')
+    parser.add_argument('--loop', action='store_true', help='play the bag again and again')
+    parser.add_argument('--start-offset', type=float, default=0.0,
+                        help='skip this many seconds of the bag (default 0)')
+    parser.add_argument('--topics', nargs='+', help='only these topics (default: all)')
+    parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
+                        help='publish topic OLD as NEW')
+    parser.add_argument('--clock', type=float, nargs='?', const=40.0, default=None, metavar='HZ',
+                        help='publish /clock from bag time at HZ (default 40 when given)')
+    parser.add_argument('--delay', type=float, default=0.0,
+                        help='seconds to wait after creating publishers (default 0)')
+    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
+                        help='wait up to SECONDS until every topic has a subscriber (default 0)')
+    return parser
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    options = PlayOptions(rate=args.rate, loop=args.loop, start_offset_s=args.start_offset,
+                          topics=args.topics, remap=parse_remap(args.remap),
+                          clock_hz=args.clock, delay_s=args.delay,
+                          wait_for_subscribers_s=args.wait_for_subscribers)
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('tadf_player')
+    player = None
+    try:
+        player = BagPlayer(node, args.bag, options)
+        count = player.play()
+        print(f'published {count} messages from {args.bag}')
+    finally:
+        if player is not None:
+            player.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main() -> None:
+    sys.exit(run_command(_main))

@@ -1,0 +1,153 @@
+"""`tadf-record OUT TOPIC...`: record topics of any standard type into a rosbag2 (MCAP).
+
+Payloads are written as received CDR bytes. Each topic's subscription follows its publishers'
+QoS (best effort if any publisher is), and their offered profiles are kept in the metadata.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from bags.qos import from_rclpy
+from msg_adapters.flavours import TYPESTORE, rclpy_class
+from tadf_ros.cli import CommandError, run_command
+
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+RECORD_DEPTH = 200
+
+
+class BagRecorder:
+    """Records ``topics`` through ``node``; call ``discover`` until all are subscribed."""
+
+    def __init__(self, node: Any, out: Path, topics: list[str], storage: str = 'mcap') -> None:
+        if not topics:
+            raise CommandError('give at least one topic to record')
+        if out.exists():
+            raise CommandError(f'{out} exists already')
+        self.node = node
+        self.topics = [node.resolve_topic_name(topic) for topic in topics]
+        self.counts = dict.fromkeys(self.topics, 0)
+        self._writer = Writer(out, version=9, storage_plugin=STORAGES[storage])
+        self._writer.open()
+        self._lock = threading.Lock()
+        self._connections: dict[str, Any] = {}
+        self._subscriptions: list[Any] = []
+        self._warned: set[str] = set()
+        self._closed = False
+        self._timer = node.create_timer(0.05, self.discover)
+
+    @property
+    def pending(self) -> list[str]:
+        """Topics not subscribed yet (no publisher seen)."""
+        return [topic for topic in self.topics if topic not in self._connections]
+
+    def discover(self) -> None:
+        if not self.pending:
+            return
+        types = dict(self.node.get_topic_names_and_types())
+        for topic in self.pending:
+            if topic not in types:
+                continue
+            msgtype = types[topic][0]
+            if msgtype not in TYPESTORE.types:
+                if topic not in self._warned:
+                    self.node.get_logger().warning(f'{topic}: type {msgtype} is not a standard '
+                                                   'message; not recorded')
+                    self._warned.add(topic)
+                continue
+            self._subscribe(topic, msgtype)
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        infos = self.node.get_publishers_info_by_topic(topic)
+        offered = [info.qos_profile for info in infos]
+        best_effort = any(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered)
+        transient = bool(offered) and all(
+            p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+        qos = QoSProfile(
+            depth=RECORD_DEPTH,
+            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
+            else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
+            else DurabilityPolicy.VOLATILE)
+        with self._lock:
+            self._connections[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE,
+                offered_qos_profiles=[from_rclpy(p) for p in offered[:1]])
+        self._subscriptions.append(self.node.create_subscription(
+            rclpy_class(msgtype), topic, lambda data, t=topic: self._write(t, data), qos,
+            raw=True))
+
+    def _write(self, topic: str, data: bytes) -> None:
+        stamp = self.node.get_clock().now().nanoseconds
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.write(self._connections[topic], stamp, data)
+            self.counts[topic] += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.close()
+        self.node.destroy_timer(self._timer)
+        for subscription in self._subscriptions:
+            self.node.destroy_subscription(subscription)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='tadf-record', description='Record topics into a rosbag2 until SIGINT or SIGTERM; '
+        'the bag is closed cleanly.')
+    parser.add_argument('out', type=Path, help='output bag folder (must not exist)')
+    parser.add_argument('topics', nargs='+', metavar='TOPIC', help='topics to record')
+    parser.add_argument('--storage', choices=sorted(STORAGES), default='mcap',
+                        help='storage plugin (default mcap)')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='stop after this many seconds (default: until interrupted)')
+    return parser
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('tadf_recorder')
+    recorder = None
+    try:
+        recorder = BagRecorder(node, args.out, args.topics, storage=args.storage)
+        if args.duration is not None:
+            threading.Timer(args.duration, stop.set).start()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        print(f'recording {len(recorder.topics)} topic(s) to {args.out}', flush=True)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if recorder is not None:
+            recorder.close()
+            for topic, count in recorder.counts.items():
+                print(f'{topic}: {count} messages', flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main() -> None:
+    sys.exit(run_command(_main))

@@ -1,0 +1,44 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'tadf_ros'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=['tadf_ros', 'tadf_ros.*', 'msg_adapters', 'msg_adapters.*',
+                                    'bags', 'bags.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
+        (f'share/{PACKAGE}/params', glob('params/*.yaml')),
+    ],
+    package_data={'tadf_ros': ['params/*.yaml']},
+    python_requires='>=3.10',
+    install_requires=[
+        'numpy>=1.24',
+        'opencv-python-headless>=4.8',
+        'scipy>=1.10',
+        'rosbags>=0.11.9',
+        'mcap>=1.1',
+        'pyyaml>=6.0',
+        'trimesh>=4.0',
+        'scikit-image>=0.21',
+        'torch>=2.1',
+    ],
+    zip_safe=True,
+    maintainer='tadf_ros developers',
+    maintainer_email='tadf-ros@example.org',
+    description='Tracking-Aware Deformation Field: live 3D soft-tissue deformation as ROS 2 nodes',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'tadf-phantom = tadf_ros.phantom_cli:main',
+            'tadf-bag-from-endonerf = bags.from_endonerf:main',
+            'tadf-play = bags.player:main',
+            'tadf-record = bags.recorder:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""TADF: Tracking-Aware Deformation Field for live soft-tissue deformation (ROS-free core)."""
