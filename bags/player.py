@@ -102,7 +102,8 @@ class BagPlayer:
 
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
-        publishers = set(self.publishers.values())
+        publishers = set(self.publishers.values()) | (
+            {self.clock_publisher} if self.clock_publisher else set())
         while time.monotonic() < deadline and not stop.is_set():
             if all(p.get_subscription_count() > 0 for p in publishers):
                 return
@@ -115,7 +116,8 @@ class BagPlayer:
         message.clock = Time(nanoseconds=bag_time_ns).to_msg()
         self.clock_publisher.publish(message)
 
-    def _sleep_until(self, wall_target: float, bag_of_wall, stop: threading.Event) -> None:
+    def _sleep_until(self, wall_target: float, bag_target_ns: int, bag_of_wall,
+                     stop: threading.Event) -> None:
         period = 1.0 / self.options.clock_hz if self.clock_publisher else None
         while not stop.is_set():
             remaining = wall_target - time.monotonic()
@@ -125,7 +127,7 @@ class BagPlayer:
                 stop.wait(remaining)
                 continue
             stop.wait(min(remaining, period))
-            self._publish_clock(bag_of_wall(time.monotonic()))
+            self._publish_clock(min(bag_of_wall(time.monotonic()), bag_target_ns))
 
     def play_once(self, stop: threading.Event) -> int:
         start_ns = self.reader.start_time + round(self.options.start_offset_s * 1e9)
@@ -139,7 +141,7 @@ class BagPlayer:
         for connection, timestamp, data in self.reader.messages(connections=self.connections,
                                                                  start=start_ns):
             target = wall_start + (timestamp - start_ns) / 1e9 / rate
-            self._sleep_until(target, bag_of_wall, stop)
+            self._sleep_until(target, timestamp, bag_of_wall, stop)
             if stop.is_set():
                 break
             if self.clock_publisher is not None:

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                QosTime)
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 
 _ZERO = QosTime(sec=0, nsec=0)
 

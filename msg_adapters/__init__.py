@@ -1,13 +1,34 @@
 """numpy <-> ROS 2 message conversion for rclpy and rosbags messages alike; no ROS logic."""
 
-from msg_adapters.camera_info import (CameraIntrinsics, camera_info_to_intrinsics,
-                                      intrinsics_to_camera_info)
+from msg_adapters.camera_info import (
+                                      CameraIntrinsics,
+                                      camera_info_to_intrinsics,
+                                      intrinsics_to_camera_info,
+)
 from msg_adapters.errors import MessageConversionError
-from msg_adapters.flavours import RCLPY, ROSBAGS, deserialize, header, msgtype_of, serialize, stamp_ns
-from msg_adapters.image import (array_to_image, image_to_array, image_to_depth_m, image_to_mask,
-                                image_to_rgb8)
-from msg_adapters.marker import (MarkerMesh, marker_to_mesh, mesh_from_marker_cdr, mesh_marker,
-                                 mesh_marker_cdr)
+from msg_adapters.flavours import (
+                                      RCLPY,
+                                      ROSBAGS,
+                                      deserialize,
+                                      header,
+                                      msgtype_of,
+                                      serialize,
+                                      stamp_ns,
+)
+from msg_adapters.image import (
+                                      array_to_image,
+                                      image_to_array,
+                                      image_to_depth_m,
+                                      image_to_mask,
+                                      image_to_rgb8,
+)
+from msg_adapters.marker import (
+                                      MarkerMesh,
+                                      marker_to_mesh,
+                                      mesh_from_marker_cdr,
+                                      mesh_marker,
+                                      mesh_marker_cdr,
+)
 from msg_adapters.pointcloud import array_to_pointcloud, pack_rgb, pointcloud_to_array, unpack_rgb
 
 __all__ = [

@@ -70,8 +70,9 @@ class PhantomScene:
         self.cx, self.cy = intrinsics.cx, intrinsics.cy
         half_width = config.width / 2 / self.focal * config.distance_m
         half_height = config.height / 2 / self.focal * config.distance_m
-        self._bumps = [(rng.uniform(-half_width, half_width), rng.uniform(-half_height, half_height),
-                        rng.uniform(0.006, 0.015), rng.uniform(-0.004, 0.004))
+        self._bumps = [(rng.uniform(-half_width, half_width),
+                        rng.uniform(-half_height, half_height), rng.uniform(0.006, 0.015),
+                        rng.uniform(-0.004, 0.004))
                        for _ in range(6)]
         self._tilt_direction = rng.uniform(0, 2 * np.pi)
         count = 24
@@ -168,7 +169,13 @@ class PhantomScene:
 
     # appearance -----------------------------------------------------------------------------
     def albedo(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Tissue colour (..., 3) in [0, 1] at material coordinates."""
+        """Tissue colour (..., 3) in [0, 1] at material coordinates.
+
+        The texture scales with the image, so that a small phantom looks like a downsampled
+        large one rather than an aliased one.
+        """
+        scale = self.config.width / ENDONERF_WIDTH
+        a, b = a * scale, b * scale
         kx, ky, phase, amplitude, tint = self._waves
         variation = np.zeros(a.shape + (3,))
         for i in range(len(kx)):
@@ -180,8 +187,8 @@ class PhantomScene:
             vessels = np.maximum(vessels, np.exp(-(warped ** 2) / 0.01))
         contrast = np.ones_like(a)
         if self.config.texture_poor:
-            pa, pb = self._poor_centre
-            inside = np.exp(-((a - pa) ** 2 + (b - pb) ** 2) / (2 * 0.008 ** 2))
+            pa, pb = self._poor_centre[0] * scale, self._poor_centre[1] * scale
+            inside = np.exp(-((a - pa) ** 2 + (b - pb) ** 2) / (2 * (0.008 * scale) ** 2))
             contrast = 1.0 - 0.95 * inside
             vessels = vessels * contrast
         base = np.array([0.78, 0.42, 0.40])

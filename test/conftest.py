@@ -1,0 +1,43 @@
+import os
+import random
+from pathlib import Path
+
+import pytest
+
+# An own DDS domain per test run, so concurrent runs on one machine do not hear each other.
+os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+from tadf_ros.phantom import PhantomConfig, write_phantom  # noqa: E402
+
+SMALL = PhantomConfig(frames=12, width=160, height=128, seed=3)
+
+
+def shared_dir() -> Path:
+    """The project's shared folder: $TADF_SHARED, else ../shared beside the project root."""
+    return Path(os.environ.get('TADF_SHARED', Path(__file__).resolve().parents[1] / '..' /
+                               'shared')).resolve()
+
+
+@pytest.fixture(scope='session')
+def small_phantom(tmp_path_factory) -> Path:
+    return write_phantom(tmp_path_factory.mktemp('phantom') / 'seq', SMALL)
+
+
+@pytest.fixture(scope='session')
+def phantom_bag(small_phantom, tmp_path_factory) -> Path:
+    from bags.from_endonerf import convert
+
+    out = tmp_path_factory.mktemp('bag') / 'phantom_bag'
+    convert(small_phantom, out, fps=15.0, start_stamp_s=1000.0)
+    return out
+
+
+@pytest.fixture(scope='session')
+def ros_context():
+    import rclpy
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)

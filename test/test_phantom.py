@@ -1,0 +1,88 @@
+import cv2
+import numpy as np
+import pytest
+
+from tadf_ros.phantom import PhantomConfig, PhantomScene, render, write_phantom
+from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+
+EXACT = PhantomConfig(frames=10, width=160, height=128, seed=5, lighting=False)
+
+
+@pytest.fixture(scope='module')
+def exact_phantom(tmp_path_factory):
+    root = write_phantom(tmp_path_factory.mktemp('exact') / 'seq', EXACT)
+    return root, EndoNerfSequence(root, clean=False), load_ground_truth(root)
+
+
+def _sample(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+    map_x, map_y = points[..., 0].astype(np.float32), points[..., 1].astype(np.float32)
+    return cv2.remap(image.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR)
+
+
+def test_ground_truth_tracks_land_on_the_rendered_texture(exact_phantom):
+    _, sequence, gt = exact_phantom
+    reference = sequence.frame(0).rgb.astype(np.float32)
+    for t in (4, 6, 9):
+        image = sequence.frame(t).rgb
+        visible = np.array(gt['visible'][t])
+        visible[:3], visible[-3:], visible[:, :3], visible[:, -3:] = False, False, False, False
+        at_track = _sample(image, np.asarray(gt['tracks'][t]))
+        moved_error = np.abs(at_track - reference).mean(axis=2)[visible]
+        standing_error = np.abs(image.astype(np.float32) - reference).mean(axis=2)[visible]
+        assert np.median(moved_error) < 2.0
+        assert np.median(moved_error) < 0.3 * np.median(standing_error)
+
+
+def test_ground_truth_agrees_with_depth_and_intrinsics(exact_phantom):
+    _, sequence, gt = exact_phantom
+    k = sequence.intrinsics
+    v, u = np.mgrid[0:EXACT.height, 0:EXACT.width]
+    depth0 = sequence.frame(0).depth_m
+    reference = np.stack([(u - k.cx) / k.fx * depth0, (v - k.cy) / k.fy * depth0, depth0], -1)
+    for t in (5, 9):
+        moved = reference + gt['deformation'][t]
+        projected = np.stack([k.fx * moved[..., 0] / moved[..., 2] + k.cx,
+                              k.fy * moved[..., 1] / moved[..., 2] + k.cy], -1)
+        visible = np.asarray(gt['visible'][t])
+        # depth PNGs are rounded to 1 mm, which moves a back-projected point by < 0.01 px here
+        assert np.abs(projected - gt['tracks'][t])[visible].max() < 0.05
+        depth_t = _sample(sequence.frame(t).depth_m, np.asarray(gt['tracks'][t]))
+        inner = visible & (u > 2) & (u < EXACT.width - 3) & (v > 2) & (v < EXACT.height - 3)
+        assert np.median(np.abs(depth_t - moved[..., 2])[inner]) < 0.0007
+
+
+def test_the_tool_grasps_and_pulls_tissue_by_several_millimetres(exact_phantom):
+    _, sequence, gt = exact_phantom
+    masks = np.array([sequence.frame(t).tool_mask.mean() for t in range(len(sequence))])
+    assert masks[0] == 0 and masks.max() > 0.01
+    magnitude = np.linalg.norm(gt['deformation'][6], axis=-1)
+    assert 0.003 < np.nanmax(magnitude) < 0.012
+    assert not np.asarray(gt['visible'][6]).all()
+    depth = sequence.frame(0).depth_m
+    assert np.nanmin(depth) > 0.04 and np.nanmax(depth) < 0.12
+
+
+def test_same_seed_same_scene_other_seed_other_scene():
+    config = PhantomConfig(frames=3, width=48, height=40, seed=1)
+    first, again = render(PhantomScene(config), 2), render(PhantomScene(config), 2)
+    other = render(PhantomScene(PhantomConfig(frames=3, width=48, height=40, seed=2)), 2)
+    np.testing.assert_array_equal(first.rgb, again.rgb)
+    assert np.abs(first.rgb.astype(int) - other.rgb).mean() > 5
+
+
+def test_noise_highlights_and_texture_poor_options_change_the_output():
+    base = PhantomConfig(frames=2, width=64, height=48, seed=1)
+    plain = render(PhantomScene(base), 1)
+    shiny = render(PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1,
+                                              highlights=True)), 1)
+    poor = render(PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1,
+                                             texture_poor=True)), 1)
+    assert (shiny.rgb.astype(int) - plain.rgb >= 0).all()
+    assert not np.array_equal(poor.rgb, plain.rgb)
+
+
+def test_bad_configurations_are_rejected():
+    with pytest.raises(ValueError, match='2 frames'):
+        PhantomConfig(frames=1)
+    with pytest.raises(ValueError, match='32 x 32'):
+        PhantomConfig(width=16)
