@@ -9,9 +9,19 @@ import time
 
 import numpy as np
 
-from msg_adapters import (RCLPY, ROSBAGS, array_to_image, array_to_pointcloud, deserialize,
-                          image_to_array, mesh_from_marker_cdr, mesh_marker_cdr, pack_rgb,
-                          pointcloud_to_array, serialize)
+from msg_adapters import (
+    RCLPY,
+    ROSBAGS,
+    array_to_image,
+    array_to_pointcloud,
+    deserialize,
+    image_to_array,
+    mesh_from_marker_cdr,
+    mesh_marker_cdr,
+    pack_rgb,
+    pointcloud_to_array,
+    serialize,
+)
 
 
 def best_ms(function, repeats: int = 10) -> float:

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from ros_helpers import run, spin_until, start
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
@@ -21,6 +20,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import TYPESTORE, rclpy_class
+from ros_helpers import run, spin_until, start
 from tadf_ros.sequence import EndoNerfSequence
 
 TOPICS = ['/endoscope/left/image_rect', '/endoscope/left/camera_info',

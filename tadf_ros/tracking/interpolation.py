@@ -1,0 +1,76 @@
+"""Grid tracks -> dense displacement fields, and filling of invisible key points.
+
+Densification follows TADF: the Hg x Wg grid of displacements is sampled bilinearly on a
+normalised [-1, 1] grid (corners of the key-point grid at -1 and 1, as grid_sample with
+align_corners=True), with the same sampling grid for every frame. Pixels in the margin outside
+the key-point grid (|x| > 1) are extrapolated linearly from the border cells, so that an affine
+motion is reproduced exactly everywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+
+def interpolation_matrix(positions: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """(len(positions), len(samples)) linear interpolation weights on a uniform sample axis."""
+    count = len(samples)
+    normalised = 2 * (positions - samples[0]) / (samples[-1] - samples[0]) - 1
+    index = (normalised + 1) / 2 * (count - 1)
+    low = np.clip(np.floor(index), 0, count - 2).astype(int)
+    weight = index - low
+    matrix = np.zeros((len(positions), count))
+    rows = np.arange(len(positions))
+    matrix[rows, low] = 1 - weight
+    matrix[rows, low + 1] += weight
+    return matrix
+
+
+class Densifier:
+    """Bilinear upsampling of (rows, cols, C) grid values to (H, W, C) for fixed grid axes."""
+
+    def __init__(self, grid_u: np.ndarray, grid_v: np.ndarray, width: int, height: int) -> None:
+        self.along_u = interpolation_matrix(np.arange(width, dtype=np.float64), grid_u)
+        self.along_v = interpolation_matrix(np.arange(height, dtype=np.float64), grid_v)
+
+    def __call__(self, grid_values: np.ndarray) -> np.ndarray:
+        grid_values = np.asarray(grid_values, dtype=np.float64)
+        dense = np.einsum('hr,rck,wc->hwk', self.along_v, grid_values, self.along_u,
+                          optimize=True)
+        return dense.astype(np.float32)
+
+
+def densify(grid_values: np.ndarray, grid_u: np.ndarray, grid_v: np.ndarray, width: int,
+            height: int) -> np.ndarray:
+    """One-off form of Densifier: (rows, cols, C) -> (height, width, C) float32."""
+    return Densifier(grid_u, grid_v, width, height)(grid_values)
+
+
+def fill_invisible(values: np.ndarray, visible: np.ndarray,
+                   sigma: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Replace values of invisible grid cells by a Gaussian-weighted mean of visible neighbours.
+
+    ``values`` (rows, cols, C), ``visible`` (rows, cols). Returns the filled values and the
+    support (rows, cols) in [0, 1]: 1 for visible cells, less the farther the nearest visible
+    neighbours are; 0 (and values 0) when no cell is visible.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    weight = visible.astype(np.float64)
+    filled = values.copy()
+    support = weight.copy()
+    if not visible.any():
+        return np.zeros_like(values), np.zeros(visible.shape)
+    missing = ~visible
+    current_sigma = sigma
+    while missing.any():
+        blurred_weight = ndimage.gaussian_filter(weight, current_sigma, mode='nearest')
+        reachable = missing & (blurred_weight > 1e-6)
+        for channel in range(values.shape[2]):
+            blurred = ndimage.gaussian_filter(values[..., channel] * weight, current_sigma,
+                                              mode='nearest')
+            filled[..., channel][reachable] = blurred[reachable] / blurred_weight[reachable]
+        support[reachable] = np.clip(blurred_weight[reachable], 0, 1) * sigma / current_sigma
+        missing &= ~reachable
+        current_sigma *= 2
+    return filled, support

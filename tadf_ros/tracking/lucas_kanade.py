@@ -1,0 +1,143 @@
+"""The default backend: pyramidal Lucas-Kanade with forward-backward checks and anchoring.
+
+Each frame, every key point is tracked twice:
+- sequentially, from its position in the previous frame (robust to appearance change), and
+- anchored, from its reference position in the reference frame, starting at the sequential
+  estimate (no drift: the point is matched against its reference appearance).
+A result counts when tracking back lands within ``fb_threshold_px`` of where it started. The
+anchored result is preferred; the sequential one is kept (with lower confidence) where only it
+passes. Points that fail both, leave the image or fall under the mask become invisible; they
+keep a position predicted from their visible neighbours and are re-acquired from the reference
+as soon as the anchored match passes again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tadf_ros.tracking.backend import TrackState
+from tadf_ros.tracking.interpolation import fill_invisible
+
+
+@dataclass(frozen=True)
+class LucasKanadeConfig:
+    window_px: int = 21
+    pyramid_levels: int = 3
+    iterations: int = 20
+    fb_threshold_px: float = 1.0
+    sequential_confidence: float = 0.6
+    mask_dilation_px: int = 5
+    border_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.window_px < 5 or self.window_px % 2 == 0:
+            raise ValueError(f'window_px must be odd and >= 5, got {self.window_px}')
+        if not 0 <= self.pyramid_levels <= 8:
+            raise ValueError(f'pyramid_levels must be in 0..8, got {self.pyramid_levels}')
+        if self.fb_threshold_px <= 0:
+            raise ValueError(f'fb_threshold_px must be positive, got {self.fb_threshold_px}')
+        if not 0 < self.sequential_confidence <= 1:
+            raise ValueError('sequential_confidence must be in (0, 1]')
+
+
+def _gray(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+
+
+class LucasKanadeTracker:
+    latency_frames = 0
+
+    def __init__(self, config: LucasKanadeConfig | None = None,
+                 grid_shape: tuple[int, int] | None = None) -> None:
+        self.config = config or LucasKanadeConfig()
+        self.grid_shape = grid_shape
+        window = (self.config.window_px, self.config.window_px)
+        self._lk = dict(winSize=window, maxLevel=self.config.pyramid_levels,
+                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
+                                  self.config.iterations, 0.01))
+        self._reference_pyramid: list | None = None
+        self._previous_pyramid: list | None = None
+        self._reference_points: np.ndarray | None = None
+        self._points: np.ndarray | None = None
+        self._visible: np.ndarray | None = None
+
+    def _pyramid(self, gray: np.ndarray) -> list:
+        _, pyramid = cv2.buildOpticalFlowPyramid(gray, self._lk['winSize'],
+                                                 self.config.pyramid_levels, withDerivatives=True)
+        return pyramid
+
+    def _flow(self, source: list, target: list, points: np.ndarray,
+              guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW if guess is not None else 0
+        moved, status, _ = cv2.calcOpticalFlowPyrLK(
+            source, target, points.reshape(-1, 1, 2),
+            None if guess is None else guess.reshape(-1, 1, 2).copy(), flags=flags, **self._lk)
+        return moved.reshape(-1, 2), status.reshape(-1).astype(bool)
+
+    def _checked_flow(self, source: list, target: list, points: np.ndarray,
+                      guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Track source -> target and back; returns positions, pass flags and the FB error."""
+        moved, forward_ok = self._flow(source, target, points, guess)
+        back, backward_ok = self._flow(target, source, moved, points)
+        error = np.linalg.norm(back - points, axis=1)
+        ok = forward_ok & backward_ok & (error < self.config.fb_threshold_px)
+        return moved, ok, error
+
+    def _excluded(self, excluded: np.ndarray, points: np.ndarray) -> np.ndarray:
+        height, width = excluded.shape
+        border = self.config.border_px
+        inside = ((points[:, 0] >= border) & (points[:, 0] <= width - 1 - border)
+                  & (points[:, 1] >= border) & (points[:, 1] <= height - 1 - border))
+        if self.config.mask_dilation_px > 0 and excluded.any():
+            size = 2 * self.config.mask_dilation_px + 1
+            excluded = cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+        column = np.clip(np.rint(points[:, 0]).astype(int), 0, width - 1)
+        row = np.clip(np.rint(points[:, 1]).astype(int), 0, height - 1)
+        return ~inside | excluded[row, column]
+
+    def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> TrackState:
+        pyramid = self._pyramid(_gray(rgb))
+        self._reference_pyramid = self._previous_pyramid = pyramid
+        self._reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+        self._points = self._reference_points.copy()
+        self._visible = ~self._excluded(excluded, self._points)
+        confidence = self._visible.astype(np.float32)
+        return TrackState(self._points.copy(), self._visible.copy(), confidence)
+
+    def _predict_hidden(self, points: np.ndarray, visible: np.ndarray) -> np.ndarray:
+        """Positions of invisible points from their visible neighbours' displacement."""
+        if self.grid_shape is None or visible.all() or not visible.any():
+            return points
+        rows, cols = self.grid_shape
+        displacement = (points - self._reference_points).reshape(rows, cols, 2)
+        filled, _ = fill_invisible(displacement, visible.reshape(rows, cols))
+        predicted = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
+        return np.where(visible[:, None], points, predicted)
+
+    def track(self, rgb: np.ndarray, excluded: np.ndarray) -> TrackState:
+        if self._reference_pyramid is None:
+            raise RuntimeError('LucasKanadeTracker.track called before start')
+        pyramid = self._pyramid(_gray(rgb))
+        start_points = self._predict_hidden(self._points, self._visible)
+        sequential, sequential_ok, sequential_error = self._checked_flow(
+            self._previous_pyramid, pyramid, start_points)
+        guess = np.where(sequential_ok[:, None], sequential, start_points)
+        anchored, anchored_ok, anchored_error = self._checked_flow(
+            self._reference_pyramid, pyramid, self._reference_points, guess)
+        sequential_ok &= self._visible  # a hidden point is only re-acquired from the reference
+        threshold = self.config.fb_threshold_px
+        points = np.where(anchored_ok[:, None], anchored,
+                          np.where(sequential_ok[:, None], sequential, start_points))
+        confidence = np.where(
+            anchored_ok, 1.0 - 0.5 * anchored_error / threshold,
+            np.where(sequential_ok,
+                     self.config.sequential_confidence * (1.0 - 0.5 * sequential_error
+                                                          / threshold), 0.0))
+        visible = (anchored_ok | sequential_ok) & ~self._excluded(excluded, points)
+        confidence = np.where(visible, confidence, 0.0).astype(np.float32)
+        points = self._predict_hidden(points.astype(np.float32), visible)
+        self._points, self._visible, self._previous_pyramid = points, visible, pyramid
+        return TrackState(points.copy(), visible.copy(), confidence)
