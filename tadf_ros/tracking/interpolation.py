@@ -36,9 +36,9 @@ class Densifier:
 
     def __call__(self, grid_values: np.ndarray) -> np.ndarray:
         grid_values = np.asarray(grid_values, dtype=np.float64)
-        dense = np.einsum('hr,rck,wc->hwk', self.along_v, grid_values, self.along_u,
-                          optimize=True)
-        return dense.astype(np.float32)
+        channels = [self.along_v @ grid_values[..., k] @ self.along_u.T
+                    for k in range(grid_values.shape[2])]
+        return np.stack(channels, axis=-1).astype(np.float32)
 
 
 def densify(grid_values: np.ndarray, grid_u: np.ndarray, grid_v: np.ndarray, width: int,

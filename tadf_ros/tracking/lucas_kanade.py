@@ -1,12 +1,10 @@
 """The default backend: pyramidal Lucas-Kanade with forward-backward checks and anchoring.
 
-Each frame, every key point is tracked twice:
-- sequentially, from its position in the previous frame (robust to appearance change), and
-- anchored, from its reference position in the reference frame, starting at the sequential
-  estimate (no drift: the point is matched against its reference appearance).
-A result counts when tracking back lands within ``fb_threshold_px`` of where it started. The
-anchored result is preferred; the sequential one is kept (with lower confidence) where only it
-passes. Points that fail both, leave the image or fall under the mask become invisible; they
+Each frame, every key point is first tracked anchored: from its reference position in the
+reference frame, starting at its position in the previous frame, so that it is matched against
+its reference appearance and cannot drift. Where that fails (the appearance changed too much),
+a visible point is tracked sequentially from the previous frame instead, with lower confidence.
+A result counts when tracking back lands within ``fb_threshold_px`` of where it started. Points that fail both, leave the image or fall under the mask become invisible; they
 keep a position predicted from their visible neighbours and are re-acquired from the reference
 as soon as the anchored match passes again.
 """
@@ -25,8 +23,8 @@ from tadf_ros.tracking.interpolation import fill_invisible
 @dataclass(frozen=True)
 class LucasKanadeConfig:
     window_px: int = 21
-    pyramid_levels: int = 3
-    iterations: int = 20
+    pyramid_levels: int = 2
+    iterations: int = 10
     fb_threshold_px: float = 1.0
     sequential_confidence: float = 0.6
     mask_dilation_px: int = 5
@@ -58,18 +56,13 @@ class LucasKanadeTracker:
         self._lk = dict(winSize=window, maxLevel=self.config.pyramid_levels,
                         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
                                   self.config.iterations, 0.01))
-        self._reference_pyramid: list | None = None
-        self._previous_pyramid: list | None = None
+        self._reference_gray: np.ndarray | None = None
+        self._previous_gray: np.ndarray | None = None
         self._reference_points: np.ndarray | None = None
         self._points: np.ndarray | None = None
         self._visible: np.ndarray | None = None
 
-    def _pyramid(self, gray: np.ndarray) -> list:
-        _, pyramid = cv2.buildOpticalFlowPyramid(gray, self._lk['winSize'],
-                                                 self.config.pyramid_levels, withDerivatives=True)
-        return pyramid
-
-    def _flow(self, source: list, target: list, points: np.ndarray,
+    def _flow(self, source: np.ndarray, target: np.ndarray, points: np.ndarray,
               guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW if guess is not None else 0
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
@@ -77,7 +70,7 @@ class LucasKanadeTracker:
             None if guess is None else guess.reshape(-1, 1, 2).copy(), flags=flags, **self._lk)
         return moved.reshape(-1, 2), status.reshape(-1).astype(bool)
 
-    def _checked_flow(self, source: list, target: list, points: np.ndarray,
+    def _checked_flow(self, source: np.ndarray, target: np.ndarray, points: np.ndarray,
                       guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Track source -> target and back; returns positions, pass flags and the FB error."""
         moved, forward_ok = self._flow(source, target, points, guess)
@@ -99,8 +92,7 @@ class LucasKanadeTracker:
         return ~inside | excluded[row, column]
 
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> TrackState:
-        pyramid = self._pyramid(_gray(rgb))
-        self._reference_pyramid = self._previous_pyramid = pyramid
+        self._reference_gray = self._previous_gray = _gray(rgb)
         self._reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
         self._points = self._reference_points.copy()
         self._visible = ~self._excluded(excluded, self._points)
@@ -118,26 +110,27 @@ class LucasKanadeTracker:
         return np.where(visible[:, None], points, predicted)
 
     def track(self, rgb: np.ndarray, excluded: np.ndarray) -> TrackState:
-        if self._reference_pyramid is None:
+        if self._reference_gray is None:
             raise RuntimeError('LucasKanadeTracker.track called before start')
-        pyramid = self._pyramid(_gray(rgb))
+        gray = _gray(rgb)
         start_points = self._predict_hidden(self._points, self._visible)
-        sequential, sequential_ok, sequential_error = self._checked_flow(
-            self._previous_pyramid, pyramid, start_points)
-        guess = np.where(sequential_ok[:, None], sequential, start_points)
-        anchored, anchored_ok, anchored_error = self._checked_flow(
-            self._reference_pyramid, pyramid, self._reference_points, guess)
-        sequential_ok &= self._visible  # a hidden point is only re-acquired from the reference
+        points, anchored_ok, error = self._checked_flow(
+            self._reference_gray, gray, self._reference_points, start_points)
         threshold = self.config.fb_threshold_px
-        points = np.where(anchored_ok[:, None], anchored,
-                          np.where(sequential_ok[:, None], sequential, start_points))
-        confidence = np.where(
-            anchored_ok, 1.0 - 0.5 * anchored_error / threshold,
-            np.where(sequential_ok,
-                     self.config.sequential_confidence * (1.0 - 0.5 * sequential_error
-                                                          / threshold), 0.0))
-        visible = (anchored_ok | sequential_ok) & ~self._excluded(excluded, points)
+        confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
+        fallback = np.flatnonzero(~anchored_ok & self._visible)
+        sequential_ok = np.zeros_like(anchored_ok)
+        if fallback.size:
+            moved, ok, sequential_error = self._checked_flow(
+                self._previous_gray, gray, start_points[fallback])
+            sequential_ok[fallback] = ok
+            points[fallback[ok]] = moved[ok]
+            confidence[fallback[ok]] = self.config.sequential_confidence * (
+                1.0 - 0.5 * sequential_error[ok] / threshold)
+        tracked = anchored_ok | sequential_ok
+        points = np.where(tracked[:, None], points, start_points).astype(np.float32)
+        visible = tracked & ~self._excluded(excluded, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
-        points = self._predict_hidden(points.astype(np.float32), visible)
-        self._points, self._visible, self._previous_pyramid = points, visible, pyramid
+        points = self._predict_hidden(points, visible)
+        self._points, self._visible, self._previous_gray = points, visible, gray
         return TrackState(points.copy(), visible.copy(), confidence)

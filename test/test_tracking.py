@@ -1,0 +1,117 @@
+import numpy as np
+import pytest
+
+from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+from tadf_ros.tracking import (GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker,
+                               densify, fill_invisible, grid_points)
+from tadf_ros.tracking.metrics import ground_truth_at, track_accuracy
+
+
+def test_grid_is_uniform_inside_the_margin():
+    points = grid_points(160, 128, GridSpec(4, 5, margin_px=8))
+    assert points.shape == (20, 2)
+    assert points[:, 0].min() == 8 and points[:, 0].max() == 151
+    assert points[:, 1].min() == 8 and points[:, 1].max() == 119
+    assert np.allclose(np.diff(np.unique(points[:, 0])), 143 / 4)
+    with pytest.raises(ValueError, match='2 x 2'):
+        GridSpec(1, 4)
+
+
+def test_densify_reproduces_an_affine_motion_exactly_everywhere():
+    spec = GridSpec(6, 7, margin_px=10)
+    u, v = spec.axes(90, 70)
+    uu, vv = np.meshgrid(u, v)
+    a = np.array([[0.02, -0.05], [0.03, 0.01]])
+    b = np.array([1.5, -2.0])
+    grid_values = np.einsum('ij,rcj->rci', a, np.stack([uu, vv], -1)) + b
+    dense = densify(grid_values, u, v, 90, 70)
+    pv, pu = np.mgrid[0:70, 0:90]
+    expected = np.einsum('ij,hwj->hwi', a, np.stack([pu, pv], -1)) + b
+    assert dense.shape == (70, 90, 2) and dense.dtype == np.float32
+    np.testing.assert_allclose(dense, expected, atol=1e-4)
+    np.testing.assert_allclose(dense[np.rint(vv).astype(int), np.rint(uu).astype(int)],
+                               grid_values, atol=0.05)
+
+
+def test_densify_matches_bilinear_sampling_between_key_points():
+    u, v = np.array([0.0, 10.0]), np.array([0.0, 10.0])
+    grid_values = np.array([[[0.0], [1.0]], [[2.0], [7.0]]])
+    dense = densify(grid_values, u, v, 11, 11)
+    assert dense[5, 5, 0] == pytest.approx((0 + 1 + 2 + 7) / 4)
+    assert dense[0, 3, 0] == pytest.approx(0.3)
+
+
+def test_fill_invisible_uses_visible_neighbours_and_lowers_support():
+    values = np.zeros((5, 5, 2))
+    values[..., 0] = 3.0
+    visible = np.ones((5, 5), bool)
+    visible[2, 2] = False
+    values[2, 2] = 100.0
+    filled, support = fill_invisible(values, visible)
+    np.testing.assert_allclose(filled[2, 2], [3.0, 0.0])
+    assert support[2, 2] < 1 and (support[visible] == 1).all()
+    empty, none = fill_invisible(values, np.zeros((5, 5), bool))
+    assert (empty == 0).all() and (none == 0).all()
+
+
+def _shifted(image: np.ndarray, du: int, dv: int) -> np.ndarray:
+    return np.roll(np.roll(image, dv, axis=0), du, axis=1)
+
+
+def test_lucas_kanade_follows_a_shift_and_hides_points_under_the_mask():
+    rng = np.random.default_rng(0)
+    import cv2
+
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3)).astype(np.uint8), (0, 0), 2)
+    tracker = GridTracker(GridSpec(6, 8, margin_px=20), LucasKanadeTracker(grid_shape=(6, 8)))
+    mask = np.zeros((120, 160), bool)
+    tracker.process(texture, mask)
+    mask[:, :60] = True
+    result = tracker.process(_shifted(texture, 3, -2), mask)
+    hidden = result.reference_points[:, 0] + 3 < 60 + 6
+    assert not result.visible[hidden].any() and result.visible[~hidden].all()
+    np.testing.assert_allclose(result.points[~hidden] - result.reference_points[~hidden],
+                               np.tile([3.0, -2.0], ((~hidden).sum(), 1)), atol=0.05)
+    np.testing.assert_allclose(result.grid_displacement.reshape(-1, 2)[hidden], [[3, -2]] *
+                               int(hidden.sum()), atol=0.1)
+    assert (result.confidence[hidden] < result.confidence[~hidden].min()).all()
+    np.testing.assert_allclose(np.nanmedian(result.dense_displacement.reshape(-1, 2), axis=0),
+                               [3, -2], atol=0.05)
+    mask[:] = False
+    back = tracker.process(_shifted(texture, 3, -2), mask)
+    assert back.visible.all(), 'points must be re-acquired once the mask is gone'
+
+
+def test_lucas_kanade_rejects_bad_configuration():
+    with pytest.raises(ValueError, match='odd'):
+        LucasKanadeConfig(window_px=20)
+
+
+def test_tracking_on_the_phantom_beats_standing_still(small_phantom):
+    sequence = EndoNerfSequence(small_phantom)
+    gt = load_ground_truth(small_phantom)
+    tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
+    points, visible = [], []
+    for frame in sequence:
+        result = tracker.process(frame.rgb, frame.tool_mask)
+        points.append(result.points)
+        visible.append(result.visible)
+        assert result.dense_displacement.shape == (128, 160, 2)
+    points, visible = np.array(points), np.array(visible)
+    true, true_visible = ground_truth_at(points[0], gt['tracks'], gt['visible'])
+    tracked = track_accuracy(points, visible, true, true_visible)
+    still = track_accuracy(np.repeat(points[:1], len(points), 0), visible, true, true_visible)
+    # the small phantom moves only a few pixels: compare the finest threshold and the error
+    assert tracked.delta_avg > 0.95 > still.delta_avg
+    assert tracked.within[1] > still.within[1] + 0.2
+    assert tracked.median_epe_px < 0.5 * still.median_epe_px
+    assert tracked.occlusion_accuracy > 0.9
+
+
+def test_frames_of_another_size_are_rejected():
+    tracker = GridTracker(GridSpec(4, 4), LucasKanadeTracker(grid_shape=(4, 4)))
+    tracker.process(np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(ValueError, match='reference is 64 x 64'):
+        tracker.process(np.zeros((32, 64, 3), np.uint8))
+    with pytest.raises(ValueError, match='mask is'):
+        tracker.process(np.zeros((64, 64, 3), np.uint8), np.zeros((3, 3), bool))
