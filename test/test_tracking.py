@@ -2,8 +2,15 @@ import numpy as np
 import pytest
 
 from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
-from tadf_ros.tracking import (GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker,
-                               densify, fill_invisible, grid_points)
+from tadf_ros.tracking import (
+    GridSpec,
+    GridTracker,
+    LucasKanadeConfig,
+    LucasKanadeTracker,
+    densify,
+    fill_invisible,
+    grid_points,
+)
 from tadf_ros.tracking.metrics import ground_truth_at, track_accuracy
 
 

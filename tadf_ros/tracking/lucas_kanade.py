@@ -4,8 +4,9 @@ Each frame, every key point is first tracked anchored: from its reference positi
 reference frame, starting at its position in the previous frame, so that it is matched against
 its reference appearance and cannot drift. Where that fails (the appearance changed too much),
 a visible point is tracked sequentially from the previous frame instead, with lower confidence.
-A result counts when tracking back lands within ``fb_threshold_px`` of where it started. Points that fail both, leave the image or fall under the mask become invisible; they
-keep a position predicted from their visible neighbours and are re-acquired from the reference
+A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
+Points that fail both, leave the image or fall under the mask become invisible; they keep a
+position predicted from their visible neighbours and are re-acquired from the reference
 as soon as the anchored match passes again.
 """
 
