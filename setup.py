@@ -35,6 +35,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'tadf-tracker = tadf_ros.nodes.tracker_node:main',
             'tadf-phantom = tadf_ros.phantom_cli:main',
             'tadf-bag-from-endonerf = bags.from_endonerf:main',
             'tadf-play = bags.player:main',

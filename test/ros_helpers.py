@@ -31,3 +31,36 @@ def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
             return True
         executor.spin_once(timeout_sec=0.02)
     return condition()
+
+
+class Collector:
+    """Raw subscriptions of a test node; payloads kept per topic in arrival order."""
+
+    def __init__(self, node, topics: dict[str, str]) -> None:
+        from rclpy.qos import QoSProfile
+
+        from msg_adapters.flavours import rclpy_class
+
+        self.messages: dict[str, list[bytes]] = {topic: [] for topic in topics}
+        self._subscriptions = [
+            node.create_subscription(rclpy_class(msgtype), topic,
+                                     lambda data, t=topic: self.messages[t].append(data),
+                                     QoSProfile(depth=200), raw=True)
+            for topic, msgtype in topics.items()]
+
+    def count(self, topic: str) -> int:
+        return len(self.messages[topic])
+
+
+def stop(process: subprocess.Popen, timeout: float = 15) -> str:
+    """SIGINT a process, wait for it and return what it printed."""
+    import signal
+
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        stdout, stderr = process.communicate()
+    return stdout + stderr

@@ -1,0 +1,22 @@
+# Parameters of tadf-tracker (tadf_tracker node); the README documents each one.
+/**:
+  ros__parameters:
+    grid.rows: 32
+    grid.cols: 32
+    grid.margin_px: 8.0
+    backend: lucas_kanade
+    lk.window_px: 21
+    lk.pyramid_levels: 2
+    lk.iterations: 10
+    lk.fb_threshold_px: 1.0
+    lk.mask_dilation_px: 5
+    inputs.use_mask: true
+    inputs.use_camera_info: true
+    publish_heatmap: true
+    worker.queue_size: 2
+    diagnostics_period_s: 1.0
+    qos.reliability: best_effort
+    qos.depth: 5
+    sync.queue_size: 10
+    sync.slop_s: 0.01
+    sync.warn_after_s: 3.0

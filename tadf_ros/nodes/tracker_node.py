@@ -1,0 +1,166 @@
+"""`tadf-tracker`: grid key points tracked online into a dense displacement field."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+from rclpy.node import Node
+
+from tadf_ros import topics
+from tadf_ros.input_frame import InputError, decode
+from tadf_ros.ros.health import OK, WARN, DropCounter, RateMeter, diagnostic_array
+from tadf_ros.ros.inputs import SYNC_PARAMETERS, SynchronisedInputs
+from tadf_ros.ros.node_main import spin_node
+from tadf_ros.ros.parameters import ParameterSpec, declare
+from tadf_ros.ros.qos import QOS_PARAMETERS, input_qos, output_qos
+from tadf_ros.ros.worker import LatestWorker
+from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
+from tadf_ros.tracking_outputs import displacement_cdr, heatmap_cdr, keypoints_cdr
+
+PARAMETERS = [
+    ParameterSpec('grid.rows', 32, 'key-point grid rows (Hg)', 2, 256),
+    ParameterSpec('grid.cols', 32, 'key-point grid columns (Wg)', 2, 256),
+    ParameterSpec('grid.margin_px', 8.0, 'distance of the outer key points from the image '
+                  'border (px)', 0.0, 200.0),
+    ParameterSpec('backend', 'lucas_kanade', 'tracking backend', choices=('lucas_kanade',)),
+    ParameterSpec('lk.window_px', 21, 'Lucas-Kanade window size (odd, px)', 5, 101),
+    ParameterSpec('lk.pyramid_levels', 2, 'Lucas-Kanade pyramid levels above the image', 0, 8),
+    ParameterSpec('lk.iterations', 10, 'Lucas-Kanade iterations per level', 1, 100),
+    ParameterSpec('lk.fb_threshold_px', 1.0, 'forward-backward error above which a track '
+                  'fails (px)', 0.05, 20.0),
+    ParameterSpec('lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key '
+                  'points (px)', 0, 50),
+    ParameterSpec('inputs.use_mask', True, 'synchronise with mask/image and hide key points '
+                  'under it'),
+    ParameterSpec('inputs.use_camera_info', True, 'synchronise with left/camera_info and check '
+                  'its size against the image'),
+    ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap', read_only=False),
+    ParameterSpec('worker.queue_size', 2, 'frames waiting for the tracker; the oldest is '
+                  'dropped (and counted) beyond this', 1, 100),
+    ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
+    *QOS_PARAMETERS,
+    *SYNC_PARAMETERS,
+]
+
+
+class TrackerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('tadf_tracker', **kwargs)
+        values = declare(self, PARAMETERS)
+        spec = GridSpec(values['grid.rows'], values['grid.cols'], values['grid.margin_px'])
+        config = LucasKanadeConfig(
+            window_px=values['lk.window_px'], pyramid_levels=values['lk.pyramid_levels'],
+            iterations=values['lk.iterations'], fb_threshold_px=values['lk.fb_threshold_px'],
+            mask_dilation_px=values['lk.mask_dilation_px'])
+        self.tracker = GridTracker(spec, LucasKanadeTracker(config, (spec.rows, spec.cols)))
+        self.drops = DropCounter(self.get_logger())
+        self.output_rate = RateMeter()
+        self.processing_time = RateMeter()
+        self._reset_requested = False
+        self._last_visible_fraction = 0.0
+        self._time_jumps = 0
+        image_msg = 'sensor_msgs/msg/Image'
+        from msg_adapters.flavours import rclpy_class
+
+        self._outputs = {
+            name: self.create_publisher(rclpy_class(msgtype), name, output_qos())
+            for name, msgtype in ((topics.TRACKING_DISPLACEMENT, image_msg),
+                                  (topics.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
+                                  (topics.TRACKING_HEATMAP, image_msg))}
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_srvs.srv import Trigger
+
+        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
+            ['mask'] if values['inputs.use_mask'] else [])
+        self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
+        self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
+                                         self.drops, self._time_jumped)
+        self.create_service(Trigger, '~/reset_reference', self._reset)
+        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics)
+        self.get_logger().info(
+            f'tracking a {spec.rows} x {spec.cols} grid on {self.inputs.topic("image")} '
+            f'(synchronised with {", ".join(streams[1:]) or "nothing"})')
+
+    def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
+        self.worker.put((stamp_ns, messages, arrival))
+
+    def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
+        self._time_jumps += 1
+        self._reset_requested = True
+        self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
+                                  f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
+
+    def _reset(self, request: Any, response: Any) -> Any:
+        self._reset_requested = True
+        response.success = True
+        response.message = 'the next frame becomes the reference'
+        return response
+
+    def _failed(self, error: Exception) -> None:
+        self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
+
+    def _process(self, item: tuple[int, dict, float]) -> None:
+        stamp_ns, messages, arrival = item
+        started = time.monotonic()
+        try:
+            frame = decode(messages)
+        except InputError as error:
+            self.drops.drop(error.cause, str(error))
+            return
+        if self._reset_requested:
+            self._reset_requested = False
+            self.tracker.reset()
+        if self.tracker.has_reference and frame.shape != self.tracker.image_shape:
+            self.drops.drop('size_mismatch', f'image is {frame.shape[1]} x {frame.shape[0]}, '
+                            f'the reference {self.tracker.image_shape[1]} x '
+                            f'{self.tracker.image_shape[0]} (reset the reference to change)')
+            return
+        result = self.tracker.process(frame.rgb, frame.excluded)
+        frame_id = frame.frame_id
+        self._outputs[topics.TRACKING_DISPLACEMENT].publish(
+            displacement_cdr(result, stamp_ns, frame_id))
+        self._outputs[topics.TRACKING_KEYPOINTS].publish(
+            keypoints_cdr(result, stamp_ns, frame_id))
+        if self.get_parameter('publish_heatmap').value:
+            self._outputs[topics.TRACKING_HEATMAP].publish(
+                heatmap_cdr(result, frame.rgb, stamp_ns, frame_id))
+        self._last_visible_fraction = result.visible_fraction
+        now = time.monotonic()
+        self.output_rate.record(now - arrival)
+        self.processing_time.record(now - started)
+
+    def _publish_diagnostics(self) -> None:
+        self.inputs.check_stalled()
+        rate, latency, latency_p95 = self.output_rate.summary()
+        _, processing, _ = self.processing_time.summary()
+        counters = self.inputs.sync.counters
+        level, message = OK, 'tracking'
+        if not self.tracker.has_reference:
+            level, message = WARN, 'waiting for synchronised input'
+        elif self._last_visible_fraction < 0.2:
+            level, message = WARN, 'fewer than 20 % of the key points are visible'
+        values = {
+            'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
+            'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
+            'processing_median_ms': f'{processing * 1e3:.1f}',
+            'frames_published': self.output_rate.count,
+            'visible_fraction': f'{self._last_visible_fraction:.3f}',
+            'worker_dropped_frames': self.worker.dropped,
+            'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
+            'sync_dropped_unmatched': counters.dropped_unmatched,
+            'time_jumps_back': self._time_jumps, 'skipped_inputs': self.drops.total,
+            **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
+            **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
+        }
+        self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: tracking', level,
+                                                   message, values))
+
+    def close(self) -> None:
+        self.worker.stop(drain=False)
+
+
+def main() -> None:
+    sys.exit(spin_node(TrackerNode))

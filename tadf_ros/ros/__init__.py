@@ -1,0 +1,1 @@
+"""rclpy plumbing shared by the nodes: parameters, QoS, diagnostics, workers, drop counting."""

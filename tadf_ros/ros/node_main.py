@@ -1,0 +1,37 @@
+"""Running a node as a console script: `--ros-args` handling, clean shutdown, one-line errors."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+
+def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    argv = sys.argv if argv is None else argv
+    if '-h' in argv[1:] or '--help' in argv[1:]:
+        print(f'usage: {argv[0]} [--ros-args [-r FROM:=TO] [-p NAME:=VALUE] '
+              '[--params-file FILE] ...]\n\nA tadf_ros node; its parameters and topics are '
+              'documented in the README.')
+        return 0
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        print(f'{argv[0]}: error: {error}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,60 @@
+"""Declared ROS parameters with descriptions and range checks, from a small spec table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    name: str
+    default: Any
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = True
+
+
+def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
+    """Declare every parameter on ``node`` (values from --params-file or overrides win) and
+    return name -> value; raises ValueError naming the parameter for an invalid value."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterValueException
+
+    values = {}
+    for spec in specs:
+        descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+        if spec.choices:
+            descriptor.additional_constraints = f'one of: {", ".join(spec.choices)}'
+        if spec.minimum is not None and isinstance(spec.default, bool) is False:
+            if isinstance(spec.default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(spec.minimum),
+                                                         to_value=int(spec.maximum), step=1)]
+            elif isinstance(spec.default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]
+        try:
+            value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        except InvalidParameterValueException as error:
+            raise ValueError(f'parameter {spec.name}: {error}') from None
+        if spec.choices and value not in spec.choices:
+            raise ValueError(f'parameter {spec.name} must be one of {", ".join(spec.choices)}, '
+                             f'got {value!r}')
+        values[spec.name] = value
+    return values
+
+
+def markdown_table(specs: list[ParameterSpec]) -> str:
+    """The README table of a node's parameters."""
+    lines = ['| parameter | default | range | description |', '|---|---|---|---|']
+    for spec in specs:
+        if spec.choices:
+            allowed = ' \\| '.join(spec.choices)
+        elif spec.minimum is not None:
+            allowed = f'{spec.minimum} .. {spec.maximum}'
+        else:
+            allowed = ''
+        lines.append(f'| `{spec.name}` | `{spec.default!r}` | {allowed} | {spec.description} |')
+    return '\n'.join(lines)

@@ -1,0 +1,29 @@
+"""Input QoS: the sensor-data profile by default (best effort, keep last 5)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from tadf_ros.ros.parameters import ParameterSpec
+
+QOS_PARAMETERS = [
+    ParameterSpec('qos.reliability', 'best_effort', 'reliability of the input subscriptions; '
+                  'best_effort matches reliable and best-effort publishers alike',
+                  choices=('best_effort', 'reliable')),
+    ParameterSpec('qos.depth', 5, 'history depth of the input subscriptions', 1, 1000),
+]
+
+
+def input_qos(values: dict[str, Any]) -> Any:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    reliability = (ReliabilityPolicy.RELIABLE if values['qos.reliability'] == 'reliable'
+                   else ReliabilityPolicy.BEST_EFFORT)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(values['qos.depth']),
+                      reliability=reliability, durability=DurabilityPolicy.VOLATILE)
+
+
+def output_qos(depth: int = 10) -> Any:
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)

@@ -1,0 +1,69 @@
+"""A background worker fed through a bounded queue that drops the oldest item when full."""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+
+class LatestWorker:
+    def __init__(self, process: Callable[[Any], None], max_queue: int,
+                 on_error: Callable[[Exception], None]) -> None:
+        if max_queue < 1:
+            raise ValueError(f'max_queue must be at least 1, got {max_queue}')
+        self._process = process
+        self._on_error = on_error
+        self._queue: deque[Any] = deque()
+        self._max_queue = max_queue
+        self._condition = threading.Condition()
+        self._running = True
+        self._busy = False
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def put(self, item: Any) -> None:
+        """Queue ``item``; never blocks (drops and counts the oldest queued item when full)."""
+        with self._condition:
+            if len(self._queue) >= self._max_queue:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(item)
+            self._condition.notify()
+
+    @property
+    def pending(self) -> int:
+        with self._condition:
+            return len(self._queue) + int(self._busy)
+
+    def _run(self) -> None:
+        while True:
+            with self._condition:
+                while self._running and not self._queue:
+                    self._condition.wait()
+                if not self._queue:
+                    return
+                item = self._queue.popleft()
+                self._busy = True
+            try:
+                self._process(item)
+            except Exception as error:  # the node must keep running; the owner logs it
+                self._on_error(error)
+            finally:
+                with self._condition:
+                    self._busy = False
+                    self._condition.notify_all()
+
+    def wait_idle(self, timeout: float) -> bool:
+        with self._condition:
+            return self._condition.wait_for(lambda: not self._queue and not self._busy, timeout)
+
+    def stop(self, drain: bool = True) -> None:
+        with self._condition:
+            if not drain:
+                self._queue.clear()
+            self._running = False
+            self._condition.notify_all()
+        self._thread.join()
