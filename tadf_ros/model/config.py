@@ -1,0 +1,113 @@
+"""Configuration of the TADF / EndoSurf model: small dataclasses with a YAML form."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+@dataclass
+class DeformationConfig:
+    use_tracks: bool = True  # False: the EndoSurf baseline, Ψ_d(x_o, t)
+    width: int = 64
+    depth: int = 4
+    position_frequencies: int = 6
+    time_frequencies: int = 4
+    track_frequencies: int = 4
+    track_scale_px: float = 20.0  # P̂ is divided by this before encoding
+
+
+@dataclass
+class SDFConfig:
+    width: int = 64
+    depth: int = 4
+    position_frequencies: int = 6
+    feature_size: int = 32
+    init_radius: float = 0.6
+    init_variance: float = 0.3
+
+
+@dataclass
+class RadianceConfig:
+    width: int = 64
+    depth: int = 2
+    direction_frequencies: int = 2
+
+
+@dataclass
+class RendererConfig:
+    samples_near_surface: int = 16
+    samples_uniform: int = 8
+    surface_band: float = 0.08  # half width of the depth-guided band, normalised units
+    jvp_epsilon: float = 1e-3  # finite-difference step of (I + J) v
+
+
+@dataclass
+class LossConfig:
+    color: float = 1.0
+    depth: float = 1.0
+    sdf_surface: float = 1.0
+    eikonal: float = 0.1
+    angle: float = 0.02
+
+
+@dataclass
+class TrainerConfig:
+    rays_per_batch: int = 1024
+    learning_rate: float = 2e-3
+    learning_rate_decay_iterations: int = 4000
+    train_scale: float = 0.25  # image resolution used for training
+    time_scale_s: float = 10.0  # seconds of input per unit of normalised time
+    noise_fraction: float = 0.0  # "w/ noise": share of x_o cleared at random
+    seed: int = 0
+    device: str = 'auto'  # auto | cpu | cuda
+    max_frames: int = 200  # bounded frame buffer of the incremental trainer
+
+
+@dataclass
+class TADFConfig:
+    deformation: DeformationConfig = field(default_factory=DeformationConfig)
+    sdf: SDFConfig = field(default_factory=SDFConfig)
+    radiance: RadianceConfig = field(default_factory=RadianceConfig)
+    renderer: RendererConfig = field(default_factory=RendererConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TADFConfig:
+        return _build(cls, values or {}, 'config')
+
+    def to_yaml(self, path: Path | str) -> None:
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+
+    @classmethod
+    def from_yaml(cls, path: Path | str) -> TADFConfig:
+        return cls.from_dict(yaml.safe_load(Path(path).read_text()))
+
+
+def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
+    kwargs = {}
+    for name, value in values.items():
+        default = getattr(cls(), name)
+        if is_dataclass(default):
+            kwargs[name] = _build(type(default), value or {}, f'{where}.{name}')
+        else:
+            kwargs[name] = type(default)(value) if not isinstance(default, bool) else bool(value)
+    return cls(**kwargs)
+
+
+def endosurf_config(config: TADFConfig | None = None) -> TADFConfig:
+    """The same configuration without the P̂_t input: the EndoSurf baseline."""
+    values = (config or TADFConfig()).to_dict()
+    values['deformation']['use_tracks'] = False
+    return TADFConfig.from_dict(values)

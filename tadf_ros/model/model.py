@@ -1,0 +1,124 @@
+"""The TADF model: deformation, SDF and radiance fields with NeuS rendering and its losses.
+
+With ``deformation.use_tracks = False`` the same model is the EndoSurf baseline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.fields import DeformationField, RadianceField, SDFField
+from tadf_ros.model.renderer import RenderOutput, neus_weights, sample_depths
+from tadf_ros.model.scene import TrackLookup
+
+
+@dataclass
+class RayBatch:
+    origins: torch.Tensor  # (R, 3) normalised
+    directions: torch.Tensor  # (R, 3) metric (x/z, y/z, 1): x = o + τ d, τ = z / scale
+    time: torch.Tensor  # (R, 1) normalised time
+    depth: torch.Tensor  # (R,) observed τ, NaN where unknown
+    frame: torch.Tensor  # (R,) index of each ray's displacement field in ``lookup``
+    lookup: TrackLookup | None = None
+    color: torch.Tensor | None = None  # (R, 3) in [0, 1]
+
+
+class TADFModel(nn.Module):
+    def __init__(self, config: TADFConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.deformation = DeformationField(config.deformation)
+        self.sdf = SDFField(config.sdf)
+        self.radiance = RadianceField(config.radiance, config.sdf.feature_size)
+
+    @property
+    def use_tracks(self) -> bool:
+        return self.config.deformation.use_tracks
+
+    def displacement(self, x_o: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
+                     lookup: TrackLookup | None,
+                     noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Δx = Ψ_d(x_o, P̂_t(x_o), t) for x_o (R, S, 3), time (R, 1, 1), frame (R,).
+
+        ``noise`` (bool, like x_o[..., 0]) clears those inputs x_o ("w/ noise")."""
+        p_hat = None
+        if self.use_tracks:
+            p_hat = (lookup(x_o, frame) if lookup is not None
+                     else torch.zeros(*x_o.shape[:-1], 2, device=x_o.device))
+        position = x_o if noise is None else torch.where(noise[..., None], 0.0, x_o)
+        return self.deformation(position, time.expand(*x_o.shape[:-1], 1), p_hat)
+
+    def render(self, rays: RayBatch, near: float, far: float, *, randomise: bool,
+               generator: torch.Generator | None = None,
+               noise_fraction: float = 0.0) -> RenderOutput:
+        depths = sample_depths(rays.depth, near, far, self.config.renderer, generator, randomise)
+        with torch.enable_grad():
+            x_o = (rays.origins[:, None] + depths[..., None] * rays.directions[:, None])
+            x_o = x_o.detach().requires_grad_(True)
+            noise = None
+            if noise_fraction > 0:
+                noise = torch.rand(x_o.shape[:-1], device=x_o.device,
+                                   generator=generator) < noise_fraction
+            delta = self.displacement(x_o, rays.time[:, None], rays.frame, rays.lookup, noise)
+            x_c = x_o + delta
+            sdf, feature = self.sdf(x_c)
+            gradients = torch.autograd.grad(sdf, x_o, torch.ones_like(sdf),
+                                            create_graph=self.training)[0]
+        unit = F.normalize(rays.directions, dim=-1)[:, None].expand_as(x_o)
+        epsilon = self.config.renderer.jvp_epsilon
+        stepped = x_o + epsilon * unit
+        delta_stepped = self.displacement(stepped, rays.time[:, None], rays.frame, rays.lookup,
+                                          noise)
+        v_c = F.normalize(unit + (delta_stepped - delta) / epsilon, dim=-1)
+        color = self.radiance(x_c, v_c, F.normalize(gradients, dim=-1), feature)
+        weights = neus_weights(sdf[..., 0], gradients, rays.directions, depths,
+                               self.sdf.inverse_std())
+        return RenderOutput(color=(weights[..., None] * color).sum(1),
+                            depth=(weights * depths).sum(1), opacity=weights.sum(1),
+                            gradients=gradients)
+
+    def surface_sdf(self, rays: RayBatch, noise_fraction: float = 0.0,
+                    generator: torch.Generator | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """SDF and normals at the observed surface points (rays with a known depth)."""
+        known = torch.isfinite(rays.depth)
+        x_o = rays.origins[known] + rays.depth[known, None] * rays.directions[known]
+        with torch.enable_grad():
+            x_o = x_o[:, None].detach().requires_grad_(True)
+            noise = None
+            if noise_fraction > 0:
+                noise = torch.rand(x_o.shape[:-1], device=x_o.device,
+                                   generator=generator) < noise_fraction
+            delta = self.displacement(x_o, rays.time[known][:, None], rays.frame[known],
+                                      rays.lookup, noise)
+            sdf, _ = self.sdf(x_o + delta)
+            gradients = torch.autograd.grad(sdf, x_o, torch.ones_like(sdf),
+                                            create_graph=self.training)[0]
+        return sdf[:, 0, 0], F.normalize(gradients[:, 0], dim=-1)
+
+    def losses(self, rays: RayBatch, near: float, far: float,
+               generator: torch.Generator | None, noise_fraction: float
+               ) -> dict[str, torch.Tensor]:
+        weights = self.config.loss
+        output = self.render(rays, near, far, randomise=True, generator=generator,
+                             noise_fraction=noise_fraction)
+        known = torch.isfinite(rays.depth)
+        losses = {'color': (output.color - rays.color).abs().mean()}
+        zero = output.color.sum() * 0
+        losses['depth'] = ((output.depth[known] - rays.depth[known]).abs().mean()
+                           if known.any() else zero)
+        losses['eikonal'] = ((output.gradients.norm(dim=-1) - 1) ** 2).mean()
+        if known.any():
+            sdf, normals = self.surface_sdf(rays, noise_fraction, generator)
+            view = F.normalize(rays.directions[known], dim=-1)
+            losses['sdf_surface'] = sdf.abs().mean()
+            losses['angle'] = F.relu((normals * view).sum(-1)).mean()
+        else:
+            losses['sdf_surface'] = losses['angle'] = zero
+        losses['total'] = sum(getattr(weights, name) * value for name, value in losses.items())
+        return losses

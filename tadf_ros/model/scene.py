@@ -1,0 +1,84 @@
+"""Scene normalisation into the unit sphere, camera rays, and P̂ lookups (torch)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from msg_adapters.camera_info import CameraIntrinsics
+
+
+@dataclass(frozen=True)
+class SceneNormalisation:
+    """x_n = (x - center) / scale, so that the reference surface lies inside the unit sphere."""
+
+    center: np.ndarray  # (3,) metres
+    scale: float  # metres per normalised unit
+
+    @classmethod
+    def from_points(cls, points_m: np.ndarray, margin: float = 1.25) -> SceneNormalisation:
+        points_m = points_m[np.isfinite(points_m).all(axis=1)]
+        if len(points_m) < 10:
+            raise ValueError('the reference frame has fewer than 10 valid depth points')
+        center = np.median(points_m, axis=0)
+        radius = float(np.percentile(np.linalg.norm(points_m - center, axis=1), 99.5))
+        return cls(center=center.astype(np.float64), scale=max(radius * margin, 1e-4))
+
+    def to_normalised(self, points_m: np.ndarray) -> np.ndarray:
+        return (np.asarray(points_m, np.float64) - self.center) / self.scale
+
+    def to_metres(self, points_n: np.ndarray) -> np.ndarray:
+        return np.asarray(points_n, np.float64) * self.scale + self.center
+
+
+def scaled_intrinsics(intrinsics: CameraIntrinsics, scale: float) -> CameraIntrinsics:
+    """The intrinsics of the image resized by ``scale`` (pixel centres kept)."""
+    width = max(1, round(intrinsics.width * scale))
+    height = max(1, round(intrinsics.height * scale))
+    sx, sy = width / intrinsics.width, height / intrinsics.height
+    return CameraIntrinsics.pinhole(width, height, intrinsics.fx * sx, intrinsics.fy * sy,
+                                    (intrinsics.cx + 0.5) * sx - 0.5,
+                                    (intrinsics.cy + 0.5) * sy - 0.5)
+
+
+def ray_directions(uv: torch.Tensor, intrinsics: CameraIntrinsics) -> torch.Tensor:
+    """Metric ray directions (x/z, y/z, 1) of pixels: a point at depth z is z * direction."""
+    return torch.stack([(uv[:, 0] - intrinsics.cx) / intrinsics.fx,
+                        (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
+                        torch.ones_like(uv[:, 0])], dim=-1)
+
+
+class TrackLookup:
+    """P̂_t(x_o): the displacement field of each ray's frame, sampled bilinearly at the
+    projection of x_o (normalised) into the reference view (the same static camera)."""
+
+    def __init__(self, fields: torch.Tensor, intrinsics: CameraIntrinsics,
+                 normalisation: SceneNormalisation) -> None:
+        self.fields = fields  # (F, H, W, 2) pixels of the full-resolution image
+        self.height, self.width = fields.shape[1:3]
+        self.intrinsics = intrinsics  # of the fields' resolution
+        device = fields.device
+        self.center = torch.as_tensor(normalisation.center, dtype=torch.float32, device=device)
+        self.scale = float(normalisation.scale)
+
+    def __call__(self, x_o: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+        """x_o (R, S, 3) normalised, frame (R,) indices into fields -> (R, S, 2)."""
+        metres = x_o * self.scale + self.center
+        z = metres[..., 2].clamp_min(1e-6)
+        k = self.intrinsics
+        u = (k.fx * metres[..., 0] / z + k.cx).clamp(0, self.width - 1)
+        v = (k.fy * metres[..., 1] / z + k.cy).clamp(0, self.height - 1)
+        u0 = u.detach().floor().clamp(max=self.width - 2)
+        v0 = v.detach().floor().clamp(max=self.height - 2)
+        fu, fv = (u - u0)[..., None], (v - v0)[..., None]
+        u0, v0 = u0.long(), v0.long()
+        flat = self.fields.reshape(-1, 2)
+        base = frame.reshape(-1, *([1] * (x_o.dim() - 2))) * (self.height * self.width)
+
+        def at(dv: int, du: int) -> torch.Tensor:
+            return flat[base + (v0 + dv) * self.width + (u0 + du)]
+
+        return ((1 - fu) * (1 - fv) * at(0, 0) + fu * (1 - fv) * at(0, 1)
+                + (1 - fu) * fv * at(1, 0) + fu * fv * at(1, 1))
