@@ -24,6 +24,7 @@ setup(
         'rosbags>=0.11.9',
         'mcap>=1.1',
         'pyyaml>=6.0',
+        'matplotlib>=3.7',
         'trimesh>=4.0',
         'scikit-image>=0.21',
         'torch>=2.1',
@@ -37,6 +38,7 @@ setup(
         'console_scripts': [
             'tadf-tracker = tadf_ros.nodes.tracker_node:main',
             'tadf-phantom = tadf_ros.phantom_cli:main',
+            'tadf-eval = tadf_ros.eval_cli:main',
             'tadf-bag-from-endonerf = bags.from_endonerf:main',
             'tadf-play = bags.player:main',
             'tadf-record = bags.recorder:main',

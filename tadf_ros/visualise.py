@@ -1,0 +1,92 @@
+"""Meshes coloured by displacement: depth-map meshes, KD-tree matching, PLY export, previews."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from msg_adapters.camera_info import CameraIntrinsics
+from tadf_ros.colormap import viridis
+from tadf_ros.geometry import depth_to_points
+
+
+def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
+               excluded: np.ndarray | None = None,
+               max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
+
+    Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
+    of their depth (an occlusion edge), are left out.
+    """
+    depth = depth_m.astype(np.float64, copy=True)
+    if excluded is not None:
+        depth[excluded] = np.nan
+    points = depth_to_points(depth, intrinsics)[::stride, ::stride]
+    rows, cols = points.shape[:2]
+    vertices = points.reshape(-1, 3)
+    index = np.arange(rows * cols).reshape(rows, cols)
+    a, b = index[:-1, :-1].reshape(-1), index[:-1, 1:].reshape(-1)
+    c, d = index[1:, :-1].reshape(-1), index[1:, 1:].reshape(-1)
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    z = vertices[:, 2][faces]
+    valid = np.isfinite(z).all(axis=1)
+    spread = np.where(valid, z.max(axis=1) - z.min(axis=1), np.inf)
+    faces = faces[valid & (spread <= max_jump * np.where(valid, z.min(axis=1), 1))]
+    used = np.unique(faces)
+    remap = np.full(len(vertices), -1)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[faces]
+
+
+def match_to_vertices(vertices: np.ndarray, query_points: np.ndarray,
+                      values: np.ndarray) -> np.ndarray:
+    """Per-vertex values from the nearest query point (KD-tree, queried on all cores)."""
+    known = np.isfinite(query_points).all(axis=1)
+    result = np.full((len(vertices),) + values.shape[1:], np.nan)
+    if not known.any() or len(vertices) == 0:
+        return result
+    _, nearest = cKDTree(query_points[known]).query(vertices, workers=-1)
+    return values[known][nearest]
+
+
+def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,
+                          vmax: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Deformed vertices (unknown displacement: left in place) and viridis colours (uint8)
+    of |Δx|, normalised per frame (or to ``vmax``)."""
+    magnitude = np.linalg.norm(vertex_delta, axis=1)
+    deformed = vertices + np.nan_to_num(vertex_delta)
+    return deformed, viridis(magnitude, vmax)
+
+
+def export_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
+               colours: np.ndarray) -> None:
+    """A binary PLY with 8-bit RGBA vertex colours."""
+    import trimesh
+
+    alpha = np.full((len(colours), 1), 255, np.uint8)
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
+                           vertex_colors=np.concatenate([colours.astype(np.uint8), alpha], 1))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    mesh.export(str(path), file_type='ply')
+
+
+def render_points_png(path: Path | str, vertices: np.ndarray, colours: np.ndarray,
+                      intrinsics: CameraIntrinsics, splat: int = 2) -> np.ndarray:
+    """A preview of coloured vertices seen by the camera (nearest wins), written as PNG."""
+    import cv2
+
+    image = np.full((intrinsics.height, intrinsics.width, 3), 32, np.uint8)
+    finite = np.isfinite(vertices).all(axis=1) & (vertices[:, 2] > 0)
+    points, colours = vertices[finite], colours[finite]
+    order = np.argsort(-points[:, 2])
+    u = np.rint(intrinsics.fx * points[order, 0] / points[order, 2] + intrinsics.cx).astype(int)
+    v = np.rint(intrinsics.fy * points[order, 1] / points[order, 2] + intrinsics.cy).astype(int)
+    for du in range(splat):
+        for dv in range(splat):
+            inside = ((u + du >= 0) & (u + du < intrinsics.width) & (v + dv >= 0)
+                      & (v + dv < intrinsics.height))
+            image[v[inside] + dv, u[inside] + du] = colours[order][inside]
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return image
