@@ -37,8 +37,11 @@ setup(
     entry_points={
         'console_scripts': [
             'tadf-tracker = tadf_ros.nodes.tracker_node:main',
+            'tadf-deformation = tadf_ros.nodes.deformation_node:main',
+            'tadf-bringup = tadf_ros.bringup:main',
             'tadf-phantom = tadf_ros.phantom_cli:main',
             'tadf-eval = tadf_ros.eval_cli:main',
+            'tadf-demo = tadf_ros.demo:main',
             'tadf-bag-from-endonerf = bags.from_endonerf:main',
             'tadf-play = bags.player:main',
             'tadf-record = bags.recorder:main',

@@ -15,11 +15,22 @@ def reference_points(uv: np.ndarray, reference_depth_m: np.ndarray,
 
 
 def direct_deformation(uv: np.ndarray, x_reference: np.ndarray, displacement_px: np.ndarray,
-                       depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+                       depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                       excluded: np.ndarray | None = None) -> np.ndarray:
     """Δx (N, 3) metres: back-project uv + P̂_t(uv) with depth_t, minus x_reference.
 
-    ``displacement_px`` is the dense field P̂_t (H, W, 2); NaN where any input is unknown.
+    ``displacement_px`` is the dense field P̂_t (H, W, 2). NaN where any input is unknown, and
+    where the tracked pixel falls on ``excluded`` pixels of frame t (the tool hides it: its
+    depth is the tool's).
     """
     moved_uv = uv + sample_bilinear(displacement_px, uv)
-    moved = backproject(moved_uv, sample_bilinear(depth_m, moved_uv), intrinsics)
-    return moved - x_reference
+    depth = depth_m
+    if excluded is not None:
+        depth = np.where(excluded, np.nan, depth_m)
+    moved_depth = sample_bilinear(depth, moved_uv)
+    if excluded is not None:
+        height, width = excluded.shape
+        column = np.clip(np.rint(np.nan_to_num(moved_uv[:, 0])), 0, width - 1).astype(int)
+        row = np.clip(np.rint(np.nan_to_num(moved_uv[:, 1])), 0, height - 1).astype(int)
+        moved_depth[excluded[row, column]] = np.nan
+    return backproject(moved_uv, moved_depth, intrinsics) - x_reference

@@ -159,7 +159,8 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path) -> dict:
     if options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
         delta = np.stack([direct_deformation(uv, x_ref, data.fields[i], frames[i].depth_m,
-                                             intrinsics) for i in range(len(frames))])
+                                             intrinsics, frames[i].tool_mask)
+                          for i in range(len(frames))])
         delta[cleared] = np.nan
         delta[0] = 0.0
         causal = True

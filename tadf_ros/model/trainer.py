@@ -20,6 +20,7 @@ from msg_adapters.camera_info import CameraIntrinsics
 from tadf_ros.geometry import depth_to_points
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.model import RayBatch, TADFModel
+from tadf_ros.model.query import DeformationQuery
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup, ray_directions, scaled_intrinsics
 
 
@@ -68,6 +69,7 @@ class Trainer:
         self.generator.manual_seed(config.trainer.seed)
         self.iteration = 0
         self.last_losses: dict[str, float] = {}
+        self.extras: dict = {}
         self.small = scaled_intrinsics(intrinsics, config.trainer.train_scale)
         pixels = self.small.width * self.small.height
         capacity = config.trainer.max_frames
@@ -199,47 +201,17 @@ class Trainer:
         return self.last_losses
 
     # queries ------------------------------------------------------------------------------
-    def _single_lookup(self, displacement_px: np.ndarray | None) -> TrackLookup | None:
-        if not self.model.use_tracks:
-            return None
-        field = np.zeros((self.intrinsics.height, self.intrinsics.width, 2), np.float32)
-        if displacement_px is not None:
-            field = np.nan_to_num(displacement_px.astype(np.float32))
-        tensor = torch.as_tensor(field, device=self.device)[None]
-        return TrackLookup(tensor, self.intrinsics, self.normalisation)
+    def query(self) -> DeformationQuery:
+        """Deformation queries on the live model (use ``frozen_copy`` from another thread)."""
+        trainer = self.config.trainer
+        return DeformationQuery(self.model, self.normalisation, self.intrinsics,
+                                self.reference_stamp_ns, trainer.time_scale_s,
+                                trainer.noise_fraction, trainer.seed, self.device)
 
-    @torch.no_grad()
     def deformation(self, x_reference_m: np.ndarray, stamp_ns: int,
-                    displacement_px: np.ndarray | None, iterations: int = 6,
-                    noise_seed: int | None = None) -> np.ndarray:
-        """Δx (N, 3) metres of reference points at ``stamp_ns``.
-
-        The canonical point of x_ref is c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref); its position at
-        t is the x_o with x_o + Ψ_d(x_o, P̂_t, t) = c, found by fixed-point iteration."""
-        self.model.eval()
-        finite = np.isfinite(x_reference_m).all(axis=1)
-        result = np.full(x_reference_m.shape, np.nan)
-        if not finite.any():
-            return result
-        lookup = self._single_lookup(displacement_px)
-        x_ref = torch.as_tensor(self.normalisation.to_normalised(x_reference_m[finite]),
-                                dtype=torch.float32, device=self.device)[:, None]
-        time = torch.full((len(x_ref), 1, 1), self.normalised_time(stamp_ns), device=self.device)
-        frame = torch.zeros(len(x_ref), dtype=torch.long, device=self.device)
-        noise = None
-        fraction = self.config.trainer.noise_fraction
-        if fraction > 0:
-            generator = torch.Generator(device=self.device)
-            generator.manual_seed(self.config.trainer.seed if noise_seed is None else noise_seed)
-            noise = torch.rand(x_ref.shape[:-1], device=self.device,
-                               generator=generator) < fraction
-        reference_time = torch.zeros_like(time)
-        canonical = x_ref + self.model.displacement(x_ref, reference_time, frame, None, noise)
-        x_o = x_ref.clone()
-        for _ in range(iterations):
-            x_o = canonical - self.model.displacement(x_o, time, frame, lookup, noise)
-        result[finite] = ((x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale)
-        return result
+                    displacement_px: np.ndarray | None) -> np.ndarray:
+        """Δx (N, 3) metres of reference points at ``stamp_ns`` (see DeformationQuery)."""
+        return self.query().deformation(x_reference_m, stamp_ns, displacement_px)
 
     def render(self, stamp_ns: int, displacement_px: np.ndarray | None, scale: float,
                chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
@@ -249,7 +221,7 @@ class Trainer:
         v, u = np.mgrid[0:small.height, 0:small.width]
         uv = torch.tensor(np.stack([u.reshape(-1), v.reshape(-1)], -1), dtype=torch.float32)
         directions = ray_directions(uv, small).to(self.device)
-        lookup = self._single_lookup(displacement_px)
+        lookup = self.query()._lookup(displacement_px)
         colors, depths = [], []
         time = self.normalised_time(stamp_ns)
         for start in range(0, len(directions), chunk):
@@ -302,7 +274,7 @@ class Trainer:
         return vertices[used], remap[faces[keep]]
 
     # checkpoints --------------------------------------------------------------------------
-    def state(self, include_frames: bool = True) -> dict:
+    def state(self, include_frames: bool = True, extras: dict | None = None) -> dict:
         k = self.intrinsics
         state = {
             'config': self.config.to_dict(), 'model': self.model.state_dict(),
@@ -316,6 +288,7 @@ class Trainer:
                            'cx': k.cx, 'cy': k.cy},
             'reference_stamp_ns': self.reference_stamp_ns,
             'recent_ray_fraction': self.recent_ray_fraction,
+            'extras': extras or {},
         }
         if include_frames:
             with self._lock:
@@ -326,11 +299,13 @@ class Trainer:
                     'order': list(self._order), 'added': self._added}
         return state
 
-    def save(self, path: Path | str, include_frames: bool = True) -> None:
+    def save(self, path: Path | str, include_frames: bool = True,
+             extras: dict | None = None) -> None:
+        """Write a checkpoint (atomically); ``extras`` are kept for the caller."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         temporary = path.with_suffix(path.suffix + '.tmp')
-        torch.save(self.state(include_frames), temporary)
+        torch.save(self.state(include_frames, extras), temporary)
         temporary.replace(path)
 
     @classmethod
@@ -358,5 +333,6 @@ class Trainer:
             trainer._stamps = list(frames['stamps'])
             trainer._order = list(frames['order'])
             trainer._added = int(frames['added'])
+        trainer.extras = state.get('extras', {})
         return trainer
 

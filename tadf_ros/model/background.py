@@ -1,0 +1,146 @@
+"""Training in a background thread while frames stream in; readers never wait for it.
+
+The trainer itself is built in that thread (building one takes about a second on a CPU);
+frames that arrive before it exists are kept and added first.
+
+The thread publishes a frozen copy of the model (a DeformationQuery) every few iterations and
+a marching-cubes mesh of the reference surface every ``mesh_every`` iterations after
+``takeover_iterations``; readers pick up the latest of each without locking the trainer.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tadf_ros.model.query import DeformationQuery
+from tadf_ros.model.trainer import Trainer
+
+
+@dataclass(frozen=True)
+class BackgroundSchedule:
+    iterations_per_frame: int = 0  # 0: train continuously
+    snapshot_every: int = 25
+    takeover_iterations: int = 300
+    mesh_every: int = 500
+    mesh_resolution: int = 64
+
+
+class BackgroundTrainer:
+    def __init__(self, make_trainer: Callable[[], Trainer], schedule: BackgroundSchedule,
+                 reference_points_m: np.ndarray,
+                 on_error: Callable[[Exception], None]) -> None:
+        self._make_trainer = make_trainer
+        self.trainer: Trainer | None = None
+        self._early_frames: list[tuple] = []
+        self.schedule = schedule
+        self._reference_points = reference_points_m
+        self._on_error = on_error
+        self._wake = threading.Condition()
+        self._running = True
+        self._frames_added = 0
+        self._between_steps: list[tuple[Callable[[], None], threading.Event]] = []
+        self.query: DeformationQuery | None = None
+        self.mesh: tuple[np.ndarray, np.ndarray] | None = None
+        self.iterations_per_second = 0.0
+        self._thread = threading.Thread(target=self._run, daemon=True, name='tadf-training')
+        self._thread.start()
+
+    @property
+    def ready(self) -> bool:
+        """Whether the model has trained enough to replace the direct estimate."""
+        return self.query is not None
+
+    def add_frame(self, *frame: object) -> None:
+        """Trainer.add_frame arguments; never waits for a training step."""
+        with self._wake:
+            if self.trainer is None:
+                self._early_frames.append(frame)
+            else:
+                self.trainer.add_frame(*frame)
+            self._frames_added += 1
+            self._wake.notify()
+
+    def run_between_steps(self, task: Callable[[], None], timeout: float) -> bool:
+        """Run ``task`` in the training thread between two steps; False on timeout."""
+        done = threading.Event()
+        with self._wake:
+            self._between_steps.append((task, done))
+            self._wake.notify()
+        return done.wait(timeout)
+
+    def _run_pending_tasks(self) -> None:
+        with self._wake:
+            tasks, self._between_steps = self._between_steps, []
+        for task, done in tasks:
+            try:
+                task()
+            finally:
+                done.set()
+
+    def _may_step(self) -> bool:
+        per_frame = self.schedule.iterations_per_frame
+        return self.trainer is not None and self.trainer.frame_count > 0 and (
+            per_frame == 0 or self.trainer.iteration < per_frame * self._frames_added)
+
+    def _build_trainer(self) -> bool:
+        try:
+            trainer = self._make_trainer()
+        except Exception as error:  # reported by the owner; no training
+            self._on_error(error)
+            return False
+        with self._wake:
+            for frame in self._early_frames:
+                trainer.add_frame(*frame)
+            self._early_frames.clear()
+            self.trainer = trainer
+        return True
+
+    def _run(self) -> None:
+        if self.trainer is None and not self._build_trainer():
+            return
+        window_start, window_iterations = time.monotonic(), 0
+        while True:
+            with self._wake:
+                while self._running and not self._may_step() and not self._between_steps:
+                    self._wake.wait(0.5)
+                if not self._running:
+                    return
+            self._run_pending_tasks()
+            if not self._may_step():
+                continue
+            try:
+                self.trainer.step()
+                window_iterations += 1
+                self._after_step()
+            except Exception as error:  # reported by the owner; training stops
+                self._on_error(error)
+                return
+            elapsed = time.monotonic() - window_start
+            if elapsed > 2.0:
+                self.iterations_per_second = window_iterations / elapsed
+                window_start, window_iterations = time.monotonic(), 0
+
+    def _after_step(self) -> None:
+        schedule, iteration = self.schedule, self.trainer.iteration
+        if iteration < schedule.takeover_iterations:
+            return
+        if iteration % schedule.snapshot_every == 0 or self.query is None:
+            self.query = self.trainer.query().frozen_copy()
+        since = iteration - schedule.takeover_iterations
+        if schedule.mesh_every > 0 and since % schedule.mesh_every == 0:
+            vertices, faces = self.trainer.reference_mesh(self._reference_points,
+                                                          schedule.mesh_resolution)
+            if len(faces):
+                self.mesh = (vertices, faces)
+
+    def stop(self) -> None:
+        with self._wake:
+            self._running = False
+            self._wake.notify_all()
+        self._thread.join()
+        self._run_pending_tasks()

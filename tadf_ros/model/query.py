@@ -1,0 +1,84 @@
+"""Deformation queries of a (possibly snapshotted) model: Δx of reference points at time t."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from msg_adapters.camera_info import CameraIntrinsics
+from tadf_ros.model.model import TADFModel
+from tadf_ros.model.scene import SceneNormalisation, TrackLookup
+
+
+@dataclass
+class DeformationQuery:
+    model: TADFModel
+    normalisation: SceneNormalisation
+    intrinsics: CameraIntrinsics
+    reference_stamp_ns: int
+    time_scale_s: float
+    noise_fraction: float
+    seed: int
+    device: torch.device
+
+    def frozen_copy(self) -> DeformationQuery:
+        """A copy with its own weights, safe to use while the original trains on."""
+        model = copy.deepcopy(self.model).eval()
+        for parameter in model.parameters():
+            parameter.requires_grad_(False)
+        return DeformationQuery(model, self.normalisation, self.intrinsics,
+                                self.reference_stamp_ns, self.time_scale_s, self.noise_fraction,
+                                self.seed, self.device)
+
+    def normalised_time(self, stamp_ns: int) -> float:
+        return (stamp_ns - self.reference_stamp_ns) / 1e9 / self.time_scale_s
+
+    def _lookup(self, displacement_px: np.ndarray | None) -> TrackLookup | None:
+        if not self.model.use_tracks:
+            return None
+        field = np.zeros((self.intrinsics.height, self.intrinsics.width, 2), np.float32)
+        if displacement_px is not None:
+            field = np.nan_to_num(displacement_px.astype(np.float32))
+        tensor = torch.as_tensor(field, device=self.device)[None]
+        return TrackLookup(tensor, self.intrinsics, self.normalisation)
+
+    @torch.no_grad()
+    def deformation(self, x_reference_m: np.ndarray, stamp_ns: int,
+                    displacement_px: np.ndarray | None, iterations: int = 6) -> np.ndarray:
+        """Δx (N, 3) metres of reference points at ``stamp_ns`` (NaN where x_ref is unknown).
+
+        The canonical point of x_ref is c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref); its position at
+        t is the x_o with x_o + Ψ_d(x_o, P̂_t, t) = c, found by fixed-point iteration."""
+        was_training = self.model.training
+        self.model.eval()
+        finite = np.isfinite(x_reference_m).all(axis=1)
+        result = np.full(x_reference_m.shape, np.nan)
+        if finite.any():
+            result[finite] = self._solve(x_reference_m[finite], stamp_ns, displacement_px,
+                                         iterations)
+        self.model.train(was_training)
+        return result
+
+    def _solve(self, x_reference_m: np.ndarray, stamp_ns: int,
+               displacement_px: np.ndarray | None, iterations: int) -> np.ndarray:
+        device = self.device
+        lookup = self._lookup(displacement_px)
+        x_ref = torch.as_tensor(self.normalisation.to_normalised(x_reference_m),
+                                dtype=torch.float32, device=device)[:, None]
+        time = torch.full((len(x_ref), 1, 1), self.normalised_time(stamp_ns), device=device)
+        frame = torch.zeros(len(x_ref), dtype=torch.long, device=device)
+        noise = None
+        if self.noise_fraction > 0:
+            generator = torch.Generator(device=device)
+            generator.manual_seed(self.seed)
+            noise = torch.rand(x_ref.shape[:-1], device=device,
+                               generator=generator) < self.noise_fraction
+        canonical = x_ref + self.model.displacement(x_ref, torch.zeros_like(time), frame, None,
+                                                    noise)
+        x_o = x_ref.clone()
+        for _ in range(iterations):
+            x_o = canonical - self.model.displacement(x_o, time, frame, lookup, noise)
+        return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
