@@ -29,6 +29,7 @@ class PlayOptions:
     rate: float = 1.0
     loop: bool = False
     start_offset_s: float = 0.0
+    duration_s: float | None = None
     topics: list[str] | None = None
     remap: dict[str, str] = field(default_factory=dict)
     clock_hz: float | None = None
@@ -40,6 +41,8 @@ class PlayOptions:
             raise CommandError(f'--rate must be positive, got {self.rate}')
         if self.start_offset_s < 0:
             raise CommandError(f'--start-offset must not be negative, got {self.start_offset_s}')
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise CommandError(f'--duration must be positive, got {self.duration_s}')
         if self.clock_hz is not None and self.clock_hz <= 0:
             raise CommandError(f'--clock must be positive, got {self.clock_hz}')
 
@@ -131,6 +134,9 @@ class BagPlayer:
 
     def play_once(self, stop: threading.Event) -> int:
         start_ns = self.reader.start_time + round(self.options.start_offset_s * 1e9)
+        stop_ns = None
+        if self.options.duration_s is not None:
+            stop_ns = start_ns + round(self.options.duration_s * 1e9)
         wall_start = time.monotonic()
         rate = self.options.rate
 
@@ -139,7 +145,7 @@ class BagPlayer:
 
         count = 0
         for connection, timestamp, data in self.reader.messages(connections=self.connections,
-                                                                 start=start_ns):
+                                                                 start=start_ns, stop=stop_ns):
             target = wall_start + (timestamp - start_ns) / 1e9 / rate
             self._sleep_until(target, timestamp, bag_of_wall, stop)
             if stop.is_set():
@@ -180,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--loop', action='store_true', help='play the bag again and again')
     parser.add_argument('--start-offset', type=float, default=0.0,
                         help='skip this many seconds of the bag (default 0)')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='play only this many seconds of the bag (default: to the end)')
     parser.add_argument('--topics', nargs='+', help='only these topics (default: all)')
     parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
                         help='publish topic OLD as NEW')
@@ -195,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     options = PlayOptions(rate=args.rate, loop=args.loop, start_offset_s=args.start_offset,
-                          topics=args.topics, remap=parse_remap(args.remap),
+                          duration_s=args.duration, topics=args.topics,
+                          remap=parse_remap(args.remap),
                           clock_hz=args.clock, delay_s=args.delay,
                           wait_for_subscribers_s=args.wait_for_subscribers)
     import rclpy

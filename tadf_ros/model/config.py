@@ -35,6 +35,10 @@ class RadianceConfig:
     width: int = 64
     depth: int = 2
     direction_frequencies: int = 2
+    position_encoding: str = 'planes'  # planes (fast) | frequency (EndoSurf)
+    position_frequencies: int = 10
+    plane_resolution: int = 128
+    plane_channels: int = 8
 
 
 @dataclass

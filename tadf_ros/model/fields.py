@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from tadf_ros.model.config import DeformationConfig, RadianceConfig, SDFConfig
@@ -22,6 +23,24 @@ class FrequencyEncoding(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scaled = x[..., None] * self.scales
         return torch.cat([x, torch.sin(scaled).flatten(-2), torch.cos(scaled).flatten(-2)], -1)
+
+
+class TriPlaneEncoding(nn.Module):
+    """Learned feature planes (xy, xz, yz) sampled bilinearly at x in [-1, 1]^3 (K-planes
+    style): a fast alternative to the frequency encoding for appearance."""
+
+    def __init__(self, resolution: int, channels: int) -> None:
+        super().__init__()
+        self.planes = nn.Parameter(0.1 * torch.randn(3, channels, resolution, resolution))
+        self.out_features = 3 * channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        flat = x.reshape(-1, 3).clamp(-1, 1)
+        pairs = torch.stack([flat[:, [0, 1]], flat[:, [0, 2]], flat[:, [1, 2]]])  # (3, P, 2)
+        sampled = F.grid_sample(self.planes, pairs[:, :, None], mode='bilinear',
+                                align_corners=True)  # (3, C, P, 1)
+        features = sampled[..., 0].permute(2, 0, 1).reshape(flat.shape[0], -1)
+        return features.reshape(*x.shape[:-1], -1)
 
 
 def mlp(in_features: int, width: int, depth: int, out_features: int) -> nn.Sequential:
@@ -103,10 +122,17 @@ class RadianceField(nn.Module):
     def __init__(self, config: RadianceConfig, feature_size: int) -> None:
         super().__init__()
         self.direction = FrequencyEncoding(3, config.direction_frequencies)
-        self.network = mlp(3 + self.direction.out_features + 3 + feature_size, config.width,
-                           config.depth, 3)
+        if config.position_encoding == 'planes':
+            self.position = TriPlaneEncoding(config.plane_resolution, config.plane_channels)
+        elif config.position_encoding == 'frequency':
+            self.position = FrequencyEncoding(3, config.position_frequencies)
+        else:
+            raise ValueError(f'radiance.position_encoding must be planes or frequency, got '
+                             f'{config.position_encoding!r}')
+        self.network = mlp(self.position.out_features + self.direction.out_features + 3
+                           + feature_size, config.width, config.depth, 3)
 
     def forward(self, x_c: torch.Tensor, v_c: torch.Tensor, normal: torch.Tensor,
                 feature: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.network(torch.cat([x_c, self.direction(v_c), normal, feature],
-                                                    -1)))
+        inputs = [self.position(x_c), self.direction(v_c), normal, feature]
+        return torch.sigmoid(self.network(torch.cat(inputs, -1)))

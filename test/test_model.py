@@ -1,0 +1,167 @@
+import cv2
+import numpy as np
+import pytest
+
+from msg_adapters.camera_info import CameraIntrinsics
+from tadf_ros.export import DeformationExport
+from tadf_ros.geometry import depth_to_points, regular_query_grid
+from tadf_ros.metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
+from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.sequence import EndoNerfSequence
+from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
+
+
+def small_config(**trainer) -> TADFConfig:
+    config = TADFConfig()
+    for field in (config.deformation, config.sdf, config.radiance):
+        field.width = 32
+    config.deformation.depth = config.sdf.depth = 3
+    config.trainer.rays_per_batch = 256
+    config.trainer.train_scale = 0.5
+    config.trainer.device = 'cpu'
+    for name, value in trainer.items():
+        setattr(config.trainer, name, value)
+    return config
+
+
+@pytest.fixture(scope='module')
+def phantom_frames(small_phantom):
+    sequence = EndoNerfSequence(small_phantom)
+    frames = list(sequence)
+    tracker = GridTracker(GridSpec(8, 10, 6), LucasKanadeTracker(grid_shape=(8, 10)))
+    fields = [tracker.process(f.rgb, f.tool_mask).dense_displacement for f in frames]
+    return sequence, frames, fields
+
+
+def _trainer(sequence, frames, fields, config) -> Trainer:
+    trainer = Trainer.for_reference(config, sequence.intrinsics, frames[0].depth_m, 0,
+                                    frames[0].tool_mask, recent_ray_fraction=0.0)
+    for index, frame in enumerate(frames):
+        trainer.add_frame(index * 66_666_667, frame.rgb, frame.depth_m, frame.tool_mask,
+                          fields[index])
+    return trainer
+
+
+def test_training_lowers_the_loss(phantom_frames):
+    trainer = _trainer(*phantom_frames, small_config())
+    losses = [trainer.step()['total'] for _ in range(40)]
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:5])
+    assert trainer.iteration == 40
+
+
+def _rigid_scene(shift_px: float, frames: int = 4):
+    """A textured plane 80 mm away, translated sideways by ``shift_px`` per frame."""
+    rng = np.random.default_rng(0)
+    width, height = 64, 48
+    intrinsics = CameraIntrinsics.pinhole(width, height, 60.0, 60.0, 31.5, 23.5)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (height, 3 * width, 3)).astype(np.uint8),
+                               (0, 0), 1.5)
+    depth = np.full((height, width), 0.08, np.float32)
+    images, fields = [], []
+    for t in range(frames):
+        matrix = np.float32([[1, 0, -width + shift_px * t], [0, 1, 0]])
+        images.append(cv2.warpAffine(texture, matrix, (width, height),
+                                     flags=cv2.INTER_LINEAR))
+        fields.append(np.full((height, width, 2), [shift_px * t, 0.0], np.float32))
+    return intrinsics, depth, images, fields
+
+
+def test_tadf_recovers_a_known_rigid_shift_better_than_zero():
+    intrinsics, depth, images, fields = _rigid_scene(shift_px=3.0)
+    config = small_config(train_scale=1.0, learning_rate=3e-3)
+    trainer = Trainer.for_reference(config, intrinsics, depth, 0, recent_ray_fraction=0.0)
+    excluded = np.zeros(depth.shape, bool)
+    for t, (image, field) in enumerate(zip(images, fields, strict=True)):
+        trainer.add_frame(t * 10**8, image, depth, excluded, field)
+    for _ in range(300):
+        trainer.step()
+    uv = regular_query_grid(64, 48, 8)
+    x_ref = depth_to_points(depth, intrinsics)[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    truth = np.array([3 * 3.0 * 0.08 / 60.0, 0.0, 0.0])
+    estimated = trainer.deformation(x_ref, 3 * 10**8, fields[3])
+    error = np.linalg.norm(estimated - truth, axis=1)
+    assert np.median(error) < 0.25 * np.linalg.norm(truth)
+
+
+def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_path):
+    sequence, frames, fields = phantom_frames
+    trainer = _trainer(sequence, frames, fields, small_config())
+    for _ in range(3):
+        trainer.step()
+    trainer.save(tmp_path / 'model.pt', extras={'note': 'kept'})
+    restored = Trainer.load(tmp_path / 'model.pt')
+    assert restored.extras == {'note': 'kept'} and restored.iteration == 3
+    uv = regular_query_grid(160, 128, 16)
+    x_ref = depth_to_points(frames[0].depth_m, sequence.intrinsics)[
+        uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    np.testing.assert_array_equal(trainer.deformation(x_ref, 5 * 66_666_667, fields[5]),
+                                  restored.deformation(x_ref, 5 * 66_666_667, fields[5]))
+    np.testing.assert_array_equal(trainer.render(0, None, 0.1)[0],
+                                  restored.render(0, None, 0.1)[0])
+    assert trainer.step() == restored.step()
+
+
+def test_endosurf_is_the_same_model_without_tracks(phantom_frames):
+    config = endosurf_config(small_config())
+    assert not config.deformation.use_tracks
+    trainer = _trainer(*phantom_frames, config)
+    losses = trainer.step()
+    assert np.isfinite(losses['total'])
+    tadf = _trainer(*phantom_frames, small_config())
+    assert sum(p.numel() for p in tadf.model.deformation.parameters()) > sum(
+        p.numel() for p in trainer.model.deformation.parameters())
+
+
+def test_config_yaml_round_trip_and_errors(tmp_path):
+    config = small_config(seed=7)
+    config.to_yaml(tmp_path / 'c.yaml')
+    assert TADFConfig.from_yaml(tmp_path / 'c.yaml') == config
+    with pytest.raises(ValueError, match='unknown key'):
+        TADFConfig.from_dict({'trainer': {'nope': 1}})
+
+
+def test_the_frame_buffer_keeps_the_reference_and_the_newest_frames(phantom_frames):
+    sequence, frames, fields = phantom_frames
+    trainer = _trainer(sequence, frames[:1], fields[:1], small_config(max_frames=4))
+    for index in range(1, 12):
+        frame = frames[index]
+        trainer.add_frame(index, frame.rgb, frame.depth_m, frame.tool_mask, fields[index])
+        assert trainer.frame_count == min(index + 1, 4)
+    stamps = {trainer._stamps[slot] for slot in trainer._order}
+    assert 0 in stamps and 11 in stamps
+
+
+def test_export_follows_the_contract(tmp_path):
+    export = DeformationExport(uv=np.zeros((5, 2)), x_ref=np.zeros((5, 3)),
+                               frame_index=np.arange(3), stamp_ns=np.arange(3) * 10,
+                               delta=np.full((3, 5, 3), np.nan), method='direct', causal=True)
+    loaded = DeformationExport.load(export.save(tmp_path / 'deformation.npz'))
+    with np.load(tmp_path / 'deformation.npz') as data:
+        assert data['uv'].dtype == np.float32 and data['delta'].dtype == np.float32
+        assert data['frame_index'].dtype == np.int32 and data['stamp_ns'].dtype == np.int64
+        assert str(data['method']) == 'direct' and bool(data['causal'])
+    assert loaded.method == 'direct' and loaded.causal and loaded.delta.shape == (3, 5, 3)
+    with pytest.raises(ValueError, match='delta'):
+        DeformationExport(uv=np.zeros((5, 2)), x_ref=np.zeros((5, 3)),
+                          frame_index=np.arange(3), stamp_ns=np.arange(3),
+                          delta=np.zeros((3, 4, 3)), method='tadf', causal=False)
+
+
+def test_metrics_on_hand_made_arrays():
+    image = np.random.default_rng(0).random((32, 32, 3))
+    assert psnr(image, image) == float('inf')
+    assert psnr(np.full((4, 4, 3), 0.5), np.full((4, 4, 3), 0.4)) == pytest.approx(20.0)
+    mask = np.zeros((4, 4), bool)
+    mask[0, 0] = True
+    other = np.full((4, 4, 3), 0.4)
+    other[0, 0] = 0.5
+    assert psnr(np.full((4, 4, 3), 0.5), other, mask) == float('inf')
+    assert ssim(image, image) == pytest.approx(1.0)
+    assert ssim(image, np.clip(image + 0.2 * np.random.default_rng(1).normal(
+        size=image.shape), 0, 1)) < 0.9
+    cloud = np.stack(np.meshgrid(np.arange(10.0), np.arange(10.0), [0.0]), -1).reshape(-1, 3)
+    cloud *= 0.01
+    mse, maxse = point_cloud_errors(cloud[:20] + [0, 0, 0.001], cloud)
+    assert mse == pytest.approx(1.0) and maxse == pytest.approx(1.0)
+    errors = ground_truth_errors(np.array([[0.001, 0, 0], [0.003, 0, 0]]), np.zeros((2, 3)))
+    assert errors['rmse_mm'] == pytest.approx(np.sqrt(5)) and errors['max_mm'] == 3.0
