@@ -22,6 +22,9 @@ from tadf_ros.demo_report import write_report
 from tadf_ros.phantom import PhantomConfig, write_phantom
 from tadf_ros.progress import ProgressBar
 
+# A replay favours completeness over latency: reliable inputs and deeper queues.
+REPLAY_PARAMETERS = ['qos.reliability:=reliable', 'qos.depth:=30', 'worker.queue_size:=30',
+                     'sync.queue_size:=30']
 OUTPUT_TOPICS = [topics.TRACKING_DISPLACEMENT, topics.TRACKING_KEYPOINTS,
                  topics.TRACKING_HEATMAP, topics.DEFORMATION_POINTS, topics.DEFORMATION_MESH]
 
@@ -137,8 +140,8 @@ def run_demo(args: argparse.Namespace) -> Path:
     try:
         bringup = processes.start('bringup', [
             _executable('tadf-bringup'), '--namespace', args.namespace,
-            '--tracker-param', 'qos.reliability:=reliable',
-            '--deformation-param', 'qos.reliability:=reliable',
+            *[item for p in REPLAY_PARAMETERS for item in ('--tracker-param', p,
+                                                            '--deformation-param', p)],
             '--deformation-param', f'checkpoint.save_path:={checkpoint}',
             *[item for p in args.deformation_param for item in ('--deformation-param', p)]])
         recorder = processes.start('record', [

@@ -36,6 +36,7 @@ class SynchronisedInputs:
         self._last_set_wall = time.monotonic()
         self._last_warning_wall = 0.0
         self._warn_after_s = float(values['sync.warn_after_s'])
+        self._reported_drops = 0
         self.sync = ApproximateTimeSync(
             streams, self._emit, queue_size=int(values['sync.queue_size']),
             slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
@@ -61,7 +62,15 @@ class SynchronisedInputs:
         self._on_set(stamp, messages, time.monotonic())
 
     def check_stalled(self) -> None:
-        """Warn (at most every warn_after_s) when inputs come but never form a set."""
+        """Warn (at most every warn_after_s) when inputs come but never form a set, and once
+        when sets start to be lost (a stream lacked a message for some stamp)."""
+        counters = self.sync.counters
+        dropped = counters.dropped_unmatched + counters.dropped_queue_full
+        if dropped and not self._reported_drops:
+            self.node.get_logger().warning(
+                f'{dropped} input message(s) dropped unmatched: some stream had no message '
+                f'with their stamp (counted in diagnostics as sync_dropped_*)')
+        self._reported_drops = dropped
         now = time.monotonic()
         if (sum(self.received.values()) and now - self._last_set_wall > self._warn_after_s
                 and now - self._last_warning_wall > self._warn_after_s):

@@ -1,0 +1,199 @@
+import numpy as np
+import pytest
+
+from msg_adapters import (
+    ROSBAGS,
+    array_to_image,
+    deserialize,
+    intrinsics_to_camera_info,
+    mesh_from_marker_cdr,
+    pointcloud_to_array,
+    serialize,
+    stamp_ns,
+    unpack_rgb,
+)
+from msg_adapters.camera_info import CameraIntrinsics
+from msg_adapters.flavours import rclpy_class
+from ros_helpers import Collector, spin_until, start, stop
+from tadf_ros.metrics import ground_truth_errors
+from tadf_ros.sequence import load_ground_truth
+
+POINTS = '/endoscope/deformation/points'
+MESH = '/endoscope/deformation/mesh'
+DIAGNOSTICS = '/diagnostics'
+OUTPUTS = {POINTS: 'sensor_msgs/msg/PointCloud2', MESH: 'visualization_msgs/msg/Marker',
+           DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
+COMMON = ['--ros-args', '-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable',
+          '-p', 'qos.depth:=50']
+TRACKER = ['--params-file', 'params/tracker.yaml', '-p', 'grid.rows:=12', '-p', 'grid.cols:=16',
+           '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
+DEFORMATION = ['--params-file', 'params/deformation.yaml', '-p', 'model.width:=32',
+               '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
+               '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
+               '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
+STAMPS = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
+
+
+@pytest.fixture
+def test_node(ros_context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node('deformation_test', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    yield node, executor
+    node.destroy_node()
+
+
+def _wait_subscribed(node, executor, topic, process, count=1):
+    ready = spin_until(executor, lambda: node.count_subscribers(topic) >= count, 30)
+    assert ready, stop(process)
+
+
+def _last_status(collector, name):
+    values = {}
+    for data in collector.messages[DIAGNOSTICS]:
+        for status in deserialize(data, OUTPUTS[DIAGNOSTICS]).status:
+            if name in status.name:
+                values = {kv.key: kv.value for kv in status.values}
+    return values
+
+
+def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_phantom,
+                                                             test_node, tmp_path):
+    node, executor = test_node
+    collector = Collector(node, OUTPUTS)
+    checkpoint = tmp_path / 'deformation.pt'
+    save = ['-p', f'checkpoint.save_path:={checkpoint}']
+    tracker = start('tadf-tracker', *COMMON, *TRACKER)
+    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, *save)
+    logs = []
+    try:
+        _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
+        _wait_subscribed(node, executor, '/endoscope/left/image_rect', tracker, count=2)
+        first = start('tadf-play', phantom_bag, '--rate', '0.5', '--duration', '0.45',
+                      '--wait-for-subscribers', '10', '--delay', '0.5')
+        assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
+        spin_until(executor, lambda: int(_last_status(collector, 'tadf_deformation').get(
+            'model_iterations', 0)) >= 8, 60)
+        assert first.wait(timeout=30) == 0
+        logs.append(stop(deformation, timeout=60))
+        assert checkpoint.exists(), logs[-1]
+        deformation = start('tadf-deformation', *COMMON, *DEFORMATION, *save, '-p',
+                            f'checkpoint.resume_path:={checkpoint}')
+        _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
+        second = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset', '0.45',
+                       '--wait-for-subscribers', '10', '--delay', '0.5')
+        assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 60), stop(deformation)
+        spin_until(executor, lambda: collector.count(MESH) >= 12, 10)
+        assert second.wait(timeout=30) == 0
+    finally:
+        logs.append(stop(deformation, timeout=60))
+        stop(tracker)
+    clouds = [deserialize(d, OUTPUTS[POINTS]) for d in collector.messages[POINTS]]
+    meshes = [mesh_from_marker_cdr(d) for d in collector.messages[MESH]]
+    assert [stamp_ns(c) for c in clouds] == STAMPS, logs
+    assert [m.stamp_ns for m in meshes] == STAMPS
+    assert {c.header.frame_id for c in clouds} == {'endoscope_left_optical_frame'}
+    assert [f.name for f in clouds[0].fields] == ['x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude',
+                                                  'u0', 'v0', 'rgb']
+    assert clouds[0].point_step == 40 and not clouds[0].is_dense
+    points = [pointcloud_to_array(c) for c in clouds]
+    for cloud in points[1:]:
+        np.testing.assert_array_equal(cloud['u0'], points[0]['u0'])
+        np.testing.assert_array_equal(cloud['v0'], points[0]['v0'])
+    x_ref = [np.stack([p[n] - p['d' + n] for n in 'xyz'], -1) for p in points]
+    np.testing.assert_allclose(x_ref[7], x_ref[0], atol=1e-6)  # the resumed node kept it
+    for mesh in meshes:
+        assert len(mesh.points) == len(mesh.colors) > 0 and (mesh.colors[:, 3] == 1).all()
+    magnitude = points[6]['magnitude']
+    colours = unpack_rgb(points[6]['rgb'])
+    known = np.isfinite(magnitude)
+    assert colours[known][np.argmax(magnitude[known])].tolist() == [253, 231, 37]  # viridis top
+    gt = load_ground_truth(small_phantom)
+    column = np.rint(points[0]['u0']).astype(int)
+    row = np.rint(points[0]['v0']).astype(int)
+    true = np.asarray(gt['deformation'][:, row, column], np.float64)
+    estimated = np.stack([np.stack([p['dx'], p['dy'], p['dz']], -1) for p in points])
+    causal = ground_truth_errors(estimated[1:], true[1:])
+    zero = ground_truth_errors(np.zeros_like(true[1:]), true[1:])
+    assert causal['rmse_mm'] < 0.8 * zero['rmse_mm'], (causal, zero)
+    resumed = ground_truth_errors(estimated[7:], true[7:])
+    assert resumed['rmse_mm'] < ground_truth_errors(np.zeros_like(true[7:]), true[7:])[
+        'rmse_mm']
+    assert np.nanmedian(np.linalg.norm(estimated[7], axis=1)) > 0.3 * np.nanmedian(
+        np.linalg.norm(true[7], axis=1))
+    final = _last_status(collector, 'tadf_deformation')
+    assert final['estimate_source'] == 'model' and int(final['model_iterations']) >= 8
+    assert 'resumed from' in logs[-1]
+
+
+def _frame(stamp, rgb, depth, mask, displacement):
+    height, width = rgb.shape[:2]
+    intrinsics = CameraIntrinsics.pinhole(width, height, 140.0, 140.0, (width - 1) / 2,
+                                          (height - 1) / 2)
+    messages = {
+        '/endoscope/left/image_rect': array_to_image(rgb, 'rgb8', stamp_ns=stamp,
+                                                     frame_id='cam'),
+        '/endoscope/left/camera_info': intrinsics_to_camera_info(intrinsics, stamp_ns=stamp,
+                                                                 frame_id='cam',
+                                                                 flavour=ROSBAGS),
+        '/endoscope/depth/image': array_to_image(depth, '32FC1', stamp_ns=stamp,
+                                                 frame_id='cam'),
+        '/endoscope/mask/image': array_to_image(mask, 'mono8', stamp_ns=stamp, frame_id='cam'),
+    }
+    if displacement is not None:
+        messages['/endoscope/tracking/displacement'] = array_to_image(
+            displacement, '32FC2', stamp_ns=stamp, frame_id='cam')
+    return {topic: serialize(message) for topic, message in messages.items()}
+
+
+def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node):
+    from rclpy.qos import QoSProfile
+
+    node, executor = test_node
+    collector = Collector(node, OUTPUTS)
+    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+             '/endoscope/depth/image': 'sensor_msgs/msg/Image',
+             '/endoscope/mask/image': 'sensor_msgs/msg/Image',
+             '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
+    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+                  for topic, t in types.items()}
+    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, '-p', 'model.enabled:=false')
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    depth = np.full((48, 64), 0.08, np.float32)
+    mask = np.zeros((48, 64), np.uint8)
+    field = np.zeros((48, 64, 2), np.float32)
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
+                                                for p in publishers.values()), 30), stop(
+            deformation)
+        executor.spin_once(timeout_sec=0.5)
+        frames = [
+            _frame(1 * 10**9, rgb, depth, mask, field),
+            _frame(2 * 10**9, rgb, np.full_like(depth, np.nan), mask, field),
+            _frame(3 * 10**9, rgb, depth, mask, None),
+            _frame(4 * 10**9, rgb[:40], depth[:40], mask[:40], field[:40]),
+            _frame(5 * 10**9, rgb, depth, mask, field + np.float32([1.0, 0.0])),
+        ]
+        for messages in frames:
+            for topic, data in messages.items():
+                publishers[topic].publish(data)
+            spin_until(executor, lambda: False, 0.2)
+        spin_until(executor, lambda: collector.count(POINTS) >= 2, 10)
+        spin_until(executor, lambda: False, 1.0)
+    finally:
+        log = stop(deformation)
+    clouds = [deserialize(d, OUTPUTS[POINTS]) for d in collector.messages[POINTS]]
+    assert [stamp_ns(c) for c in clouds] == [10**9, 5 * 10**9], log
+    moved = pointcloud_to_array(clouds[1])
+    assert np.nanmedian(moved['dx']) == pytest.approx(0.08 / 140.0, rel=0.05)
+    final = _last_status(collector, 'tadf_deformation')
+    assert final['skipped.depth_invalid'] == '1'
+    assert final['skipped.size_mismatch'] == '1'
+    assert int(final['sync_dropped_unmatched']) >= 1
+    assert final['estimate_source'] == 'direct'
+    assert deformation.returncode == 0

@@ -1,0 +1,41 @@
+import json
+
+import numpy as np
+
+from ros_helpers import run
+from tadf_ros.export import DeformationExport
+
+
+def test_tadf_eval_writes_metrics_table_export_and_figures(small_phantom, tmp_path):
+    uv = np.array([[40.0, 30.0], [80.0, 64.0], [120.0, 100.0]], np.float32)
+    np.save(tmp_path / 'uv.npy', uv)
+    out = tmp_path / 'eval'
+    result = run('tadf-eval', small_phantom, '--method', 'direct', 'tadf', '--iterations', '3',
+                 '--noise', '0', '0.2', '--query-uv', tmp_path / 'uv.npy', '--export',
+                 tmp_path / 'deformation.npz', '--out', out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    results = json.loads((out / 'metrics.json').read_text())
+    assert [(r['method'], r['noise']) for r in results] == [
+        ('direct', 0.0), ('direct', 0.2), ('tadf', 0.0), ('tadf', 0.2)]
+    direct = results[0]
+    assert direct['ground_truth']['all']['rmse_mm'] < direct['ground_truth']['zero_estimate'][
+        'rmse_mm']
+    assert results[1]['coverage'] < direct['coverage']
+    tadf = results[2]
+    assert tadf['iterations'] == 3 and tadf['vision']['psnr'] > 5
+    assert np.isfinite(tadf['point_cloud']['mse_mm2'])
+    table = (out / 'table.md').read_text()
+    assert table.count('\n') == 6 and '| tadf | w/ (0.2)' in table
+    export = DeformationExport.load(tmp_path / 'deformation.npz')
+    np.testing.assert_array_equal(export.uv, uv)
+    assert export.method == 'direct' and export.causal and export.delta.shape == (12, 3, 3)
+    for name in ('heatmap.png', 'mesh.png', 'error_per_frame.png', 'deformation.npz'):
+        assert (out / 'tadf_noise0' / name).exists(), name
+    assert list((out / 'tadf_noise0').glob('mesh_frame*.ply'))
+
+
+def test_tadf_eval_rejects_bad_input(tmp_path):
+    result = run('tadf-eval', tmp_path / 'missing', '--out', tmp_path / 'o')
+    assert result.returncode != 0 and 'is not a folder' in result.stderr
+    result = run('tadf-eval', tmp_path, '--method', 'nope', '--out', tmp_path / 'o')
+    assert result.returncode != 0 and 'invalid choice' in result.stderr
