@@ -5,6 +5,11 @@
     grid.cols: 32
     grid.margin_px: 8.0
     backend: lucas_kanade
+    cotracker3.checkpoint: ""
+    cotracker3.device: auto
+    cotracker3.height: 384
+    cotracker3.width: 512
+    cotracker3.visibility_threshold: 0.5
     lk.window_px: 21
     lk.pyramid_levels: 2
     lk.iterations: 10

@@ -24,7 +24,19 @@ PARAMETERS = [
     ParameterSpec('grid.cols', 32, 'key-point grid columns (Wg)', 2, 256),
     ParameterSpec('grid.margin_px', 8.0, 'distance of the outer key points from the image '
                   'border (px)', 0.0, 200.0),
-    ParameterSpec('backend', 'lucas_kanade', 'tracking backend', choices=('lucas_kanade',)),
+    ParameterSpec('backend', 'lucas_kanade', 'tracking backend: lucas_kanade (frame by frame) '
+                  'or cotracker3 (windows of 16 frames, results up to 15 frames late)',
+                  choices=('lucas_kanade', 'cotracker3')),
+    ParameterSpec('cotracker3.checkpoint', '', 'path of the official CoTracker3 online '
+                  'checkpoint (CC-BY-NC 4.0; not shipped)'),
+    ParameterSpec('cotracker3.device', 'auto', 'torch device of CoTracker3',
+                  choices=('auto', 'cpu', 'cuda')),
+    ParameterSpec('cotracker3.height', 384, 'image height fed to CoTracker3 (multiple of 4)',
+                  32, 2048),
+    ParameterSpec('cotracker3.width', 512, 'image width fed to CoTracker3 (multiple of 4)', 32,
+                  2048),
+    ParameterSpec('cotracker3.visibility_threshold', 0.5, 'visibility above which a CoTracker3 '
+                  'point counts as visible', 0.0, 1.0),
     ParameterSpec('lk.window_px', 21, 'Lucas-Kanade window size (odd, px)', 5, 101),
     ParameterSpec('lk.pyramid_levels', 2, 'Lucas-Kanade pyramid levels above the image', 0, 8),
     ParameterSpec('lk.iterations', 10, 'Lucas-Kanade iterations per level', 1, 100),
@@ -54,7 +66,8 @@ class TrackerNode(Node):
             window_px=values['lk.window_px'], pyramid_levels=values['lk.pyramid_levels'],
             iterations=values['lk.iterations'], fb_threshold_px=values['lk.fb_threshold_px'],
             mask_dilation_px=values['lk.mask_dilation_px'])
-        self.tracker = GridTracker(spec, LucasKanadeTracker(config, (spec.rows, spec.cols)))
+        self.tracker = GridTracker(spec, self._backend(values, config, spec))
+        self._pending: dict[int, tuple] = {}
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self.processing_time = RateMeter()
@@ -83,6 +96,25 @@ class TrackerNode(Node):
         self.get_logger().info(
             f'tracking a {spec.rows} x {spec.cols} grid on {self.inputs.topic("image")} '
             f'(synchronised with {", ".join(streams[1:]) or "nothing"})')
+
+    @staticmethod
+    def _backend(values: dict, config: LucasKanadeConfig, spec: GridSpec) -> object:
+        if values['backend'] == 'lucas_kanade':
+            return LucasKanadeTracker(config, (spec.rows, spec.cols))
+        from tadf_ros.cotracker3.backend import CHECKPOINT_HELP, CoTracker3Backend, load_checkpoint
+        from tadf_ros.model.trainer import select_device
+
+        if not values['cotracker3.checkpoint']:
+            raise ValueError(f'backend cotracker3: cotracker3.checkpoint is not set. '
+                             f'{CHECKPOINT_HELP}')
+        resolution = (values['cotracker3.height'], values['cotracker3.width'])
+        if resolution[0] % 4 or resolution[1] % 4:
+            raise ValueError(f'cotracker3.height and width must be multiples of 4, got '
+                             f'{resolution}')
+        device = str(select_device(values['cotracker3.device']))
+        return CoTracker3Backend(load_checkpoint(values['cotracker3.checkpoint'], device),
+                                 resolution, visibility_threshold=values[
+                                     'cotracker3.visibility_threshold'])
 
     def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
         self.worker.put((stamp_ns, messages, arrival))
@@ -113,24 +145,29 @@ class TrackerNode(Node):
         if self._reset_requested:
             self._reset_requested = False
             self.tracker.reset()
+            self._pending.clear()
         if self.tracker.has_reference and frame.shape != self.tracker.image_shape:
             self.drops.drop('size_mismatch', f'image is {frame.shape[1]} x {frame.shape[0]}, '
                             f'the reference {self.tracker.image_shape[1]} x '
                             f'{self.tracker.image_shape[0]} (reset the reference to change)')
             return
-        result = self.tracker.process(frame.rgb, frame.excluded)
-        frame_id = frame.frame_id
+        results = self.tracker.push(frame.rgb, frame.excluded)
+        self._pending[self.tracker.frame_index] = (stamp_ns, frame.frame_id, frame.rgb, arrival)
+        for result in results:
+            self._publish(result, *self._pending.pop(result.frame_index))
+        self.processing_time.record(time.monotonic() - started)
+
+    def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any,
+                 arrival: float) -> None:
         self._outputs[topics.TRACKING_DISPLACEMENT].publish(
             displacement_cdr(result, stamp_ns, frame_id))
         self._outputs[topics.TRACKING_KEYPOINTS].publish(
             keypoints_cdr(result, stamp_ns, frame_id))
         if self.get_parameter('publish_heatmap').value:
             self._outputs[topics.TRACKING_HEATMAP].publish(
-                heatmap_cdr(result, frame.rgb, stamp_ns, frame_id))
+                heatmap_cdr(result, rgb, stamp_ns, frame_id))
         self._last_visible_fraction = result.visible_fraction
-        now = time.monotonic()
-        self.output_rate.record(now - arrival)
-        self.processing_time.record(now - started)
+        self.output_rate.record(time.monotonic() - arrival)
 
     def _publish_diagnostics(self) -> None:
         self.inputs.check_stalled()

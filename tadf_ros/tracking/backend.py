@@ -17,12 +17,21 @@ class TrackState:
     confidence: np.ndarray
 
 
+Ready = list[tuple[int, TrackState]]  # (frame index since the reference, state)
+
+
 class TrackerBackend(Protocol):
-    #: frames a result lags behind its input (0 for a frame-by-frame backend)
+    """Frames go in one at a time; states come out when they are final, tagged with their
+    frame index (0 = the reference). A frame-by-frame backend returns each frame's state at
+    once; a windowed one returns several frames at a time, up to ``latency_frames`` late."""
+
     latency_frames: int
 
-    def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> TrackState:
+    def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
         """Begin tracking ``points`` (N, 2) on the reference frame; ``excluded`` is the mask."""
 
-    def track(self, rgb: np.ndarray, excluded: np.ndarray) -> TrackState:
-        """Positions of the key points in the next frame."""
+    def track(self, rgb: np.ndarray, excluded: np.ndarray) -> Ready:
+        """Take the next frame."""
+
+    def flush(self) -> Ready:
+        """States of the frames still pending (at the end of a stream)."""

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tadf_ros.tracking.backend import TrackerBackend
+from tadf_ros.tracking.backend import TrackerBackend, TrackState
 from tadf_ros.tracking.grid import GridSpec
 from tadf_ros.tracking.interpolation import Densifier, fill_invisible
 
@@ -56,7 +56,10 @@ class GridTracker:
         """The next frame becomes the reference."""
         self._reference_points = None
 
-    def process(self, rgb: np.ndarray, excluded: np.ndarray | None = None) -> TrackingResult:
+    def push(self, rgb: np.ndarray, excluded: np.ndarray | None = None
+             ) -> list[TrackingResult]:
+        """Take a frame (the first one becomes the reference); returns the results that are
+        ready, oldest first (one per frame for a frame-by-frame backend)."""
         height, width = rgb.shape[:2]
         if excluded is None:
             excluded = np.zeros((height, width), bool)
@@ -71,13 +74,29 @@ class GridTracker:
             self._reference_excluded = excluded.copy()
             self._shape = (height, width)
             self.frame_index = 0
-            state = self.backend.start(rgb, self._reference_points, excluded)
+            ready = self.backend.start(rgb, self._reference_points, excluded)
         else:
             if (height, width) != self._shape:
                 raise ValueError(f'image is {width} x {height}, the reference is '
                                  f'{self._shape[1]} x {self._shape[0]}')
             self.frame_index += 1
-            state = self.backend.track(rgb, excluded)
+            ready = self.backend.track(rgb, excluded)
+        return [self._result(index, state) for index, state in ready]
+
+    def flush(self) -> list[TrackingResult]:
+        """Results of the frames a windowed backend still holds."""
+        if self._reference_points is None:
+            return []
+        return [self._result(index, state) for index, state in self.backend.flush()]
+
+    def process(self, rgb: np.ndarray, excluded: np.ndarray | None = None) -> TrackingResult:
+        """push() for a frame-by-frame backend: the result of this very frame."""
+        results = self.push(rgb, excluded)
+        if len(results) != 1 or results[0].frame_index != self.frame_index:
+            raise ValueError('process() needs a frame-by-frame backend; use push()')
+        return results[0]
+
+    def _result(self, frame_index: int, state: TrackState) -> TrackingResult:
         rows, cols = self.spec.rows, self.spec.cols
         displacement = (state.points - self._reference_points).reshape(rows, cols, 2)
         filled, support = fill_invisible(displacement, state.visible.reshape(rows, cols))
@@ -87,6 +106,6 @@ class GridTracker:
         dense[self._reference_excluded] = np.nan
         points = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
-            frame_index=self.frame_index, reference_points=self._reference_points.copy(),
+            frame_index=frame_index, reference_points=self._reference_points.copy(),
             points=points, visible=state.visible.copy(), confidence=confidence,
             grid_displacement=filled.astype(np.float32), dense_displacement=dense)

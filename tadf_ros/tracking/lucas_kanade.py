@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tadf_ros.tracking.backend import TrackState
+from tadf_ros.tracking.backend import Ready, TrackState
 from tadf_ros.tracking.interpolation import fill_invisible
 
 
@@ -62,6 +62,7 @@ class LucasKanadeTracker:
         self._reference_points: np.ndarray | None = None
         self._points: np.ndarray | None = None
         self._visible: np.ndarray | None = None
+        self._frame = 0
 
     def _flow(self, source: np.ndarray, target: np.ndarray, points: np.ndarray,
               guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -92,13 +93,17 @@ class LucasKanadeTracker:
         row = np.clip(np.rint(points[:, 1]).astype(int), 0, height - 1)
         return ~inside | excluded[row, column]
 
-    def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> TrackState:
+    def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
         self._reference_gray = self._previous_gray = _gray(rgb)
         self._reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
         self._points = self._reference_points.copy()
         self._visible = ~self._excluded(excluded, self._points)
         confidence = self._visible.astype(np.float32)
-        return TrackState(self._points.copy(), self._visible.copy(), confidence)
+        self._frame = 0
+        return [(0, TrackState(self._points.copy(), self._visible.copy(), confidence))]
+
+    def flush(self) -> Ready:
+        return []
 
     def _predict_hidden(self, points: np.ndarray, visible: np.ndarray) -> np.ndarray:
         """Positions of invisible points from their visible neighbours' displacement."""
@@ -110,7 +115,7 @@ class LucasKanadeTracker:
         predicted = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
         return np.where(visible[:, None], points, predicted)
 
-    def track(self, rgb: np.ndarray, excluded: np.ndarray) -> TrackState:
+    def track(self, rgb: np.ndarray, excluded: np.ndarray) -> Ready:
         if self._reference_gray is None:
             raise RuntimeError('LucasKanadeTracker.track called before start')
         gray = _gray(rgb)
@@ -134,4 +139,5 @@ class LucasKanadeTracker:
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
         points = self._predict_hidden(points, visible)
         self._points, self._visible, self._previous_gray = points, visible, gray
-        return TrackState(points.copy(), visible.copy(), confidence)
+        self._frame += 1
+        return [(self._frame, TrackState(points.copy(), visible.copy(), confidence))]
