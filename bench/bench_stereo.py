@@ -16,7 +16,8 @@ from tadf_ros.stereo import StereoConfig, stereo_depth
 def main() -> None:
     config = PhantomConfig(frames=60)
     scene = PhantomScene(config)
-    print('| frame | valid share | median error (mm) | p95 error (mm) | ms |\n|---|---|---|---|---|')
+    print('| frame | valid share | median error (mm) | p95 error (mm) | ms |\n'
+          '|---|---|---|---|---|')
     for frame in (0, 20, 40):
         left = render(scene, frame)
         right = render(scene, frame, camera_x=config.baseline_m)
