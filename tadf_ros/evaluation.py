@@ -14,7 +14,7 @@ from tadf_ros.direct import direct_deformation, reference_points
 from tadf_ros.export import DeformationExport
 from tadf_ros.geometry import depth_to_points, regular_query_grid
 from tadf_ros.metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
-from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.progress import ProgressBar
 from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
@@ -69,10 +69,9 @@ class SequenceData:
 
 
 def _method_config(options: EvalOptions) -> TADFConfig:
-    config = endosurf_config(options.config) if options.method == 'endosurf' else \
-        TADFConfig.from_dict(options.config.to_dict())
-    if options.method == 'tadf':
-        config.deformation.use_tracks = True
+    """The given configuration with P̂_t on for tadf and off for endosurf, and the noise."""
+    config = TADFConfig.from_dict(options.config.to_dict())
+    config.deformation.use_tracks = options.method == 'tadf'
     config.trainer.noise_fraction = options.noise
     return config
 

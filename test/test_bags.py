@@ -203,7 +203,8 @@ def test_commands_fail_with_one_line(args, reason):
 
 
 @pytest.mark.parametrize('name', ['tadf-play', 'tadf-record', 'tadf-bag-from-endonerf',
-                                  'tadf-phantom'])
+                                  'tadf-phantom', 'tadf-tracker', 'tadf-deformation',
+                                  'tadf-bringup', 'tadf-eval', 'tadf-demo'])
 def test_commands_answer_help(name):
     result = run(name, '--help')
     assert result.returncode == 0 and 'usage' in result.stdout

@@ -149,7 +149,7 @@ def _frame(stamp, rgb, depth, mask, displacement):
     return {topic: serialize(message) for topic, message in messages.items()}
 
 
-def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node):
+def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node, tmp_path):
     from rclpy.qos import QoSProfile
 
     node, executor = test_node
@@ -161,7 +161,8 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node):
              '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
     publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
                   for topic, t in types.items()}
-    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, '-p', 'model.enabled:=false')
+    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, '-p', 'model.enabled:=false',
+                        '-p', f'export.ply_dir:={tmp_path / "ply"}')
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
     depth = np.full((48, 64), 0.08, np.float32)
@@ -197,3 +198,9 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node):
     assert int(final['sync_dropped_unmatched']) >= 1
     assert final['estimate_source'] == 'direct'
     assert deformation.returncode == 0
+    import trimesh
+
+    plies = sorted((tmp_path / 'ply').glob('*.ply'))
+    assert [p.name for p in plies] == [f'mesh_{10**9}.ply', f'mesh_{5 * 10**9}.ply']
+    mesh = trimesh.load(plies[1], process=False)
+    assert len(mesh.faces) > 0 and mesh.visual.vertex_colors.dtype == np.uint8

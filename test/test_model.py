@@ -165,3 +165,26 @@ def test_metrics_on_hand_made_arrays():
     assert mse == pytest.approx(1.0) and maxse == pytest.approx(1.0)
     errors = ground_truth_errors(np.array([[0.001, 0, 0], [0.003, 0, 0]]), np.zeros((2, 3)))
     assert errors['rmse_mm'] == pytest.approx(np.sqrt(5)) and errors['max_mm'] == 3.0
+
+
+def test_lpips_from_a_weights_file(tmp_path):
+    import torch
+
+    from tadf_ros.lpips import LPIPS
+
+    torch.manual_seed(0)
+    model = LPIPS()
+    for index in range(5):
+        torch.nn.init.uniform_(getattr(model, f'lin{index}').model[1].weight, 0, 1)
+    torch.save(model.state_dict(), tmp_path / 'alex.pth')
+    loaded = LPIPS.from_file(tmp_path / 'alex.pth')
+    rng = np.random.default_rng(0)
+    image = rng.random((64, 64, 3))
+    assert loaded.distance(image, image) == pytest.approx(0.0, abs=1e-7)
+    noisy = np.clip(image + 0.3 * rng.normal(size=image.shape), 0, 1)
+    assert loaded.distance(noisy, image) > loaded.distance(0.9 * image + 0.1 * noisy, image) > 0
+    mask = np.zeros((64, 64), bool)
+    assert loaded.distance(noisy, image, mask) == pytest.approx(0.0, abs=1e-7)
+    torch.save({'nope': torch.zeros(1)}, tmp_path / 'bad.pth')
+    with pytest.raises(ValueError, match='not an LPIPS'):
+        LPIPS.from_file(tmp_path / 'bad.pth')
