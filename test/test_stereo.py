@@ -1,0 +1,28 @@
+import numpy as np
+import pytest
+
+from tadf_ros.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.stereo import StereoConfig, stereo_depth
+
+
+def test_stereo_depth_matches_the_phantom_depth():
+    config = PhantomConfig(frames=3, width=320, height=256, seed=4)
+    scene = PhantomScene(config)
+    left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
+    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
+                         StereoConfig(num_disparities=48))
+    valid = np.isfinite(depth)
+    assert valid.mean() > 0.7
+    error = np.abs(depth - left.depth_m)[valid]
+    assert np.median(error) < 0.001
+
+
+def test_stereo_needs_a_baseline_and_matching_sizes():
+    image = np.zeros((32, 48, 3), np.uint8)
+    intrinsics = PhantomConfig(width=48, height=32).intrinsics
+    with pytest.raises(ValueError, match='baseline'):
+        stereo_depth(image, image, intrinsics, 0.0)
+    with pytest.raises(ValueError, match='right image'):
+        stereo_depth(image, image[:16], intrinsics, 0.005)
+    with pytest.raises(ValueError, match='multiple of 16'):
+        StereoConfig(num_disparities=20)
