@@ -41,3 +41,17 @@ def ros_context():
     rclpy.init(context=context)
     yield context
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def ros_node(ros_context, request):
+    """A test node with its own executor, on the session's context."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node(f'test_{request.node.name}'[:60].replace('[', '_').replace(
+        ']', '_').replace('-', '_'), context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    yield node, executor
+    node.destroy_node()

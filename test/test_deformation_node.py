@@ -34,18 +34,6 @@ DEFORMATION = ['--params-file', 'params/deformation.yaml', '-p', 'model.width:=3
 STAMPS = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
 
 
-@pytest.fixture
-def test_node(ros_context):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    node = rclpy.create_node('deformation_test', context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    yield node, executor
-    node.destroy_node()
-
-
 def _wait_subscribed(node, executor, topic, process, count=1):
     ready = spin_until(executor, lambda: node.count_subscribers(topic) >= count, 30)
     assert ready, stop(process)
@@ -61,8 +49,8 @@ def _last_status(collector, name):
 
 
 def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_phantom,
-                                                             test_node, tmp_path):
-    node, executor = test_node
+                                                             ros_node, tmp_path):
+    node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     checkpoint = tmp_path / 'deformation.pt'
     save = ['-p', f'checkpoint.save_path:={checkpoint}']
@@ -149,10 +137,10 @@ def _frame(stamp, rgb, depth, mask, displacement):
     return {topic: serialize(message) for topic, message in messages.items()}
 
 
-def test_bad_inputs_are_counted_and_the_node_keeps_publishing(test_node, tmp_path):
+def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path):
     from rclpy.qos import QoSProfile
 
-    node, executor = test_node
+    node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
              '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',

@@ -27,18 +27,6 @@ OUTPUTS = {'/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
            '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
 
 
-@pytest.fixture
-def test_node(ros_context):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    node = rclpy.create_node('tracker_test', context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    yield node, executor
-    node.destroy_node()
-
-
 def _wait_for_tracker(node, executor, collector, tracker):
     probe = node.create_publisher(rclpy_class('sensor_msgs/msg/Image'),
                                   '/endoscope/left/image_rect', 10)
@@ -49,8 +37,8 @@ def _wait_for_tracker(node, executor, collector, tracker):
 
 
 def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag, small_phantom,
-                                                                     test_node):
-    node, executor = test_node
+                                                                     ros_node):
+    node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     tracker = start('tadf-tracker', *NODE_ARGS)
     try:
@@ -109,11 +97,11 @@ def _input_messages(stamp: int, image: np.ndarray, mask: np.ndarray, encoding='r
                                                               frame_id='cam'))}
 
 
-def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(test_node):
+def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     from rclpy.qos import QoSProfile
     from std_srvs.srv import Trigger
 
-    node, executor = test_node
+    node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
              '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',

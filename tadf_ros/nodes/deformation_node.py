@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 
 from tadf_ros import topics
 from tadf_ros.deformation_outputs import MeshColouring, points_cdr
@@ -18,12 +17,12 @@ from tadf_ros.geometry import regular_query_grid
 from tadf_ros.input_frame import InputError, InputFrame, decode
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
-from tadf_ros.ros.health import OK, WARN, DropCounter, RateMeter, diagnostic_array
-from tadf_ros.ros.inputs import SYNC_PARAMETERS, SynchronisedInputs
+from tadf_ros.ros.health import OK, WARN
+from tadf_ros.ros.inputs import SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
-from tadf_ros.ros.qos import QOS_PARAMETERS, input_qos, output_qos
-from tadf_ros.ros.worker import LatestWorker
+from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
+from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.stereo import StereoConfig, stereo_depth
 from tadf_ros.visualise import depth_mesh, export_ply
 
@@ -82,7 +81,7 @@ class Reference:
     mesh_source: str = 'depth'
 
 
-class DeformationNode(Node):
+class DeformationNode(StreamNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('tadf_deformation', **kwargs)
         self.values = values = declare(self, PARAMETERS)
@@ -92,15 +91,10 @@ class DeformationNode(Node):
             import torch
 
             torch.set_num_threads(values['model.torch_threads'])
-        self.drops = DropCounter(self.get_logger())
-        self.output_rate = RateMeter()
         self.reference: Reference | None = None
         self.background: BackgroundTrainer | None = None
         self._mesh_in_use: tuple | None = None
-        self._reset_requested = False
-        self._time_jumps = 0
         self._last = {'source': 'none', 'max_displacement_m': 0.0}
-        from diagnostic_msgs.msg import DiagnosticArray
         from std_srvs.srv import Trigger
 
         from msg_adapters.flavours import rclpy_class
@@ -109,18 +103,13 @@ class DeformationNode(Node):
                                              topics.DEFORMATION_POINTS, output_qos())
         self._mesh = self.create_publisher(rclpy_class('visualization_msgs/msg/Marker'),
                                            topics.DEFORMATION_MESH, output_qos())
-        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         streams = ['image', 'camera_info', 'displacement', 'mask']
         streams += (['right_image', 'right_camera_info'] if values['depth_source'] == 'stereo'
                     else ['depth'])
         if values['checkpoint.resume_path']:
             self._resume(Path(values['checkpoint.resume_path']))
-        self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
-        self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
-                                         self.drops, self._time_jumped)
-        self.create_service(Trigger, '~/reset_reference', self._reset)
+        self._start_streams(values, streams)
         self.create_service(Trigger, '~/save_checkpoint', self._save_service)
-        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics)
         self.get_logger().info(
             f'deformation from {self.inputs.topic("displacement")} with depth from '
             f'{values["depth_source"]}; model {"on " + str(self.config.trainer.device) if values["model.enabled"] else "off"}')  # noqa: E501
@@ -222,20 +211,6 @@ class DeformationNode(Node):
             self.background = None
 
     # callbacks ---------------------------------------------------------------------------
-    def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
-        self.worker.put((stamp_ns, messages, arrival))
-
-    def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
-        self._time_jumps += 1
-        self._reset_requested = True
-        self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
-                                  f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
-
-    def _reset(self, request: Any, response: Any) -> Any:
-        self._reset_requested = True
-        response.success, response.message = True, 'the next frame becomes the reference'
-        return response
-
     def _save_service(self, request: Any, response: Any) -> Any:
         try:
             response.message = f'saved {self.save_checkpoint()}'
@@ -243,9 +218,6 @@ class DeformationNode(Node):
         except ValueError as error:
             response.success, response.message = False, str(error)
         return response
-
-    def _failed(self, error: Exception) -> None:
-        self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
 
     def _training_failed(self, error: Exception) -> None:
         self.get_logger().error(f'training stopped: {type(error).__name__}: {error}; '
@@ -270,8 +242,7 @@ class DeformationNode(Node):
         except InputError as error:
             self.drops.drop(error.cause, str(error))
             return
-        if self._reset_requested or self.reference is None:
-            self._reset_requested = False
+        if self._take_reset_request() or self.reference is None:
             try:
                 self._start_reference(frame)
             except ValueError as error:
@@ -316,9 +287,7 @@ class DeformationNode(Node):
             self.reference.mesh = MeshColouring(mesh[0], mesh[1], self.reference.x_ref)
             self.reference.mesh_source = 'sdf'
 
-    def _publish_diagnostics(self) -> None:
-        self.inputs.check_stalled()
-        rate, latency, latency_p95 = self.output_rate.summary()
+    def _diagnose(self) -> None:
         background = self.background
         trainer = background.trainer if background is not None else None
         maximum = self._last['max_displacement_m']
@@ -329,32 +298,19 @@ class DeformationNode(Node):
         elif alert > 0 and maximum > alert:
             level, message = WARN, (f'displacement {maximum * 1e3:.1f} mm above the alert of '
                                     f'{alert * 1e3:.1f} mm')
-        counters = self.inputs.sync.counters
-        values = {
+        self._publish_status('deformation', level, message, {
             'estimate_source': self._last['source'],
             'max_displacement_mm': f'{maximum * 1e3:.2f}',
-            'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
-            'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
-            'frames_published': self.output_rate.count,
             'model_iterations': trainer.iteration if trainer else 0,
             'training_iterations_per_s': f'{background.iterations_per_second:.2f}'
             if background else '0',
             'loss': f'{trainer.last_losses.get("total", float("nan")):.5f}' if trainer else '',
             'buffer_fill': f'{trainer.frame_count}/{trainer.config.trainer.max_frames}'
             if trainer else '0',
-            'mesh_source': self.reference.mesh_source if self.reference else '',
-            'worker_dropped_frames': self.worker.dropped,
-            'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
-            'sync_dropped_unmatched': counters.dropped_unmatched,
-            'time_jumps_back': self._time_jumps, 'skipped_inputs': self.drops.total,
-            **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
-            **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
-        }
-        self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: deformation',
-                                                   level, message, values))
+            'mesh_source': self.reference.mesh_source if self.reference else ''})
 
     def close(self) -> None:
-        self.worker.stop(drain=False)
+        super().close()
         if self.values['checkpoint.save_path'] and self.background is not None:
             try:
                 self.save_checkpoint()

@@ -6,16 +6,14 @@ import sys
 import time
 from typing import Any
 
-from rclpy.node import Node
-
 from tadf_ros import topics
 from tadf_ros.input_frame import InputError, decode
-from tadf_ros.ros.health import OK, WARN, DropCounter, RateMeter, diagnostic_array
-from tadf_ros.ros.inputs import SYNC_PARAMETERS, SynchronisedInputs
+from tadf_ros.ros.health import OK, WARN, RateMeter
+from tadf_ros.ros.inputs import SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
-from tadf_ros.ros.qos import QOS_PARAMETERS, input_qos, output_qos
-from tadf_ros.ros.worker import LatestWorker
+from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
+from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 from tadf_ros.tracking_outputs import displacement_cdr, heatmap_cdr, keypoints_cdr
 
@@ -57,7 +55,7 @@ PARAMETERS = [
 ]
 
 
-class TrackerNode(Node):
+class TrackerNode(StreamNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('tadf_tracker', **kwargs)
         values = declare(self, PARAMETERS)
@@ -68,12 +66,8 @@ class TrackerNode(Node):
             mask_dilation_px=values['lk.mask_dilation_px'])
         self.tracker = GridTracker(spec, self._backend(values, config, spec))
         self._pending: dict[int, tuple] = {}
-        self.drops = DropCounter(self.get_logger())
-        self.output_rate = RateMeter()
         self.processing_time = RateMeter()
-        self._reset_requested = False
         self._last_visible_fraction = 0.0
-        self._time_jumps = 0
         image_msg = 'sensor_msgs/msg/Image'
         from msg_adapters.flavours import rclpy_class
 
@@ -82,17 +76,9 @@ class TrackerNode(Node):
             for name, msgtype in ((topics.TRACKING_DISPLACEMENT, image_msg),
                                   (topics.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
                                   (topics.TRACKING_HEATMAP, image_msg))}
-        from diagnostic_msgs.msg import DiagnosticArray
-        from std_srvs.srv import Trigger
-
-        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
             ['mask'] if values['inputs.use_mask'] else [])
-        self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
-        self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
-                                         self.drops, self._time_jumped)
-        self.create_service(Trigger, '~/reset_reference', self._reset)
-        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics)
+        self._start_streams(values, streams)
         self.get_logger().info(
             f'tracking a {spec.rows} x {spec.cols} grid on {self.inputs.topic("image")} '
             f'(synchronised with {", ".join(streams[1:]) or "nothing"})')
@@ -116,24 +102,6 @@ class TrackerNode(Node):
                                  resolution, visibility_threshold=values[
                                      'cotracker3.visibility_threshold'])
 
-    def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
-        self.worker.put((stamp_ns, messages, arrival))
-
-    def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
-        self._time_jumps += 1
-        self._reset_requested = True
-        self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
-                                  f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
-
-    def _reset(self, request: Any, response: Any) -> Any:
-        self._reset_requested = True
-        response.success = True
-        response.message = 'the next frame becomes the reference'
-        return response
-
-    def _failed(self, error: Exception) -> None:
-        self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
-
     def _process(self, item: tuple[int, dict, float]) -> None:
         stamp_ns, messages, arrival = item
         started = time.monotonic()
@@ -142,8 +110,7 @@ class TrackerNode(Node):
         except InputError as error:
             self.drops.drop(error.cause, str(error))
             return
-        if self._reset_requested:
-            self._reset_requested = False
+        if self._take_reset_request():
             self.tracker.reset()
             self._pending.clear()
         if self.tracker.has_reference and frame.shape != self.tracker.image_shape:
@@ -169,34 +136,16 @@ class TrackerNode(Node):
         self._last_visible_fraction = result.visible_fraction
         self.output_rate.record(time.monotonic() - arrival)
 
-    def _publish_diagnostics(self) -> None:
-        self.inputs.check_stalled()
-        rate, latency, latency_p95 = self.output_rate.summary()
+    def _diagnose(self) -> None:
         _, processing, _ = self.processing_time.summary()
-        counters = self.inputs.sync.counters
         level, message = OK, 'tracking'
         if not self.tracker.has_reference:
             level, message = WARN, 'waiting for synchronised input'
         elif self._last_visible_fraction < 0.2:
             level, message = WARN, 'fewer than 20 % of the key points are visible'
-        values = {
-            'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
-            'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
+        self._publish_status('tracking', level, message, {
             'processing_median_ms': f'{processing * 1e3:.1f}',
-            'frames_published': self.output_rate.count,
-            'visible_fraction': f'{self._last_visible_fraction:.3f}',
-            'worker_dropped_frames': self.worker.dropped,
-            'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
-            'sync_dropped_unmatched': counters.dropped_unmatched,
-            'time_jumps_back': self._time_jumps, 'skipped_inputs': self.drops.total,
-            **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
-            **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
-        }
-        self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: tracking', level,
-                                                   message, values))
-
-    def close(self) -> None:
-        self.worker.stop(drain=False)
+            'visible_fraction': f'{self._last_visible_fraction:.3f}'})
 
 
 def main() -> None:

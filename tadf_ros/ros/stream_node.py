@@ -1,0 +1,87 @@
+"""What both nodes share: synchronised inputs into a worker that never blocks, counted drops,
+the reset service, stamps that jump back, and /diagnostics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.node import Node
+
+from tadf_ros import topics
+from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
+from tadf_ros.ros.inputs import SynchronisedInputs
+from tadf_ros.ros.qos import input_qos
+from tadf_ros.ros.worker import LatestWorker
+
+
+class StreamNode(Node):
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.drops = DropCounter(self.get_logger())
+        self.output_rate = RateMeter()
+        self._reset_requested = False
+        self._time_jumps = 0
+        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+
+    def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
+        """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""
+        from std_srvs.srv import Trigger
+
+        self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
+        self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
+                                         self.drops, self._time_jumped)
+        self.create_service(Trigger, '~/reset_reference', self._reset)
+        self.create_timer(values['diagnostics_period_s'], self._diagnose)
+
+    def _process(self, item: tuple[int, dict, float]) -> None:
+        raise NotImplementedError
+
+    def _diagnose(self) -> None:
+        raise NotImplementedError
+
+    def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
+        self.worker.put((stamp_ns, messages, arrival))
+
+    def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
+        self._time_jumps += 1
+        self._reset_requested = True
+        self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
+                                  f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
+
+    def _reset(self, request: Any, response: Any) -> Any:
+        self._reset_requested = True
+        response.success, response.message = True, 'the next frame becomes the reference'
+        return response
+
+    def _take_reset_request(self) -> bool:
+        requested, self._reset_requested = self._reset_requested, False
+        return requested
+
+    def _failed(self, error: Exception) -> None:
+        self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
+
+    def _publish_status(self, job: str, level: int, message: str,
+                        values: dict[str, Any]) -> None:
+        """One DiagnosticStatus with ``values`` and the stream counters every node has."""
+        self.inputs.check_stalled()
+        rate, latency, latency_p95 = self.output_rate.summary()
+        counters = self.inputs.sync.counters
+        values = {
+            **values,
+            'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
+            'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
+            'frames_published': self.output_rate.count,
+            'worker_dropped_frames': self.worker.dropped,
+            'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
+            'sync_dropped_unmatched': counters.dropped_unmatched,
+            'time_jumps_back': self._time_jumps, 'skipped_inputs': self.drops.total,
+            **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
+            **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
+        }
+        self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: {job}', level,
+                                                   message, values))
+
+    def close(self) -> None:
+        self.worker.stop(drain=False)
