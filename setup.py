@@ -15,7 +15,7 @@ setup(
         (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
         (f'share/{PACKAGE}/params', glob('params/*.yaml')),
     ],
-    package_data={'tadf_ros': ['params/*.yaml']},
+    package_data={'tadf_ros': ['fastdds_profile.xml']},
     python_requires='>=3.10',
     install_requires=[
         'numpy>=1.24',

@@ -18,6 +18,7 @@ from rosbags.rosbag2 import Reader
 from bags.qos import to_rclpy
 from msg_adapters.flavours import rclpy_class
 from tadf_ros.cli import CommandError, run_command
+from tadf_ros.dds import use_project_profile
 
 
 class BagError(CommandError):
@@ -210,6 +211,7 @@ def _main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    use_project_profile()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('tadf_player')
     player = None

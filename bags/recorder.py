@@ -18,6 +18,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from bags.qos import from_rclpy
 from msg_adapters.flavours import TYPESTORE, rclpy_class
 from tadf_ros.cli import CommandError, run_command
+from tadf_ros.dds import use_project_profile
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 RECORD_DEPTH = 200
@@ -127,6 +128,7 @@ def _main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
+    use_project_profile()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('tadf_recorder')
     recorder = None

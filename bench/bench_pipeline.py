@@ -62,6 +62,9 @@ def main() -> None:
     if bag is None:
         bag = folder / 'bag'
         convert(write_phantom(folder / 'seq', PhantomConfig(frames=60)), bag)
+    from tadf_ros.dds import use_project_profile
+
+    use_project_profile()
     rclpy.init()
     node = rclpy.create_node('bench_pipeline')
     executor = SingleThreadedExecutor()

@@ -18,12 +18,13 @@
     model.buffer_frames: 200
     model.takeover_iterations: 300
     model.torch_threads: 1
+    model.training_nice: 10
     model.seed: 0
     alert_displacement_m: 0.005
     export.ply_dir: ""
     checkpoint.save_path: ""
     checkpoint.resume_path: ""
-    worker.queue_size: 2
+    worker.queue_size: 4
     diagnostics_period_s: 1.0
     qos.reliability: best_effort
     qos.depth: 5

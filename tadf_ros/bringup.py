@@ -11,6 +11,7 @@ from pathlib import Path
 
 from tadf_ros import topics
 from tadf_ros.cli import CommandError, run_command
+from tadf_ros.dds import use_project_profile
 
 NODES = (('tadf-tracker', 'tracker.yaml'), ('tadf-deformation', 'deformation.yaml'))
 
@@ -64,6 +65,7 @@ def _main(argv: list[str] | None = None) -> int:
     commands = node_commands(args.namespace, params_dir,
                              {'tadf-tracker': args.tracker_param,
                               'tadf-deformation': args.deformation_param})
+    use_project_profile()
     processes = [subprocess.Popen(command) for command in commands]
     stopping = []
 

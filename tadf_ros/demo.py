@@ -18,6 +18,7 @@ from pathlib import Path
 from bags.from_endonerf import convert
 from tadf_ros import topics
 from tadf_ros.cli import CommandError, parse_size, run_command
+from tadf_ros.dds import use_project_profile
 from tadf_ros.demo_report import write_report
 from tadf_ros.phantom import PhantomConfig, write_phantom
 from tadf_ros.progress import ProgressBar
@@ -128,6 +129,7 @@ def _wait_for_points(expected: int, namespace: str, idle_timeout_s: float,
 
 
 def run_demo(args: argparse.Namespace) -> Path:
+    use_project_profile()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     bag, sequence = _input_bag(args, out)

@@ -32,6 +32,7 @@ def keypoints_cdr(result: TrackingResult, stamp_ns: int, frame_id: str) -> bytes
 
 
 def heatmap_cdr(result: TrackingResult, rgb: np.ndarray, stamp_ns: int, frame_id: str) -> bytes:
-    magnitude = np.linalg.norm(result.dense_displacement, axis=-1)
+    field = result.dense_displacement
+    magnitude = np.hypot(field[..., 0], field[..., 1])
     return serialize(array_to_image(heatmap_overlay(rgb, magnitude), 'rgb8', stamp_ns=stamp_ns,
                                     frame_id=frame_id))

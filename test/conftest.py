@@ -8,7 +8,10 @@ import pytest
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+from tadf_ros.dds import use_project_profile  # noqa: E402
 from tadf_ros.phantom import PhantomConfig, write_phantom  # noqa: E402
+
+use_project_profile()
 
 SMALL = PhantomConfig(frames=12, width=160, height=128, seed=3)
 

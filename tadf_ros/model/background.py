@@ -10,6 +10,8 @@ a marching-cubes mesh of the reference surface every ``mesh_every`` iterations a
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +30,7 @@ class BackgroundSchedule:
     takeover_iterations: int = 300
     mesh_every: int = 500
     mesh_resolution: int = 64
+    nice: int = 10  # scheduling niceness of the training thread (Linux), so inputs go first
 
 
 class BackgroundTrainer:
@@ -100,7 +103,13 @@ class BackgroundTrainer:
             self.trainer = trainer
         return True
 
+    def _lower_priority(self) -> None:
+        if self.schedule.nice > 0 and hasattr(os, 'setpriority'):
+            with contextlib.suppress(OSError):  # not permitted: keep the process priority
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.schedule.nice)
+
     def _run(self) -> None:
+        self._lower_priority()
         if self.trainer is None and not self._build_trainer():
             return
         window_start, window_iterations = time.monotonic(), 0

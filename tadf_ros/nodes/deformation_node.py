@@ -53,6 +53,8 @@ PARAMETERS = [
                   'the direct estimate', 1, 10000000),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
+    ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
+                  'inputs and outputs go first on a busy CPU', 0, 19),
     ParameterSpec('model.seed', 0, 'seed of the model and its sampling', 0, 2**31 - 1),
     ParameterSpec('alert_displacement_m', 0.005, 'diagnostics level WARN above this largest '
                   'displacement (m)', 0.0, 1.0, read_only=False),
@@ -61,7 +63,7 @@ PARAMETERS = [
                   '~/save_checkpoint (empty: none on shutdown)'),
     ParameterSpec('checkpoint.resume_path', '', 'checkpoint to resume from (its reference is '
                   'kept)'),
-    ParameterSpec('worker.queue_size', 2, 'frames waiting for the worker; the oldest is dropped '
+    ParameterSpec('worker.queue_size', 4, 'frames waiting for the worker; the oldest is dropped '
                   '(and counted) beyond this', 1, 100),
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *QOS_PARAMETERS,
@@ -133,7 +135,8 @@ class DeformationNode(StreamNode):
         return BackgroundSchedule(iterations_per_frame=values['model.iterations_per_frame'],
                                   takeover_iterations=values['model.takeover_iterations'],
                                   mesh_every=values['mesh.refresh_iterations'],
-                                  mesh_resolution=values['mesh.sdf_resolution'])
+                                  mesh_resolution=values['mesh.sdf_resolution'],
+                                  nice=values['model.training_nice'])
 
     # reference ---------------------------------------------------------------------------
     def _start_reference(self, frame: InputFrame) -> None:

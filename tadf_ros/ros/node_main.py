@@ -6,6 +6,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from tadf_ros.dds import use_project_profile
+
 
 def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
     import rclpy
@@ -17,6 +19,7 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
               '[--params-file FILE] ...]\n\nA tadf_ros node; its parameters and topics are '
               'documented in the README.')
         return 0
+    use_project_profile()
     rclpy.init(args=argv)
     node = None
     try:
