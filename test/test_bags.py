@@ -98,7 +98,7 @@ def test_play_delivers_every_message_intact(phantom_bag, ros_context):
                                  lambda data, t=topic: received[t].append(data),
                                  QoSProfile(depth=100), raw=True)
     player = start('tadf-play', phantom_bag, '--rate', '2', '--wait-for-subscribers', '10',
-                   '--delay', '0.5')
+                   '--delay', '2')
     try:
         done = spin_until(executor, lambda: sum(map(len, received.values())) >= 72, 60)
         assert done, {t: len(v) for t, v in received.items()}
@@ -129,7 +129,7 @@ def test_play_options_select_topics_offset_and_remap(phantom_bag, ros_context):
                              QoSProfile(depth=100))
     player = start('tadf-play', phantom_bag, '--topics', '/endoscope/left/image_rect',
                    '--remap', '/endoscope/left/image_rect:=/other/image', '--start-offset',
-                   '0.2', '--clock', '50', '--wait-for-subscribers', '10', '--delay', '0.5')
+                   '0.2', '--clock', '50', '--wait-for-subscribers', '10', '--delay', '2')
     try:
         spin_until(executor, lambda: player.poll() is not None, 30)
         spin_until(executor, lambda: len(stamps) >= 9, 2)

@@ -128,7 +128,7 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
                     'qos.depth:=50', '-p', 'worker.queue_size:=50')
     try:
         player = start('tadf-play', tmp_path / 'bag', '--rate', '0.5',
-                       '--wait-for-subscribers', '30', '--delay', '0.5')
+                       '--wait-for-subscribers', '30', '--delay', '2')
         spin_until(executor, lambda: collector.count(topic) >= 8, 120)
         spin_until(executor, lambda: False, 2)
         assert player.wait(timeout=60) == 0

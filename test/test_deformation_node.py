@@ -61,7 +61,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
         _wait_subscribed(node, executor, '/endoscope/left/image_rect', tracker, count=2)
         first = start('tadf-play', phantom_bag, '--rate', '0.5', '--duration', '0.45',
-                      '--wait-for-subscribers', '10', '--delay', '0.5')
+                      '--wait-for-subscribers', '10', '--delay', '2')
         assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
         spin_until(executor, lambda: int(_last_status(collector, 'tadf_deformation').get(
             'model_iterations', 0)) >= 8, 60)
@@ -72,7 +72,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
                             f'checkpoint.resume_path:={checkpoint}')
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
         second = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset', '0.45',
-                       '--wait-for-subscribers', '10', '--delay', '0.5')
+                       '--wait-for-subscribers', '10', '--delay', '2')
         assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 60), stop(deformation)
         spin_until(executor, lambda: collector.count(MESH) >= 12, 10)
         assert second.wait(timeout=30) == 0

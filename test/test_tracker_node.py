@@ -43,7 +43,7 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
     tracker = start('tadf-tracker', *NODE_ARGS)
     try:
         _wait_for_tracker(node, executor, collector, tracker)
-        player = start('tadf-play', phantom_bag, '--wait-for-subscribers', '10', '--delay', '0.5')
+        player = start('tadf-play', phantom_bag, '--wait-for-subscribers', '10', '--delay', '2')
         done = spin_until(executor, lambda: collector.count(
             '/endoscope/tracking/heatmap') >= 12, 60)
         seen = collector.count('/diagnostics')
