@@ -29,6 +29,7 @@ TRACKER = ['--params-file', 'params/tracker.yaml', '-p', 'grid.rows:=12', '-p', 
            '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
 DEFORMATION = ['--params-file', 'params/deformation.yaml', '-p', 'model.width:=32',
                '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
+               '-p', 'model.takeover_agreement_m:=1.0',
                '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
                '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
 STAMPS = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]

@@ -51,6 +51,9 @@ PARAMETERS = [
                   'kept; older frames replaced at random)', 2, 100000),
     ParameterSpec('model.takeover_iterations', 300, 'iterations after which the model replaces '
                   'the direct estimate', 1, 10000000),
+    ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
+                  'over only once its median difference from the direct estimate (on points '
+                  'both know) is below this (m)', 0.0, 1.0),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
     ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
@@ -96,7 +99,8 @@ class DeformationNode(StreamNode):
         self.reference: Reference | None = None
         self.background: BackgroundTrainer | None = None
         self._mesh_in_use: tuple | None = None
-        self._last = {'source': 'none', 'max_displacement_m': 0.0}
+        self._last = {'source': 'none', 'max_displacement_m': 0.0, 'disagreement_m': float('nan')}
+        self._model_trusted = False
         from std_srvs.srv import Trigger
 
         from msg_adapters.flavours import rclpy_class
@@ -151,6 +155,7 @@ class DeformationNode(StreamNode):
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
                                    depth, MeshColouring(vertices, faces, x_ref))
         self._mesh_in_use = None
+        self._model_trusted = False
         if self.values['model.enabled']:
             config, depth_m, stamp_ns = self.config, frame.depth_m, frame.stamp_ns
             excluded = frame.excluded
@@ -267,21 +272,29 @@ class DeformationNode(StreamNode):
             export_ply(Path(self.values['export.ply_dir']) / f'mesh_{stamp_ns}.ply', vertices,
                        reference.mesh.faces, colours)
         magnitude = np.linalg.norm(delta, axis=1)
-        self._last = {'source': source, 'max_displacement_m': float(np.nanmax(magnitude))
-                      if np.isfinite(magnitude).any() else 0.0}
+        self._last.update(source=source, max_displacement_m=float(np.nanmax(magnitude))
+                          if np.isfinite(magnitude).any() else 0.0)
         self.output_rate.record(time.monotonic() - arrival)
         if self.background is not None:
             self.background.add_frame(frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded,
                                       frame.displacement)
 
     def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, str]:
+        """The direct estimate, until the model has trained enough and agrees with it."""
         reference = self.reference
+        direct = direct_deformation(reference.uv, reference.x_ref, frame.displacement,
+                                    frame.depth_m, frame.intrinsics, frame.excluded)
         query = self.background.query if self.background is not None else None
-        if query is not None:
-            return query.deformation(reference.x_ref, frame.stamp_ns, frame.displacement), \
-                'model'
-        return direct_deformation(reference.uv, reference.x_ref, frame.displacement,
-                                  frame.depth_m, frame.intrinsics, frame.excluded), 'direct'
+        if query is None:
+            return direct, 'direct'
+        model = query.deformation(reference.x_ref, frame.stamp_ns, frame.displacement)
+        both = np.isfinite(direct).all(axis=1) & np.isfinite(model).all(axis=1)
+        disagreement = (float(np.median(np.linalg.norm(model[both] - direct[both], axis=1)))
+                        if both.any() else float('inf'))
+        self._last['disagreement_m'] = disagreement
+        if disagreement <= self.values['model.takeover_agreement_m']:
+            self._model_trusted = True
+        return (model, 'model') if self._model_trusted else (direct, 'direct')
 
     def _refresh_mesh(self) -> None:
         mesh = self.background.mesh if self.background is not None else None
@@ -304,6 +317,7 @@ class DeformationNode(StreamNode):
         self._publish_status('deformation', level, message, {
             'estimate_source': self._last['source'],
             'max_displacement_mm': f'{maximum * 1e3:.2f}',
+            'model_direct_difference_mm': f'{self._last["disagreement_m"] * 1e3:.2f}',
             'model_iterations': trainer.iteration if trainer else 0,
             'training_iterations_per_s': f'{background.iterations_per_second:.2f}'
             if background else '0',

@@ -1,0 +1,47 @@
+"""Rewrite the README's parameter tables and params/*.yaml from the nodes' declared parameters.
+
+Run after changing a ParameterSpec: .venv/bin/python tools/update_parameter_docs.py
+(test/test_docs.py fails while the README, the params files and the specs disagree).
+"""
+
+import json
+from pathlib import Path
+
+from tadf_ros.nodes.deformation_node import PARAMETERS as DEFORMATION
+from tadf_ros.nodes.tracker_node import PARAMETERS as TRACKER
+from tadf_ros.ros.parameters import ParameterSpec, markdown_table
+
+ROOT = Path(__file__).resolve().parents[1]
+NODES = (('tadf-tracker', 'tadf_tracker', 'tracker.yaml', TRACKER),
+         ('tadf-deformation', 'tadf_deformation', 'deformation.yaml', DEFORMATION))
+
+
+def _yaml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value if value else json.dumps(value)
+    return repr(value)
+
+
+def params_file(command: str, node: str, specs: list[ParameterSpec]) -> str:
+    lines = [f'# Parameters of {command} ({node} node); the README documents each one.',
+             '/**:', '  ros__parameters:']
+    lines += [f'    {spec.name}: {_yaml_value(spec.default)}' for spec in specs]
+    return '\n'.join(lines) + '\n'
+
+
+def main() -> None:
+    readme = ROOT / 'README.md'
+    text = readme.read_text()
+    start = text.index('## Parameters\n')
+    end = text.index('\n## ', start + 1)
+    section = '## Parameters\n'
+    for command, node, name, specs in NODES:
+        section += f'\n### {command} (`params/{name}`)\n\n{markdown_table(specs)}\n'
+        (ROOT / 'params' / name).write_text(params_file(command, node, specs))
+    readme.write_text(text[:start] + section + text[end:])
+
+
+if __name__ == '__main__':
+    main()
