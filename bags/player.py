@@ -104,6 +104,14 @@ class BagPlayer:
     def close(self) -> None:
         self.reader.close()
 
+    def wait_for_delivery(self, timeout_s: float = 5.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything (so that nothing is lost
+        when the process exits right after the last message)."""
+        from rclpy.duration import Duration
+
+        return all(publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+                   for publisher in set(self.publishers.values()))
+
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
         publishers = set(self.publishers.values()) | (
@@ -218,6 +226,9 @@ def _main(argv: list[str] | None = None) -> int:
     try:
         player = BagPlayer(node, args.bag, options)
         count = player.play()
+        if not player.wait_for_delivery():
+            print('some reliable subscribers did not acknowledge the last messages within 5 s',
+                  file=sys.stderr)
         print(f'published {count} messages from {args.bag}')
     finally:
         if player is not None:
