@@ -153,8 +153,12 @@ def run_demo(args: argparse.Namespace) -> Path:
             _executable('tadf-play'), str(bag), '--rate', str(args.rate),
             '--wait-for-subscribers', '60', '--delay', '2'])
         published = _wait_for_points(frames, args.namespace, 20.0, recorder, [player])
-        if processes.stop(player) not in (0, -signal.SIGINT):
-            raise CommandError('tadf-play failed (see logs/play.log)')
+        try:
+            played = player.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            played = processes.stop(player)
+        if played != 0:
+            raise CommandError(f'tadf-play failed with status {played} (see logs/play.log)')
         if args.train_after > 0:
             print(f'{published}/{frames} frames published; training {args.train_after:g} s '
                   'more before the checkpoint', flush=True)
