@@ -36,7 +36,7 @@ class DeformationQuery:
     def normalised_time(self, stamp_ns: int) -> float:
         return (stamp_ns - self.reference_stamp_ns) / 1e9 / self.time_scale_s
 
-    def _lookup(self, displacement_px: np.ndarray | None) -> TrackLookup | None:
+    def track_lookup(self, displacement_px: np.ndarray | None) -> TrackLookup | None:
         if not self.model.use_tracks:
             return None
         field = np.zeros((self.intrinsics.height, self.intrinsics.width, 2), np.float32)
@@ -65,7 +65,7 @@ class DeformationQuery:
     def _solve(self, x_reference_m: np.ndarray, stamp_ns: int,
                displacement_px: np.ndarray | None, iterations: int) -> np.ndarray:
         device = self.device
-        lookup = self._lookup(displacement_px)
+        lookup = self.track_lookup(displacement_px)
         x_ref = torch.as_tensor(self.normalisation.to_normalised(x_reference_m),
                                 dtype=torch.float32, device=device)[:, None]
         time = torch.full((len(x_ref), 1, 1), self.normalised_time(stamp_ns), device=device)

@@ -221,7 +221,7 @@ class Trainer:
         v, u = np.mgrid[0:small.height, 0:small.width]
         uv = torch.tensor(np.stack([u.reshape(-1), v.reshape(-1)], -1), dtype=torch.float32)
         directions = ray_directions(uv, small).to(self.device)
-        lookup = self.query()._lookup(displacement_px)
+        lookup = self.query().track_lookup(displacement_px)
         colors, depths = [], []
         time = self.normalised_time(stamp_ns)
         for start in range(0, len(directions), chunk):
