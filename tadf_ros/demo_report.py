@@ -21,7 +21,7 @@ from msg_adapters import (
 from tadf_ros import topics
 from tadf_ros.export import DeformationExport
 from tadf_ros.metrics import ground_truth_errors
-from tadf_ros.sequence import load_ground_truth
+from tadf_ros.sequence import ground_truth_at_pixels, load_ground_truth
 
 
 def _messages(bag: Path, topic: str) -> list[tuple[int, bytes, str]]:
@@ -92,11 +92,6 @@ def _takeover_frame(outputs: Path, namespace: str, stamps: np.ndarray) -> int | 
         if timestamp >= model_times[0]:
             return index_of.get(stamp_ns(deserialize(data, msgtype)))
     return None
-
-
-def _gt_at(gt: dict, uv: np.ndarray) -> np.ndarray:
-    column, row = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
-    return np.asarray(gt['deformation'][:, row, column], np.float64)
 
 
 def _offline_quality(checkpoint: Path, outputs: Path, namespace: str, export: DeformationExport,
@@ -186,7 +181,7 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     per_frame: dict[str, list[float]] = {}
     gt = load_ground_truth(sequence) if sequence is not None else None
     if gt is not None:
-        true = _gt_at(gt, export.uv)
+        true, _ = ground_truth_at_pixels(gt, export.uv)
         estimated = export.delta.astype(np.float64)
         summary['causal'] = ground_truth_errors(estimated[1:], true[1:])
         summary['zero_estimate'] = ground_truth_errors(np.zeros_like(estimated[1:]), true[1:])

@@ -16,7 +16,7 @@ from tadf_ros.geometry import depth_to_points, regular_query_grid
 from tadf_ros.metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.progress import ProgressBar
-from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+from tadf_ros.sequence import EndoNerfSequence, ground_truth_at_pixels, load_ground_truth
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 
 METHODS = ('tadf', 'endosurf', 'direct')
@@ -76,12 +76,6 @@ def _method_config(options: EvalOptions) -> TADFConfig:
     return config
 
 
-def _gt_at(gt: dict, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    column, row = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
-    return (np.asarray(gt['deformation'][:, row, column], np.float64),
-            np.asarray(gt['visible'][:, row, column]))
-
-
 def _noise_mask(options: EvalOptions, frames: int, points: int) -> np.ndarray:
     """The inputs x_o cleared for `direct` "w/ noise" (True = cleared)."""
     rng = np.random.default_rng(options.config.trainer.seed)
@@ -115,7 +109,7 @@ def _train(trainer: Trainer, options: EvalOptions, data: SequenceData, uv: np.nd
 
 def _quick_error(trainer: Trainer, data: SequenceData, uv: np.ndarray,
                  x_ref: np.ndarray) -> dict:
-    true, _ = _gt_at(data.gt, uv)
+    true, _ = ground_truth_at_pixels(data.gt, uv)
     frames = range(1, len(data.frames), max(1, len(data.frames) // 10))
     estimated = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
                           for i in frames])
@@ -208,7 +202,7 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
                                'maxse_mm2': float(np.nanmean(maxse))},
                'coverage': float(np.mean(coverage))}
     if data.gt is not None:
-        true, visible = _gt_at(data.gt, export.uv)
+        true, visible = ground_truth_at_pixels(data.gt, export.uv)
         estimated = export.delta[1:].astype(np.float64)
         metrics['ground_truth'] = {
             'all': ground_truth_errors(estimated, true[1:]),
@@ -230,13 +224,7 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
     matplotlib.use('Agg')
     from matplotlib import pyplot
 
-    from tadf_ros.visualise import (
-        deformed_mesh_colours,
-        depth_mesh,
-        export_ply,
-        match_to_vertices,
-        render_points_png,
-    )
+    from tadf_ros.visualise import MeshColouring, depth_mesh, export_ply, render_points_png
 
     magnitude = np.linalg.norm(export.delta, axis=-1)
     frame = int(np.nanargmax(np.nanmax(np.where(np.isfinite(magnitude), magnitude, -1), axis=1)))
@@ -252,8 +240,8 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
     pyplot.close(figure)
     vertices, faces = depth_mesh(reference.depth_m, data.sequence.intrinsics, stride=4,
                                  excluded=reference.tool_mask)
-    vertex_delta = match_to_vertices(vertices, export.x_ref, export.delta[frame])
-    deformed, colours = deformed_mesh_colours(vertices, vertex_delta)
+    deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(
+        export.delta[frame])
     export_ply(out / f'mesh_frame{frame:04d}.ply', deformed, faces, colours)
     render_points_png(out / 'mesh.png', deformed, colours, data.sequence.intrinsics)
     if per_frame_rmse_mm is not None:

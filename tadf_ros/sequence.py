@@ -183,3 +183,12 @@ def load_ground_truth(root: Path | str) -> dict[str, np.ndarray] | None:
         return None
     return {name: np.load(gt / f'{name}.npy', mmap_mode='r')
             for name in ('deformation', 'tracks', 'visible')}
+
+
+def ground_truth_at_pixels(gt: dict[str, np.ndarray],
+                           uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """gt/ deformation (T, N, 3) float64 metres and visibility (T, N) of reference pixels
+    (nearest pixel)."""
+    column, row = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    return (np.asarray(gt['deformation'][:, row, column], np.float64),
+            np.asarray(gt['visible'][:, row, column]))

@@ -40,17 +40,6 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     return vertices[used], remap[faces]
 
 
-def match_to_vertices(vertices: np.ndarray, query_points: np.ndarray,
-                      values: np.ndarray) -> np.ndarray:
-    """Per-vertex values from the nearest query point (KD-tree, queried on all cores)."""
-    known = np.isfinite(query_points).all(axis=1)
-    result = np.full((len(vertices),) + values.shape[1:], np.nan)
-    if not known.any() or len(vertices) == 0:
-        return result
-    _, nearest = cKDTree(query_points[known]).query(vertices, workers=-1)
-    return values[known][nearest]
-
-
 def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,
                           vmax: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Deformed vertices (unknown displacement: left in place) and viridis colours (uint8)
@@ -58,6 +47,27 @@ def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,
     magnitude = np.linalg.norm(vertex_delta, axis=1)
     deformed = vertices + np.nan_to_num(vertex_delta)
     return deformed, viridis(magnitude, vmax)
+
+
+class MeshColouring:
+    """A reference mesh whose vertices take the displacement of their nearest query point
+    (KD-tree built once per mesh, queried on all cores)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, x_ref: np.ndarray) -> None:
+        self.vertices, self.faces = vertices, faces
+        known = np.flatnonzero(np.isfinite(x_ref).all(axis=1))
+        self._nearest = None
+        if len(known) and len(vertices):
+            _, nearest = cKDTree(x_ref[known]).query(vertices, workers=-1)
+            self._nearest = known[nearest]
+
+    def deformed(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Deformed vertices and their viridis colours (uint8) for one frame's Δx."""
+        if self._nearest is None:
+            vertex_delta = np.full(self.vertices.shape, np.nan)
+        else:
+            vertex_delta = delta[self._nearest]
+        return deformed_mesh_colours(self.vertices, vertex_delta)
 
 
 def export_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,

@@ -13,6 +13,11 @@ from tadf_ros.model.model import TADFModel
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
 
 
+def normalised_time(stamp_ns: int, reference_stamp_ns: int, time_scale_s: float) -> float:
+    """The model's time input: seconds since the reference frame over ``time_scale_s``."""
+    return (stamp_ns - reference_stamp_ns) / 1e9 / time_scale_s
+
+
 @dataclass
 class DeformationQuery:
     model: TADFModel
@@ -34,7 +39,7 @@ class DeformationQuery:
                                 self.seed, self.device)
 
     def normalised_time(self, stamp_ns: int) -> float:
-        return (stamp_ns - self.reference_stamp_ns) / 1e9 / self.time_scale_s
+        return normalised_time(stamp_ns, self.reference_stamp_ns, self.time_scale_s)
 
     def track_lookup(self, displacement_px: np.ndarray | None) -> TrackLookup | None:
         if not self.model.use_tracks:

@@ -20,7 +20,7 @@ from msg_adapters.camera_info import CameraIntrinsics
 from tadf_ros.geometry import depth_to_points
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.model import RayBatch, TADFModel
-from tadf_ros.model.query import DeformationQuery
+from tadf_ros.model.query import DeformationQuery, normalised_time
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup, ray_directions, scaled_intrinsics
 
 
@@ -116,7 +116,8 @@ class Trainer:
         return len(self._order)
 
     def normalised_time(self, stamp_ns: int) -> float:
-        return (stamp_ns - self.reference_stamp_ns) / 1e9 / self.config.trainer.time_scale_s
+        return normalised_time(stamp_ns, self.reference_stamp_ns,
+                               self.config.trainer.time_scale_s)
 
     def _slot_for_new_frame(self) -> int:
         capacity = self.config.trainer.max_frames

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from tadf_ros import topics
-from tadf_ros.deformation_outputs import MeshColouring, points_cdr
+from tadf_ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.direct import direct_deformation, reference_points
 from tadf_ros.geometry import regular_query_grid
 from tadf_ros.input_frame import InputError, InputFrame, decode
@@ -24,7 +24,7 @@ from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.stereo import StereoConfig, stereo_depth
-from tadf_ros.visualise import depth_mesh, export_ply
+from tadf_ros.visualise import MeshColouring, depth_mesh, export_ply
 
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
@@ -266,7 +266,7 @@ class DeformationNode(StreamNode):
         self._refresh_mesh()
         self._points.publish(points_cdr(reference.uv, reference.x_ref, delta, stamp_ns,
                                         frame.frame_id))
-        self._mesh.publish(reference.mesh.marker_cdr(delta, stamp_ns, frame.frame_id))
+        self._mesh.publish(mesh_cdr(reference.mesh, delta, stamp_ns, frame.frame_id))
         if self.values['export.ply_dir']:
             vertices, colours = reference.mesh.deformed(delta)
             export_ply(Path(self.values['export.ply_dir']) / f'mesh_{stamp_ns}.ply', vertices,
