@@ -41,7 +41,6 @@ class ApproximateTimeSync:
             raise ValueError(f'slop must not be negative, got {self.slop_ns} ns')
         self._queues: dict[str, deque[tuple[int, Any]]] = {s: deque() for s in self.streams}
         self.last_emitted_ns: int | None = None
-        self.last_seen: dict[str, int] = {}
 
     @property
     def pivot(self) -> str:
@@ -55,7 +54,6 @@ class ApproximateTimeSync:
     def add(self, stream: str, stamp_ns: int, message: Any) -> None:
         if stream not in self._queues:
             raise KeyError(f'unknown stream {stream!r}')
-        self.last_seen[stream] = stamp_ns
         if self.last_emitted_ns is not None and stamp_ns < self.last_emitted_ns - self.slop_ns:
             previous = self.last_emitted_ns
             self.counters.time_jumps_back += 1

@@ -39,7 +39,6 @@ def positional_encoding(x: torch.Tensor, degrees: int) -> torch.Tensor:
 @dataclass
 class OnlineState:
     index: int = 0
-    track_features: list | None = None  # per level (B, 1, N, C)
     track_support: list | None = None  # per level (B, 49, N, C)
     coords: torch.Tensor | None = None  # (B, T, N, 2) input pixels (all frames so far)
     visibility: torch.Tensor | None = None  # logits (B, T, N)

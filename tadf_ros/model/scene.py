@@ -29,9 +29,6 @@ class SceneNormalisation:
     def to_normalised(self, points_m: np.ndarray) -> np.ndarray:
         return (np.asarray(points_m, np.float64) - self.center) / self.scale
 
-    def to_metres(self, points_n: np.ndarray) -> np.ndarray:
-        return np.asarray(points_n, np.float64) * self.scale + self.center
-
 
 def scaled_intrinsics(intrinsics: CameraIntrinsics, scale: float) -> CameraIntrinsics:
     """The intrinsics of the image resized by ``scale`` (pixel centres kept)."""

@@ -70,4 +70,4 @@ def diagnostic_array(node: Any, name: str, level: int, message: str,
     return array
 
 
-OK, WARN, ERROR = 0, 1, 2
+OK, WARN = 0, 1

@@ -19,7 +19,6 @@ class LatestWorker:
         self._max_queue = max_queue
         self._condition = threading.Condition()
         self._running = True
-        self._busy = False
         self.dropped = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -33,11 +32,6 @@ class LatestWorker:
             self._queue.append(item)
             self._condition.notify()
 
-    @property
-    def pending(self) -> int:
-        with self._condition:
-            return len(self._queue) + int(self._busy)
-
     def _run(self) -> None:
         while True:
             with self._condition:
@@ -46,19 +40,10 @@ class LatestWorker:
                 if not self._queue:
                     return
                 item = self._queue.popleft()
-                self._busy = True
             try:
                 self._process(item)
             except Exception as error:  # the node must keep running; the owner logs it
                 self._on_error(error)
-            finally:
-                with self._condition:
-                    self._busy = False
-                    self._condition.notify_all()
-
-    def wait_idle(self, timeout: float) -> bool:
-        with self._condition:
-            return self._condition.wait_for(lambda: not self._queue and not self._busy, timeout)
 
     def stop(self, drain: bool = True) -> None:
         with self._condition:

@@ -18,11 +18,6 @@ class TrackAccuracy:
     occlusion_accuracy: float
     points: int
 
-    def as_dict(self) -> dict:
-        return {'delta_avg': self.delta_avg, 'within': self.within,
-                'median_epe_px': self.median_epe_px, 'p95_epe_px': self.p95_epe_px,
-                'occlusion_accuracy': self.occlusion_accuracy, 'points': self.points}
-
 
 def track_accuracy(predicted: np.ndarray, predicted_visible: np.ndarray, true: np.ndarray,
                    true_visible: np.ndarray) -> TrackAccuracy:
