@@ -1,11 +1,10 @@
-"""`tadf-play BAG`: publish a rosbag2 into the ROS graph by recorded time, like `ros2 bag play`.
+"""Publishing a rosbag2 into the ROS graph by recorded time, like `ros2 bag play`.
 
 Payloads are forwarded as the recorded CDR bytes, never deserialised.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import threading
 import time
@@ -17,12 +16,8 @@ from rosbags.rosbag2 import Reader
 
 from bags.qos import to_rclpy
 from msg_adapters.flavours import rclpy_class
-from tadf_ros.cli import CommandError, run_command
-from tadf_ros.dds import use_project_profile
-
-
-class BagError(CommandError):
-    """A bag that cannot be opened or read."""
+from tadf_ros.errors import BagError, ConfigError
+from tadf_ros.ros.dds import use_project_profile
 
 
 @dataclass
@@ -39,13 +34,13 @@ class PlayOptions:
 
     def __post_init__(self) -> None:
         if self.rate <= 0:
-            raise CommandError(f'--rate must be positive, got {self.rate}')
+            raise ConfigError(f'--rate must be positive, got {self.rate}')
         if self.start_offset_s < 0:
-            raise CommandError(f'--start-offset must not be negative, got {self.start_offset_s}')
+            raise ConfigError(f'--start-offset must not be negative, got {self.start_offset_s}')
         if self.duration_s is not None and self.duration_s <= 0:
-            raise CommandError(f'--duration must be positive, got {self.duration_s}')
+            raise ConfigError(f'--duration must be positive, got {self.duration_s}')
         if self.clock_hz is not None and self.clock_hz <= 0:
-            raise CommandError(f'--clock must be positive, got {self.clock_hz}')
+            raise ConfigError(f'--clock must be positive, got {self.clock_hz}')
 
 
 def open_bag(path: Path) -> Reader:
@@ -58,16 +53,6 @@ def open_bag(path: Path) -> Reader:
     except Exception as error:  # rosbags raises several types for damaged bags
         raise BagError(f'cannot open bag {path}: {error} (truncated or not a rosbag2?)') from None
     return reader
-
-
-def parse_remap(items: list[str]) -> dict[str, str]:
-    remap = {}
-    for item in items:
-        old, separator, new = item.partition(':=')
-        if not separator or not old or not new:
-            raise CommandError(f'--remap needs OLD:=NEW, got {item!r}')
-        remap[old] = new
-    return remap
 
 
 class BagPlayer:
@@ -177,7 +162,7 @@ class BagPlayer:
             try:
                 played = self.play_once(stop)
             except Exception as error:
-                if isinstance(error, CommandError):
+                if isinstance(error, (BagError, ConfigError)):
                     raise
                 raise BagError(f'bag ends early or is damaged after {self.published} '
                                f'messages: {error}') from None
@@ -186,36 +171,8 @@ class BagPlayer:
         return self.published
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='tadf-play', description='Publish a rosbag2 into the ROS graph by recorded time, '
-        'forwarding the recorded CDR payloads with the recorded QoS.')
-    parser.add_argument('bag', type=Path, help='rosbag2 folder (mcap or sqlite3)')
-    parser.add_argument('--rate', type=float, default=1.0, help='playback speed (default 1.0)')
-    parser.add_argument('--loop', action='store_true', help='play the bag again and again')
-    parser.add_argument('--start-offset', type=float, default=0.0,
-                        help='skip this many seconds of the bag (default 0)')
-    parser.add_argument('--duration', type=float, default=None,
-                        help='play only this many seconds of the bag (default: to the end)')
-    parser.add_argument('--topics', nargs='+', help='only these topics (default: all)')
-    parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
-                        help='publish topic OLD as NEW')
-    parser.add_argument('--clock', type=float, nargs='?', const=40.0, default=None, metavar='HZ',
-                        help='publish /clock from bag time at HZ (default 40 when given)')
-    parser.add_argument('--delay', type=float, default=0.0,
-                        help='seconds to wait after creating publishers (default 0)')
-    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
-                        help='wait up to SECONDS until every topic has a subscriber (default 0)')
-    return parser
-
-
-def _main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    options = PlayOptions(rate=args.rate, loop=args.loop, start_offset_s=args.start_offset,
-                          duration_s=args.duration, topics=args.topics,
-                          remap=parse_remap(args.remap),
-                          clock_hz=args.clock, delay_s=args.delay,
-                          wait_for_subscribers_s=args.wait_for_subscribers)
+def play(bag: Path, options: PlayOptions) -> int:
+    """Play ``bag`` once (or looping) on a node of its own; returns the messages published."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -224,19 +181,14 @@ def _main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node('tadf_player')
     player = None
     try:
-        player = BagPlayer(node, args.bag, options)
+        player = BagPlayer(node, bag, options)
         count = player.play()
         if not player.wait_for_delivery():
             print('some reliable subscribers did not acknowledge the last messages within 5 s',
                   file=sys.stderr)
-        print(f'published {count} messages from {args.bag}')
+        return count
     finally:
         if player is not None:
             player.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
-
-
-def main() -> None:
-    sys.exit(run_command(_main))

@@ -1,4 +1,4 @@
-"""`tadf-record OUT TOPIC...`: record topics of any standard type into a rosbag2 (MCAP).
+"""Recording topics of any standard type into a rosbag2 (MCAP by default).
 
 Payloads are written as received CDR bytes. Each topic's subscription follows its publishers'
 QoS (best effort if any publisher is), and their offered profiles are kept in the metadata.
@@ -6,10 +6,8 @@ QoS (best effort if any publisher is), and their offered profiles are kept in th
 
 from __future__ import annotations
 
-import argparse
-import signal
-import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +15,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from bags.qos import from_rclpy
 from msg_adapters.flavours import TYPESTORE, rclpy_class
-from tadf_ros.cli import CommandError, run_command
-from tadf_ros.dds import use_project_profile
+from tadf_ros.errors import BagError, ConfigError
+from tadf_ros.ros.dds import use_project_profile
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 RECORD_DEPTH = 200
@@ -29,9 +27,9 @@ class BagRecorder:
 
     def __init__(self, node: Any, out: Path, topics: list[str], storage: str = 'mcap') -> None:
         if not topics:
-            raise CommandError('give at least one topic to record')
+            raise ConfigError('give at least one topic to record')
         if out.exists():
-            raise CommandError(f'{out} exists already')
+            raise BagError(f'{out} exists already')
         self.node = node
         self.topics = [node.resolve_topic_name(topic) for topic in topics]
         self.counts = dict.fromkeys(self.topics, 0)
@@ -106,50 +104,28 @@ class BagRecorder:
             self.node.destroy_subscription(subscription)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='tadf-record', description='Record topics into a rosbag2 until SIGINT or SIGTERM; '
-        'the bag is closed cleanly.')
-    parser.add_argument('out', type=Path, help='output bag folder (must not exist)')
-    parser.add_argument('topics', nargs='+', metavar='TOPIC', help='topics to record')
-    parser.add_argument('--storage', choices=sorted(STORAGES), default='mcap',
-                        help='storage plugin (default mcap)')
-    parser.add_argument('--duration', type=float, default=None,
-                        help='stop after this many seconds (default: until interrupted)')
-    return parser
-
-
-def _main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def record(out: Path, topics: list[str], storage: str, stop: threading.Event,
+           on_start: Callable[[BagRecorder], None] | None = None) -> dict[str, int]:
+    """Record ``topics`` into ``out`` until ``stop`` is set; returns messages per topic."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
     use_project_profile()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('tadf_recorder')
     recorder = None
     try:
-        recorder = BagRecorder(node, args.out, args.topics, storage=args.storage)
-        if args.duration is not None:
-            threading.Timer(args.duration, stop.set).start()
+        recorder = BagRecorder(node, out, topics, storage=storage)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        print(f'recording {len(recorder.topics)} topic(s) to {args.out}', flush=True)
+        if on_start is not None:
+            on_start(recorder)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
     finally:
         if recorder is not None:
             recorder.close()
-            for topic, count in recorder.counts.items():
-                print(f'{topic}: {count} messages', flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
-
-
-def main() -> None:
-    sys.exit(run_command(_main))
+    return dict(recorder.counts)

@@ -13,10 +13,10 @@ import time
 import numpy as np
 import torch
 
-from tadf_ros.cotracker3 import fixture_state_dict, load_model
-from tadf_ros.cotracker3.backend import CoTracker3Backend
-from tadf_ros.cotracker3.model import CoTracker3Online
 from tadf_ros.tracking import GridSpec, grid_points
+from tadf_ros.tracking.cotracker3 import fixture_state_dict, load_model
+from tadf_ros.tracking.cotracker3.backend import CoTracker3Backend
+from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 
 
 def main() -> None:

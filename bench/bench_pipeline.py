@@ -55,14 +55,14 @@ def main() -> None:
     from bags.from_endonerf import convert
     from msg_adapters import deserialize, stamp_ns
     from msg_adapters.flavours import rclpy_class
-    from tadf_ros.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import PhantomConfig, write_phantom
 
     folder = Path(tempfile.mkdtemp())
     bag = args.bag
     if bag is None:
         bag = folder / 'bag'
         convert(write_phantom(folder / 'seq', PhantomConfig(frames=60)), bag)
-    from tadf_ros.dds import use_project_profile
+    from tadf_ros.ros.dds import use_project_profile
 
     use_project_profile()
     rclpy.init()

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from tadf_ros.phantom import PhantomConfig, PhantomScene, render
-from tadf_ros.stereo import StereoConfig, stereo_depth
+from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 
 
 def main() -> None:

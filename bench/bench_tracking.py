@@ -13,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tadf_ros.phantom import PhantomConfig, write_phantom
-from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.evaluation.track_metrics import track_accuracy
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
-from tadf_ros.tracking.metrics import ground_truth_at, track_accuracy
 
 
 def accuracy(root: Path, grid: int = 32) -> dict:
@@ -29,7 +30,8 @@ def accuracy(root: Path, grid: int = 32) -> dict:
         points.append(result.points)
         visible.append(result.visible)
     points, visible = np.array(points), np.array(visible)
-    true, true_visible = ground_truth_at(points[0], gt['tracks'], gt['visible'])
+    truth = ground_truth_at_pixels(gt, points[0])
+    true, true_visible = truth.tracks, truth.visible
     tracked = track_accuracy(points, visible, true, true_visible)
     still = track_accuracy(np.repeat(points[:1], len(points), 0), visible, true, true_visible)
     return {'tracked': tracked, 'standing_still': still}

@@ -1,7 +1,6 @@
 """numpy <-> ROS 2 message conversion for rclpy and rosbags messages alike; no ROS logic."""
 
 from msg_adapters.camera_info import (
-                                      CameraIntrinsics,
                                       camera_info_to_intrinsics,
                                       intrinsics_to_camera_info,
 )
@@ -32,7 +31,7 @@ from msg_adapters.marker import (
 from msg_adapters.pointcloud import array_to_pointcloud, pack_rgb, pointcloud_to_array, unpack_rgb
 
 __all__ = [
-    'RCLPY', 'ROSBAGS', 'CameraIntrinsics', 'MarkerMesh', 'MessageConversionError',
+    'RCLPY', 'ROSBAGS', 'MarkerMesh', 'MessageConversionError',
     'array_to_image', 'array_to_pointcloud', 'camera_info_to_intrinsics', 'deserialize',
     'header', 'image_to_array', 'image_to_depth_m', 'image_to_mask', 'image_to_rgb8',
     'intrinsics_to_camera_info', 'marker_to_mesh', 'mesh_from_marker_cdr', 'mesh_marker',

@@ -16,6 +16,8 @@ import numpy as np
 from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 
+from msg_adapters.errors import MessageConversionError
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 _BASE_DEFAULTS = {'string': '', 'bool': False, 'float32': 0.0, 'float64': 0.0}
@@ -60,10 +62,10 @@ def _rosbags_default(msgtype: str, **fields: Any) -> Any:
     try:
         _, fielddefs = TYPESTORE.fielddefs[msgtype]
     except KeyError:
-        raise ValueError(f'unknown message type {msgtype!r}') from None
+        raise MessageConversionError(f'unknown message type {msgtype!r}') from None
     unknown = set(fields) - {name for name, _ in fielddefs}
     if unknown:
-        raise ValueError(f'{msgtype} has no field(s) {sorted(unknown)}')
+        raise MessageConversionError(f'{msgtype} has no field(s) {sorted(unknown)}')
     values = {name: fields[name] if name in fields else _field_default(node)
               for name, node in fielddefs}
     return TYPESTORE.types[msgtype](**values)
@@ -87,7 +89,7 @@ def rclpy_class(msgtype: str) -> type:
         package, kind, name = msgtype.split('/')
         return getattr(importlib.import_module(f'{package}.{kind}'), name)
     except (ValueError, ImportError, AttributeError):
-        raise ValueError(f'cannot import message type {msgtype!r} from rclpy') from None
+        raise MessageConversionError(f'cannot import message type {msgtype!r} from rclpy') from None
 
 
 def _rclpy_value(value: Any) -> Any:
@@ -137,7 +139,7 @@ def serialize(msg: Any) -> bytes:
 def header(flavour: Flavour, stamp_ns: int, frame_id: str) -> Any:
     """A std_msgs/Header for ``stamp_ns`` nanoseconds since the epoch."""
     if stamp_ns < 0:
-        raise ValueError(f'negative stamp {stamp_ns} ns')
+        raise MessageConversionError(f'negative stamp {stamp_ns} ns')
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     stamp = flavour.new('builtin_interfaces/msg/Time', sec=sec, nanosec=nanosec)
     return flavour.new('std_msgs/msg/Header', stamp=stamp, frame_id=frame_id)

@@ -4,16 +4,24 @@ from pathlib import Path
 
 import pytest
 
-# An own DDS domain per test run, so concurrent runs on one machine do not hear each other.
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-
-from tadf_ros.dds import use_project_profile  # noqa: E402
-from tadf_ros.phantom import PhantomConfig, write_phantom  # noqa: E402
-
-use_project_profile()
+from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.ros.dds import project_profile_environment
 
 SMALL = PhantomConfig(frames=12, width=160, height=128, seed=3)
+
+
+@pytest.fixture(scope='session', autouse=True)
+def isolated_dds():
+    """A DDS domain of this run's own (concurrent runs on one machine do not hear each other),
+    discovery on this host, the project's Fast DDS profile; undone after the session."""
+    with pytest.MonkeyPatch.context() as patch:
+        if not os.environ.get('ROS_DOMAIN_ID'):
+            patch.setenv('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
+        if not os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'):
+            patch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        for name, value in project_profile_environment(os.environ).items():
+            patch.setenv(name, value)
+        yield
 
 
 def shared_dir() -> Path:

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+PARAMS = Path(__file__).resolve().parents[1] / 'params'
 
 
 def command(name: str, *args: str) -> list[str]:

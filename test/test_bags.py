@@ -21,7 +21,9 @@ from msg_adapters import (
 )
 from msg_adapters.flavours import TYPESTORE, rclpy_class
 from ros_helpers import run, spin_until, start
-from tadf_ros.sequence import EndoNerfSequence
+from tadf_ros.data.endonerf import EndoNerfSequence
+
+pytestmark = pytest.mark.ros
 
 TOPICS = ['/endoscope/left/image_rect', '/endoscope/left/camera_info',
           '/endoscope/depth/image', '/endoscope/mask/image', '/endoscope/right/image_rect',

@@ -4,13 +4,13 @@ import pytest
 from msg_adapters import (
     RCLPY,
     ROSBAGS,
-    CameraIntrinsics,
     MessageConversionError,
     camera_info_to_intrinsics,
     deserialize,
     intrinsics_to_camera_info,
     serialize,
 )
+from tadf_ros.camera import CameraIntrinsics
 
 
 @pytest.mark.parametrize('flavour', [ROSBAGS, RCLPY], ids=lambda f: f.name)

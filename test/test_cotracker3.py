@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from conftest import shared_dir
-from tadf_ros.cotracker3 import fixture_state_dict, load_model, run_protocol
-from tadf_ros.cotracker3.model import CoTracker3Online
+from tadf_ros.tracking.cotracker3 import fixture_state_dict, load_model, run_protocol
+from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 
 FIXTURE = shared_dir() / 'cotracker3_fixture'
 needs_fixture = pytest.mark.skipif(not (FIXTURE / 'keys.json').exists(),
@@ -30,6 +30,7 @@ def test_state_dict_layout_is_the_official_one(fixture):
 
 
 @needs_fixture
+@pytest.mark.slow
 def test_protocol_reproduces_the_official_outputs(fixture):
     result = run_protocol(fixture['state'], fixture['video'], fixture['queries'])
     reference = fixture['reference']
@@ -72,8 +73,9 @@ def test_chunks_must_fit_the_window():
 
 
 @needs_fixture
+@pytest.mark.slow
 def test_online_driver_fed_frame_by_frame_gives_the_fixture_tracks(fixture):
-    from tadf_ros.cotracker3.backend import CoTracker3Backend
+    from tadf_ros.tracking.cotracker3.backend import CoTracker3Backend
 
     backend = CoTracker3Backend(load_model(fixture['state']), resolution=(96, 128))
     video, queries = fixture['video'], fixture['queries']
@@ -94,6 +96,7 @@ def test_online_driver_fed_frame_by_frame_gives_the_fixture_tracks(fixture):
     np.testing.assert_array_equal(visible, (fixture['reference']['visibility'] > 0.5) & inside)
 
 
+@pytest.mark.ros
 def test_tracker_node_explains_the_missing_checkpoint():
     from ros_helpers import run
 
@@ -102,6 +105,8 @@ def test_tracker_node_explains_the_missing_checkpoint():
     assert 'cotracker3.checkpoint' in result.stderr and 'CC-BY-NC' in result.stderr
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_context):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -109,7 +114,7 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
     from bags.from_endonerf import convert
     from msg_adapters import deserialize, pointcloud_to_array, stamp_ns
     from ros_helpers import Collector, spin_until, start, stop
-    from tadf_ros.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import PhantomConfig, write_phantom
 
     checkpoint = tmp_path / 'weights.pth'
     torch.save({'model': fixture_state_dict(_own_keys(), seed=3)}, checkpoint)

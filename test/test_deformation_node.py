@@ -12,11 +12,13 @@ from msg_adapters import (
     stamp_ns,
     unpack_rgb,
 )
-from msg_adapters.camera_info import CameraIntrinsics
 from msg_adapters.flavours import rclpy_class
-from ros_helpers import Collector, spin_until, start, stop
-from tadf_ros.metrics import ground_truth_errors
-from tadf_ros.sequence import load_ground_truth
+from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.ground_truth import load_ground_truth
+from tadf_ros.evaluation.paper_metrics import ground_truth_errors
+
+pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
 MESH = '/endoscope/deformation/mesh'
@@ -25,9 +27,9 @@ OUTPUTS = {POINTS: 'sensor_msgs/msg/PointCloud2', MESH: 'visualization_msgs/msg/
            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
 COMMON = ['--ros-args', '-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable',
           '-p', 'qos.depth:=50']
-TRACKER = ['--params-file', 'params/tracker.yaml', '-p', 'grid.rows:=12', '-p', 'grid.cols:=16',
-           '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
-DEFORMATION = ['--params-file', 'params/deformation.yaml', '-p', 'model.width:=32',
+TRACKER = ['--params-file', str(PARAMS / 'tracker.yaml'), '-p', 'grid.rows:=12',
+           '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
+DEFORMATION = ['--params-file', str(PARAMS / 'deformation.yaml'), '-p', 'model.width:=32',
                '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
                '-p', 'model.takeover_agreement_m:=1.0',
                '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
@@ -49,6 +51,7 @@ def _last_status(collector, name):
     return values
 
 
+@pytest.mark.slow
 def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_phantom,
                                                              ros_node, tmp_path):
     node, executor = ros_node

@@ -1,11 +1,14 @@
 import json
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
 
 from msg_adapters.flavours import TYPESTORE
 from ros_helpers import run
-from tadf_ros.export import DeformationExport
+from tadf_ros.data.export import DeformationExport
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def test_demo_runs_the_main_job_end_to_end(tmp_path):

@@ -1,11 +1,15 @@
 import json
 
 import numpy as np
+import pytest
 
 from ros_helpers import run
-from tadf_ros.export import DeformationExport
+from tadf_ros.data.export import DeformationExport
+
+pytestmark = pytest.mark.ros
 
 
+@pytest.mark.slow
 def test_tadf_eval_writes_metrics_table_export_and_figures(small_phantom, tmp_path):
     uv = np.array([[40.0, 30.0], [80.0, 64.0], [120.0, 100.0]], np.float32)
     np.save(tmp_path / 'uv.npy', uv)

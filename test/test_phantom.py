@@ -2,8 +2,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tadf_ros.phantom import PhantomConfig, PhantomScene, render, write_phantom
-from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.ground_truth import load_ground_truth
+from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render, write_phantom
 
 EXACT = PhantomConfig(frames=10, width=160, height=128, seed=5, lighting=False)
 

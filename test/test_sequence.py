@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tadf_ros.sequence import EndoNerfSequence, SequenceError, clean_depth
+from tadf_ros.data.endonerf import EndoNerfSequence, SequenceError, clean_depth
 
 
 def test_reads_frames_in_numeric_order_with_metres_and_masks(small_phantom):

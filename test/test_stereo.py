@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from tadf_ros.phantom import PhantomConfig, PhantomScene, render
-from tadf_ros.stereo import StereoConfig, stereo_depth
+from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 
 
 def test_stereo_depth_matches_the_phantom_depth():

@@ -1,6 +1,6 @@
 import pytest
 
-from tadf_ros.sync import ApproximateTimeSync
+from tadf_ros.pipeline.sync import ApproximateTimeSync
 
 MS = 1_000_000
 

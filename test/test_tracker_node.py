@@ -11,13 +11,15 @@ from msg_adapters import (
     serialize,
     stamp_ns,
 )
-from msg_adapters.camera_info import CameraIntrinsics
 from msg_adapters.flavours import rclpy_class
-from ros_helpers import Collector, spin_until, start, stop
-from tadf_ros.sequence import load_ground_truth
-from tadf_ros.tracking.metrics import ground_truth_at, track_accuracy
+from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.evaluation.track_metrics import track_accuracy
 
-NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope', '--params-file', 'params/tracker.yaml',
+pytestmark = pytest.mark.ros
+
+NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope', '--params-file', str(PARAMS / 'tracker.yaml'),
              '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0',
              '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
              '-p', 'worker.queue_size:=50']
@@ -36,6 +38,7 @@ def _wait_for_tracker(node, executor, collector, tracker):
     assert ready, stop(tracker)
 
 
+@pytest.mark.slow
 def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag, small_phantom,
                                                                      ros_node):
     node, executor = ros_node
@@ -71,7 +74,8 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
     tracked = np.array([np.stack([c['u'], c['v']], -1) for c in clouds])
     visible = np.array([c['visibility'] > 0 for c in clouds])
     gt = load_ground_truth(small_phantom)
-    true, true_visible = ground_truth_at(reference, gt['tracks'], gt['visible'])
+    truth = ground_truth_at_pixels(gt, reference)
+    true, true_visible = truth.tracks, truth.visible
     accuracy = track_accuracy(tracked, visible, true, true_visible)
     standing = track_accuracy(np.repeat(tracked[:1], 12, 0), visible, true, true_visible)
     assert accuracy.within[1] > standing.within[1] + 0.2

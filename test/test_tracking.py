@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from tadf_ros.sequence import EndoNerfSequence, load_ground_truth
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.evaluation.track_metrics import track_accuracy
 from tadf_ros.tracking import (
     GridSpec,
     GridTracker,
@@ -11,7 +13,6 @@ from tadf_ros.tracking import (
     fill_invisible,
     grid_points,
 )
-from tadf_ros.tracking.metrics import ground_truth_at, track_accuracy
 
 
 def test_grid_is_uniform_inside_the_margin():
@@ -105,7 +106,8 @@ def test_tracking_on_the_phantom_beats_standing_still(small_phantom):
         visible.append(result.visible)
         assert result.dense_displacement.shape == (128, 160, 2)
     points, visible = np.array(points), np.array(visible)
-    true, true_visible = ground_truth_at(points[0], gt['tracks'], gt['visible'])
+    truth = ground_truth_at_pixels(gt, points[0])
+    true, true_visible = truth.tracks, truth.visible
     tracked = track_accuracy(points, visible, true, true_visible)
     still = track_accuracy(np.repeat(points[:1], len(points), 0), visible, true, true_visible)
     # the small phantom moves only a few pixels: compare the finest threshold and the error

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from tadf_ros.model.query import DeformationQuery
 from tadf_ros.model.trainer import Trainer
@@ -31,6 +32,9 @@ class BackgroundSchedule:
     mesh_every: int = 500
     mesh_resolution: int = 64
     nice: int = 10  # scheduling niceness of the training thread (Linux), so inputs go first
+    # torch CPU threads (0: torch's default); torch has one pool per process, so this is the
+    # process's setting, made by the component that does its heavy work
+    torch_threads: int = 0
 
 
 class BackgroundTrainer:
@@ -52,11 +56,6 @@ class BackgroundTrainer:
         self.iterations_per_second = 0.0
         self._thread = threading.Thread(target=self._run, daemon=True, name='tadf-training')
         self._thread.start()
-
-    @property
-    def ready(self) -> bool:
-        """Whether the model has trained enough to replace the direct estimate."""
-        return self.query is not None
 
     def add_frame(self, *frame: object) -> None:
         """Trainer.add_frame arguments; never waits for a training step."""
@@ -110,6 +109,8 @@ class BackgroundTrainer:
 
     def _run(self) -> None:
         self._lower_priority()
+        if self.schedule.torch_threads > 0:
+            torch.set_num_threads(self.schedule.torch_threads)
         if self.trainer is None and not self._build_trainer():
             return
         window_start, window_iterations = time.monotonic(), 0

@@ -8,6 +8,8 @@ from typing import Any
 
 import yaml
 
+from tadf_ros.errors import ConfigError
+
 
 @dataclass
 class DeformationConfig:
@@ -99,7 +101,7 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     unknown = set(values) - set(known)
     if unknown:
-        raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
+        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}')
     kwargs = {}
     for name, value in values.items():
         default = getattr(cls(), name)

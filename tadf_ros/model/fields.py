@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tadf_ros.errors import ConfigError
 from tadf_ros.model.config import DeformationConfig, RadianceConfig, SDFConfig
 
 
@@ -127,7 +128,7 @@ class RadianceField(nn.Module):
         elif config.position_encoding == 'frequency':
             self.position = FrequencyEncoding(3, config.position_frequencies)
         else:
-            raise ValueError(f'radiance.position_encoding must be planes or frequency, got '
+            raise ConfigError(f'radiance.position_encoding must be planes or frequency, got '
                              f'{config.position_encoding!r}')
         self.network = mlp(self.position.out_features + self.direction.out_features + 3
                            + feature_size, config.width, config.depth, 3)

@@ -1,4 +1,4 @@
-"""The TADF model: deformation, SDF and radiance fields with NeuS rendering and its losses.
+"""The TADF model: deformation, SDF and radiance fields with NeuS rendering.
 
 With ``deformation.use_tracks = False`` the same model is the EndoSurf baseline.
 """
@@ -13,7 +13,7 @@ from torch import nn
 
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.fields import DeformationField, RadianceField, SDFField
-from tadf_ros.model.renderer import RenderOutput, neus_weights, sample_depths
+from tadf_ros.model.sampling import RenderOutput, neus_weights, sample_depths
 from tadf_ros.model.scene import TrackLookup
 
 
@@ -40,7 +40,7 @@ class TADFModel(nn.Module):
     def use_tracks(self) -> bool:
         return self.config.deformation.use_tracks
 
-    def displacement(self, x_o: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
+    def delta_x(self, x_o: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
                      lookup: TrackLookup | None,
                      noise: torch.Tensor | None = None) -> torch.Tensor:
         """Δx = Ψ_d(x_o, P̂_t(x_o), t) for x_o (R, S, 3), time (R, 1, 1), frame (R,).
@@ -64,7 +64,7 @@ class TADFModel(nn.Module):
             if noise_fraction > 0:
                 noise = torch.rand(x_o.shape[:-1], device=x_o.device,
                                    generator=generator) < noise_fraction
-            delta = self.displacement(x_o, rays.time[:, None], rays.frame, rays.lookup, noise)
+            delta = self.delta_x(x_o, rays.time[:, None], rays.frame, rays.lookup, noise)
             x_c = x_o + delta
             sdf, feature = self.sdf(x_c)
             gradients = torch.autograd.grad(sdf, x_o, torch.ones_like(sdf),
@@ -72,7 +72,7 @@ class TADFModel(nn.Module):
         unit = F.normalize(rays.directions, dim=-1)[:, None].expand_as(x_o)
         epsilon = self.config.renderer.jvp_epsilon
         stepped = x_o + epsilon * unit
-        delta_stepped = self.displacement(stepped, rays.time[:, None], rays.frame, rays.lookup,
+        delta_stepped = self.delta_x(stepped, rays.time[:, None], rays.frame, rays.lookup,
                                           noise)
         v_c = F.normalize(unit + (delta_stepped - delta) / epsilon, dim=-1)
         color = self.radiance(x_c, v_c, F.normalize(gradients, dim=-1), feature)
@@ -94,31 +94,9 @@ class TADFModel(nn.Module):
             if noise_fraction > 0:
                 noise = torch.rand(x_o.shape[:-1], device=x_o.device,
                                    generator=generator) < noise_fraction
-            delta = self.displacement(x_o, rays.time[known][:, None], rays.frame[known],
+            delta = self.delta_x(x_o, rays.time[known][:, None], rays.frame[known],
                                       rays.lookup, noise)
             sdf, _ = self.sdf(x_o + delta)
             gradients = torch.autograd.grad(sdf, x_o, torch.ones_like(sdf),
                                             create_graph=self.training)[0]
         return sdf[:, 0, 0], F.normalize(gradients[:, 0], dim=-1)
-
-    def losses(self, rays: RayBatch, near: float, far: float,
-               generator: torch.Generator | None, noise_fraction: float
-               ) -> dict[str, torch.Tensor]:
-        weights = self.config.loss
-        output = self.render(rays, near, far, randomise=True, generator=generator,
-                             noise_fraction=noise_fraction)
-        known = torch.isfinite(rays.depth)
-        losses = {'color': (output.color - rays.color).abs().mean()}
-        zero = output.color.sum() * 0
-        losses['depth'] = ((output.depth[known] - rays.depth[known]).abs().mean()
-                           if known.any() else zero)
-        losses['eikonal'] = ((output.gradients.norm(dim=-1) - 1) ** 2).mean()
-        if known.any():
-            sdf, normals = self.surface_sdf(rays, noise_fraction, generator)
-            view = F.normalize(rays.directions[known], dim=-1)
-            losses['sdf_surface'] = sdf.abs().mean()
-            losses['angle'] = F.relu((normals * view).sum(-1)).mean()
-        else:
-            losses['sdf_surface'] = losses['angle'] = zero
-        losses['total'] = sum(getattr(weights, name) * value for name, value in losses.items())
-        return losses

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from msg_adapters.camera_info import CameraIntrinsics
+from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
 
@@ -81,9 +81,9 @@ class DeformationQuery:
             generator.manual_seed(self.seed)
             noise = torch.rand(x_ref.shape[:-1], device=device,
                                generator=generator) < self.noise_fraction
-        canonical = x_ref + self.model.displacement(x_ref, torch.zeros_like(time), frame, None,
+        canonical = x_ref + self.model.delta_x(x_ref, torch.zeros_like(time), frame, None,
                                                     noise)
         x_o = x_ref.clone()
         for _ in range(iterations):
-            x_o = canonical - self.model.displacement(x_o, time, frame, lookup, noise)
+            x_o = canonical - self.model.delta_x(x_o, time, frame, lookup, noise)
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale

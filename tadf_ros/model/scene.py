@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from msg_adapters.camera_info import CameraIntrinsics
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -21,23 +22,14 @@ class SceneNormalisation:
     def from_points(cls, points_m: np.ndarray, margin: float = 1.25) -> SceneNormalisation:
         points_m = points_m[np.isfinite(points_m).all(axis=1)]
         if len(points_m) < 10:
-            raise ValueError('the reference frame has fewer than 10 valid depth points')
+            raise InputError('reference_invalid',
+                             'the reference frame has fewer than 10 valid depth points')
         center = np.median(points_m, axis=0)
         radius = float(np.percentile(np.linalg.norm(points_m - center, axis=1), 99.5))
         return cls(center=center.astype(np.float64), scale=max(radius * margin, 1e-4))
 
     def to_normalised(self, points_m: np.ndarray) -> np.ndarray:
         return (np.asarray(points_m, np.float64) - self.center) / self.scale
-
-
-def scaled_intrinsics(intrinsics: CameraIntrinsics, scale: float) -> CameraIntrinsics:
-    """The intrinsics of the image resized by ``scale`` (pixel centres kept)."""
-    width = max(1, round(intrinsics.width * scale))
-    height = max(1, round(intrinsics.height * scale))
-    sx, sy = width / intrinsics.width, height / intrinsics.height
-    return CameraIntrinsics.pinhole(width, height, intrinsics.fx * sx, intrinsics.fy * sy,
-                                    (intrinsics.cx + 0.5) * sx - 0.5,
-                                    (intrinsics.cy + 0.5) * sy - 0.5)
 
 
 def ray_directions(uv: torch.Tensor, intrinsics: CameraIntrinsics) -> torch.Tensor:

@@ -6,16 +6,17 @@ import sys
 import time
 from typing import Any
 
-from tadf_ros import topics
-from tadf_ros.input_frame import InputError, decode
+from tadf_ros import contract
+from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.ros.health import OK, WARN, RateMeter
+from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
 from tadf_ros.ros.stream_node import StreamNode
+from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdr, keypoints_cdr
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
-from tadf_ros.tracking_outputs import displacement_cdr, heatmap_cdr, keypoints_cdr
 
 PARAMETERS = [
     ParameterSpec('grid.rows', 32, 'key-point grid rows (Hg)', 2, 256),
@@ -73,9 +74,9 @@ class TrackerNode(StreamNode):
 
         self._outputs = {
             name: self.create_publisher(rclpy_class(msgtype), name, output_qos())
-            for name, msgtype in ((topics.TRACKING_DISPLACEMENT, image_msg),
-                                  (topics.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
-                                  (topics.TRACKING_HEATMAP, image_msg))}
+            for name, msgtype in ((contract.TRACKING_DISPLACEMENT, image_msg),
+                                  (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
+                                  (contract.TRACKING_HEATMAP, image_msg))}
         streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
             ['mask'] if values['inputs.use_mask'] else [])
         self._start_streams(values, streams)
@@ -87,15 +88,19 @@ class TrackerNode(StreamNode):
     def _backend(values: dict, config: LucasKanadeConfig, spec: GridSpec) -> object:
         if values['backend'] == 'lucas_kanade':
             return LucasKanadeTracker(config, (spec.rows, spec.cols))
-        from tadf_ros.cotracker3.backend import CHECKPOINT_HELP, CoTracker3Backend, load_checkpoint
-        from tadf_ros.model.trainer import select_device
+        from tadf_ros.torch_device import select_device
+        from tadf_ros.tracking.cotracker3.backend import (
+            CHECKPOINT_HELP,
+            CoTracker3Backend,
+            load_checkpoint,
+        )
 
         if not values['cotracker3.checkpoint']:
-            raise ValueError(f'backend cotracker3: cotracker3.checkpoint is not set. '
+            raise ConfigError(f'backend cotracker3: cotracker3.checkpoint is not set. '
                              f'{CHECKPOINT_HELP}')
         resolution = (values['cotracker3.height'], values['cotracker3.width'])
         if resolution[0] % 4 or resolution[1] % 4:
-            raise ValueError(f'cotracker3.height and width must be multiples of 4, got '
+            raise ConfigError(f'cotracker3.height and width must be multiples of 4, got '
                              f'{resolution}')
         device = str(select_device(values['cotracker3.device']))
         return CoTracker3Backend(load_checkpoint(values['cotracker3.checkpoint'], device),
@@ -126,12 +131,12 @@ class TrackerNode(StreamNode):
 
     def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any,
                  arrival: float) -> None:
-        self._outputs[topics.TRACKING_DISPLACEMENT].publish(
+        self._outputs[contract.TRACKING_DISPLACEMENT].publish(
             displacement_cdr(result, stamp_ns, frame_id))
-        self._outputs[topics.TRACKING_KEYPOINTS].publish(
+        self._outputs[contract.TRACKING_KEYPOINTS].publish(
             keypoints_cdr(result, stamp_ns, frame_id))
         if self.get_parameter('publish_heatmap').value:
-            self._outputs[topics.TRACKING_HEATMAP].publish(
+            self._outputs[contract.TRACKING_HEATMAP].publish(
                 heatmap_cdr(result, rgb, stamp_ns, frame_id))
         self._last_visible_fraction = result.visible_fraction
         self.output_rate.record(time.monotonic() - arrival)
@@ -150,3 +155,7 @@ class TrackerNode(StreamNode):
 
 def main() -> None:
     sys.exit(spin_node(TrackerNode))
+
+
+if __name__ == '__main__':
+    main()

@@ -8,10 +8,10 @@ from typing import Any
 
 from msg_adapters import deserialize, stamp_ns
 from msg_adapters.flavours import rclpy_class
-from tadf_ros.input_frame import STREAMS
+from tadf_ros.contract import STREAMS
+from tadf_ros.pipeline.sync import ApproximateTimeSync
 from tadf_ros.ros.health import DropCounter
 from tadf_ros.ros.parameters import ParameterSpec
-from tadf_ros.sync import ApproximateTimeSync
 
 SYNC_PARAMETERS = [
     ParameterSpec('sync.queue_size', 10, 'messages kept per input stream while waiting for a '

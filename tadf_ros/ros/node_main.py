@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from tadf_ros.dds import use_project_profile
+from tadf_ros.errors import TadfError
+from tadf_ros.ros.dds import use_project_profile
 
 
 def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
@@ -29,8 +31,8 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as error:
-        print(f'{argv[0]}: error: {error}', file=sys.stderr)
+    except TadfError as error:
+        print(f'{Path(argv[0]).name}: error: {error}', file=sys.stderr)
         return 2
     finally:
         if node is not None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from tadf_ros.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class ParameterSpec:
@@ -38,9 +40,9 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
         try:
             value = node.declare_parameter(spec.name, spec.default, descriptor).value
         except InvalidParameterValueException as error:
-            raise ValueError(f'parameter {spec.name}: {error}') from None
+            raise ConfigError(f'parameter {spec.name}: {error}') from None
         if spec.choices and value not in spec.choices:
-            raise ValueError(f'parameter {spec.name} must be one of {", ".join(spec.choices)}, '
+            raise ConfigError(f'parameter {spec.name} must be one of {", ".join(spec.choices)}, '
                              f'got {value!r}')
         values[spec.name] = value
     return values

@@ -7,7 +7,7 @@ from typing import Any
 
 from rclpy.node import Node
 
-from tadf_ros import topics
+from tadf_ros import contract
 from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.inputs import SynchronisedInputs
 from tadf_ros.ros.qos import input_qos
@@ -23,7 +23,7 @@ class StreamNode(Node):
         self.output_rate = RateMeter()
         self._reset_requested = False
         self._time_jumps = 0
-        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
 
     def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
         """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""

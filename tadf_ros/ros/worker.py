@@ -7,12 +7,14 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from tadf_ros.errors import ConfigError
+
 
 class LatestWorker:
     def __init__(self, process: Callable[[Any], None], max_queue: int,
                  on_error: Callable[[Exception], None]) -> None:
         if max_queue < 1:
-            raise ValueError(f'max_queue must be at least 1, got {max_queue}')
+            raise ConfigError(f'max_queue must be at least 1, got {max_queue}')
         self._process = process
         self._on_error = on_error
         self._queue: deque[Any] = deque()

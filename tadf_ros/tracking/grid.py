@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tadf_ros.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class GridSpec:
@@ -15,14 +17,14 @@ class GridSpec:
 
     def __post_init__(self) -> None:
         if self.rows < 2 or self.cols < 2:
-            raise ValueError(f'a grid needs at least 2 x 2 points, got {self.rows} x {self.cols}')
+            raise ConfigError(f'a grid needs at least 2 x 2 points, got {self.rows} x {self.cols}')
         if self.margin_px < 0:
-            raise ValueError(f'margin_px must not be negative, got {self.margin_px}')
+            raise ConfigError(f'margin_px must not be negative, got {self.margin_px}')
 
     def axes(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """Column positions u (cols,) and row positions v (rows,) of the key points."""
         if 2 * self.margin_px >= min(width, height) - 1:
-            raise ValueError(f'margin {self.margin_px} px leaves no room in {width} x {height}')
+            raise ConfigError(f'margin {self.margin_px} px leaves no room in {width} x {height}')
         u = np.linspace(self.margin_px, width - 1 - self.margin_px, self.cols)
         v = np.linspace(self.margin_px, height - 1 - self.margin_px, self.rows)
         return u, v

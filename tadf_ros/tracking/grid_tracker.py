@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tadf_ros.errors import InputError
 from tadf_ros.tracking.backend import TrackerBackend, TrackState
 from tadf_ros.tracking.grid import GridSpec
 from tadf_ros.tracking.interpolation import Densifier, fill_invisible
@@ -64,8 +65,8 @@ class GridTracker:
         if excluded is None:
             excluded = np.zeros((height, width), bool)
         if excluded.shape != (height, width):
-            raise ValueError(f'mask is {excluded.shape[1]} x {excluded.shape[0]}, image is '
-                             f'{width} x {height}')
+            raise InputError('size_mismatch', f'mask is {excluded.shape[1]} x '
+                             f'{excluded.shape[0]}, image is {width} x {height}')
         if self._reference_points is None:
             u, v = self.spec.axes(width, height)
             self._densifier = Densifier(u, v, width, height)
@@ -77,7 +78,7 @@ class GridTracker:
             ready = self.backend.start(rgb, self._reference_points, excluded)
         else:
             if (height, width) != self._shape:
-                raise ValueError(f'image is {width} x {height}, the reference is '
+                raise InputError('size_mismatch', f'image is {width} x {height}, the reference is '
                                  f'{self._shape[1]} x {self._shape[0]}')
             self.frame_index += 1
             ready = self.backend.track(rgb, excluded)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from tadf_ros.errors import ConfigError
+from tadf_ros.geometry.pinhole import nearest_pixel
 from tadf_ros.tracking.backend import Ready, TrackState
 from tadf_ros.tracking.interpolation import fill_invisible
 
@@ -33,13 +35,13 @@ class LucasKanadeConfig:
 
     def __post_init__(self) -> None:
         if self.window_px < 5 or self.window_px % 2 == 0:
-            raise ValueError(f'window_px must be odd and >= 5, got {self.window_px}')
+            raise ConfigError(f'window_px must be odd and >= 5, got {self.window_px}')
         if not 0 <= self.pyramid_levels <= 8:
-            raise ValueError(f'pyramid_levels must be in 0..8, got {self.pyramid_levels}')
+            raise ConfigError(f'pyramid_levels must be in 0..8, got {self.pyramid_levels}')
         if self.fb_threshold_px <= 0:
-            raise ValueError(f'fb_threshold_px must be positive, got {self.fb_threshold_px}')
+            raise ConfigError(f'fb_threshold_px must be positive, got {self.fb_threshold_px}')
         if not 0 < self.sequential_confidence <= 1:
-            raise ValueError('sequential_confidence must be in (0, 1]')
+            raise ConfigError('sequential_confidence must be in (0, 1]')
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
@@ -89,8 +91,7 @@ class LucasKanadeTracker:
         if self.config.mask_dilation_px > 0 and excluded.any():
             size = 2 * self.config.mask_dilation_px + 1
             excluded = cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-        column = np.clip(np.rint(points[:, 0]).astype(int), 0, width - 1)
-        row = np.clip(np.rint(points[:, 1]).astype(int), 0, height - 1)
+        column, row = nearest_pixel(points, width, height)
         return ~inside | excluded[row, column]
 
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:

@@ -1,0 +1,235 @@
+"""What `tadf-demo` writes after a run: deformation.npz from the recorded points, figures and
+report.md (errors against ground truth over time, the model's takeover, its offline quality)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bags.reading import topic_messages
+from msg_adapters import (
+    deserialize,
+    image_to_array,
+    image_to_rgb8,
+    mesh_from_marker_cdr,
+    pointcloud_to_array,
+    stamp_ns,
+)
+from tadf_ros import contract
+from tadf_ros.data.export import DeformationExport
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.errors import BagError
+from tadf_ros.evaluation.paper_metrics import ground_truth_errors
+
+
+def input_stamps(bag: Path, namespace: str) -> np.ndarray:
+    topic = contract.in_namespace(namespace, contract.LEFT_IMAGE)
+    return np.array(sorted(stamp_ns(deserialize(d, t)) for _, d, t in topic_messages(bag, topic)),
+                    np.int64)
+
+
+def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> DeformationExport:
+    """The causal export: each input frame's deformation/points as it was published."""
+    topic = contract.in_namespace(namespace, contract.DEFORMATION_POINTS)
+    clouds = {}
+    for _, data, msgtype in topic_messages(outputs, topic):
+        message = deserialize(data, msgtype)
+        clouds[stamp_ns(message)] = pointcloud_to_array(message)
+    if not clouds:
+        raise BagError(f'{outputs} holds no {topic} message')
+    first = clouds[min(clouds)]
+    uv = np.stack([first['u0'], first['v0']], -1).astype(np.float32)
+    x_ref = np.stack([first[n] - first['d' + n] for n in 'xyz'], -1).astype(np.float32)
+    delta = np.full((len(stamps), len(uv), 3), np.nan, np.float32)
+    for index, stamp in enumerate(stamps):
+        cloud = clouds.get(int(stamp))
+        if cloud is not None and len(cloud) == len(uv):
+            delta[index] = np.stack([cloud['dx'], cloud['dy'], cloud['dz']], -1)
+    return DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(stamps)),
+                             stamp_ns=stamps, delta=delta, method='tadf', causal=True)
+
+
+def _sources(outputs: Path, namespace: str) -> list[tuple[int, str, dict]]:
+    """(bag time, estimate source, values) of the deformation node's diagnostics."""
+    found = []
+    for timestamp, data, msgtype in topic_messages(outputs, contract.DIAGNOSTICS):
+        for status in deserialize(data, msgtype).status:
+            if 'tadf_deformation' in status.name:
+                values = {kv.key: kv.value for kv in status.values}
+                found.append((timestamp, values.get('estimate_source', ''), values))
+    return found
+
+
+def _last_diagnostics(outputs: Path, node: str) -> dict:
+    """The node's last diagnostics while it was publishing (its rates are over a window)."""
+    last: dict = {}
+    for _, data, msgtype in topic_messages(outputs, contract.DIAGNOSTICS):
+        for status in deserialize(data, msgtype).status:
+            values = {kv.key: kv.value for kv in status.values}
+            if node in status.name and (not last or float(values.get('output_rate_hz', 0)) > 0):
+                last = values
+    return last
+
+
+def _takeover_frame(outputs: Path, namespace: str, stamps: np.ndarray) -> int | None:
+    """The first frame published after the diagnostics first said 'model' (to within the
+    diagnostics period)."""
+    model_times = [t for t, source, _ in _sources(outputs, namespace) if source == 'model']
+    if not model_times:
+        return None
+    topic = contract.in_namespace(namespace, contract.DEFORMATION_POINTS)
+    index_of = {int(s): i for i, s in enumerate(stamps)}
+    for timestamp, data, msgtype in topic_messages(outputs, topic):
+        if timestamp >= model_times[0]:
+            return index_of.get(stamp_ns(deserialize(data, msgtype)))
+    return None
+
+
+def _offline_quality(checkpoint: Path, outputs: Path, namespace: str, export: DeformationExport,
+                     true: np.ndarray) -> dict | None:
+    """Errors of the run's final model, queried for every frame with the recorded P̂_t."""
+    if not checkpoint.exists():
+        return None
+    from tadf_ros.model import Trainer
+
+    trainer = Trainer.load(checkpoint)
+    fields = {}
+    topic = contract.in_namespace(namespace, contract.TRACKING_DISPLACEMENT)
+    for _, data, msgtype in topic_messages(outputs, topic):
+        message = deserialize(data, msgtype)
+        fields[stamp_ns(message)] = np.array(image_to_array(message))
+    x_ref = export.x_ref.astype(np.float64)
+    estimated = np.full(export.delta.shape, np.nan)
+    for index, stamp in enumerate(export.stamp_ns):
+        if int(stamp) in fields:
+            estimated[index] = trainer.deformation(x_ref, int(stamp), fields[int(stamp)])
+    per_frame = [ground_truth_errors(estimated[i], true[i])['rmse_mm']
+                 for i in range(len(estimated))]
+    return {'iterations': trainer.iteration, 'all_frames': ground_truth_errors(estimated[1:],
+                                                                               true[1:]),
+            'per_frame_rmse_mm': per_frame}
+
+
+def input_intrinsics(bag: Path, namespace: str):
+    from msg_adapters import camera_info_to_intrinsics
+
+    topic = contract.in_namespace(namespace, contract.LEFT_CAMERA_INFO)
+    for _, data, msgtype in topic_messages(bag, topic):
+        return camera_info_to_intrinsics(deserialize(data, msgtype))
+    raise BagError(f'{bag} holds no {topic}')
+
+
+def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport,
+             frame: int, per_frame: dict[str, list[float]], takeover: int | None,
+             intrinsics) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    from tadf_ros.evaluation.figures import render_points_png
+
+    stamp = int(export.stamp_ns[frame])
+    heatmaps = topic_messages(outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP))
+    for _, data, msgtype in heatmaps:
+        message = deserialize(data, msgtype)
+        if stamp_ns(message) == stamp:
+            cv2.imwrite(str(out / 'heatmap.png'),
+                        cv2.cvtColor(image_to_rgb8(message), cv2.COLOR_RGB2BGR))
+            break
+    meshes = topic_messages(outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH))
+    for _, data, _ in meshes:
+        mesh = mesh_from_marker_cdr(data)
+        if mesh.stamp_ns == stamp and len(mesh.points):
+            colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
+            render_points_png(out / 'mesh.png', mesh.points, colours, intrinsics)
+            break
+    if per_frame:
+        figure, axis = pyplot.subplots(figsize=(7, 3.5))
+        for label, values in per_frame.items():
+            axis.plot(values, label=label)
+        if takeover is not None:
+            axis.axvline(takeover, color='grey', linestyle='--', label='model takes over')
+        axis.set_xlabel('frame')
+        axis.set_ylabel('RMSE vs ground truth (mm)')
+        axis.legend()
+        figure.savefig(out / 'error_over_time.png', dpi=100, bbox_inches='tight')
+        pyplot.close(figure)
+
+
+def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: str,
+                 checkpoint: Path) -> dict:
+    outputs = out / 'outputs'
+    stamps = input_stamps(input_bag, namespace)
+    export = export_from_points(outputs, namespace, stamps)
+    export.save(out / 'deformation.npz')
+    published = int(np.isfinite(export.delta).any(axis=(1, 2)).sum())
+    takeover = _takeover_frame(outputs, namespace, stamps)
+    summary: dict = {'frames': len(stamps), 'frames_with_points': published,
+                     'model_takes_over_at_frame': takeover,
+                     'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
+                     'deformation': _last_diagnostics(outputs, 'tadf_deformation')}
+    per_frame: dict[str, list[float]] = {}
+    gt = load_ground_truth(sequence) if sequence is not None else None
+    if gt is not None:
+        true = ground_truth_at_pixels(gt, export.uv).deformation
+        estimated = export.delta.astype(np.float64)
+        summary['causal'] = ground_truth_errors(estimated[1:], true[1:])
+        summary['zero_estimate'] = ground_truth_errors(np.zeros_like(estimated[1:]), true[1:])
+        per_frame['published (causal)'] = [ground_truth_errors(estimated[i], true[i])['rmse_mm']
+                                           for i in range(len(stamps))]
+        per_frame['zero displacement'] = [ground_truth_errors(np.zeros_like(true[i]),
+                                                              true[i])['rmse_mm']
+                                          for i in range(len(stamps))]
+        offline = _offline_quality(checkpoint, outputs, namespace, export, true)
+        if offline is not None:
+            summary['final_model_offline'] = {k: v for k, v in offline.items()
+                                              if k != 'per_frame_rmse_mm'}
+            per_frame['final model (offline)'] = offline['per_frame_rmse_mm']
+    magnitude = np.linalg.norm(export.delta, axis=-1)
+    peak = np.where(np.isfinite(magnitude), magnitude, -1).max(axis=1)
+    frame = int(np.argmax(peak))
+    _figures(out, outputs, namespace, export, frame, per_frame, takeover,
+             input_intrinsics(input_bag, namespace))
+    report = {'summary': summary, 'per_frame_rmse_mm': per_frame}
+    (out / 'report.json').write_text(json.dumps(report, indent=2))
+    (out / 'report.md').write_text(_markdown(summary, input_bag, sequence, frame))
+    return report
+
+
+def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int) -> str:
+    lines = ['# tadf-demo report', '', f'- input bag: `{input_bag}`'
+             + (f' (from `{sequence}`)' if sequence else ''),
+             f'- frames: {summary["frames"]}, with published deformation: '
+             f'{summary["frames_with_points"]}',
+             f'- the model replaced the direct estimate at frame: '
+             f'{summary["model_takes_over_at_frame"]}', '']
+    if 'causal' in summary:
+        causal, zero = summary['causal'], summary['zero_estimate']
+        lines += ['| estimate | RMSE (mm) | median (mm) | p95 (mm) | max (mm) |',
+                  '|---|---|---|---|---|',
+                  f'| published, causal | {causal["rmse_mm"]:.3f} | {causal["median_mm"]:.3f} | '
+                  f'{causal["p95_mm"]:.3f} | {causal["max_mm"]:.3f} |',
+                  f'| zero displacement | {zero["rmse_mm"]:.3f} | {zero["median_mm"]:.3f} | '
+                  f'{zero["p95_mm"]:.3f} | {zero["max_mm"]:.3f} |']
+        offline = summary.get('final_model_offline')
+        if offline:
+            errors = offline['all_frames']
+            lines.append(f'| final model, offline ({offline["iterations"]} iterations) | '
+                         f'{errors["rmse_mm"]:.3f} | {errors["median_mm"]:.3f} | '
+                         f'{errors["p95_mm"]:.3f} | {errors["max_mm"]:.3f} |')
+        lines += ['', '![error over time](error_over_time.png)', '']
+    for node in ('tracker', 'deformation'):
+        values = summary[node]
+        if values:
+            keys = ('output_rate_hz', 'latency_median_ms', 'latency_p95_ms',
+                    'worker_dropped_frames', 'skipped_inputs', 'model_iterations',
+                    'training_iterations_per_s', 'estimate_source')
+            lines.append(f'- {node} node (last diagnostics): ' + ', '.join(
+                f'{k} {values[k]}' for k in keys if k in values))
+    lines += ['', f'Frame {frame} (largest displacement):', '', '![heatmap](heatmap.png) '
+              '![mesh](mesh.png)', '']
+    return '\n'.join(lines)

@@ -1,0 +1,91 @@
+"""`tadf-eval DATA_DIR --method tadf|endosurf|direct ... --out DIR`: offline evaluation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tadf_ros.cli.common import run_command
+from tadf_ros.cli.progress import ProgressBar
+from tadf_ros.errors import CommandError
+from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
+from tadf_ros.model import TADFConfig
+from tadf_ros.tracking import GridSpec
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='tadf-eval', description='Evaluate TADF, the EndoSurf baseline and the direct '
+        'method on an EndoNeRF-format sequence: PSNR/SSIM(/LPIPS) on every 8th frame held out, '
+        'MSE/MaxSE against the depth point cloud, errors against gt/ when present.')
+    parser.add_argument('data_dir', type=Path, help='EndoNeRF-format sequence folder')
+    parser.add_argument('--method', nargs='+', choices=METHODS, default=['tadf'],
+                        help='one or more methods (default tadf)')
+    parser.add_argument('--noise', nargs='+', type=float, default=[0.0],
+                        help='share(s) of inputs x_o cleared at random ("w/ noise"; default 0)')
+    parser.add_argument('--budget-seconds', type=float, default=600.0,
+                        help='training time per learned method (default 600)')
+    parser.add_argument('--iterations', type=int, default=None,
+                        help='train this many iterations instead of a time budget')
+    parser.add_argument('--config', type=Path, help='model configuration YAML')
+    parser.add_argument('--export', type=Path,
+                        help='also copy the (first run\'s) deformation.npz here')
+    parser.add_argument('--query-uv', type=Path, help='float32 (N, 2) reference pixels (.npy)')
+    parser.add_argument('--query-stride', type=int, default=8,
+                        help='stride of the default query grid in px (default 8)')
+    parser.add_argument('--eval-scale', type=float, default=0.25,
+                        help='resolution of rendered test views (default 0.25)')
+    parser.add_argument('--report-at', nargs='*', type=float, default=[],
+                        help='training times (s) at which to record the error vs ground truth')
+    parser.add_argument('--lpips-weights', type=Path,
+                        help='LPIPS (AlexNet) weights file; LPIPS is skipped without one')
+    parser.add_argument('--out', type=Path, required=True, help='output folder')
+    return parser
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.data_dir.is_dir():
+        raise CommandError(f'{args.data_dir} is not a folder')
+    config = TADFConfig.from_yaml(args.config) if args.config else TADFConfig()
+    query_uv = None
+    if args.query_uv is not None:
+        query_uv = np.load(args.query_uv).astype(np.float32)
+        if query_uv.ndim != 2 or query_uv.shape[1] != 2:
+            raise CommandError(f'{args.query_uv} must hold (N, 2) pixels, holds {query_uv.shape}')
+    if args.lpips_weights is not None and not args.lpips_weights.exists():
+        raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
+    data = SequenceData.load(args.data_dir, GridSpec())
+    results = []
+    for method in args.method:
+        for noise in args.noise:
+            options = EvalOptions(method=method, noise=noise, budget_seconds=args.budget_seconds,
+                                  iterations=args.iterations, config=config, query_uv=query_uv,
+                                  query_stride_px=args.query_stride, eval_scale=args.eval_scale,
+                                  report_at_s=tuple(args.report_at),
+                                  lpips_weights=args.lpips_weights)
+            run_dir = args.out / f'{method}_noise{noise:g}'
+            result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))
+            results.append(result)
+            print(f'{method} (noise {noise:g}): ' + json.dumps(
+                {k: result[k] for k in ('point_cloud', 'ground_truth') if k in result}))
+    (args.out / 'metrics.json').write_text(json.dumps(results, indent=2))
+    (args.out / 'table.md').write_text(table_markdown(results))
+    if args.export is not None:
+        args.export.parent.mkdir(parents=True, exist_ok=True)
+        source = args.out / f'{args.method[0]}_noise{args.noise[0]:g}' / 'deformation.npz'
+        args.export.write_bytes(source.read_bytes())
+    print(args.out / 'table.md')
+    return 0
+
+
+def main() -> None:
+    sys.exit(run_command(_main))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,56 @@
+"""`tadf-phantom OUT`: write a synthetic EndoNeRF-format sequence with ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tadf_ros.cli.common import parse_size, run_command
+from tadf_ros.cli.progress import ProgressBar
+from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.errors import CommandError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='tadf-phantom', description='Write a synthetic EndoNeRF-format sequence (images, '
+        'depth in mm, tool masks, right view, calibration.yaml) with exact ground truth in gt/.')
+    parser.add_argument('out', type=Path, help='output folder (created; must be empty)')
+    parser.add_argument('--frames', type=int, default=60, help='number of frames (default 60)')
+    parser.add_argument('--size', type=parse_size, default=(640, 512),
+                        help='image size WxH (default 640x512)')
+    parser.add_argument('--seed', type=int, default=0, help='scene seed (default 0)')
+    parser.add_argument('--no-tool', action='store_true', help='no tool, breathing only')
+    parser.add_argument('--pull-mm', type=float, default=6.0,
+                        help='largest displacement of the tool pull in mm (default 6)')
+    parser.add_argument('--depth-noise-mm', type=float, default=0.0,
+                        help='standard deviation of Gaussian depth noise in mm (default 0)')
+    parser.add_argument('--depth-dropout', type=float, default=0.0,
+                        help='share of depth pixels set invalid (0) at random (default 0)')
+    parser.add_argument('--highlights', action='store_true', help='add specular highlights')
+    parser.add_argument('--texture-poor', action='store_true',
+                        help='add a region with almost no texture')
+    return parser
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.out.exists() and any(args.out.iterdir()):
+        raise CommandError(f'{args.out} exists and is not empty')
+    config = PhantomConfig(
+        frames=args.frames, width=args.size[0], height=args.size[1], seed=args.seed,
+        tool=not args.no_tool, pull_m=args.pull_mm / 1000, depth_noise_m=args.depth_noise_mm / 1000,
+        depth_dropout=args.depth_dropout, highlights=args.highlights,
+        texture_poor=args.texture_poor)
+    write_phantom(args.out, config, progress=ProgressBar('phantom'))
+    print(args.out)
+    return 0
+
+
+def main() -> None:
+    sys.exit(run_command(_main))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,50 @@
+"""The fixed surface of ../shared/CONTRACT.md that code needs: topic and stream names, frame
+ids, output point fields and the bag stamp rule."""
+
+DEFAULT_NAMESPACE = '/endoscope'
+
+LEFT_IMAGE = 'left/image_rect'
+LEFT_CAMERA_INFO = 'left/camera_info'
+RIGHT_IMAGE = 'right/image_rect'
+RIGHT_CAMERA_INFO = 'right/camera_info'
+DEPTH_IMAGE = 'depth/image'
+MASK_IMAGE = 'mask/image'
+
+TRACKING_DISPLACEMENT = 'tracking/displacement'
+TRACKING_KEYPOINTS = 'tracking/keypoints'
+TRACKING_HEATMAP = 'tracking/heatmap'
+
+DEFORMATION_POINTS = 'deformation/points'
+DEFORMATION_MESH = 'deformation/mesh'
+DIAGNOSTICS = '/diagnostics'
+
+LEFT_FRAME_ID = 'endoscope_left_optical_frame'
+RIGHT_FRAME_ID = 'endoscope_right_optical_frame'
+
+
+def in_namespace(namespace: str, topic: str) -> str:
+    """'/endoscope' + 'left/image_rect' -> '/endoscope/left/image_rect'."""
+    if topic.startswith('/'):
+        return topic
+    return f'{namespace.rstrip("/")}/{topic}' if namespace not in ('', '/') else f'/{topic}'
+
+
+# stream name -> (contract topic, message type)
+STREAMS = {
+    'image': (LEFT_IMAGE, 'sensor_msgs/msg/Image'),
+    'camera_info': (LEFT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo'),
+    'depth': (DEPTH_IMAGE, 'sensor_msgs/msg/Image'),
+    'mask': (MASK_IMAGE, 'sensor_msgs/msg/Image'),
+    'right_image': (RIGHT_IMAGE, 'sensor_msgs/msg/Image'),
+    'right_camera_info': (RIGHT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo'),
+    'displacement': (TRACKING_DISPLACEMENT, 'sensor_msgs/msg/Image'),
+}
+
+# deformation/points and tracking/keypoints: float32 fields in this order
+POINT_FIELDS = ('x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb')
+KEYPOINT_FIELDS = ('u0', 'v0', 'u', 'v', 'visibility', 'confidence')
+
+
+def frame_stamp_ns(index: int, fps: float, start_stamp_s: float) -> int:
+    """The stamp of frame ``index`` of a converted sequence: start + index / fps."""
+    return round(start_stamp_s * 1e9) + round(index * 1e9 / fps)

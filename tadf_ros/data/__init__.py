@@ -1,0 +1,1 @@
+"""Sequences on disk: the EndoNeRF reader, the phantom generator, ground truth, exports."""

@@ -1,0 +1,1 @@
+"""Offline evaluation: the paper's metrics, track accuracy, LPIPS and figures."""

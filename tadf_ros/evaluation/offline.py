@@ -1,0 +1,286 @@
+"""Offline evaluation of tadf / endosurf / direct on an EndoNeRF-format sequence."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.export import DeformationExport
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.errors import ConfigError
+from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
+from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
+from tadf_ros.model import TADFConfig, Trainer
+from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
+
+METHODS = ('tadf', 'endosurf', 'direct')
+Progress = Callable[[int, int, str], None]
+FPS = 15.0
+
+
+def is_test_frame(index: int) -> bool:
+    """EndoSurf's split: every 8th frame, starting at frame 1, is held out."""
+    return (index - 1) % 8 == 0
+
+
+@dataclass
+class EvalOptions:
+    method: str = 'tadf'
+    noise: float = 0.0
+    budget_seconds: float = 600.0
+    iterations: int | None = None
+    config: TADFConfig = field(default_factory=TADFConfig)
+    query_uv: np.ndarray | None = None
+    query_stride_px: int = 8
+    eval_scale: float = 0.25
+    grid: GridSpec = field(default_factory=GridSpec)
+    report_at_s: tuple[float, ...] = ()
+    lpips_weights: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f'method must be one of {", ".join(METHODS)}, got {self.method!r}')
+        if not 0.0 <= self.noise < 1.0:
+            raise ConfigError(f'noise must be in [0, 1), got {self.noise}')
+
+
+@dataclass
+class SequenceData:
+    sequence: EndoNerfSequence
+    frames: list
+    fields: np.ndarray  # (T, H, W, 2) P̂
+    gt: dict | None
+    stamps: np.ndarray
+
+    @classmethod
+    def load(cls, root: Path, grid: GridSpec) -> SequenceData:
+        sequence = EndoNerfSequence(root)
+        frames = list(sequence)
+        tracker = GridTracker(grid, LucasKanadeTracker(grid_shape=(grid.rows, grid.cols)))
+        fields = np.stack([tracker.process(f.rgb, f.tool_mask).dense_displacement
+                           for f in frames])
+        stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
+        return cls(sequence, frames, fields, load_ground_truth(root), stamps)
+
+
+def _method_config(options: EvalOptions) -> TADFConfig:
+    """The given configuration with P̂_t on for tadf and off for endosurf, and the noise."""
+    config = TADFConfig.from_dict(options.config.to_dict())
+    config.deformation.use_tracks = options.method == 'tadf'
+    config.trainer.noise_fraction = options.noise
+    return config
+
+
+def _noise_mask(options: EvalOptions, frames: int, points: int) -> np.ndarray:
+    """The inputs x_o cleared for `direct` "w/ noise" (True = cleared)."""
+    rng = np.random.default_rng(options.config.trainer.seed)
+    return rng.random((frames, points)) < options.noise
+
+
+def _train(trainer: Trainer, options: EvalOptions, data: SequenceData, uv: np.ndarray,
+           x_ref: np.ndarray, progress: Progress | None) -> list[dict]:
+    """Train within the budget; returns quality snapshots at options.report_at_s."""
+    start = time.monotonic()
+    snapshots = []
+    pending = sorted(options.report_at_s)
+    total = options.iterations
+    while True:
+        elapsed = time.monotonic() - start
+        if total is not None and trainer.iteration >= total:
+            break
+        if total is None and elapsed >= options.budget_seconds:
+            break
+        losses = trainer.step()
+        if pending and elapsed >= pending[0] and data.gt is not None:
+            snapshots.append({'seconds': pending.pop(0), 'iteration': trainer.iteration,
+                              **_quick_error(trainer, data, uv, x_ref)})
+        if trainer.iteration % 10 == 0:
+            done = trainer.iteration if total else int(elapsed)
+            if progress is not None:
+                progress(done, total or int(options.budget_seconds),
+                         f'loss {losses["total"]:.4f}')
+    return snapshots
+
+
+def _quick_error(trainer: Trainer, data: SequenceData, uv: np.ndarray,
+                 x_ref: np.ndarray) -> dict:
+    true = ground_truth_at_pixels(data.gt, uv).deformation
+    frames = range(1, len(data.frames), max(1, len(data.frames) // 10))
+    estimated = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
+                          for i in frames])
+    return {'rmse_mm': ground_truth_errors(estimated, true[list(frames)])['rmse_mm']}
+
+
+def _vision_metrics(trainer: Trainer, data: SequenceData, scale: float,
+                    lpips_weights: Path | None) -> dict:
+    lpips = None
+    if lpips_weights is not None:
+        from tadf_ros.evaluation.lpips import LPIPS
+
+        lpips = LPIPS.from_file(lpips_weights)
+    scores = {'psnr': [], 'ssim': [], 'lpips': []}
+    for index in (i for i in range(len(data.frames)) if is_test_frame(i)):
+        frame = data.frames[index]
+        rendered, _ = trainer.render(int(data.stamps[index]), data.fields[index], scale)
+        size = (rendered.shape[1], rendered.shape[0])
+        target = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA) / 255.0
+        tissue = cv2.resize(frame.tool_mask.astype(np.uint8), size,
+                            interpolation=cv2.INTER_NEAREST) == 0
+        scores['psnr'].append(psnr(rendered, target, tissue))
+        scores['ssim'].append(ssim(rendered, target, tissue))
+        if lpips is not None:
+            scores['lpips'].append(lpips.distance(rendered, target, tissue))
+    return {name: float(np.mean(values)) if values else None for name, values in scores.items()}
+
+
+def evaluate(data: SequenceData, options: EvalOptions, out: Path,
+             progress: Progress | None = None) -> dict:
+    """Run one method on one sequence; writes deformation.npz, metrics.json and figures.
+    ``progress(done, total, note)`` hears about training."""
+    out.mkdir(parents=True, exist_ok=True)
+    sequence, frames = data.sequence, data.frames
+    intrinsics = sequence.intrinsics
+    uv = (options.query_uv if options.query_uv is not None
+          else regular_query_grid(sequence.width, sequence.height, options.query_stride_px))
+    x_ref = reference_points(uv, frames[0].depth_m, intrinsics)
+    result: dict = {'sequence': str(sequence.root), 'method': options.method,
+                    'noise': options.noise, 'frames': len(frames), 'points': len(uv)}
+    started = time.monotonic()
+    if options.method == 'direct':
+        cleared = _noise_mask(options, len(frames), len(uv))
+        delta = np.stack([direct_deformation(uv, x_ref, data.fields[i], frames[i].depth_m,
+                                             intrinsics, frames[i].tool_mask)
+                          for i in range(len(frames))])
+        delta[cleared] = np.nan
+        delta[0] = 0.0
+        causal = True
+    else:
+        config = _method_config(options)
+        trainer = Trainer.for_reference(config, intrinsics, frames[0].depth_m,
+                                        int(data.stamps[0]), frames[0].tool_mask,
+                                        recent_ray_fraction=0.0)
+        for index, frame in enumerate(frames):
+            if not is_test_frame(index):
+                trainer.add_frame(int(data.stamps[index]), frame.rgb, frame.depth_m,
+                                  frame.tool_mask, data.fields[index])
+        result['quality_over_time'] = _train(trainer, options, data, uv, x_ref, progress)
+        result['iterations'] = trainer.iteration
+        result['train_seconds'] = time.monotonic() - started
+        delta = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
+                          for i in range(len(frames))])
+        result['vision'] = _vision_metrics(trainer, data, options.eval_scale,
+                                           options.lpips_weights)
+        trainer.save(out / 'checkpoint.pt', include_frames=False)
+        causal = False
+    result['seconds'] = time.monotonic() - started
+    export = DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(frames)),
+                               stamp_ns=data.stamps, delta=delta, method=options.method,
+                               causal=causal)
+    export.save(out / 'deformation.npz')
+    result.update(_deformation_metrics(data, export))
+    (out / 'metrics.json').write_text(json.dumps(result, indent=2))
+    _figures(data, export, out, result.get('per_frame_rmse_mm'))
+    return result
+
+
+def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
+    intrinsics = data.sequence.intrinsics
+    mse, maxse, coverage = [], [], []
+    for index in range(1, len(data.frames)):
+        frame = data.frames[index]
+        depth = frame.depth_m.copy()
+        depth[frame.tool_mask] = np.nan
+        cloud = depth_to_points(depth, intrinsics).reshape(-1, 3)
+        a, b = point_cloud_errors(export.x_ref + export.delta[index], cloud)
+        mse.append(a)
+        maxse.append(b)
+        coverage.append(float(np.isfinite(export.delta[index]).all(axis=1).mean()))
+    metrics = {'point_cloud': {'mse_mm2': float(np.nanmean(mse)),
+                               'maxse_mm2': float(np.nanmean(maxse))},
+               'coverage': float(np.mean(coverage))}
+    if data.gt is not None:
+        truth = ground_truth_at_pixels(data.gt, export.uv)
+        true, visible = truth.deformation, truth.visible
+        estimated = export.delta[1:].astype(np.float64)
+        metrics['ground_truth'] = {
+            'all': ground_truth_errors(estimated, true[1:]),
+            'visible': ground_truth_errors(estimated, true[1:], visible[1:]),
+            'zero_estimate': ground_truth_errors(np.zeros_like(estimated), true[1:]),
+        }
+        per_frame = []
+        for index in range(len(data.frames)):
+            errors = ground_truth_errors(export.delta[index].astype(np.float64), true[index])
+            per_frame.append(errors['rmse_mm'])
+        metrics['per_frame_rmse_mm'] = per_frame
+    return metrics
+
+
+def _figures(data: SequenceData, export: DeformationExport, out: Path,
+             per_frame_rmse_mm: list[float] | None) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    from tadf_ros.evaluation.figures import render_points_png
+    from tadf_ros.geometry.mesh import MeshColouring, depth_mesh, export_ply
+
+    magnitude = np.linalg.norm(export.delta, axis=-1)
+    frame = int(np.nanargmax(np.nanmax(np.where(np.isfinite(magnitude), magnitude, -1), axis=1)))
+    reference = data.frames[0]
+    figure, axis = pyplot.subplots(figsize=(6, 4.8))
+    axis.imshow(reference.rgb)
+    scatter = axis.scatter(export.uv[:, 0], export.uv[:, 1], c=magnitude[frame] * 1000, s=4,
+                           cmap='viridis')
+    figure.colorbar(scatter, label='|Δx| (mm)')
+    axis.set_title(f'{export.method}: displacement at frame {frame}')
+    axis.axis('off')
+    figure.savefig(out / 'heatmap.png', dpi=100, bbox_inches='tight')
+    pyplot.close(figure)
+    vertices, faces = depth_mesh(reference.depth_m, data.sequence.intrinsics, stride=4,
+                                 excluded=reference.tool_mask)
+    deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(
+        export.delta[frame])
+    export_ply(out / f'mesh_frame{frame:04d}.ply', deformed, faces, colours)
+    render_points_png(out / 'mesh.png', deformed, colours, data.sequence.intrinsics)
+    if per_frame_rmse_mm is not None:
+        figure, axis = pyplot.subplots(figsize=(6, 3))
+        axis.plot(per_frame_rmse_mm, label=export.method)
+        axis.set_xlabel('frame')
+        axis.set_ylabel('RMSE vs ground truth (mm)')
+        axis.legend()
+        figure.savefig(out / 'error_per_frame.png', dpi=100, bbox_inches='tight')
+        pyplot.close(figure)
+
+
+def table_markdown(results: list[dict]) -> str:
+    """Rows shaped like the paper's Table I: method x noise x sequence."""
+    lines = ['| sequence | method | noise | PSNR | SSIM | LPIPS | MSE (mm²) | MaxSE (mm²) | '
+             'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | iterations |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+
+    def number(value, digits=3):
+        return '-' if value is None or (isinstance(value, float) and np.isnan(value)) else \
+            f'{value:.{digits}f}'
+
+    for r in results:
+        vision = r.get('vision') or {}
+        gt = r.get('ground_truth') or {}
+        lines.append(
+            f'| {Path(r["sequence"]).name} | {r["method"]} | {"w/" if r["noise"] else "w/o"}'
+            f' ({r["noise"]:g}) | {number(vision.get("psnr"), 2)} | {number(vision.get("ssim"))} '
+            f'| {number(vision.get("lpips"))} | {number(r["point_cloud"]["mse_mm2"])} | '
+            f'{number(r["point_cloud"]["maxse_mm2"])} | '
+            f'{number(gt.get("all", {}).get("rmse_mm"))} | '
+            f'{number(gt.get("visible", {}).get("rmse_mm"))} | '
+            f'{number(gt.get("zero_estimate", {}).get("rmse_mm"))} | '
+            f'{r.get("iterations", "-")} |')
+    return '\n'.join(lines) + '\n'

@@ -1,0 +1,82 @@
+"""Meshes coloured by displacement: depth-map meshes, KD-tree matching, PLY export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.geometry.colormap import viridis
+from tadf_ros.geometry.pinhole import depth_to_points
+
+
+def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
+               excluded: np.ndarray | None = None,
+               max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
+
+    Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
+    of their depth (an occlusion edge), are left out.
+    """
+    depth = depth_m.astype(np.float64, copy=True)
+    if excluded is not None:
+        depth[excluded] = np.nan
+    points = depth_to_points(depth, intrinsics)[::stride, ::stride]
+    rows, cols = points.shape[:2]
+    vertices = points.reshape(-1, 3)
+    index = np.arange(rows * cols).reshape(rows, cols)
+    a, b = index[:-1, :-1].reshape(-1), index[:-1, 1:].reshape(-1)
+    c, d = index[1:, :-1].reshape(-1), index[1:, 1:].reshape(-1)
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    z = vertices[:, 2][faces]
+    valid = np.isfinite(z).all(axis=1)
+    spread = np.where(valid, z.max(axis=1) - z.min(axis=1), np.inf)
+    faces = faces[valid & (spread <= max_jump * np.where(valid, z.min(axis=1), 1))]
+    used = np.unique(faces)
+    remap = np.full(len(vertices), -1)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[faces]
+
+
+def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,
+                          vmax: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Deformed vertices (unknown displacement: left in place) and viridis colours (uint8)
+    of |Δx|, normalised per frame (or to ``vmax``)."""
+    magnitude = np.linalg.norm(vertex_delta, axis=1)
+    deformed = vertices + np.nan_to_num(vertex_delta)
+    return deformed, viridis(magnitude, vmax)
+
+
+class MeshColouring:
+    """A reference mesh whose vertices take the displacement of their nearest query point
+    (KD-tree built once per mesh, queried on all cores)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, x_ref: np.ndarray) -> None:
+        self.vertices, self.faces = vertices, faces
+        known = np.flatnonzero(np.isfinite(x_ref).all(axis=1))
+        self._nearest = None
+        if len(known) and len(vertices):
+            _, nearest = cKDTree(x_ref[known]).query(vertices, workers=-1)
+            self._nearest = known[nearest]
+
+    def deformed(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Deformed vertices and their viridis colours (uint8) for one frame's Δx."""
+        if self._nearest is None:
+            vertex_delta = np.full(self.vertices.shape, np.nan)
+        else:
+            vertex_delta = delta[self._nearest]
+        return deformed_mesh_colours(self.vertices, vertex_delta)
+
+
+def export_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
+               colours: np.ndarray) -> None:
+    """A binary PLY with 8-bit RGBA vertex colours."""
+    import trimesh
+
+    alpha = np.full((len(colours), 1), 255, np.uint8)
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
+                           vertex_colors=np.concatenate([colours.astype(np.uint8), alpha], 1))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    mesh.export(str(path), file_type='ply')

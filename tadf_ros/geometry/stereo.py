@@ -1,0 +1,48 @@
+"""Depth from a rectified stereo pair by OpenCV semi-global matching."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import ConfigError, InputError
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    num_disparities: int = 64  # multiple of 16
+    block_size: int = 5
+    uniqueness_ratio: int = 10
+
+    def __post_init__(self) -> None:
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise ConfigError(f'num_disparities must be a positive multiple of 16, got '
+                             f'{self.num_disparities}')
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ConfigError(f'block_size must be odd, got {self.block_size}')
+
+
+def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, left: CameraIntrinsics,
+                 baseline_m: float, config: StereoConfig | None = None) -> np.ndarray:
+    """Depth (H, W) float32 metres of the left view, NaN where matching failed."""
+    if baseline_m <= 0:
+        raise InputError('camera_info', f'stereo depth needs a positive baseline, got '
+                         f'{baseline_m} m (right camera_info p[3] = -fx * baseline)')
+    if left_rgb.shape != right_rgb.shape:
+        raise InputError('size_mismatch',
+                         f'left image is {left_rgb.shape}, right image {right_rgb.shape}')
+    config = config or StereoConfig()
+    channels = 3
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=config.num_disparities, blockSize=config.block_size,
+        P1=8 * channels * config.block_size ** 2, P2=32 * channels * config.block_size ** 2,
+        uniquenessRatio=config.uniqueness_ratio, speckleWindowSize=100, speckleRange=2,
+        disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    disparity = matcher.compute(left_rgb, right_rgb).astype(np.float32) / 16.0
+    depth = np.full(disparity.shape, np.nan, np.float32)
+    valid = disparity > 0.5
+    depth[valid] = left.fx * baseline_m / disparity[valid]
+    return depth

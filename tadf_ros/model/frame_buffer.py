@@ -1,0 +1,152 @@
+"""The bounded buffer of training frames and the rays sampled from it.
+
+Policy (bounded by ``capacity``): the reference frame is always kept; when the buffer is full, a
+new frame replaces a random frame that is neither the reference nor one of the newest
+``recent_frames`` (a reservoir over the history). A share ``recent_ray_fraction`` of each
+batch's rays comes from the newest frames.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import torch
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import CheckpointError, ConfigError
+from tadf_ros.model.model import RayBatch
+from tadf_ros.model.scene import SceneNormalisation, TrackLookup, ray_directions
+
+FRAME_TENSORS = ('colors', 'depths', 'valid', 'fields', 'times')
+
+
+def at_pixel_centres(array: np.ndarray, intrinsics: CameraIntrinsics,
+                     small: CameraIntrinsics) -> np.ndarray:
+    """Nearest full-resolution samples at the pixel centres of a smaller image."""
+    u = np.clip(np.rint((np.arange(small.width) + 0.5) * intrinsics.width / small.width - 0.5),
+                0, intrinsics.width - 1).astype(int)
+    v = np.clip(np.rint((np.arange(small.height) + 0.5) * intrinsics.height / small.height
+                        - 0.5), 0, intrinsics.height - 1).astype(int)
+    return array[v[:, None], u[None, :]]
+
+
+class FrameBuffer:
+    recent_frames = 8
+
+    def __init__(self, capacity: int, intrinsics: CameraIntrinsics, small: CameraIntrinsics,
+                 normalisation: SceneNormalisation, device: torch.device, seed: int,
+                 recent_ray_fraction: float) -> None:
+        if capacity < 2:
+            raise ConfigError(f'trainer.max_frames must be at least 2, got {capacity}')
+        self.capacity, self.intrinsics, self.small = capacity, intrinsics, small
+        self.normalisation, self.device = normalisation, device
+        self.recent_ray_fraction = recent_ray_fraction
+        pixels = small.width * small.height
+        self.colors = torch.zeros(capacity, pixels, 3, device=device)
+        self.depths = torch.full((capacity, pixels), float('nan'), device=device)
+        self.valid = torch.zeros(capacity, pixels, dtype=torch.bool, device=device)
+        self.fields = torch.zeros(capacity, small.height, small.width, 2, device=device)
+        self.times = torch.zeros(capacity, device=device)
+        self.stamps = [-1] * capacity
+        self.order: list[int] = []  # used slots, oldest first
+        self.added = 0
+        self._lock = threading.Lock()
+        self._replacement = np.random.default_rng(seed)
+        v, u = np.mgrid[0:small.height, 0:small.width]
+        uv = torch.tensor(np.stack([u.reshape(-1), v.reshape(-1)], -1), dtype=torch.float32)
+        self._directions = ray_directions(uv, small).to(device)
+        self.origin = torch.as_tensor(-normalisation.center / normalisation.scale,
+                                      dtype=torch.float32, device=device)
+        self.lookup = TrackLookup(self.fields, small, normalisation)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def _slot_for_new_frame(self) -> int:
+        if len(self.order) < self.capacity:
+            return len(self.order)
+        candidates = self.order[1:max(1, len(self.order) - self.recent_frames)]
+        if not candidates:
+            candidates = self.order[1:]
+        slot = candidates[int(self._replacement.integers(len(candidates)))]
+        self.order.remove(slot)
+        return slot
+
+    def add(self, stamp_ns: int, time: float, rgb: np.ndarray, depth_m: np.ndarray,
+            excluded: np.ndarray, displacement_px: np.ndarray | None) -> int:
+        """Append a frame (full resolution inputs, ``time`` normalised); returns its slot."""
+        small, full = self.small, self.intrinsics
+        color = at_pixel_centres(rgb, full, small).reshape(-1, 3) / 255.0
+        depth = at_pixel_centres(depth_m, full, small).reshape(-1)
+        tissue = ~at_pixel_centres(excluded, full, small).reshape(-1)
+        depth = np.where(tissue, depth / self.normalisation.scale, np.nan)
+        field = np.zeros((small.height, small.width, 2), np.float32)
+        if displacement_px is not None:
+            field = np.nan_to_num(at_pixel_centres(displacement_px, full, small))
+        with self._lock:
+            slot = self._slot_for_new_frame()
+            self.colors[slot] = torch.as_tensor(color, dtype=torch.float32)
+            self.depths[slot] = torch.as_tensor(depth, dtype=torch.float32)
+            self.valid[slot] = torch.as_tensor(tissue)
+            self.fields[slot] = torch.as_tensor(field, dtype=torch.float32)
+            self.times[slot] = time
+            self.stamps[slot] = int(stamp_ns)
+            self.order.append(slot)
+            self.added += 1
+        return slot
+
+    def sample_rays(self, count: int, generator: torch.Generator) -> RayBatch:
+        """``count`` rays (fewer where pixels stay excluded) on tissue pixels of the frames."""
+        device = self.device
+        with self._lock:
+            order = torch.as_tensor(self.order, device=device)
+        if len(order) == 0:
+            raise RuntimeError('the trainer has no frames yet')
+        recent = order[-self.recent_frames:]
+        recent_count = int(round(count * self.recent_ray_fraction))
+        choice = torch.cat([
+            recent[torch.randint(len(recent), (recent_count,), device=device,
+                                 generator=generator)],
+            order[torch.randint(len(order), (count - recent_count,), device=device,
+                                generator=generator)]])
+        pixels = self._directions.shape[0]
+        pixel = torch.randint(pixels, (count,), device=device, generator=generator)
+        for _ in range(8):
+            invalid = ~self.valid[choice, pixel]
+            if not invalid.any():
+                break
+            pixel[invalid] = torch.randint(pixels, (int(invalid.sum()),), device=device,
+                                           generator=generator)
+        keep = self.valid[choice, pixel]
+        choice, pixel = choice[keep], pixel[keep]
+        return RayBatch(origins=self.origin.expand(len(pixel), 3),
+                        directions=self._directions[pixel],
+                        time=self.times[choice][:, None], depth=self.depths[choice, pixel],
+                        frame=choice, lookup=self.lookup, color=self.colors[choice, pixel])
+
+    # checkpoints ------------------------------------------------------------------------
+    def state(self) -> dict:
+        with self._lock:
+            return {**{name: getattr(self, name).cpu() for name in FRAME_TENSORS},
+                    'stamps': list(self.stamps), 'order': list(self.order),
+                    'added': self.added}
+
+    def load_state(self, state: dict) -> None:
+        try:
+            for name in FRAME_TENSORS:
+                getattr(self, name).copy_(state[name])
+            self.stamps, self.order = list(state['stamps']), list(state['order'])
+            self.added = int(state['added'])
+        except (KeyError, RuntimeError, TypeError, ValueError) as error:
+            raise CheckpointError(f'the checkpoint\'s frames do not fit this buffer: '
+                                  f'{error}') from None
+
+    @property
+    def replacement_state(self) -> dict:
+        """The state of the random choice of frames to replace (kept with or without frames)."""
+        return self._replacement.bit_generator.state
+
+    @replacement_state.setter
+    def replacement_state(self, state: dict) -> None:
+        self._replacement.bit_generator.state = state

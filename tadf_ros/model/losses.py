@@ -1,0 +1,35 @@
+"""The training losses of TADF / EndoSurf, each weighted by an explicit LossConfig."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from tadf_ros.model.config import LossConfig
+from tadf_ros.model.model import RayBatch, TADFModel
+
+LOSS_NAMES = ('color', 'depth', 'eikonal', 'sdf_surface', 'angle')
+
+
+def training_losses(model: TADFModel, rays: RayBatch, near: float, far: float,
+                    weights: LossConfig, generator: torch.Generator | None,
+                    noise_fraction: float) -> dict[str, torch.Tensor]:
+    """Colour L1, depth L1, eikonal, SDF = 0 at observed surface points and the angle between
+    surface normals and the view; ``total`` is their sum weighted by ``weights``."""
+    output = model.render(rays, near, far, randomise=True, generator=generator,
+                          noise_fraction=noise_fraction)
+    known = torch.isfinite(rays.depth)
+    losses = {'color': (output.color - rays.color).abs().mean()}
+    zero = output.color.sum() * 0
+    losses['depth'] = ((output.depth[known] - rays.depth[known]).abs().mean()
+                       if known.any() else zero)
+    losses['eikonal'] = ((output.gradients.norm(dim=-1) - 1) ** 2).mean()
+    if known.any():
+        sdf, normals = model.surface_sdf(rays, noise_fraction, generator)
+        view = F.normalize(rays.directions[known], dim=-1)
+        losses['sdf_surface'] = sdf.abs().mean()
+        losses['angle'] = F.relu((normals * view).sum(-1)).mean()
+    else:
+        losses['sdf_surface'] = losses['angle'] = zero
+    losses['total'] = sum(getattr(weights, name) * losses[name] for name in LOSS_NAMES)
+    return losses

@@ -1,0 +1,2 @@
+"""From input frames to estimates without ROS: decoded frames, synchronisation, the
+deformation session."""

@@ -1,0 +1,253 @@
+"""The deformation node's work without ROS: a reference, the direct estimate, the TADF model
+trained in the background, the takeover gate, the mesh, checkpoints and statistics.
+
+A node (or a test) feeds it decoded frames; it returns each frame's estimate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from tadf_ros.errors import CheckpointError, InputError
+from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.mesh import MeshColouring, depth_mesh, export_ply
+from tadf_ros.geometry.pinhole import regular_query_grid
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.model import TADFConfig, Trainer
+from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
+from tadf_ros.pipeline.input_frame import InputFrame
+
+EstimateSource = Literal['direct', 'model']
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    points_stride_px: int = 8  # spacing of the sampled reference points
+    mesh_stride_px: int = 4  # spacing of the depth-map mesh vertices
+    depth_source: Literal['topic', 'stereo'] = 'topic'
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    model_enabled: bool = True  # False: the direct estimate only
+    model: TADFConfig = field(default_factory=TADFConfig)
+    schedule: BackgroundSchedule = field(default_factory=BackgroundSchedule)
+    # the model replaces the direct estimate once its median difference from it (on the
+    # points both know) is at most this, after schedule.takeover_iterations
+    takeover_agreement_m: float = 0.001
+    ply_dir: Path | None = None  # every estimate's mesh as PLY here
+
+
+@dataclass
+class Reference:
+    stamp_ns: int
+    frame_id: str
+    shape: tuple[int, int]
+    uv: np.ndarray  # (N, 2) reference pixels of the published points
+    x_ref: np.ndarray  # (N, 3) metres, NaN without depth
+    depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
+    mesh: MeshColouring
+    mesh_source: Literal['depth', 'sdf'] = 'depth'
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One frame's deformation of the reference points, and where it came from."""
+
+    stamp_ns: int
+    frame_id: str
+    delta: np.ndarray  # (N, 3) metres, NaN where unknown
+    source: EstimateSource
+    new_reference: bool
+
+    @property
+    def max_displacement_m(self) -> float:
+        magnitude = np.linalg.norm(self.delta, axis=1)
+        return float(np.nanmax(magnitude)) if np.isfinite(magnitude).any() else 0.0
+
+
+@dataclass
+class SessionStatistics:
+    source: str = 'none'
+    max_displacement_m: float = 0.0
+    model_direct_difference_m: float = float('nan')
+    model_iterations: int = 0
+    iterations_per_second: float = 0.0
+    loss: float = float('nan')
+    buffer_fill: str = '0'
+    mesh_source: str = ''
+
+
+class DeformationSession:
+    def __init__(self, config: SessionConfig,
+                 on_training_error: Callable[[Exception], None]) -> None:
+        self.config = config
+        self._on_training_error = on_training_error
+        self.reference: Reference | None = None
+        self.background: BackgroundTrainer | None = None
+        self._mesh_in_use: tuple | None = None
+        self._model_trusted = False
+        self._last_source = 'none'
+        self._last_max_m = 0.0
+        self._last_difference_m = float('nan')
+
+    # frames ------------------------------------------------------------------------------
+    def with_depth(self, frame: InputFrame) -> InputFrame:
+        """The frame with the depth the configuration asks for (stereo matching or as given)."""
+        if self.config.depth_source != 'stereo':
+            return frame
+        if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
+            raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
+        depth = stereo_depth(frame.rgb, frame.right_rgb, frame.intrinsics,
+                             frame.right_intrinsics.baseline_m, self.config.stereo)
+        if not np.isfinite(depth[~frame.excluded]).any():
+            raise InputError('depth_invalid', 'stereo matching found no valid depth')
+        return replace(frame, depth_m=depth)
+
+    def process(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
+        """The estimate of one frame (with depth); it becomes the reference when there is
+        none or ``new_reference``. Raises InputError for a frame that must be skipped."""
+        started = new_reference or self.reference is None
+        if started:
+            try:
+                self._start_reference(frame)
+            except InputError:
+                self.reference = None
+                raise
+        reference = self.reference
+        if frame.shape != reference.shape:
+            raise InputError('size_mismatch', f'frame is {frame.shape[1]} x {frame.shape[0]}, '
+                             f'the reference {reference.shape[1]} x {reference.shape[0]}')
+        delta, source = self._estimate(frame)
+        self._refresh_mesh()
+        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started)
+        self._last_source, self._last_max_m = source, estimate.max_displacement_m
+        if self.config.ply_dir is not None:
+            vertices, colours = reference.mesh.deformed(delta)
+            export_ply(self.config.ply_dir / f'mesh_{frame.stamp_ns}.ply', vertices,
+                       reference.mesh.faces, colours)
+        if self.background is not None:
+            self.background.add_frame(frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded,
+                                      frame.displacement)
+        return estimate
+
+    def _start_reference(self, frame: InputFrame) -> None:
+        self.stop_training()
+        config, intrinsics = self.config, frame.intrinsics
+        height, width = frame.shape
+        uv = regular_query_grid(width, height, config.points_stride_px)
+        depth = frame.depth_m.copy()
+        depth[frame.excluded] = np.nan
+        x_ref = reference_points(uv, depth, intrinsics)
+        if not np.isfinite(x_ref).all(axis=1).any():
+            raise InputError('reference_invalid', 'no reference point has depth')
+        vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
+        self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
+                                   depth, MeshColouring(vertices, faces, x_ref))
+        self._mesh_in_use = None
+        self._model_trusted = False
+        if config.model_enabled:
+            model_config, stamp_ns = config.model, frame.stamp_ns
+            depth_m, excluded = frame.depth_m, frame.excluded
+
+            def make_trainer() -> Trainer:
+                return Trainer.for_reference(model_config, intrinsics, depth_m, stamp_ns,
+                                             excluded)
+
+            self.background = BackgroundTrainer(make_trainer, config.schedule, x_ref,
+                                                self._on_training_error)
+
+    # the estimate and its takeover gate --------------------------------------------------
+    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, EstimateSource]:
+        """The direct estimate, until the model has trained enough and agrees with it."""
+        reference = self.reference
+        direct = direct_deformation(reference.uv, reference.x_ref, frame.displacement,
+                                    frame.depth_m, frame.intrinsics, frame.excluded)
+        query = self.background.query if self.background is not None else None
+        if query is None:
+            return direct, 'direct'
+        model = query.deformation(reference.x_ref, frame.stamp_ns, frame.displacement)
+        both = np.isfinite(direct).all(axis=1) & np.isfinite(model).all(axis=1)
+        difference = (float(np.median(np.linalg.norm(model[both] - direct[both], axis=1)))
+                      if both.any() else float('inf'))
+        self._last_difference_m = difference
+        if difference <= self.config.takeover_agreement_m:
+            self._model_trusted = True
+        return (model, 'model') if self._model_trusted else (direct, 'direct')
+
+    def _refresh_mesh(self) -> None:
+        mesh = self.background.mesh if self.background is not None else None
+        if mesh is not None and mesh is not self._mesh_in_use:
+            self._mesh_in_use = mesh
+            self.reference.mesh = MeshColouring(mesh[0], mesh[1], self.reference.x_ref)
+            self.reference.mesh_source = 'sdf'
+
+    # checkpoints -------------------------------------------------------------------------
+    def _checkpoint_extras(self) -> dict:
+        reference = self.reference
+        return {'uv': reference.uv, 'x_ref': reference.x_ref, 'depth_m': reference.depth_m,
+                'stamp_ns': reference.stamp_ns, 'frame_id': reference.frame_id,
+                'shape': list(reference.shape), 'mesh_vertices': reference.mesh.vertices,
+                'mesh_faces': reference.mesh.faces, 'mesh_source': reference.mesh_source}
+
+    def save_checkpoint(self, path: Path) -> Path:
+        """Write the model, its frames and the reference; the trainer pauses between steps."""
+        background = self.background
+        if background is None or self.reference is None:
+            raise CheckpointError('nothing to save yet (no reference frame)')
+        if background.trainer is None:
+            raise CheckpointError('the trainer is still being built')
+        extras = self._checkpoint_extras()
+
+        def write() -> None:
+            background.trainer.save(path, extras=extras)
+
+        if not background.run_between_steps(write, timeout=60):
+            raise CheckpointError('the trainer did not pause to save within 60 s')
+        return path
+
+    def resume(self, path: Path) -> int:
+        """Continue from a checkpoint: its reference and model; returns its iteration."""
+        if not path.exists():
+            raise CheckpointError(f'checkpoint {path} does not exist')
+        trainer = Trainer.load(path, device=self.config.model.trainer.device)
+        extras = trainer.extras
+        if 'uv' not in extras:
+            raise CheckpointError(f'{path} is not a deformation node checkpoint (no reference)')
+        x_ref = np.asarray(extras['x_ref'])
+        vertices, faces = np.asarray(extras['mesh_vertices']), np.asarray(extras['mesh_faces'])
+        self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
+                                   tuple(extras['shape']), np.asarray(extras['uv']), x_ref,
+                                   np.asarray(extras['depth_m']),
+                                   MeshColouring(vertices, faces, x_ref),
+                                   str(extras['mesh_source']))
+        self.background = BackgroundTrainer(lambda: trainer, self.config.schedule, x_ref,
+                                            self._on_training_error)
+        if trainer.iteration >= self.config.schedule.takeover_iterations:
+            self.background.query = trainer.query().frozen_copy()
+        return trainer.iteration
+
+    # state -------------------------------------------------------------------------------
+    def statistics(self) -> SessionStatistics:
+        background = self.background
+        trainer = background.trainer if background is not None else None
+        statistics = SessionStatistics(
+            source=self._last_source, max_displacement_m=self._last_max_m,
+            model_direct_difference_m=self._last_difference_m,
+            mesh_source=self.reference.mesh_source if self.reference else '')
+        if background is not None:
+            statistics.iterations_per_second = background.iterations_per_second
+        if trainer is not None:
+            statistics.model_iterations = trainer.iteration
+            statistics.loss = trainer.last_losses.get('total', float('nan'))
+            statistics.buffer_fill = (f'{trainer.frame_count}/'
+                                      f'{trainer.config.trainer.max_frames}')
+        return statistics
+
+    def stop_training(self) -> None:
+        if self.background is not None:
+            self.background.stop()
+            self.background = None
+

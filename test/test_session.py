@@ -1,0 +1,117 @@
+"""The deformation node's work without ROS: reference, takeover gate, checkpoints."""
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from session_helpers import phantom_input_frames, small_model_config
+
+from tadf_ros.errors import CheckpointError, InputError
+from tadf_ros.model.background import BackgroundSchedule
+from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+
+
+@pytest.fixture(scope='module')
+def frames(small_phantom):
+    return phantom_input_frames(small_phantom)
+
+
+def _session(agreement_m: float, **changes) -> tuple[DeformationSession, list[Exception]]:
+    errors: list[Exception] = []
+    config = SessionConfig(points_stride_px=16, mesh_stride_px=8, model=small_model_config(),
+                           schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
+                                                       mesh_every=0, nice=0),
+                           takeover_agreement_m=agreement_m, **changes)
+    return DeformationSession(config, errors.append), errors
+
+
+def _feed_until_model_ready(session, frames, timeout_s=120.0):
+    estimates = [session.process(frames[0])]
+    for frame in frames[1:4]:
+        estimates.append(session.process(frame))
+    deadline = time.monotonic() + timeout_s
+    while session.background.query is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert session.background.query is not None, 'the model produced no snapshot'
+    return estimates
+
+
+def test_the_gate_keeps_direct_while_the_model_disagrees(frames):
+    session, errors = _session(agreement_m=0.0)
+    try:
+        estimates = _feed_until_model_ready(session, frames)
+        later = [session.process(frame) for frame in frames[4:8]]
+    finally:
+        session.stop_training()
+    assert not errors
+    assert estimates[0].new_reference and not any(e.new_reference for e in estimates[1:])
+    assert {e.source for e in estimates + later} == {'direct'}
+    difference = session.statistics().model_direct_difference_m
+    assert np.isfinite(difference) and difference > 0.0
+
+
+def test_the_gate_hands_over_once_the_model_agrees_and_keeps_it(frames):
+    session, errors = _session(agreement_m=1.0)
+    try:
+        _feed_until_model_ready(session, frames)
+        later = [session.process(frame) for frame in frames[4:8]]
+    finally:
+        session.stop_training()
+    assert not errors
+    assert [e.source for e in later] == ['model'] * 4
+    assert all(np.isfinite(e.delta).all(axis=1).mean() > 0.5 for e in later)
+
+
+def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):
+    session, _ = _session(agreement_m=1.0, model_enabled=False)
+    estimates = [session.process(frame) for frame in frames]
+    assert session.background is None and {e.source for e in estimates} == {'direct'}
+    np.testing.assert_allclose(np.nan_to_num(estimates[0].delta), 0.0, atol=1e-9)
+    assert max(e.max_displacement_m for e in estimates) > 0.001
+    restarted = session.process(frames[5], new_reference=True)
+    assert restarted.new_reference and session.reference.stamp_ns == frames[5].stamp_ns
+    smaller = replace(frames[6], rgb=frames[6].rgb[:64, :64])
+    with pytest.raises(InputError) as raised:
+        session.process(smaller)
+    assert raised.value.cause == 'size_mismatch'
+
+
+def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
+    session, _ = _session(agreement_m=1.0)
+    try:
+        _feed_until_model_ready(session, frames)
+        path = session.save_checkpoint(tmp_path / 'session.pt')
+        iteration = session.background.trainer.iteration
+    finally:
+        session.stop_training()
+    resumed, errors = _session(agreement_m=1.0)
+    try:
+        assert resumed.resume(path) >= iteration
+        assert resumed.reference.stamp_ns == session.reference.stamp_ns
+        np.testing.assert_array_equal(resumed.reference.x_ref, session.reference.x_ref)
+        estimate = resumed.process(frames[6])
+        assert not estimate.new_reference and estimate.source == 'model'
+    finally:
+        resumed.stop_training()
+    assert not errors
+
+
+class _Payload:
+    def __reduce__(self):
+        return (print, ('this must never run',))
+
+
+def test_checkpoints_that_are_corrupt_or_carry_code_are_refused(tmp_path):
+    session, _ = _session(agreement_m=1.0)
+    garbage = tmp_path / 'garbage.pt'
+    garbage.write_bytes(b'not a checkpoint at all')
+    with pytest.raises(CheckpointError, match='garbage.pt'):
+        session.resume(garbage)
+    pickled = tmp_path / 'code.pt'
+    torch.save({'format': 'tadf_ros.trainer/1', 'payload': _Payload()}, pickled)
+    with pytest.raises(CheckpointError, match='code.pt'):
+        session.resume(pickled)
+    with pytest.raises(CheckpointError, match='does not exist'):
+        session.resume(tmp_path / 'missing.pt')
