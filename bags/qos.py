@@ -38,7 +38,7 @@ def to_rclpy(qos: Qos | None, default_depth: int = 10) -> Any:
                   else DurabilityPolicy.VOLATILE)
     history = (HistoryPolicy.KEEP_ALL if qos.history == QosHistory.KEEP_ALL
                else HistoryPolicy.KEEP_LAST)
-    return QoSProfile(history=history, depth=max(int(qos.depth), 1) or default_depth,
+    return QoSProfile(history=history, depth=max(int(qos.depth) or default_depth, 1),
                       reliability=reliability, durability=durability)
 
 

@@ -110,6 +110,9 @@ def test_config_yaml_round_trip_and_errors(tmp_path):
     assert TADFConfig.from_yaml(tmp_path / 'c.yaml') == config
     with pytest.raises(ValueError, match='unknown key'):
         TADFConfig.from_dict({'trainer': {'nope': 1}})
+    with pytest.raises(ValueError, match='sdf.width must be an integer'):
+        TADFConfig.from_dict({'sdf': {'width': 64.7}})
+    assert TADFConfig.from_dict({'sdf': {'width': 48.0}}).sdf.width == 48
 
 
 def test_the_frame_buffer_keeps_the_reference_and_the_newest_frames(phantom_frames):

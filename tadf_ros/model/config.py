@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -37,7 +37,7 @@ class RadianceConfig:
     width: int = 64
     depth: int = 2
     direction_frequencies: int = 2
-    position_encoding: str = 'planes'  # planes (fast) | frequency (EndoSurf)
+    position_encoding: Literal['planes', 'frequency'] = 'planes'  # planes: fast; EndoSurf's
     position_frequencies: int = 10
     plane_resolution: int = 128
     plane_channels: int = 8
@@ -69,7 +69,7 @@ class TrainerConfig:
     time_scale_s: float = 10.0  # seconds of input per unit of normalised time
     noise_fraction: float = 0.0  # "w/ noise": share of x_o cleared at random
     seed: int = 0
-    device: str = 'auto'  # auto | cpu | cuda
+    device: Literal['auto', 'cpu', 'cuda'] = 'auto'
     max_frames: int = 200  # bounded frame buffer of the incremental trainer
 
 
@@ -108,8 +108,28 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
         if is_dataclass(default):
             kwargs[name] = _build(type(default), value or {}, f'{where}.{name}')
         else:
-            kwargs[name] = type(default)(value) if not isinstance(default, bool) else bool(value)
+            kwargs[name] = _value(value, default, f'{where}.{name}')
     return cls(**kwargs)
+
+
+def _value(value: Any, default: Any, where: str) -> Any:
+    """``value`` as the type of ``default``; a ConfigError where it would change meaning."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f'{where} must be true or false, got {value!r}')
+        return value
+    if isinstance(default, int):
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not float(value).is_integer()):
+            raise ConfigError(f'{where} must be an integer, got {value!r}')
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'{where} must be a number, got {value!r}')
+        return float(value)
+    if not isinstance(value, type(default)):
+        raise ConfigError(f'{where} must be a {type(default).__name__}, got {value!r}')
+    return value
 
 
 def endosurf_config(config: TADFConfig | None = None) -> TADFConfig:

@@ -22,7 +22,6 @@ class StreamNode(Node):
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self._reset_requested = False
-        self._time_jumps = 0
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
 
     def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
@@ -45,7 +44,6 @@ class StreamNode(Node):
         self.worker.put((stamp_ns, messages, arrival))
 
     def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
-        self._time_jumps += 1
         self._reset_requested = True
         self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
                                   f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
@@ -76,7 +74,7 @@ class StreamNode(Node):
             'worker_dropped_frames': self.worker.dropped,
             'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
             'sync_dropped_unmatched': counters.dropped_unmatched,
-            'time_jumps_back': self._time_jumps, 'skipped_inputs': self.drops.total,
+            'time_jumps_back': counters.time_jumps_back, 'skipped_inputs': self.drops.total,
             **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
             **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
         }
