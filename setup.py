@@ -1,8 +1,13 @@
 from glob import glob
+from pathlib import Path
+from runpy import run_path
 
 from setuptools import find_packages, setup
 
 PACKAGE = 'tadf_ros'
+# one table of console scripts, read without importing the package (its dependencies)
+CONSOLE_SCRIPTS = run_path(str(Path(__file__).resolve().parent / 'tadf_ros' / 'cli' /
+                               'commands.py'))['CONSOLE_SCRIPTS']
 
 setup(
     name=PACKAGE,
@@ -35,16 +40,7 @@ setup(
     description='Tracking-Aware Deformation Field: live 3D soft-tissue deformation as ROS 2 nodes',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'tadf-tracker = tadf_ros.nodes.tracker_node:main',
-            'tadf-deformation = tadf_ros.nodes.deformation_node:main',
-            'tadf-bringup = tadf_ros.cli.bringup:main',
-            'tadf-phantom = tadf_ros.cli.phantom:main',
-            'tadf-eval = tadf_ros.cli.eval:main',
-            'tadf-demo = tadf_ros.cli.demo:main',
-            'tadf-bag-from-endonerf = tadf_ros.cli.bag_from_endonerf:main',
-            'tadf-play = tadf_ros.cli.play:main',
-            'tadf-record = tadf_ros.cli.record:main',
-        ],
+        'console_scripts': [f'{name} = {module}:main'
+                            for name, module in CONSOLE_SCRIPTS.items()],
     },
 )

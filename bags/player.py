@@ -16,7 +16,7 @@ from rosbags.rosbag2 import Reader
 
 from bags.qos import to_rclpy
 from msg_adapters.flavours import rclpy_class
-from tadf_ros.errors import BagError, ConfigError
+from tadf_ros.errors import BagError, ConfigError, TadfError
 from tadf_ros.ros.dds import use_project_profile
 
 
@@ -161,9 +161,9 @@ class BagPlayer:
         while not stop.is_set():
             try:
                 played = self.play_once(stop)
-            except Exception as error:
-                if isinstance(error, (BagError, ConfigError)):
-                    raise
+            except TadfError:
+                raise
+            except Exception as error:  # rosbags raises several types for damaged bags
                 raise BagError(f'bag ends early or is damaged after {self.published} '
                                f'messages: {error}') from None
             if not self.options.loop or played == 0:

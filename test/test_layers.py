@@ -29,7 +29,7 @@ ALLOWED = {
                      'msg_adapters', 'bags'},
 }
 ROS_FREE = ['tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model', 'tadf_ros.data',
-            'tadf_ros.pipeline', 'tadf_ros.evaluation', 'tadf_ros.cli']
+            'tadf_ros.pipeline', 'tadf_ros.evaluation']
 
 
 def _modules() -> dict[str, Path]:
@@ -55,15 +55,14 @@ def _imports(path: Path) -> set[str]:
 
 
 def _layer(module: str) -> str | None:
-    if module in BASE or module in ('tadf_ros', 'msg_adapters.errors'):
+    if module in BASE or module == 'tadf_ros':
         return None
     return max((layer for layer in ALLOWED if module == layer or module.startswith(layer + '.')),
                key=len, default=None)
 
 
 def test_every_module_belongs_to_a_layer():
-    loose = [m for m in _modules() if m not in BASE | {'tadf_ros'} and _layer(m) is None
-             and m != 'msg_adapters.errors']
+    loose = [m for m in _modules() if m not in BASE | {'tadf_ros'} and _layer(m) is None]
     assert not loose, f'modules outside every layer: {loose}'
 
 
@@ -79,8 +78,6 @@ def test_imports_point_down_the_layers():
         for imported in _imports(path) & set(modules):
             if imported in allowed_prefixes or any(imported.startswith(p + '.')
                                                    for p in allowed_prefixes - {'tadf_ros'}):
-                continue
-            if name == 'msg_adapters.errors' and imported == 'tadf_ros.errors':
                 continue
             wrong.append(f'{name} imports {imported}')
     assert not wrong, '\n'.join(wrong)
@@ -114,8 +111,7 @@ def test_no_import_cycles_between_modules():
 
 def test_the_core_imports_neither_rclpy_nor_rosbags():
     modules = [m for m in _modules() if any(m == layer or m.startswith(layer + '.')
-                                            for layer in ROS_FREE)
-               and not m.startswith('tadf_ros.cli')]
+                                            for layer in ROS_FREE)]
     code = ('import importlib, sys\n'
             f'for name in {modules!r}:\n    importlib.import_module(name)\n'
             'print(sorted({m.split(".")[0] for m in sys.modules} & {"rclpy", "rosbags", '

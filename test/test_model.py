@@ -1,38 +1,32 @@
 import cv2
 import numpy as np
 import pytest
-from session_helpers import small_model_config
+from session_helpers import phantom_input_frames, small_model_config
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer, endosurf_config
-from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 
 
 @pytest.fixture(scope='module')
 def phantom_frames(small_phantom):
-    sequence = EndoNerfSequence(small_phantom)
-    frames = list(sequence)
-    tracker = GridTracker(GridSpec(8, 10, 6), LucasKanadeTracker(grid_shape=(8, 10)))
-    fields = [tracker.process(f.rgb, f.tool_mask).dense_displacement for f in frames]
-    return sequence, frames, fields
+    return phantom_input_frames(small_phantom)
 
 
-def _trainer(sequence, frames, fields, config) -> Trainer:
-    trainer = Trainer.for_reference(config, sequence.intrinsics, frames[0].depth_m, 0,
-                                    frames[0].tool_mask, recent_ray_fraction=0.0)
+def _trainer(frames, config) -> Trainer:
+    trainer = Trainer.for_reference(config, frames[0].intrinsics, frames[0].depth_m, 0,
+                                    frames[0].excluded, recent_ray_fraction=0.0)
     for index, frame in enumerate(frames):
-        trainer.add_frame(index * 66_666_667, frame.rgb, frame.depth_m, frame.tool_mask,
-                          fields[index])
+        trainer.add_frame(index * 66_666_667, frame.rgb, frame.depth_m, frame.excluded,
+                          frame.displacement)
     return trainer
 
 
 def test_training_lowers_the_loss(phantom_frames):
-    trainer = _trainer(*phantom_frames, small_model_config())
+    trainer = _trainer(phantom_frames, small_model_config())
     losses = [trainer.step()['total'] for _ in range(40)]
     assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:5])
     assert trainer.iteration == 40
@@ -76,18 +70,19 @@ def test_tadf_recovers_a_known_rigid_shift_better_than_zero():
 
 
 def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_path):
-    sequence, frames, fields = phantom_frames
-    trainer = _trainer(sequence, frames, fields, small_model_config())
+    frames = phantom_frames
+    trainer = _trainer(frames, small_model_config())
     for _ in range(3):
         trainer.step()
     trainer.save(tmp_path / 'model.pt', extras={'note': 'kept'})
     restored = Trainer.load(tmp_path / 'model.pt')
     assert restored.extras == {'note': 'kept'} and restored.iteration == 3
     uv = regular_query_grid(160, 128, 16)
-    x_ref = depth_to_points(frames[0].depth_m, sequence.intrinsics)[
+    x_ref = depth_to_points(frames[0].depth_m, frames[0].intrinsics)[
         uv[:, 1].astype(int), uv[:, 0].astype(int)]
-    np.testing.assert_array_equal(trainer.deformation(x_ref, 5 * 66_666_667, fields[5]),
-                                  restored.deformation(x_ref, 5 * 66_666_667, fields[5]))
+    field = frames[5].displacement
+    np.testing.assert_array_equal(trainer.deformation(x_ref, 5 * 66_666_667, field),
+                                  restored.deformation(x_ref, 5 * 66_666_667, field))
     np.testing.assert_array_equal(trainer.render(0, None, 0.1)[0],
                                   restored.render(0, None, 0.1)[0])
     assert trainer.step() == restored.step()
@@ -96,10 +91,10 @@ def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_
 def test_endosurf_is_the_same_model_without_tracks(phantom_frames):
     config = endosurf_config(small_model_config())
     assert not config.deformation.use_tracks
-    trainer = _trainer(*phantom_frames, config)
+    trainer = _trainer(phantom_frames, config)
     losses = trainer.step()
     assert np.isfinite(losses['total'])
-    tadf = _trainer(*phantom_frames, small_model_config())
+    tadf = _trainer(phantom_frames, small_model_config())
     assert sum(p.numel() for p in tadf.model.deformation.parameters()) > sum(
         p.numel() for p in trainer.model.deformation.parameters())
 
@@ -116,11 +111,11 @@ def test_config_yaml_round_trip_and_errors(tmp_path):
 
 
 def test_the_frame_buffer_keeps_the_reference_and_the_newest_frames(phantom_frames):
-    sequence, frames, fields = phantom_frames
-    trainer = _trainer(sequence, frames[:1], fields[:1], small_model_config(max_frames=4))
+    frames = phantom_frames
+    trainer = _trainer(frames[:1], small_model_config(max_frames=4))
     for index in range(1, 12):
         frame = frames[index]
-        trainer.add_frame(index, frame.rgb, frame.depth_m, frame.tool_mask, fields[index])
+        trainer.add_frame(index, frame.rgb, frame.depth_m, frame.excluded, frame.displacement)
         assert trainer.frame_count == min(index + 1, 4)
     stamps = {trainer.buffer.stamps[slot] for slot in trainer.buffer.order}
     assert 0 in stamps and 11 in stamps

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -28,20 +28,33 @@ def load_ground_truth(root: Path | str) -> dict[str, np.ndarray] | None:
     return arrays
 
 
-@dataclass(frozen=True)
 class GroundTruthAtPixels:
-    deformation: np.ndarray  # (T, N, 3) float64 metres, NaN where the pixel is not tissue
-    tracks: np.ndarray  # (T, N, 2) float32 px, where each query point is at frame t
-    visible: np.ndarray  # (T, N) bool
+    """The ground truth of reference pixels ``uv`` (N, 2), read at the nearest pixel when first
+    asked for; tracks keep the sub-pixel offset of ``uv`` from that pixel."""
+
+    def __init__(self, gt: dict[str, np.ndarray], uv: np.ndarray) -> None:
+        height, width = gt['visible'].shape[1:]
+        self._gt = gt
+        self._column, self._row = nearest_pixel(uv, width, height)
+        self._offset = (np.asarray(uv, np.float32)
+                        - np.stack([self._column, self._row], -1)).astype(np.float32)
+
+    @cached_property
+    def deformation(self) -> np.ndarray:
+        """(T, N, 3) float64 metres, NaN where the pixel is not tissue."""
+        return np.asarray(self._gt['deformation'][:, self._row, self._column], np.float64)
+
+    @cached_property
+    def tracks(self) -> np.ndarray:
+        """(T, N, 2) float32 px: where each query point is at frame t."""
+        return (np.asarray(self._gt['tracks'][:, self._row, self._column], np.float32)
+                + self._offset[None])
+
+    @cached_property
+    def visible(self) -> np.ndarray:
+        """(T, N) bool."""
+        return np.asarray(self._gt['visible'][:, self._row, self._column])
 
 
 def ground_truth_at_pixels(gt: dict[str, np.ndarray], uv: np.ndarray) -> GroundTruthAtPixels:
-    """The ground truth of reference pixels ``uv`` (N, 2), read at the nearest pixel; tracks
-    keep the sub-pixel offset of ``uv`` from that pixel."""
-    height, width = gt['visible'].shape[1:]
-    column, row = nearest_pixel(uv, width, height)
-    offset = (np.asarray(uv, np.float32) - np.stack([column, row], -1)).astype(np.float32)
-    return GroundTruthAtPixels(
-        deformation=np.asarray(gt['deformation'][:, row, column], np.float64),
-        tracks=np.asarray(gt['tracks'][:, row, column], np.float32) + offset[None],
-        visible=np.asarray(gt['visible'][:, row, column]))
+    return GroundTruthAtPixels(gt, uv)

@@ -303,8 +303,8 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
         deformation[t] = np.where(reference.tool_mask[..., None], np.nan,
                                   scene.displacement(a, b, t)).astype(np.float32)
         tracks[t] = pixels.astype(np.float32)
-        inside = ((pixels[..., 0] > -0.5) & (pixels[..., 0] < config.width - 0.5)
-                  & (pixels[..., 1] > -0.5) & (pixels[..., 1] < config.height - 0.5))
+        column, row = np.rint(pixels[..., 0]), np.rint(pixels[..., 1])
+        inside = (column >= 0) & (column < config.width) & (row >= 0) & (row < config.height)
         under_tool = left.tool_mask[nearest_pixel(pixels, config.width, config.height)[::-1]]
         visible[t] = inside & ~under_tool & ~reference.tool_mask
         depth = left.depth_m.astype(np.float64)

@@ -41,8 +41,7 @@ class TADFModel(nn.Module):
         return self.config.deformation.use_tracks
 
     def delta_x(self, x_o: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
-                     lookup: TrackLookup | None,
-                     noise: torch.Tensor | None = None) -> torch.Tensor:
+                lookup: TrackLookup | None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Δx = Ψ_d(x_o, P̂_t(x_o), t) for x_o (R, S, 3), time (R, 1, 1), frame (R,).
 
         ``noise`` (bool, like x_o[..., 0]) clears those inputs x_o ("w/ noise")."""
@@ -73,7 +72,7 @@ class TADFModel(nn.Module):
         epsilon = self.config.renderer.jvp_epsilon
         stepped = x_o + epsilon * unit
         delta_stepped = self.delta_x(stepped, rays.time[:, None], rays.frame, rays.lookup,
-                                          noise)
+                                     noise)
         v_c = F.normalize(unit + (delta_stepped - delta) / epsilon, dim=-1)
         color = self.radiance(x_c, v_c, F.normalize(gradients, dim=-1), feature)
         weights = neus_weights(sdf[..., 0], gradients, rays.directions, depths,
@@ -95,7 +94,7 @@ class TADFModel(nn.Module):
                 noise = torch.rand(x_o.shape[:-1], device=x_o.device,
                                    generator=generator) < noise_fraction
             delta = self.delta_x(x_o, rays.time[known][:, None], rays.frame[known],
-                                      rays.lookup, noise)
+                                 rays.lookup, noise)
             sdf, _ = self.sdf(x_o + delta)
             gradients = torch.autograd.grad(sdf, x_o, torch.ones_like(sdf),
                                             create_graph=self.training)[0]

@@ -82,7 +82,7 @@ class DeformationQuery:
             noise = torch.rand(x_ref.shape[:-1], device=device,
                                generator=generator) < self.noise_fraction
         canonical = x_ref + self.model.delta_x(x_ref, torch.zeros_like(time), frame, None,
-                                                    noise)
+                                               noise)
         x_o = x_ref.clone()
         for _ in range(iterations):
             x_o = canonical - self.model.delta_x(x_o, time, frame, lookup, noise)

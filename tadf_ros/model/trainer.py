@@ -41,7 +41,6 @@ class Trainer:
         self.normalisation = normalisation
         self.bounds = bounds
         self.reference_stamp_ns = int(reference_stamp_ns)
-        self.recent_ray_fraction = recent_ray_fraction
         self.device = select_device(config.trainer.device)
         with torch.random.fork_rng(devices=[]):  # seeds the initial weights, not the process
             torch.manual_seed(config.trainer.seed)
@@ -171,7 +170,7 @@ class Trainer:
             intrinsics={'width': k.width, 'height': k.height, 'fx': k.fx, 'fy': k.fy,
                         'cx': k.cx, 'cy': k.cy},
             reference_stamp_ns=self.reference_stamp_ns,
-            recent_ray_fraction=self.recent_ray_fraction,
+            recent_ray_fraction=self.buffer.recent_ray_fraction,
             frames=self.buffer.state() if include_frames else None, extras=extras or {})
 
     def save(self, path: Path | str, include_frames: bool = True,

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from tadf_ros import contract
-from tadf_ros.errors import ConfigError, TadfError
+from tadf_ros.errors import ConfigError, InputError, TadfError
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -160,8 +160,8 @@ class DeformationNode(StreamNode):
         try:
             frame = session.with_depth(decode(messages))
             estimate = session.process(frame, new_reference=self._take_reset_request())
-        except TadfError as error:
-            self.drops.drop(getattr(error, 'cause', 'reference_invalid'), str(error))
+        except InputError as error:
+            self.drops.drop(error.cause, str(error))
             return
         reference = session.reference
         if estimate.new_reference:

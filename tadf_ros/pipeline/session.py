@@ -210,8 +210,6 @@ class DeformationSession:
 
     def resume(self, path: Path) -> int:
         """Continue from a checkpoint: its reference and model; returns its iteration."""
-        if not path.exists():
-            raise CheckpointError(f'checkpoint {path} does not exist')
         trainer = Trainer.load(path, device=self.config.model.trainer.device)
         extras = trainer.extras
         if 'uv' not in extras:
