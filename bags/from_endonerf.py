@@ -29,7 +29,9 @@ def convert(sequence_dir: Path, out: Path, *, fps: float = 15.0, start_stamp_s: 
         raise BagError(f'{out} exists already')
     sequence = EndoNerfSequence(sequence_dir, clean=False)
     streams = [(contract.LEFT_IMAGE, IMAGE), (contract.LEFT_CAMERA_INFO, CAMERA_INFO),
-               (contract.DEPTH_IMAGE, IMAGE), (contract.MASK_IMAGE, IMAGE)]
+               (contract.DEPTH_IMAGE, IMAGE)]
+    if sequence.has_masks:
+        streams.append((contract.MASK_IMAGE, IMAGE))
     if sequence.has_right:
         streams += [(contract.RIGHT_IMAGE, IMAGE), (contract.RIGHT_CAMERA_INFO, CAMERA_INFO)]
     with Writer(out, version=9, storage_plugin=STORAGES[storage]) as writer:
@@ -47,9 +49,11 @@ def convert(sequence_dir: Path, out: Path, *, fps: float = 15.0, start_stamp_s: 
                     sequence.intrinsics, stamp_ns=stamp, frame_id=left_id),
                 contract.DEPTH_IMAGE: array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp,
                                                    frame_id=left_id),
-                contract.MASK_IMAGE: array_to_image(frame.tool_mask.astype('uint8') * 255, 'mono8',
-                                                  stamp_ns=stamp, frame_id=left_id),
             }
+            if sequence.has_masks:
+                messages[contract.MASK_IMAGE] = array_to_image(
+                    frame.tool_mask.astype('uint8') * 255, 'mono8', stamp_ns=stamp,
+                    frame_id=left_id)
             if frame.right_rgb is not None:
                 messages[contract.RIGHT_IMAGE] = array_to_image(
                     frame.right_rgb, 'rgb8', stamp_ns=stamp, frame_id=right_id, flavour=ROSBAGS)

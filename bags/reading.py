@@ -11,6 +11,8 @@ def topic_messages(bag: Path, topic: str) -> list[tuple[int, bytes, str]]:
     """(bag time ns, CDR payload, message type) of every message on ``topic``, in bag order."""
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
+        if not connections:  # rosbags reads every topic when given none
+            return []
         return [(timestamp, bytes(data), connection.msgtype)
                 for connection, timestamp, data in reader.messages(connections=connections)]
 

@@ -27,6 +27,9 @@
     checkpoint.resume_path: ""
     worker.queue_size: 4
     diagnostics_period_s: 1.0
+    inputs.use_mask: true
+    inputs.instrument_detection: when_no_mask
+    instruments.max_saturation: 0.27
     qos.reliability: best_effort
     qos.depth: 5
     sync.queue_size: 10

@@ -16,6 +16,8 @@
     lk.fb_threshold_px: 1.0
     lk.mask_dilation_px: 5
     inputs.use_mask: true
+    inputs.instrument_detection: when_no_mask
+    instruments.max_saturation: 0.27
     inputs.use_camera_info: true
     publish_heatmap: true
     worker.queue_size: 2

@@ -31,6 +31,15 @@ def shared_dir() -> Path:
 
 
 @pytest.fixture(scope='session')
+def hamlyn_invivo() -> Path:
+    """The real in-vivo clip of the shared folder (read there, never copied into the repo)."""
+    path = shared_dir() / 'real' / 'hamlyn_invivo'
+    if not (path / 'images').is_dir():
+        pytest.fail(f'{path} is missing: set TADF_SHARED to the project\'s shared folder')
+    return path
+
+
+@pytest.fixture(scope='session')
 def small_phantom(tmp_path_factory) -> Path:
     return write_phantom(tmp_path_factory.mktemp('phantom') / 'seq', SMALL)
 

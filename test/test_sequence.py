@@ -38,6 +38,26 @@ def test_plain_numbered_names_and_intrinsics_from_poses_bounds(small_phantom, tm
                                   .frame(10).rgb)
 
 
+def test_a_sequence_without_masks_excludes_nothing(small_phantom, tmp_path):
+    copy = tmp_path / 'nomasks'
+    shutil.copytree(small_phantom, copy, ignore=shutil.ignore_patterns('gt', 'masks'))
+    sequence = EndoNerfSequence(copy)
+    assert not sequence.has_masks and EndoNerfSequence(small_phantom).has_masks
+    frame = sequence.frame(3)
+    assert frame.tool_mask.shape == (128, 160) and not frame.tool_mask.any()
+    assert np.isfinite(frame.depth_m).mean() > 0.9
+
+
+def test_real_clip_without_masks_loads(hamlyn_invivo):
+    sequence = EndoNerfSequence(hamlyn_invivo)
+    assert len(sequence) == 60 and sequence.has_right and not sequence.has_masks
+    frame = sequence.frame(0)
+    assert (sequence.width, sequence.height) == (360, 288)
+    assert sequence.intrinsics.fx == pytest.approx(579.06)
+    assert 0.4 < np.isfinite(frame.depth_m).mean() < 0.7
+    assert not np.isfinite(frame.depth_m[:, :100]).any()
+
+
 def test_missing_depth_file_is_named(small_phantom, tmp_path):
     copy = tmp_path / 'broken'
     shutil.copytree(small_phantom, copy, ignore=shutil.ignore_patterns('gt'))

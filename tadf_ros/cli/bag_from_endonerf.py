@@ -16,7 +16,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='tadf-bag-from-endonerf',
         description='Convert an EndoNeRF-format folder into a rosbag2 of the input topics '
-        '(left/right image_rect and camera_info, depth/image as 32FC1 metres, mask/image).')
+        '(left/right image_rect and camera_info, depth/image as 32FC1 metres, and mask/image '
+        'when the sequence has masks/).')
     parser.add_argument('dir', type=Path, help='EndoNeRF-format sequence folder')
     parser.add_argument('out', type=Path, help='output bag folder (must not exist)')
     parser.add_argument('--fps', type=float, default=15.0, help='frame rate (default 15)')

@@ -61,6 +61,16 @@ def _bag_frame_count(bag: Path, namespace: str) -> int:
     return count
 
 
+def _node_inputs(bag: Path, namespace: str, deformation_parameters: list[str]) -> list[str]:
+    """The bag's topics the nodes subscribe to (the player waits for a subscriber on each)."""
+    stereo = 'depth_source:=stereo' in deformation_parameters
+    topics = [contract.LEFT_IMAGE, contract.LEFT_CAMERA_INFO, contract.MASK_IMAGE]
+    topics += ([contract.RIGHT_IMAGE, contract.RIGHT_CAMERA_INFO] if stereo
+               else [contract.DEPTH_IMAGE])
+    named = [contract.in_namespace(namespace, topic) for topic in topics]
+    return [topic for topic in named if message_count(bag, topic) is not None]
+
+
 class _Processes:
     def __init__(self, logs: Path) -> None:
         self.logs = logs
@@ -93,6 +103,11 @@ def run_demo(args: argparse.Namespace) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     bag, sequence = _input_bag(args, out)
     frames = _bag_frame_count(bag, args.namespace)
+    node_parameters = list(REPLAY_PARAMETERS)
+    if message_count(bag, contract.in_namespace(args.namespace, contract.MASK_IMAGE)) is None:
+        print(f'{bag} has no mask topic: the nodes run with inputs.use_mask false and find '
+              'instruments by colour', flush=True)
+        node_parameters.append('inputs.use_mask:=false')
     processes = _Processes(out / 'logs')
     outputs = out / 'outputs'
     if outputs.exists():
@@ -101,8 +116,8 @@ def run_demo(args: argparse.Namespace) -> Path:
     try:
         bringup = processes.start('bringup', [
             *child_command('tadf-bringup'), '--namespace', args.namespace,
-            *[item for p in REPLAY_PARAMETERS for item in ('--tracker-param', p,
-                                                            '--deformation-param', p)],
+            *[item for p in node_parameters for item in ('--tracker-param', p,
+                                                          '--deformation-param', p)],
             '--deformation-param', f'checkpoint.save_path:={checkpoint}',
             *[item for p in args.deformation_param for item in ('--deformation-param', p)]])
         recorder = processes.start('record', [
@@ -110,6 +125,7 @@ def run_demo(args: argparse.Namespace) -> Path:
                 contract.in_namespace(args.namespace, t) for t in OUTPUT_TOPICS], '/diagnostics'])
         player = processes.start('play', [
             *child_command('tadf-play'), str(bag), '--rate', str(args.rate),
+            '--topics', *_node_inputs(bag, args.namespace, args.deformation_param),
             '--wait-for-subscribers', '60', '--delay', '2'])
         topic = contract.in_namespace(args.namespace, contract.DEFORMATION_POINTS)
         published = count_messages(topic, 'sensor_msgs/msg/PointCloud2', frames, 20.0,

@@ -13,6 +13,8 @@ from bags.reading import topic_messages
 from msg_adapters import (
     deserialize,
     image_to_array,
+    image_to_depth_m,
+    image_to_mask,
     image_to_rgb8,
     mesh_from_marker_cdr,
     pointcloud_to_array,
@@ -22,13 +24,41 @@ from tadf_ros import contract
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import BagError
+from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
+from tadf_ros.tracking.instruments import InstrumentDetector
 
 
 def input_stamps(bag: Path, namespace: str) -> np.ndarray:
     topic = contract.in_namespace(namespace, contract.LEFT_IMAGE)
     return np.array(sorted(stamp_ns(deserialize(d, t)) for _, d, t in topic_messages(bag, topic)),
                     np.int64)
+
+
+def _input_arrays(bag: Path, namespace: str, topic: str, stamps: np.ndarray,
+                  convert) -> list[np.ndarray | None]:
+    """``convert``ed messages of an input topic, one per stamp (None where missing)."""
+    by_stamp = {}
+    for _, data, msgtype in topic_messages(bag, contract.in_namespace(namespace, topic)):
+        message = deserialize(data, msgtype)
+        by_stamp[stamp_ns(message)] = convert(message)
+    return [by_stamp.get(int(stamp)) for stamp in stamps]
+
+
+def consistency(bag: Path, namespace: str, export: DeformationExport) -> dict:
+    """Photometric and depth consistency of the published estimate (no ground truth needed);
+    reference points under the mask, or without one under detected instruments (as the nodes
+    do by default), are not scored."""
+    stamps = export.stamp_ns
+    images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, stamps, image_to_rgb8)
+    if any(image is None for image in images):
+        raise BagError(f'{bag} lacks left images for some published stamps')
+    depths = _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m)
+    masks = _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask)
+    excluded = masks[0] if masks[0] is not None else InstrumentDetector().excluded(images[0])
+    scored = textured_points(images[0], export.uv, excluded)
+    return consistency_scores(images[0], images, depths, export.uv, export.x_ref, export.delta,
+                              input_intrinsics(bag, namespace), scored).as_dict()
 
 
 def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> DeformationExport:
@@ -170,6 +200,7 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     takeover = _takeover_frame(outputs, namespace, stamps)
     summary: dict = {'frames': len(stamps), 'frames_with_points': published,
                      'model_takes_over_at_frame': takeover,
+                     'consistency': consistency(input_bag, namespace, export),
                      'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
                      'deformation': _last_diagnostics(outputs, 'tadf_deformation')}
     per_frame: dict[str, list[float]] = {}
@@ -222,6 +253,19 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
                          f'{errors["rmse_mm"]:.3f} | {errors["median_mm"]:.3f} | '
                          f'{errors["p95_mm"]:.3f} | {errors["max_mm"]:.3f} |')
         lines += ['', '![error over time](error_over_time.png)', '']
+    scores = summary['consistency']
+    lines += ['Without ground truth (reference points moved by the published Δx and projected '
+              'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):', '',
+              '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
+              '|---|---|---|---|---|',
+              f'| published | {scores["photometric_error"]:.3f} | '
+              f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
+              f'{scores["coverage"]:.3f} |',
+              f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
+              f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |', '',
+              f'- {scores["points"]} textured tissue reference points scored; depth '
+              f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
+              ' mm', '']
     for node in ('tracker', 'deformation'):
         values = summary[node]
         if values:

@@ -15,6 +15,7 @@ from tadf_ros.errors import CommandError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
 from tadf_ros.model import TADFConfig
 from tadf_ros.tracking import GridSpec
+from tadf_ros.tracking.instruments import DETECTION_MODES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='training times (s) at which to record the error vs ground truth')
     parser.add_argument('--lpips-weights', type=Path,
                         help='LPIPS (AlexNet) weights file; LPIPS is skipped without one')
+    parser.add_argument('--instrument-detection', choices=DETECTION_MODES,
+                        default='when_no_mask', help='exclude instruments and highlights found '
+                        'by their low saturation (default when_no_mask: for sequences without '
+                        'masks/, as the nodes do)')
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -59,7 +64,7 @@ def _main(argv: list[str] | None = None) -> int:
             raise CommandError(f'{args.query_uv} must hold (N, 2) pixels, holds {query_uv.shape}')
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
-    data = SequenceData.load(args.data_dir, GridSpec())
+    data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection)
     results = []
     for method in args.method:
         for noise in args.noise:

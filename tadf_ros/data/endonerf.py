@@ -23,7 +23,7 @@ class Frame:
     index: int
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_m: np.ndarray  # (H, W) float32 metres, NaN where invalid
-    tool_mask: np.ndarray  # (H, W) bool, True = excluded (tool)
+    tool_mask: np.ndarray  # (H, W) bool, True = excluded (tool); all False without masks/
     right_rgb: np.ndarray | None = None
 
 
@@ -115,21 +115,30 @@ class EndoNerfSequence:
         self._clean = clean
         self._images = _frame_files(self.root / 'images')
         self._depths = _frame_files(self.root / 'depth')
-        self._masks = _frame_files(self.root / 'masks')
         _check_same_frames(self._images, self._depths, self.root / 'depth')
-        _check_same_frames(self._images, self._masks, self.root / 'masks')
-        right = self.root / 'right'
-        self._rights = _frame_files(right) if right.is_dir() else None
-        if self._rights is not None:
-            _check_same_frames(self._images, self._rights, right)
+        self._masks = self._optional_frames('masks')
+        self._rights = self._optional_frames('right')
         self.keys = list(self._images)
         first = read_png(next(iter(self._images.values())))
         self.height, self.width = first.shape[:2]
         self.intrinsics = _read_intrinsics(self.root, self.width, self.height)
         self.baseline_m = _read_baseline(self.root)
 
+    def _optional_frames(self, name: str) -> dict[int, Path] | None:
+        folder = self.root / name
+        if not folder.is_dir():
+            return None
+        files = _frame_files(folder)
+        _check_same_frames(self._images, files, folder)
+        return files
+
     def __len__(self) -> int:
         return len(self.keys)
+
+    @property
+    def has_masks(self) -> bool:
+        """Whether the sequence has tool masks (without `masks/` nothing is excluded)."""
+        return self._masks is not None
 
     @property
     def has_right(self) -> bool:
@@ -151,15 +160,20 @@ class EndoNerfSequence:
         return cv2.cvtColor(self._checked(read_png(path, cv2.IMREAD_COLOR), path),
                             cv2.COLOR_BGR2RGB)
 
+    def _tool_mask(self, key: int) -> np.ndarray:
+        if self._masks is None:
+            return np.zeros((self.height, self.width), bool)
+        path = self._masks[key]
+        return self._checked(read_png(path, cv2.IMREAD_GRAYSCALE), path) >= 128
+
     def frame(self, position: int) -> Frame:
         key = self.keys[position]
         rgb = self._rgb(self._images[key])
-        depth_path, mask_path = self._depths[key], self._masks[key]
+        depth_path = self._depths[key]
         depth_raw = self._checked(read_png(depth_path), depth_path)
         if depth_raw.ndim == 3:
             depth_raw = depth_raw[:, :, 0]
-        mask_raw = self._checked(read_png(mask_path, cv2.IMREAD_GRAYSCALE), mask_path)
-        tool_mask = mask_raw >= 128
+        tool_mask = self._tool_mask(key)
         depth_m = depth_raw.astype(np.float32) / 1000.0
         depth_m[depth_raw == 0] = np.nan
         if self._clean:

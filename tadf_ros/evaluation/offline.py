@@ -5,21 +5,23 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.endonerf import EndoNerfSequence, Frame
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import ConfigError
+from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
+from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 METHODS = ('tadf', 'endosurf', 'direct')
 Progress = Callable[[int, int, str], None]
@@ -61,14 +63,26 @@ class SequenceData:
     stamps: np.ndarray
 
     @classmethod
-    def load(cls, root: Path, grid: GridSpec) -> SequenceData:
+    def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
+             detector: InstrumentDetector | None = None) -> SequenceData:
+        """The sequence tracked; instruments are found by colour where ``instrument_detection``
+        (one of DETECTION_MODES) says so, as the nodes do."""
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
+        if detects(instrument_detection, sequence.has_masks):
+            detector = detector or InstrumentDetector()
+            frames = [_excluding(frame, detector.excluded(frame.rgb)) for frame in frames]
         tracker = GridTracker(grid, LucasKanadeTracker(grid_shape=(grid.rows, grid.cols)))
         fields = np.stack([tracker.process(f.rgb, f.tool_mask).dense_displacement
                            for f in frames])
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(sequence, frames, fields, load_ground_truth(root), stamps)
+
+
+def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
+    excluded = frame.tool_mask | pixels
+    return replace(frame, tool_mask=excluded,
+                   depth_m=np.where(excluded, np.nan, frame.depth_m).astype(np.float32))
 
 
 def _method_config(options: EvalOptions) -> TADFConfig:
@@ -203,9 +217,14 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
         mse.append(a)
         maxse.append(b)
         coverage.append(float(np.isfinite(export.delta[index]).all(axis=1).mean()))
+    reference = data.frames[0]
+    scored = textured_points(reference.rgb, export.uv, reference.tool_mask)
     metrics = {'point_cloud': {'mse_mm2': float(np.nanmean(mse)),
                                'maxse_mm2': float(np.nanmean(maxse))},
-               'coverage': float(np.mean(coverage))}
+               'coverage': float(np.mean(coverage)),
+               'consistency': consistency_scores(
+                   reference.rgb, [f.rgb for f in data.frames], [f.depth_m for f in data.frames],
+                   export.uv, export.x_ref, export.delta, intrinsics, scored).as_dict()}
     if data.gt is not None:
         truth = ground_truth_at_pixels(data.gt, export.uv)
         true, visible = truth.deformation, truth.visible
@@ -264,8 +283,9 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
 def table_markdown(results: list[dict]) -> str:
     """Rows shaped like the paper's Table I: method x noise x sequence."""
     lines = ['| sequence | method | noise | PSNR | SSIM | LPIPS | MSE (mm²) | MaxSE (mm²) | '
-             'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | iterations |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | 1 - NCC | '
+             '1 - NCC estimated | 1 - NCC zero motion | coverage | iterations |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
 
     def number(value, digits=3):
         return '-' if value is None or (isinstance(value, float) and np.isnan(value)) else \
@@ -274,6 +294,7 @@ def table_markdown(results: list[dict]) -> str:
     for r in results:
         vision = r.get('vision') or {}
         gt = r.get('ground_truth') or {}
+        consistency = r['consistency']
         lines.append(
             f'| {Path(r["sequence"]).name} | {r["method"]} | {"w/" if r["noise"] else "w/o"}'
             f' ({r["noise"]:g}) | {number(vision.get("psnr"), 2)} | {number(vision.get("ssim"))} '
@@ -282,5 +303,8 @@ def table_markdown(results: list[dict]) -> str:
             f'{number(gt.get("all", {}).get("rmse_mm"))} | '
             f'{number(gt.get("visible", {}).get("rmse_mm"))} | '
             f'{number(gt.get("zero_estimate", {}).get("rmse_mm"))} | '
+            f'{number(consistency["photometric_error"])} | '
+            f'{number(consistency["photometric_error_estimated"])} | '
+            f'{number(consistency["zero_motion_error"])} | {number(consistency["coverage"], 2)} | '
             f'{r.get("iterations", "-")} |')
     return '\n'.join(lines) + '\n'

@@ -17,6 +17,14 @@ def backproject(uv: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsic
     return np.stack([x, y, z], axis=-1)
 
 
+def project(points: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(N, 3) points in metres -> (N, 2) pixels (NaN for points not in front of the camera)."""
+    points = np.asarray(points, dtype=np.float64)
+    z = np.where(points[:, 2] > 0, points[:, 2], np.nan)
+    return np.stack([points[:, 0] / z * intrinsics.fx + intrinsics.cx,
+                     points[:, 1] / z * intrinsics.fy + intrinsics.cy], axis=-1)
+
+
 def nearest_pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """(column, row) int arrays of the pixels nearest to ``uv`` (..., 2), clipped into the
     image; non-finite coordinates map to pixel 0."""

@@ -20,8 +20,7 @@ from tadf_ros.model.background import BackgroundSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import OK, WARN
-from tadf_ros.ros.input_decoding import decode
-from tadf_ros.ros.inputs import SYNC_PARAMETERS
+from tadf_ros.ros.inputs import MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
@@ -70,6 +69,7 @@ PARAMETERS = [
     ParameterSpec('worker.queue_size', 4, 'frames waiting for the worker; the oldest is dropped '
                   '(and counted) beyond this', 1, 100),
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
+    *MASK_PARAMETERS,
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,
 ]
@@ -120,7 +120,8 @@ class DeformationNode(StreamNode):
         self._mesh_publisher = self.create_publisher(
             rclpy_class('visualization_msgs/msg/Marker'), contract.DEFORMATION_MESH,
             output_qos())
-        streams = ['image', 'camera_info', 'displacement', 'mask']
+        streams = ['image', 'camera_info', 'displacement'] + (
+            ['mask'] if values['inputs.use_mask'] else [])
         streams += (['right_image', 'right_camera_info'] if values['depth_source'] == 'stereo'
                     else ['depth'])
         if values['checkpoint.resume_path']:
@@ -158,7 +159,7 @@ class DeformationNode(StreamNode):
         stamp_ns, messages, arrival = item
         session = self.session
         try:
-            frame = session.with_depth(decode(messages))
+            frame = session.with_depth(self._decode(messages))
             estimate = session.process(frame, new_reference=self._take_reset_request())
         except InputError as error:
             self.drops.drop(error.cause, str(error))

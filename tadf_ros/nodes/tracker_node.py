@@ -9,8 +9,7 @@ from typing import Any
 from tadf_ros import contract
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.ros.health import OK, WARN, RateMeter
-from tadf_ros.ros.input_decoding import decode
-from tadf_ros.ros.inputs import SYNC_PARAMETERS
+from tadf_ros.ros.inputs import MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
@@ -43,8 +42,7 @@ PARAMETERS = [
                   'fails (px)', 0.05, 20.0),
     ParameterSpec('lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key '
                   'points (px)', 0, 50),
-    ParameterSpec('inputs.use_mask', True, 'synchronise with mask/image and hide key points '
-                  'under it'),
+    *MASK_PARAMETERS,
     ParameterSpec('inputs.use_camera_info', True, 'synchronise with left/camera_info and check '
                   'its size against the image'),
     ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap', read_only=False),
@@ -111,7 +109,7 @@ class TrackerNode(StreamNode):
         stamp_ns, messages, arrival = item
         started = time.monotonic()
         try:
-            frame = decode(messages)
+            frame = self._decode(messages)
         except InputError as error:
             self.drops.drop(error.cause, str(error))
             return

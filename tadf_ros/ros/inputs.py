@@ -12,6 +12,7 @@ from tadf_ros.contract import STREAMS
 from tadf_ros.pipeline.sync import ApproximateTimeSync
 from tadf_ros.ros.health import DropCounter
 from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.tracking.instruments import DETECTION_MODES
 
 SYNC_PARAMETERS = [
     ParameterSpec('sync.queue_size', 10, 'messages kept per input stream while waiting for a '
@@ -20,6 +21,16 @@ SYNC_PARAMETERS = [
                   0.0, 1.0),
     ParameterSpec('sync.warn_after_s', 3.0, 'warn when inputs arrive but nothing has '
                   'synchronised for this long (s)', 0.5, 600.0),
+]
+
+MASK_PARAMETERS = [
+    ParameterSpec('inputs.use_mask', True, 'synchronise with mask/image and exclude its pixels '
+                  '(tools) from tracking and deformation'),
+    ParameterSpec('inputs.instrument_detection', 'when_no_mask', 'find instruments and specular '
+                  'highlights by their low saturation and exclude them too: never, when_no_mask '
+                  '(inputs.use_mask false) or always', choices=DETECTION_MODES),
+    ParameterSpec('instruments.max_saturation', 0.27, 'HSV saturation below which a pixel counts '
+                  'as instrument or highlight', 0.01, 0.99),
 ]
 
 

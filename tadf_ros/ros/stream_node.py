@@ -3,15 +3,20 @@ the reset service, stamps that jump back, and /diagnostics."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from rclpy.node import Node
 
 from tadf_ros import contract
+from tadf_ros.errors import InputError
+from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
+from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import SynchronisedInputs
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker
+from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 
 class StreamNode(Node):
@@ -28,6 +33,9 @@ class StreamNode(Node):
         """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""
         from std_srvs.srv import Trigger
 
+        self._instruments = (InstrumentDetector(values['instruments.max_saturation'])
+                             if detects(values['inputs.instrument_detection'],
+                                        'mask' in streams) else None)
         self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
         self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
                                          self.drops, self._time_jumped)
@@ -36,6 +44,17 @@ class StreamNode(Node):
 
     def _process(self, item: tuple[int, dict, float]) -> None:
         raise NotImplementedError
+
+    def _decode(self, messages: dict[str, Any]) -> InputFrame:
+        """The synchronised set decoded, with detected instruments excluded where asked."""
+        frame = decode(messages)
+        if self._instruments is None:
+            return frame
+        excluded = frame.excluded | self._instruments.excluded(frame.rgb)
+        if excluded.all():
+            raise InputError('mask_all_excluded', 'mask and detected instruments exclude every '
+                             'pixel')
+        return replace(frame, excluded=excluded)
 
     def _diagnose(self) -> None:
         raise NotImplementedError

@@ -1,0 +1,50 @@
+"""Real in-vivo frames (../shared/real/hamlyn_invivo, no masks, SGBM depth with holes) through
+the converter and both nodes, scored without ground truth."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from msg_adapters.flavours import TYPESTORE
+from ros_helpers import run
+from tadf_ros.data.export import DeformationExport
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+FRAMES = 12
+
+
+def _first_frames(clip: Path, out: Path, frames: int) -> Path:
+    """The clip's first frames as an EndoNeRF folder of links (the data stays in shared/)."""
+    for folder in ('images', 'depth', 'right'):
+        (out / folder).mkdir(parents=True)
+        for path in sorted((clip / folder).iterdir())[:frames]:
+            (out / folder / path.name).symlink_to(path)
+    (out / 'calibration.yaml').symlink_to(clip / 'calibration.yaml')
+    return out
+
+
+def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
+    clip = _first_frames(hamlyn_invivo, tmp_path / 'clip', FRAMES)
+    out = tmp_path / 'demo'
+    result = run('tadf-demo', '--input', clip, '--out', out, '--train-after', '0',
+                 '--deformation-param', 'model.enabled:=false', timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'no mask topic' in result.stdout
+    with AnyReader([out / 'input_bag'], default_typestore=TYPESTORE) as reader:
+        assert '/endoscope/mask/image' not in {c.topic for c in reader.connections}
+    export = DeformationExport.load(out / 'deformation.npz')
+    assert export.delta.shape[0] == FRAMES
+    with_depth = np.isfinite(export.x_ref).all(axis=1)
+    estimated = np.isfinite(export.delta).all(axis=2)
+    assert 0.4 < with_depth.mean() < 0.7
+    assert not estimated[:, ~with_depth].any()
+    # measured on this clip: 0.84 .. 1.0 of the points with depth estimated in every frame
+    assert (estimated[:, with_depth].mean(axis=1) > 0.7).all()
+    scores = json.loads((out / 'report.json').read_text())['summary']['consistency']
+    # measured: 0.23 against zero motion's 0.75 on the estimated points, 0.56 against 0.72 on all
+    assert scores['photometric_error_estimated'] < 0.5 * scores['zero_motion_error_estimated']
+    assert scores['photometric_error'] < 0.9 * scores['zero_motion_error']
+    assert scores['points'] > 500
