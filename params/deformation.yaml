@@ -12,6 +12,7 @@
     model.use_tracks: true
     model.device: auto
     model.config_file: ""
+    model.track_loss_weight: 3.0
     model.width: 64
     model.rays_per_batch: 1024
     model.iterations_per_frame: 0

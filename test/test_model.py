@@ -53,20 +53,38 @@ def _rigid_scene(shift_px: float, frames: int = 4):
 def test_tadf_recovers_a_known_rigid_shift_better_than_zero():
     # 1.5 px per frame stays within the reach of the photometric loss (seeds 0-3: 3-7 % of
     # the shift left over); at 3 px per frame some seeds settle in a local minimum (29 %).
-    intrinsics, depth, images, fields = _rigid_scene(shift_px=1.5)
     config = small_model_config(train_scale=1.0, learning_rate=3e-3)
+    assert _rigid_shift_error(config, shift_px=1.5, iterations=200) < 0.25
+
+
+def _rigid_shift_error(config, shift_px: float, iterations: int) -> float:
+    """Median error, as a share of the shift, of the deformation at the last frame."""
+    intrinsics, depth, images, fields = _rigid_scene(shift_px=shift_px)
     trainer = Trainer.for_reference(config, intrinsics, depth, 0, recent_ray_fraction=0.0)
     excluded = np.zeros(depth.shape, bool)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
         trainer.add_frame(t * 10**8, image, depth, excluded, field)
-    for _ in range(200):
+    for _ in range(iterations):
         trainer.step()
     uv = regular_query_grid(64, 48, 8)
     x_ref = depth_to_points(depth, intrinsics)[uv[:, 1].astype(int), uv[:, 0].astype(int)]
-    truth = np.array([3 * 1.5 * 0.08 / 60.0, 0.0, 0.0])
-    estimated = trainer.deformation(x_ref, 3 * 10**8, fields[3])
-    error = np.linalg.norm(estimated - truth, axis=1)
-    assert np.median(error) < 0.25 * np.linalg.norm(truth)
+    truth = np.array([(len(images) - 1) * shift_px * 0.08 / 60.0, 0.0, 0.0])
+    estimated = trainer.deformation(x_ref, (len(images) - 1) * 10**8, fields[-1])
+    return float(np.median(np.linalg.norm(estimated - truth, axis=1)) / np.linalg.norm(truth))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('method', ['tadf', 'endosurf'])
+def test_track_supervision_starts_the_model_where_the_tracks_are(method):
+    # 3 px per frame is beyond the photometric loss's reach in 100 iterations (measured: 100 %
+    # of the shift left over for TADF and EndoSurf, seeds 0 and 1); the track loss leaves
+    # 0.7-2.1 %.
+    values = small_model_config(train_scale=1.0, learning_rate=3e-3).to_dict()
+    values['deformation']['use_tracks'] = method == 'tadf'
+    values['loss']['track'] = 1.0
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) < 0.1
+    values['loss']['track'] = 0.0
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
 
 
 def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_path):

@@ -33,6 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--iterations', type=int, default=None,
                         help='train this many iterations instead of a time budget')
     parser.add_argument('--config', type=Path, help='model configuration YAML')
+    parser.add_argument('--track-loss', type=float, default=None, metavar='WEIGHT',
+                        help='weight of the track loss on the deformation field (not in the '
+                        'paper; applies to tadf and endosurf; default: the configuration\'s, '
+                        '0)')
     parser.add_argument('--export', type=Path,
                         help='also copy the (first run\'s) deformation.npz here')
     parser.add_argument('--query-uv', type=Path, help='float32 (N, 2) reference pixels (.npy)')
@@ -57,6 +61,10 @@ def _main(argv: list[str] | None = None) -> int:
     if not args.data_dir.is_dir():
         raise CommandError(f'{args.data_dir} is not a folder')
     config = TADFConfig.from_yaml(args.config) if args.config else TADFConfig()
+    if args.track_loss is not None:
+        if args.track_loss < 0:
+            raise CommandError(f'--track-loss must not be negative, got {args.track_loss}')
+        config.loss.track = args.track_loss
     query_uv = None
     if args.query_uv is not None:
         query_uv = np.load(args.query_uv).astype(np.float32)

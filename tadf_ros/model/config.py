@@ -58,6 +58,10 @@ class LossConfig:
     sdf_surface: float = 1.0
     eikonal: float = 0.1
     angle: float = 0.02
+    # Not in the paper: Ψ_d supervised by back-projected tracked points (the direct estimate);
+    # 0 switches it off. It applies to TADF and EndoSurf alike.
+    track: float = 0.0
+    track_pairs_per_batch: int = 512
 
 
 @dataclass

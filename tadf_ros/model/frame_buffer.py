@@ -9,9 +9,11 @@ batch's rays comes from the newest frames.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ConfigError
@@ -29,6 +31,17 @@ def at_pixel_centres(array: np.ndarray, intrinsics: CameraIntrinsics,
     v = np.clip(np.rint((np.arange(small.height) + 0.5) * intrinsics.height / small.height
                         - 0.5), 0, intrinsics.height - 1).astype(int)
     return array[v[:, None], u[None, :]]
+
+
+@dataclass
+class TrackPairs:
+    """Reference points and where the tracks say they are in a buffered frame (both
+    back-projected from measured depth, normalised): the direct estimate as supervision."""
+
+    x_ref: torch.Tensor  # (K, 3)
+    x_now: torch.Tensor  # (K, 3)
+    time: torch.Tensor  # (K, 1) normalised time of the frame
+    frame: torch.Tensor  # (K,) buffer slots
 
 
 class FrameBuffer:
@@ -124,6 +137,39 @@ class FrameBuffer:
                         directions=self._directions[pixel],
                         time=self.times[choice][:, None], depth=self.depths[choice, pixel],
                         frame=choice, lookup=self.lookup, color=self.colors[choice, pixel])
+
+    def sample_track_pairs(self, count: int, generator: torch.Generator) -> TrackPairs | None:
+        """Up to ``count`` tracked reference pixels of random frames (not the reference) whose
+        reference and current positions both have depth; None before a second frame."""
+        device, small, full = self.device, self.small, self.intrinsics
+        with self._lock:
+            order = torch.as_tensor(self.order, device=device)
+        if len(order) < 2:
+            return None
+        reference = order[0]
+        choice = order[1:][torch.randint(len(order) - 1, (count,), device=device,
+                                         generator=generator)]
+        pixel = torch.randint(small.width * small.height, (count,), device=device,
+                              generator=generator)
+        uv = torch.stack([pixel % small.width, pixel // small.width], -1).float()
+        moved = self.fields.reshape(self.capacity, -1, 2)[choice, pixel]
+        # full-resolution pixels move by ``moved``; in the small image by its scaled value
+        now = uv + moved * torch.tensor([small.width / full.width, small.height / full.height],
+                                        device=device)
+        grid = torch.stack([(now[:, 0] + 0.5) / small.width * 2 - 1,
+                            (now[:, 1] + 0.5) / small.height * 2 - 1], -1)
+        depths = self.depths.reshape(self.capacity, 1, small.height, small.width)
+        tau_now = F.grid_sample(depths[choice], grid[:, None, None], align_corners=False,
+                                padding_mode='zeros').reshape(-1)
+        inside = (grid.abs() <= 1).all(-1)
+        tau_ref = self.depths[reference, pixel]
+        keep = inside & torch.isfinite(tau_now) & torch.isfinite(tau_ref) & (tau_now > 0)
+        if not keep.any():
+            return None
+        directions_now = ray_directions(now[keep], small)
+        return TrackPairs(x_ref=self.origin + tau_ref[keep, None] * self._directions[pixel[keep]],
+                          x_now=self.origin + tau_now[keep, None] * directions_now,
+                          time=self.times[choice[keep]][:, None], frame=choice[keep])
 
     # checkpoints ------------------------------------------------------------------------
     def state(self) -> dict:

@@ -6,16 +6,30 @@ import torch
 import torch.nn.functional as F
 
 from tadf_ros.model.config import LossConfig
+from tadf_ros.model.frame_buffer import TrackPairs
 from tadf_ros.model.model import RayBatch, TADFModel
 
-LOSS_NAMES = ('color', 'depth', 'eikonal', 'sdf_surface', 'angle')
+LOSS_NAMES = ('color', 'depth', 'eikonal', 'sdf_surface', 'angle', 'track')
+
+
+def track_loss(model: TADFModel, pairs: TrackPairs, rays: RayBatch) -> torch.Tensor:
+    """L1 distance (normalised) between the canonical points of a reference point and of
+    where the tracks put it in a later frame: Ψ_d must map the direct estimate onto one point."""
+    x_now = pairs.x_now[:, None]
+    x_ref = pairs.x_ref[:, None]
+    canonical_now = x_now + model.delta_x(x_now, pairs.time[:, None], pairs.frame, rays.lookup)
+    canonical_ref = x_ref + model.delta_x(x_ref, torch.zeros_like(pairs.time)[:, None],
+                                          pairs.frame, None)
+    return (canonical_now - canonical_ref).abs().sum(-1).mean()
 
 
 def training_losses(model: TADFModel, rays: RayBatch, near: float, far: float,
                     weights: LossConfig, generator: torch.Generator | None,
-                    noise_fraction: float) -> dict[str, torch.Tensor]:
-    """Colour L1, depth L1, eikonal, SDF = 0 at observed surface points and the angle between
-    surface normals and the view; ``total`` is their sum weighted by ``weights``."""
+                    noise_fraction: float, pairs: TrackPairs | None = None
+                    ) -> dict[str, torch.Tensor]:
+    """Colour L1, depth L1, eikonal, SDF = 0 at observed surface points, the angle between
+    surface normals and the view and, with ``pairs``, the track loss; ``total`` is their sum
+    weighted by ``weights``."""
     output = model.render(rays, near, far, randomise=True, generator=generator,
                           noise_fraction=noise_fraction)
     known = torch.isfinite(rays.depth)
@@ -31,5 +45,6 @@ def training_losses(model: TADFModel, rays: RayBatch, near: float, far: float,
         losses['angle'] = F.relu((normals * view).sum(-1)).mean()
     else:
         losses['sdf_surface'] = losses['angle'] = zero
+    losses['track'] = track_loss(model, pairs, rays) if pairs is not None else zero
     losses['total'] = sum(getattr(weights, name) * losses[name] for name in LOSS_NAMES)
     return losses

@@ -101,9 +101,11 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group['lr'] = self._learning_rate()
         rays = self.buffer.sample_rays(self.config.trainer.rays_per_batch, self.generator)
-        losses = training_losses(self.model, rays, self.bounds.near, self.bounds.far,
-                                 self.config.loss, self.generator,
-                                 self.config.trainer.noise_fraction)
+        loss = self.config.loss
+        pairs = (self.buffer.sample_track_pairs(loss.track_pairs_per_batch, self.generator)
+                 if loss.track > 0 else None)
+        losses = training_losses(self.model, rays, self.bounds.near, self.bounds.far, loss,
+                                 self.generator, self.config.trainer.noise_fraction, pairs)
         self.optimizer.zero_grad(set_to_none=True)
         losses['total'].backward()
         self.optimizer.step()

@@ -43,6 +43,9 @@ PARAMETERS = [
                   'EndoSurf baseline)'),
     ParameterSpec('model.device', 'auto', 'torch device', choices=('auto', 'cpu', 'cuda')),
     ParameterSpec('model.config_file', '', 'model configuration YAML (empty: defaults)'),
+    ParameterSpec('model.track_loss_weight', 3.0, 'weight of the loss that ties the '
+                  'deformation field to back-projected tracked points (not in the paper; 0: '
+                  'off)', 0.0, 1000.0),
     ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
     ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
     ParameterSpec('model.iterations_per_frame', 0, 'training iterations allowed per received '
@@ -80,6 +83,7 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
     path = values['model.config_file']
     config = TADFConfig.from_yaml(path) if path else TADFConfig()
     config.deformation.use_tracks = bool(values['model.use_tracks'])
+    config.loss.track = float(values['model.track_loss_weight'])
     for field_config in (config.deformation, config.sdf, config.radiance):
         field_config.width = int(values['model.width'])
     config.trainer.device = values['model.device']
