@@ -1,19 +1,50 @@
-"""Stereo depth (SGBM) against the phantom's true depth, as `depth_source: stereo` uses it.
+"""Stereo (SGBM) as `depth_source: stereo` uses it: depth against the phantom's true depth, and
+disparity against the structured-light ground truth of a real SCARED frame.
 
-Run: .venv/bin/python bench/bench_stereo.py
+Run: .venv/bin/python bench/bench_stereo.py [--shared ../shared]
 """
 
 from __future__ import annotations
 
+import argparse
 import time
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
+
+SCARED_CONFIGS = [StereoConfig(32, 5, 10), StereoConfig(64, 5, 10), StereoConfig(128, 5, 10),
+                  StereoConfig(64, 7, 10), StereoConfig(64, 9, 10),
+                  StereoConfig(64, 5, 5), StereoConfig(64, 9, 5), StereoConfig(64, 11, 5)]
 
 
-def main() -> None:
+def scared(folder: Path) -> None:
+    """End-point error and bad-pixel shares on the non-occluded ground-truth pixels."""
+    left, right = (cv2.cvtColor(cv2.imread(str(folder / name)), cv2.COLOR_BGR2RGB)
+                   for name in ('left.png', 'right.png'))
+    truth = cv2.imread(str(folder / 'disparity.tiff'), cv2.IMREAD_UNCHANGED)
+    scored = cv2.imread(str(folder / 'occlusion.png'), cv2.IMREAD_GRAYSCALE) == 255
+    print(f'\nSCARED {folder.name} ({left.shape[1]} x {left.shape[0]}, {scored.sum()} '
+          'non-occluded ground-truth pixels)\n\n'
+          '| disparities | block | uniqueness | valid share | EPE (px) | > 1 px | > 3 px | ms |\n'
+          '|---|---|---|---|---|---|---|---|')
+    for config in SCARED_CONFIGS:
+        start = time.perf_counter()
+        disparity = stereo_disparity(left, right, config)
+        elapsed = 1000 * (time.perf_counter() - start)
+        found = np.isfinite(disparity[scored])
+        error = np.abs(disparity[scored] - truth[scored])[found]
+        print(f'| {config.num_disparities} | {config.block_size} | {config.uniqueness_ratio} | '
+              f'{found.mean():.3f} | {error.mean():.3f} | {(error > 1).mean():.3f} | '
+              f'{(error > 3).mean():.3f} | {elapsed:.0f} |')
+    print('\nEPE and bad-pixel shares are over the pixels SGBM matched (valid share of the '
+          'scored ones).')
+
+
+def phantom() -> None:
     config = PhantomConfig(frames=60)
     scene = PhantomScene(config)
     print('| frame | valid share | median error (mm) | p95 error (mm) | ms |\n'
@@ -29,6 +60,16 @@ def main() -> None:
         error = np.abs(depth - left.depth_m)[valid] * 1000
         print(f'| {frame} | {valid.mean():.3f} | {np.median(error):.3f} | '
               f'{np.percentile(error, 95):.3f} | {elapsed:.0f} |')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--shared', type=Path,
+                        default=Path(__file__).resolve().parents[1] / '..' / 'shared',
+                        help='the project\'s shared folder (default ../shared)')
+    args = parser.parse_args()
+    phantom()
+    scared(args.shared / 'real' / 'scared_d1k2')
 
 
 if __name__ == '__main__':

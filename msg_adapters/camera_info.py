@@ -12,13 +12,17 @@ from tadf_ros.camera import CameraIntrinsics
 
 
 def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
-    """Intrinsics of a CameraInfo; rejects an uncalibrated one (K all zero)."""
+    """Intrinsics of the rectified images of a CameraInfo: the left 3 x 3 of P (K describes the
+    raw camera; used only where P is all zero); rejects an uncalibrated one."""
     k = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
     p = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)
-    if k[0, 0] <= 0 or k[1, 1] <= 0:
-        raise MessageConversionError('camera_info is uncalibrated (K has no positive focal length)')
-    if p[0, 0] <= 0:
+    if p[0, 0] > 0 and p[1, 1] > 0:
+        k = p[:, :3].copy()
+    elif k[0, 0] > 0 and k[1, 1] > 0:
         p = np.hstack([k, np.zeros((3, 1))])
+    else:
+        raise MessageConversionError('camera_info is uncalibrated (neither P nor K has a '
+                                     'positive focal length)')
     if int(msg.width) <= 0 or int(msg.height) <= 0:
         raise MessageConversionError(f'camera_info has no image size ({msg.width} x {msg.height})')
     return CameraIntrinsics(width=int(msg.width), height=int(msg.height), k=k, p=p,

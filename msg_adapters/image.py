@@ -14,6 +14,8 @@ from msg_adapters.flavours import ROSBAGS, Flavour, header
 ENCODINGS: dict[str, tuple[type, int]] = {
     'rgb8': (np.uint8, 3),
     'bgr8': (np.uint8, 3),
+    'rgba8': (np.uint8, 4),
+    'bgra8': (np.uint8, 4),
     'mono8': (np.uint8, 1),
     '8UC1': (np.uint8, 1),
     '16UC1': (np.uint16, 1),
@@ -81,17 +83,23 @@ def array_to_image(array: np.ndarray, encoding: str, *, stamp_ns: int, frame_id:
         step=width * channels * dtype.itemsize, data=data)
 
 
+COLOUR_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8', '8UC1', 'mono16')
+
+
 def image_to_rgb8(msg: Any) -> np.ndarray:
-    """An rgb8, bgr8 or mono8 Image as an (H, W, 3) uint8 RGB array."""
-    if msg.encoding not in ('rgb8', 'bgr8', 'mono8', '8UC1'):
+    """A colour or grey Image (COLOUR_ENCODINGS; alpha dropped, mono16 scaled to 8 bits) as an
+    (H, W, 3) uint8 RGB array."""
+    if msg.encoding not in COLOUR_ENCODINGS:
         raise MessageConversionError(
-            f'colour image must be rgb8, bgr8 or mono8, got {msg.encoding!r}')
+            f'colour image must be one of {", ".join(COLOUR_ENCODINGS)}, got {msg.encoding!r}')
     pixels = image_to_array(msg)
+    if msg.encoding == 'mono16':
+        pixels = (pixels >> 8).astype(np.uint8)
     if pixels.ndim == 2:
         return np.repeat(pixels[:, :, None], 3, axis=2)
-    if msg.encoding == 'bgr8':
-        return np.ascontiguousarray(pixels[:, :, ::-1])
-    return pixels
+    if msg.encoding in ('bgr8', 'bgra8'):
+        return np.ascontiguousarray(pixels[:, :, 2::-1])
+    return np.ascontiguousarray(pixels[:, :, :3])
 
 
 def image_to_depth_m(msg: Any) -> np.ndarray:

@@ -19,6 +19,7 @@
     model.buffer_frames: 200
     model.takeover_iterations: 300
     model.takeover_agreement_m: 0.001
+    model.fill_without_depth: true
     model.torch_threads: 1
     model.training_nice: 10
     model.seed: 0

@@ -19,6 +19,7 @@ RNG = np.random.default_rng(0)
 CASES = {
     'rgb8': RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8),
     'bgr8': RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8),
+    'bgra8': RNG.integers(0, 256, (5, 7, 4), dtype=np.uint8),
     'mono8': RNG.integers(0, 256, (5, 7), dtype=np.uint8),
     '16UC1': RNG.integers(0, 65536, (5, 7), dtype=np.uint16),
     '32FC1': RNG.normal(size=(5, 7)).astype(np.float32),
@@ -86,6 +87,16 @@ def test_colour_depth_and_mask_helpers():
     np.testing.assert_array_equal(rgb, bgr[:, :, ::-1])
     mono = image_to_rgb8(array_to_image(CASES['mono8'], 'mono8', stamp_ns=0, frame_id='c'))
     assert mono.shape == (5, 7, 3)
+    bgra = CASES['bgra8']
+    np.testing.assert_array_equal(
+        image_to_rgb8(array_to_image(bgra, 'bgra8', stamp_ns=0, frame_id='c')), bgra[:, :, 2::-1])
+    np.testing.assert_array_equal(
+        image_to_rgb8(array_to_image(bgra, 'rgba8', stamp_ns=0, frame_id='c')), bgra[:, :, :3])
+    grey16 = image_to_rgb8(array_to_image(np.array([[0, 256 * 200 + 99]], np.uint16), 'mono16',
+                                          stamp_ns=0, frame_id='c'))
+    np.testing.assert_array_equal(grey16[0, :, 0], [0, 200])
+    with pytest.raises(MessageConversionError, match='colour image must be one of'):
+        image_to_rgb8(array_to_image(CASES['32FC2'], '32FC2', stamp_ns=0, frame_id='c'))
     millimetres = np.array([[0, 1500], [65535, 20]], np.uint16)
     depth = image_to_depth_m(array_to_image(millimetres, '16UC1', stamp_ns=0, frame_id='c'))
     assert np.isnan(depth[0, 0]) and depth[0, 1] == pytest.approx(1.5)

@@ -87,6 +87,27 @@ def test_track_supervision_starts_the_model_where_the_tracks_are(method):
     assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
 
 
+@pytest.mark.slow
+def test_the_reference_surface_meets_the_measured_depth(phantom_frames):
+    config = small_model_config()
+    config.loss.track = 3.0
+    trainer = _trainer(phantom_frames, config)
+    for _ in range(50):
+        trainer.step()
+    reference = phantom_frames[0]
+    depth = np.where(reference.excluded, np.nan, reference.depth_m)
+    uv = regular_query_grid(160, 128, 8)
+    x_ref = depth_to_points(depth, reference.intrinsics)[uv[:, 1].astype(int),
+                                                        uv[:, 0].astype(int)]
+    known = np.isfinite(x_ref).all(axis=1)
+    surface = trainer.query().reference_surface(uv[known], 0.6 * np.nanmin(depth),
+                                                1.4 * np.nanmax(depth))
+    error_mm = np.abs(surface[:, 2] - x_ref[known, 2]) * 1000
+    # measured: every ray meets the surface, median 0.67 mm, p90 1.5 mm (after 2: 0.6 % met)
+    assert np.isfinite(error_mm).mean() > 0.95
+    assert np.nanmedian(error_mm) < 2.0
+
+
 def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_path):
     frames = phantom_frames
     trainer = _trainer(frames, small_model_config())

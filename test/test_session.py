@@ -64,6 +64,51 @@ def test_the_gate_hands_over_once_the_model_agrees_and_keeps_it(frames):
     assert all(np.isfinite(e.delta).all(axis=1).mean() > 0.5 for e in later)
 
 
+def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
+    session, errors = _session(agreement_m=1.0)
+    try:
+        _feed_until_model_ready(session, frames)
+        trusted = session.process(frames[4])
+        session.config = replace(session.config, takeover_agreement_m=1e-9)
+        handed_back = session.process(frames[5])
+    finally:
+        session.stop_training()
+    assert not errors
+    assert trusted.source == 'model' and handed_back.source == 'direct'
+    np.testing.assert_array_equal(handed_back.x_ref, session.reference.x_ref)
+
+
+@pytest.mark.slow
+def test_the_trusted_model_estimates_points_without_depth(frames):
+    hole = np.zeros(frames[0].shape, bool)
+    hole[:, :frames[0].shape[1] // 4] = True
+    holed = [replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32))
+             for f in frames]
+    for fill in (True, False):
+        session, errors = _session(agreement_m=1.0, fill_without_depth=fill)
+        try:
+            first = _feed_until_model_ready(session, holed)[0]
+            deadline = time.monotonic() + 120
+            while session.background.trainer.iteration < 30 and time.monotonic() < deadline:
+                time.sleep(0.1)  # past the initial sphere of the SDF
+            later = session.process(holed[4])
+        finally:
+            session.stop_training()
+        assert not errors and later.source == 'model'
+        without_depth = ~np.isfinite(session.reference.x_ref).all(axis=1)
+        assert without_depth.mean() > 0.15
+        assert not np.isfinite(first.delta[without_depth]).any()
+        filled = np.isfinite(later.x_ref[without_depth]).all(axis=1)
+        if not fill:
+            assert not filled.any()
+            continue
+        assert filled.mean() > 0.8
+        assert np.isfinite(later.delta[without_depth][filled]).all()
+        depth = session.reference.depth_m
+        z = later.x_ref[without_depth][filled][:, 2]
+        assert (z >= 0.6 * np.nanmin(depth)).all() and (z <= 1.4 * np.nanmax(depth)).all()
+
+
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):
     session, _ = _session(agreement_m=1.0, model_enabled=False)
     estimates = [session.process(frame) for frame in frames]

@@ -160,3 +160,47 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     assert final['skipped.mask_all_excluded'] == '1'
     assert 'skipped input (image_encoding' in log
     assert tracker.returncode == 0
+
+
+def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):
+    from rclpy.qos import QoSProfile
+
+    node, executor = ros_node
+    collector = Collector(node, OUTPUTS)
+    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+             '/endoscope/mask/image': 'sensor_msgs/msg/Image'}
+    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+                  for topic, t in types.items()}
+    tracker = start('tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2', '-p',
+                    'sync.queue_size:=2')
+    texture = np.random.default_rng(1).integers(0, 256, (128, 160, 4)).astype(np.uint8)
+    mask = np.zeros((128, 160), np.uint8)
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
+                                                for p in publishers.values()), 30), stop(tracker)
+        executor.spin_once(timeout_sec=0.5)
+
+        def send(stamp, with_camera_info):
+            for topic, data in _input_messages(stamp, texture, mask, 'bgra8').items():
+                if with_camera_info or not topic.endswith('camera_info'):
+                    publishers[topic].publish(data)
+            spin_until(executor, lambda: False, 0.2)
+
+        for second in (1, 2, 3):  # before any camera_info: two wait for it, the oldest is dropped
+            send(second * 10**9, with_camera_info=False)
+        publishers['/endoscope/left/camera_info'].publish(
+            _input_messages(12345, texture, mask, 'bgra8')['/endoscope/left/camera_info'])
+        send(4 * 10**9, with_camera_info=False)
+        spin_until(executor, lambda: collector.count('/endoscope/tracking/keypoints') >= 3, 10)
+        spin_until(executor, lambda: False, 0.6)
+    finally:
+        log = stop(tracker)
+    clouds = [deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
+              for d in collector.messages['/endoscope/tracking/keypoints']]
+    assert [stamp_ns(c) for c in clouds] == [2 * 10**9, 3 * 10**9, 4 * 10**9], log
+    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
+                   collector.messages['/diagnostics']]
+    final = {kv.key: kv.value for d in diagnostics for s in d.status
+             if 'tadf_tracker' in s.name for kv in s.values}
+    assert final['skipped.camera_info_missing'] == '1'

@@ -72,12 +72,16 @@ def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> Def
         raise BagError(f'{outputs} holds no {topic} message')
     first = clouds[min(clouds)]
     uv = np.stack([first['u0'], first['v0']], -1).astype(np.float32)
-    x_ref = np.stack([first[n] - first['d' + n] for n in 'xyz'], -1).astype(np.float32)
+    # a point without depth gets its x_ref (from the model's surface) once the model is used
+    x_ref = np.full((len(uv), 3), np.nan, np.float32)
     delta = np.full((len(stamps), len(uv), 3), np.nan, np.float32)
     for index, stamp in enumerate(stamps):
         cloud = clouds.get(int(stamp))
         if cloud is not None and len(cloud) == len(uv):
             delta[index] = np.stack([cloud['dx'], cloud['dy'], cloud['dz']], -1)
+            start = np.stack([cloud[n] - cloud['d' + n] for n in 'xyz'], -1)
+            unset = ~np.isfinite(x_ref).all(axis=1)
+            x_ref[unset] = start[unset]
     return DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(stamps)),
                              stamp_ns=stamps, delta=delta, method='tadf', causal=True)
 
@@ -153,14 +157,13 @@ def input_intrinsics(bag: Path, namespace: str):
 
 
 def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport,
-             frame: int, per_frame: dict[str, list[float]], takeover: int | None,
-             intrinsics) -> None:
+             frame: int, per_frame: dict[str, list[float]], takeover: int | None) -> None:
     import matplotlib
 
     matplotlib.use('Agg')
     from matplotlib import pyplot
 
-    from tadf_ros.evaluation.figures import render_points_png
+    from tadf_ros.evaluation.figures import render_mesh_png
 
     stamp = int(export.stamp_ns[frame])
     heatmaps = topic_messages(outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP))
@@ -175,7 +178,8 @@ def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport
         mesh = mesh_from_marker_cdr(data)
         if mesh.stamp_ns == stamp and len(mesh.points):
             colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
-            render_points_png(out / 'mesh.png', mesh.points, colours, intrinsics)
+            faces = np.arange(len(mesh.points)).reshape(-1, 3)
+            render_mesh_png(out / 'mesh.png', mesh.points, faces, colours)
             break
     if per_frame:
         figure, axis = pyplot.subplots(figsize=(7, 3.5))
@@ -223,8 +227,7 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     magnitude = np.linalg.norm(export.delta, axis=-1)
     peak = np.where(np.isfinite(magnitude), magnitude, -1).max(axis=1)
     frame = int(np.argmax(peak))
-    _figures(out, outputs, namespace, export, frame, per_frame, takeover,
-             input_intrinsics(input_bag, namespace))
+    _figures(out, outputs, namespace, export, frame, per_frame, takeover)
     report = {'summary': summary, 'per_frame_rmse_mm': per_frame}
     (out / 'report.json').write_text(json.dumps(report, indent=2))
     (out / 'report.md').write_text(_markdown(summary, input_bag, sequence, frame))

@@ -4,25 +4,50 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from tadf_ros.camera import CameraIntrinsics
+
+def _rotation(elevation_deg: float, azimuth_deg: float) -> np.ndarray:
+    """Camera-frame (x right, y down, z forward) points seen from above and to the side."""
+    e, a = np.radians(elevation_deg), np.radians(azimuth_deg)
+    tilt = np.array([[1, 0, 0], [0, np.cos(e), -np.sin(e)], [0, np.sin(e), np.cos(e)]])
+    turn = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    return turn @ tilt
 
 
-def render_points_png(path: Path | str, vertices: np.ndarray, colours: np.ndarray,
-                      intrinsics: CameraIntrinsics, splat: int = 2) -> np.ndarray:
-    """A preview of coloured vertices seen by the camera (nearest wins), written as PNG."""
-    image = np.full((intrinsics.height, intrinsics.width, 3), 32, np.uint8)
-    finite = np.isfinite(vertices).all(axis=1) & (vertices[:, 2] > 0)
-    points, colours = vertices[finite], colours[finite]
-    order = np.argsort(-points[:, 2])
-    u = np.rint(intrinsics.fx * points[order, 0] / points[order, 2] + intrinsics.cx).astype(int)
-    v = np.rint(intrinsics.fy * points[order, 1] / points[order, 2] + intrinsics.cy).astype(int)
-    for du in range(splat):
-        for dv in range(splat):
-            inside = ((u + du >= 0) & (u + du < intrinsics.width) & (v + dv >= 0)
-                      & (v + dv < intrinsics.height))
-            image[v[inside] + dv, u[inside] + du] = colours[order][inside]
-    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    return image
+def render_mesh_png(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
+                    colours: np.ndarray, elevation_deg: float = 40.0, azimuth_deg: float = 25.0,
+                    size_px: tuple[int, int] = (800, 600)) -> None:
+    """The mesh as a shaded surface seen obliquely (orthographic, painter's order), each face in
+    the mean colour of its vertices (uint8 RGB) times a Lambert term, written as PNG."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+    from matplotlib.collections import PolyCollection
+
+    faces = faces[np.isfinite(vertices[faces]).all(axis=(1, 2))]
+    figure = pyplot.figure(figsize=(size_px[0] / 100, size_px[1] / 100), dpi=100)
+    axis = figure.add_axes((0, 0, 1, 1))
+    axis.set_facecolor((0.12, 0.12, 0.12))
+    axis.set_axis_off()
+    if len(faces):
+        centre = np.nanmedian(vertices[np.unique(faces)], axis=0)
+        seen = (vertices - centre) @ _rotation(elevation_deg, azimuth_deg).T
+        triangles = seen[faces]
+        normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        shade = 0.3 + 0.7 * np.abs(normals[:, 2])
+        colour = colours[faces].astype(np.float64).mean(axis=1) / 255.0 * shade[:, None]
+        order = np.argsort(-triangles[:, :, 2].mean(axis=1))  # far faces first
+        axis.add_collection(PolyCollection(triangles[order][:, :, :2],
+                                           facecolors=np.clip(colour[order], 0, 1),
+                                           edgecolors='none', antialiased=False))
+        low, high = triangles[..., :2].reshape(-1, 2).min(0), triangles[..., :2].reshape(
+            -1, 2).max(0)
+        pad = 0.05 * (high - low).max()
+        axis.set_xlim(low[0] - pad, high[0] + pad)
+        axis.set_ylim(high[1] + pad, low[1] - pad)  # image rows grow downwards
+        axis.set_aspect('equal')
+    figure.savefig(path, dpi=100, facecolor=axis.get_facecolor())
+    pyplot.close(figure)

@@ -249,7 +249,7 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
     matplotlib.use('Agg')
     from matplotlib import pyplot
 
-    from tadf_ros.evaluation.figures import render_points_png
+    from tadf_ros.evaluation.figures import render_mesh_png
     from tadf_ros.geometry.mesh import MeshColouring, depth_mesh, export_ply
 
     magnitude = np.linalg.norm(export.delta, axis=-1)
@@ -269,7 +269,7 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
     deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(
         export.delta[frame])
     export_ply(out / f'mesh_frame{frame:04d}.ply', deformed, faces, colours)
-    render_points_png(out / 'mesh.png', deformed, colours, data.sequence.intrinsics)
+    render_mesh_png(out / 'mesh.png', deformed, faces, colours)
     if per_frame_rmse_mm is not None:
         figure, axis = pyplot.subplots(figsize=(6, 3))
         axis.plot(per_frame_rmse_mm, label=export.method)

@@ -34,6 +34,16 @@ def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, left: CameraIntrin
     if left_rgb.shape != right_rgb.shape:
         raise InputError('size_mismatch',
                          f'left image is {left_rgb.shape}, right image {right_rgb.shape}')
+    disparity = stereo_disparity(left_rgb, right_rgb, config)
+    depth = np.full(disparity.shape, np.nan, np.float32)
+    valid = np.isfinite(disparity)
+    depth[valid] = left.fx * baseline_m / disparity[valid]
+    return depth
+
+
+def stereo_disparity(left_rgb: np.ndarray, right_rgb: np.ndarray,
+                     config: StereoConfig | None = None) -> np.ndarray:
+    """Disparity (H, W) float32 pixels of the left view, NaN where matching failed."""
     config = config or StereoConfig()
     channels = 3
     matcher = cv2.StereoSGBM_create(
@@ -42,7 +52,4 @@ def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, left: CameraIntrin
         uniquenessRatio=config.uniqueness_ratio, speckleWindowSize=100, speckleRange=2,
         disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     disparity = matcher.compute(left_rgb, right_rgb).astype(np.float32) / 16.0
-    depth = np.full(disparity.shape, np.nan, np.float32)
-    valid = disparity > 0.5
-    depth[valid] = left.fx * baseline_m / disparity[valid]
-    return depth
+    return np.where(disparity > 0.5, disparity, np.nan).astype(np.float32)

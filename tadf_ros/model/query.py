@@ -87,3 +87,34 @@ class DeformationQuery:
         for _ in range(iterations):
             x_o = canonical - self.model.delta_x(x_o, time, frame, lookup, noise)
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
+
+    @torch.no_grad()
+    def reference_surface(self, uv: np.ndarray, near_m: float, far_m: float,
+                          samples: int = 128) -> np.ndarray:
+        """(N, 3) metres: where each reference pixel's ray first crosses the model's surface
+        (SDF sign change, canonical points at the reference time), NaN where it does not
+        between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
+        device = self.device
+        k = self.intrinsics
+        uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)
+        directions = torch.stack([(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy,
+                                  torch.ones_like(uv[:, 0])], -1).double()
+        depths = torch.linspace(near_m, far_m, samples, dtype=torch.float64, device=device)
+        metres = directions[:, None] * depths[None, :, None]
+        center = torch.as_tensor(self.normalisation.center, device=device)
+        x_o = ((metres - center) / self.normalisation.scale).float()
+        time = torch.zeros(len(uv), 1, 1, device=device)
+        frame = torch.zeros(len(uv), dtype=torch.long, device=device)
+        sdf, _ = self.model.sdf(x_o + self.model.delta_x(x_o, time, frame, None))
+        sdf = sdf[..., 0].double()
+        crossing = (sdf[:, :-1] > 0) & (sdf[:, 1:] <= 0)
+        found = crossing.any(dim=1)
+        first = crossing.float().argmax(dim=1)
+        rows = torch.arange(len(uv), device=device)
+        before, after = sdf[rows, first], sdf[rows, first + 1]
+        share = before / (before - after).clamp_min(1e-12)
+        depth = depths[first] + share * (depths[1] - depths[0])
+        points = directions * depth[:, None]
+        points[~found] = float('nan')
+        return points.cpu().numpy()
+

@@ -56,7 +56,11 @@ PARAMETERS = [
                   'the direct estimate', 1, 10000000),
     ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
                   'over only once its median difference from the direct estimate (on points '
-                  'both know) is below this (m)', 0.0, 1.0),
+                  'both know) is below this (m), and hands back while it exceeds twice this',
+                  0.0, 1.0),
+    ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
+                  'reference points without measured depth (x_ref where the pixel ray meets the '
+                  'model surface)'),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
     ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
@@ -106,6 +110,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         stereo=StereoConfig(values['stereo.num_disparities'], values['stereo.block_size']),
         model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
         takeover_agreement_m=values['model.takeover_agreement_m'],
+        fill_without_depth=values['model.fill_without_depth'],
         ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None)
 
 
@@ -173,7 +178,7 @@ class DeformationNode(StreamNode):
             known = int(np.isfinite(reference.x_ref).all(axis=1).sum())
             self.get_logger().info(f'new reference at {stamp_ns / 1e9:.3f} s: {known} of '
                                    f'{len(reference.uv)} points have depth')
-        self._points_publisher.publish(points_cdr(reference.uv, reference.x_ref,
+        self._points_publisher.publish(points_cdr(reference.uv, estimate.x_ref,
                                                   estimate.delta, stamp_ns, frame.frame_id))
         self._mesh_publisher.publish(mesh_cdr(reference.mesh, estimate.delta, stamp_ns,
                                               frame.frame_id))

@@ -43,8 +43,8 @@ PARAMETERS = [
     ParameterSpec('lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key '
                   'points (px)', 0, 50),
     *MASK_PARAMETERS,
-    ParameterSpec('inputs.use_camera_info', True, 'synchronise with left/camera_info and check '
-                  'its size against the image'),
+    ParameterSpec('inputs.use_camera_info', True, 'wait for left/camera_info (the latest one '
+                  'received is used) and check its size against the image'),
     ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap', read_only=False),
     ParameterSpec('worker.queue_size', 2, 'frames waiting for the tracker; the oldest is '
                   'dropped (and counted) beyond this', 1, 100),

@@ -35,8 +35,12 @@ class SessionConfig:
     model: TADFConfig = field(default_factory=TADFConfig)
     schedule: BackgroundSchedule = field(default_factory=BackgroundSchedule)
     # the model replaces the direct estimate once its median difference from it (on the
-    # points both know) is at most this, after schedule.takeover_iterations
+    # points both know) is at most this, after schedule.takeover_iterations, and hands back
+    # to it while the difference exceeds twice this
     takeover_agreement_m: float = 0.001
+    # once trusted, the model also estimates reference points without measured depth (their
+    # x_ref where the pixel's ray meets the model's surface)
+    fill_without_depth: bool = True
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
 
 
@@ -61,6 +65,7 @@ class Estimate:
     delta: np.ndarray  # (N, 3) metres, NaN where unknown
     source: EstimateSource
     new_reference: bool
+    x_ref: np.ndarray  # (N, 3) the reference positions ``delta`` starts from
 
     @property
     def max_displacement_m(self) -> float:
@@ -89,6 +94,7 @@ class DeformationSession:
         self.background: BackgroundTrainer | None = None
         self._mesh_in_use: tuple | None = None
         self._model_trusted = False
+        self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
         self._last_source = 'none'
         self._last_max_m = 0.0
         self._last_difference_m = float('nan')
@@ -120,9 +126,9 @@ class DeformationSession:
         if frame.shape != reference.shape:
             raise InputError('size_mismatch', f'frame is {frame.shape[1]} x {frame.shape[0]}, '
                              f'the reference {reference.shape[1]} x {reference.shape[0]}')
-        delta, source = self._estimate(frame)
+        delta, x_ref, source = self._estimate(frame)
         self._refresh_mesh()
-        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started)
+        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started, x_ref)
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
         if self.config.ply_dir is not None:
             vertices, colours = reference.mesh.deformed(delta)
@@ -148,6 +154,7 @@ class DeformationSession:
                                    depth, MeshColouring(vertices, faces, x_ref))
         self._mesh_in_use = None
         self._model_trusted = False
+        self._surface = None
         if config.model_enabled:
             model_config, stamp_ns = config.model, frame.stamp_ns
             depth_m, excluded = frame.depth_m, frame.excluded
@@ -160,22 +167,45 @@ class DeformationSession:
                                                 self._on_training_error)
 
     # the estimate and its takeover gate --------------------------------------------------
-    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, EstimateSource]:
-        """The direct estimate, until the model has trained enough and agrees with it."""
+    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource]:
+        """(Δx, x_ref, source): the direct estimate, until the model has trained enough and
+        agrees with it (and while it keeps agreeing)."""
         reference = self.reference
         direct = direct_deformation(reference.uv, reference.x_ref, frame.displacement,
                                     frame.depth_m, frame.intrinsics, frame.excluded)
         query = self.background.query if self.background is not None else None
         if query is None:
-            return direct, 'direct'
-        model = query.deformation(reference.x_ref, frame.stamp_ns, frame.displacement)
+            return direct, reference.x_ref, 'direct'
+        x_ref = self._model_reference(query)
+        model = query.deformation(x_ref, frame.stamp_ns, frame.displacement)
         both = np.isfinite(direct).all(axis=1) & np.isfinite(model).all(axis=1)
         difference = (float(np.median(np.linalg.norm(model[both] - direct[both], axis=1)))
                       if both.any() else float('inf'))
         self._last_difference_m = difference
-        if difference <= self.config.takeover_agreement_m:
+        agreement = self.config.takeover_agreement_m
+        if difference <= agreement:
             self._model_trusted = True
-        return (model, 'model') if self._model_trusted else (direct, 'direct')
+        elif difference > 2 * agreement:
+            self._model_trusted = False
+        if self._model_trusted:
+            return model, x_ref, 'model'
+        return direct, reference.x_ref, 'direct'
+
+    def _model_reference(self, query: object) -> np.ndarray:
+        """The reference points, those without depth placed on the model's surface (once per
+        model snapshot) where the configuration asks for it."""
+        reference = self.reference
+        missing = ~np.isfinite(reference.x_ref).all(axis=1)
+        if not self.config.fill_without_depth or not missing.any():
+            return reference.x_ref
+        if self._surface is None or self._surface[0] is not query:
+            known = reference.depth_m[np.isfinite(reference.depth_m)]
+            filled = reference.x_ref.copy()
+            filled[missing] = query.reference_surface(reference.uv[missing],
+                                                      0.6 * float(known.min()),
+                                                      1.4 * float(known.max()))
+            self._surface = (query, filled)
+        return self._surface[1]
 
     def _refresh_mesh(self) -> None:
         mesh = self.background.mesh if self.background is not None else None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -34,8 +35,14 @@ MASK_PARAMETERS = [
 ]
 
 
+# Streams used as last received rather than matched by stamp: drivers latch camera_info or
+# stamp it their own way (contract, input rules).
+LATEST_STREAMS = ('camera_info', 'right_camera_info')
+
+
 class SynchronisedInputs:
-    """Raw (CDR) subscriptions to ``streams``; each matched set goes to ``on_set``."""
+    """Raw (CDR) subscriptions to ``streams``; each set matched by stamp, with the latest
+    message of each LATEST_STREAMS stream added, goes to ``on_set``."""
 
     def __init__(self, node: Any, streams: list[str], qos: Any, values: dict[str, Any],
                  on_set: Callable[[int, dict[str, Any], float], None], drops: DropCounter,
@@ -48,8 +55,14 @@ class SynchronisedInputs:
         self._last_warning_wall = 0.0
         self._warn_after_s = float(values['sync.warn_after_s'])
         self._reported_drops = 0
+        self._latest_streams = [name for name in streams if name in LATEST_STREAMS]
+        self._latest: dict[str, Any] = {}
+        # sets that came before the first camera_info, kept (bounded) until it arrives
+        self._before_latest: deque[tuple[int, dict[str, Any], float]] = deque()
+        self._queue_size = int(values['sync.queue_size'])
         self.sync = ApproximateTimeSync(
-            streams, self._emit, queue_size=int(values['sync.queue_size']),
+            [name for name in streams if name not in LATEST_STREAMS], self._emit,
+            queue_size=int(values['sync.queue_size']),
             slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
         self._subscriptions = [
             node.create_subscription(rclpy_class(STREAMS[name][1]), STREAMS[name][0],
@@ -66,11 +79,31 @@ class SynchronisedInputs:
             self._drops.drop('undecodable', f'{self.topic(stream)}: {error}')
             return
         self.received[stream] += 1
-        self.sync.add(stream, stamp_ns(message), message)
+        if stream in LATEST_STREAMS:
+            self._latest[stream] = message
+            if all(name in self._latest for name in self._latest_streams):
+                while self._before_latest:
+                    stamp, messages, arrival = self._before_latest.popleft()
+                    self._on_set(stamp, {**messages, **self._latest}, arrival)
+        else:
+            self.sync.add(stream, stamp_ns(message), message)
 
     def _emit(self, stamp: int, messages: dict[str, Any]) -> None:
         self._last_set_wall = time.monotonic()
-        self._on_set(stamp, messages, time.monotonic())
+        missing = [name for name in self._latest_streams if name not in self._latest]
+        if missing:
+            if len(self._before_latest) == self._queue_size:
+                self._before_latest.popleft()
+                self._drops.drop('camera_info_missing', f'no {self.topic(missing[0])} received '
+                                 f'yet ({self._queue_size} sets wait for it; the oldest dropped)')
+            self._before_latest.append((stamp, messages, time.monotonic()))
+            return
+        self._on_set(stamp, {**messages, **self._latest}, time.monotonic())
+
+    def waiting_for(self) -> list[str]:
+        """Topics a set is waiting for (never received, or nothing queued to match)."""
+        streams = [name for name in self._latest_streams if name not in self._latest]
+        return [self.topic(name) for name in streams + self.sync.waiting_for()]
 
     def check_stalled(self) -> None:
         """Warn (at most every warn_after_s) when inputs come but never form a set, and once
@@ -86,7 +119,7 @@ class SynchronisedInputs:
         if (sum(self.received.values()) and now - self._last_set_wall > self._warn_after_s
                 and now - self._last_warning_wall > self._warn_after_s):
             self._last_warning_wall = now
-            waiting = [self.topic(s) for s in self.sync.waiting_for()] or ['stamps within slop']
+            waiting = self.waiting_for() or ['stamps within slop']
             self.node.get_logger().warning(
                 f'nothing synchronised for {now - self._last_set_wall:.1f} s; waiting for: '
                 f'{", ".join(waiting)}')

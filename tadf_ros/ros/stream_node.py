@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 
 from tadf_ros import contract
@@ -27,6 +28,7 @@ class StreamNode(Node):
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self._reset_requested = False
+        self._warned: set[str] = set()
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
 
     def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
@@ -45,9 +47,22 @@ class StreamNode(Node):
     def _process(self, item: tuple[int, dict, float]) -> None:
         raise NotImplementedError
 
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(message)
+
     def _decode(self, messages: dict[str, Any]) -> InputFrame:
         """The synchronised set decoded, with detected instruments excluded where asked."""
         frame = decode(messages)
+        depth = messages.get('depth')
+        if depth is not None and depth.header.frame_id != frame.frame_id:
+            self._warn_once('depth_frame', f'depth/image is in frame {depth.header.frame_id!r}, '
+                            f'the left image in {frame.frame_id!r}: the depth is used as if it '
+                            'were registered to the left image')
+        if frame.intrinsics is not None and np.any(frame.intrinsics.d):
+            self._warn_once('distortion', 'left camera_info has non-zero distortion D: the '
+                            'images are used as rectified (image_rect), D is ignored')
         if self._instruments is None:
             return frame
         excluded = frame.excluded | self._instruments.excluded(frame.rgb)
