@@ -13,13 +13,16 @@
     model.device: auto
     model.config_file: ""
     model.track_loss_weight: 3.0
+    model.samples_near_surface: 8
+    model.samples_uniform: 4
     model.width: 64
     model.rays_per_batch: 1024
     model.iterations_per_frame: 0
     model.buffer_frames: 200
-    model.takeover_iterations: 300
+    model.takeover_iterations: 30
     model.takeover_agreement_m: 0.001
     model.fill_without_depth: true
+    model.training_process: true
     model.torch_threads: 1
     model.training_nice: 10
     model.seed: 0

@@ -20,6 +20,7 @@ def frames(small_phantom):
 
 def _session(agreement_m: float, **changes) -> tuple[DeformationSession, list[Exception]]:
     errors: list[Exception] = []
+    changes.setdefault('training_process', False)
     config = SessionConfig(points_stride_px=16, mesh_stride_px=8, model=small_model_config(),
                            schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
                                                        mesh_every=0, nice=0),
@@ -107,6 +108,42 @@ def test_the_trusted_model_estimates_points_without_depth(frames):
         depth = session.reference.depth_m
         z = later.x_ref[without_depth][filled][:, 2]
         assert (z >= 0.6 * np.nanmin(depth)).all() and (z <= 1.4 * np.nanmax(depth)).all()
+
+
+@pytest.mark.slow
+def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_path):
+    session, errors = _session(agreement_m=1.0, training_process=True)
+    try:
+        _feed_until_model_ready(session, frames)
+        later = [session.process(frame) for frame in frames[4:6]]
+        path = session.save_checkpoint(tmp_path / 'process.pt')
+        crashed = session.background._process
+        crashed.kill()
+        crashed.join()
+        deadline = time.monotonic() + 60
+        while (session.background._process is crashed or not errors) and \
+                time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert errors and 'exited' in str(errors[0])
+        restarted = session.background._process
+        for frame in frames[6:9]:
+            session.process(frame)
+        iteration = session.statistics().model_iterations
+        while session.statistics().model_iterations <= iteration and \
+                time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert restarted.is_alive() and session.statistics().model_iterations > iteration
+        assert session.process(frames[9]).source == 'model'
+    finally:
+        session.stop_training()
+    assert [e.source for e in later] == ['model'] * 2
+    resumed, _ = _session(agreement_m=1.0, training_process=True)
+    try:
+        assert resumed.resume(path) >= 2
+        np.testing.assert_array_equal(resumed.reference.x_ref, session.reference.x_ref)
+        assert resumed.process(frames[10]).source == 'model'
+    finally:
+        resumed.stop_training()
 
 
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):

@@ -16,12 +16,22 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from tadf_ros.errors import CheckpointError
 from tadf_ros.model.query import DeformationQuery
 from tadf_ros.model.trainer import Trainer
+
+
+@dataclass(frozen=True)
+class TrainingProgress:
+    iteration: int
+    loss: float
+    frame_count: int
+    max_frames: int
 
 
 @dataclass(frozen=True)
@@ -66,6 +76,22 @@ class BackgroundTrainer:
                 self.trainer.add_frame(*frame)
             self._frames_added += 1
             self._wake.notify()
+
+    @property
+    def progress(self) -> TrainingProgress:
+        trainer = self.trainer
+        if trainer is None:
+            return TrainingProgress(0, float('nan'), 0, 0)
+        return TrainingProgress(trainer.iteration, trainer.last_losses.get('total', float('nan')),
+                                trainer.frame_count, trainer.config.trainer.max_frames)
+
+    def save(self, path: Path, extras: dict, timeout: float) -> None:
+        """Write a checkpoint between two steps; raises CheckpointError on failure."""
+        if self.trainer is None:
+            raise CheckpointError('the trainer is still being built')
+        trainer = self.trainer
+        if not self.run_between_steps(lambda: trainer.save(path, extras=extras), timeout):
+            raise CheckpointError(f'the trainer did not pause to save within {timeout:g} s')
 
     def run_between_steps(self, task: Callable[[], None], timeout: float) -> bool:
         """Run ``task`` in the training thread between two steps; False on timeout."""

@@ -34,6 +34,31 @@ def at_pixel_centres(array: np.ndarray, intrinsics: CameraIntrinsics,
 
 
 @dataclass
+class TrainingFrame:
+    """A frame at the training resolution (what the buffer keeps of it)."""
+
+    colors: np.ndarray  # (h * w, 3) float32 in [0, 1]
+    depth_m: np.ndarray  # (h * w,) float32, NaN where unknown or excluded
+    tissue: np.ndarray  # (h * w,) bool
+    field: np.ndarray  # (h, w, 2) float32 P̂ in full-resolution pixels (0 where unknown)
+
+
+def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
+                   displacement_px: np.ndarray | None, intrinsics: CameraIntrinsics,
+                   small: CameraIntrinsics) -> TrainingFrame:
+    """Full-resolution inputs sampled at the pixel centres of the training resolution."""
+    tissue = ~at_pixel_centres(excluded, intrinsics, small).reshape(-1)
+    depth = at_pixel_centres(depth_m, intrinsics, small).reshape(-1)
+    field = np.zeros((small.height, small.width, 2), np.float32)
+    if displacement_px is not None:
+        field = np.nan_to_num(at_pixel_centres(displacement_px, intrinsics, small))
+    return TrainingFrame(
+        colors=(at_pixel_centres(rgb, intrinsics, small).reshape(-1, 3) / 255.0).astype(
+            np.float32), depth_m=np.where(tissue, depth, np.nan).astype(np.float32),
+        tissue=tissue, field=field.astype(np.float32))
+
+
+@dataclass
 class TrackPairs:
     """Reference points and where the tracks say they are in a buffered frame (both
     back-projected from measured depth, normalised): the direct estimate as supervision."""
@@ -86,23 +111,14 @@ class FrameBuffer:
         self.order.remove(slot)
         return slot
 
-    def add(self, stamp_ns: int, time: float, rgb: np.ndarray, depth_m: np.ndarray,
-            excluded: np.ndarray, displacement_px: np.ndarray | None) -> int:
-        """Append a frame (full resolution inputs, ``time`` normalised); returns its slot."""
-        small, full = self.small, self.intrinsics
-        color = at_pixel_centres(rgb, full, small).reshape(-1, 3) / 255.0
-        depth = at_pixel_centres(depth_m, full, small).reshape(-1)
-        tissue = ~at_pixel_centres(excluded, full, small).reshape(-1)
-        depth = np.where(tissue, depth / self.normalisation.scale, np.nan)
-        field = np.zeros((small.height, small.width, 2), np.float32)
-        if displacement_px is not None:
-            field = np.nan_to_num(at_pixel_centres(displacement_px, full, small))
+    def add(self, stamp_ns: int, time: float, frame: TrainingFrame) -> int:
+        """Append a frame (``time`` normalised); returns its slot."""
         with self._lock:
             slot = self._slot_for_new_frame()
-            self.colors[slot] = torch.as_tensor(color, dtype=torch.float32)
-            self.depths[slot] = torch.as_tensor(depth, dtype=torch.float32)
-            self.valid[slot] = torch.as_tensor(tissue)
-            self.fields[slot] = torch.as_tensor(field, dtype=torch.float32)
+            self.colors[slot] = torch.as_tensor(frame.colors)
+            self.depths[slot] = torch.as_tensor(frame.depth_m / self.normalisation.scale)
+            self.valid[slot] = torch.as_tensor(frame.tissue)
+            self.fields[slot] = torch.as_tensor(frame.field)
             self.times[slot] = time
             self.stamps[slot] = int(stamp_ns)
             self.order.append(slot)

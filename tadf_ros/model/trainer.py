@@ -17,7 +17,7 @@ from tadf_ros.errors import CheckpointError, TadfError
 from tadf_ros.geometry.pinhole import depth_to_points
 from tadf_ros.model.checkpoint import TrainerCheckpoint, load_checkpoint, save_checkpoint
 from tadf_ros.model.config import TADFConfig
-from tadf_ros.model.frame_buffer import FrameBuffer
+from tadf_ros.model.frame_buffer import FrameBuffer, TrainingFrame, training_frame
 from tadf_ros.model.losses import training_losses
 from tadf_ros.model.mesh_extraction import reference_mesh
 from tadf_ros.model.model import RayBatch, TADFModel
@@ -86,8 +86,12 @@ class Trainer:
     def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth_m: np.ndarray,
                   excluded: np.ndarray, displacement_px: np.ndarray | None) -> int:
         """Append a frame (full resolution inputs); returns its buffer slot."""
-        return self.buffer.add(stamp_ns, self.normalised_time(stamp_ns), rgb, depth_m, excluded,
-                               displacement_px)
+        return self.add_training_frame(stamp_ns, training_frame(
+            rgb, depth_m, excluded, displacement_px, self.intrinsics, self.buffer.small))
+
+    def add_training_frame(self, stamp_ns: int, frame: TrainingFrame) -> int:
+        """Append a frame already at the training resolution; returns its buffer slot."""
+        return self.buffer.add(stamp_ns, self.normalised_time(stamp_ns), frame)
 
     # training -----------------------------------------------------------------------------
     def _learning_rate(self) -> float:

@@ -46,13 +46,17 @@ PARAMETERS = [
     ParameterSpec('model.track_loss_weight', 3.0, 'weight of the loss that ties the '
                   'deformation field to back-projected tracked points (not in the paper; 0: '
                   'off)', 0.0, 1000.0),
+    ParameterSpec('model.samples_near_surface', 8, 'samples per ray in the band around the '
+                  'measured depth (the offline configuration has 16)', 1, 256),
+    ParameterSpec('model.samples_uniform', 4, 'samples per ray spread between near and far (the '
+                  'offline configuration has 8)', 0, 256),
     ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
     ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
     ParameterSpec('model.iterations_per_frame', 0, 'training iterations allowed per received '
                   'frame (0: train continuously)', 0, 100000),
     ParameterSpec('model.buffer_frames', 200, 'frames kept for training (reference always '
                   'kept; older frames replaced at random)', 2, 100000),
-    ParameterSpec('model.takeover_iterations', 300, 'iterations after which the model replaces '
+    ParameterSpec('model.takeover_iterations', 30, 'iterations after which the model replaces '
                   'the direct estimate', 1, 10000000),
     ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
                   'over only once its median difference from the direct estimate (on points '
@@ -61,6 +65,8 @@ PARAMETERS = [
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
                   'model surface)'),
+    ParameterSpec('model.training_process', True, 'train in a child process of its own (false: '
+                  'a thread of the node, which shares the interpreter lock with its work)'),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
     ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
@@ -88,6 +94,8 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
     config = TADFConfig.from_yaml(path) if path else TADFConfig()
     config.deformation.use_tracks = bool(values['model.use_tracks'])
     config.loss.track = float(values['model.track_loss_weight'])
+    config.renderer.samples_near_surface = int(values['model.samples_near_surface'])
+    config.renderer.samples_uniform = int(values['model.samples_uniform'])
     for field_config in (config.deformation, config.sdf, config.radiance):
         field_config.width = int(values['model.width'])
     config.trainer.device = values['model.device']
@@ -111,6 +119,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
         takeover_agreement_m=values['model.takeover_agreement_m'],
         fill_without_depth=values['model.fill_without_depth'],
+        training_process=values['model.training_process'],
         ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None)
 
 

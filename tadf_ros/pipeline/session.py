@@ -20,6 +20,7 @@ from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
+from tadf_ros.model.training_process import CheckpointSource, ReferenceSource, TrainingProcess
 from tadf_ros.pipeline.input_frame import InputFrame
 
 EstimateSource = Literal['direct', 'model']
@@ -34,6 +35,7 @@ class SessionConfig:
     model_enabled: bool = True  # False: the direct estimate only
     model: TADFConfig = field(default_factory=TADFConfig)
     schedule: BackgroundSchedule = field(default_factory=BackgroundSchedule)
+    training_process: bool = True  # train in a child process (False: a thread of this one)
     # the model replaces the direct estimate once its median difference from it (on the
     # points both know) is at most this, after schedule.takeover_iterations, and hands back
     # to it while the difference exceeds twice this
@@ -159,12 +161,14 @@ class DeformationSession:
             model_config, stamp_ns = config.model, frame.stamp_ns
             depth_m, excluded = frame.depth_m, frame.excluded
 
-            def make_trainer() -> Trainer:
-                return Trainer.for_reference(model_config, intrinsics, depth_m, stamp_ns,
-                                             excluded)
-
-            self.background = BackgroundTrainer(make_trainer, config.schedule, x_ref,
-                                                self._on_training_error)
+            source = ReferenceSource(model_config, intrinsics, depth_m, stamp_ns, excluded)
+            if config.training_process:
+                self.background = TrainingProcess(source, model_config, intrinsics,
+                                                  config.schedule, x_ref,
+                                                  self._on_training_error)
+            else:
+                self.background = BackgroundTrainer(source.build, config.schedule, x_ref,
+                                                    self._on_training_error)
 
     # the estimate and its takeover gate --------------------------------------------------
     def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource]:
@@ -224,18 +228,9 @@ class DeformationSession:
 
     def save_checkpoint(self, path: Path) -> Path:
         """Write the model, its frames and the reference; the trainer pauses between steps."""
-        background = self.background
-        if background is None or self.reference is None:
+        if self.background is None or self.reference is None:
             raise CheckpointError('nothing to save yet (no reference frame)')
-        if background.trainer is None:
-            raise CheckpointError('the trainer is still being built')
-        extras = self._checkpoint_extras()
-
-        def write() -> None:
-            background.trainer.save(path, extras=extras)
-
-        if not background.run_between_steps(write, timeout=60):
-            raise CheckpointError('the trainer did not pause to save within 60 s')
+        self.background.save(path, self._checkpoint_extras(), timeout=60)
         return path
 
     def resume(self, path: Path) -> int:
@@ -251,8 +246,13 @@ class DeformationSession:
                                    np.asarray(extras['depth_m']),
                                    MeshColouring(vertices, faces, x_ref),
                                    str(extras['mesh_source']))
-        self.background = BackgroundTrainer(lambda: trainer, self.config.schedule, x_ref,
-                                            self._on_training_error)
+        if self.config.training_process:
+            self.background = TrainingProcess(
+                CheckpointSource(path, self.config.model.trainer.device), trainer.config,
+                trainer.intrinsics, self.config.schedule, x_ref, self._on_training_error)
+        else:
+            self.background = BackgroundTrainer(lambda: trainer, self.config.schedule, x_ref,
+                                                self._on_training_error)
         if trainer.iteration >= self.config.schedule.takeover_iterations:
             self.background.query = trainer.query().frozen_copy()
         return trainer.iteration
@@ -260,18 +260,16 @@ class DeformationSession:
     # state -------------------------------------------------------------------------------
     def statistics(self) -> SessionStatistics:
         background = self.background
-        trainer = background.trainer if background is not None else None
         statistics = SessionStatistics(
             source=self._last_source, max_displacement_m=self._last_max_m,
             model_direct_difference_m=self._last_difference_m,
             mesh_source=self.reference.mesh_source if self.reference else '')
         if background is not None:
+            progress = background.progress
             statistics.iterations_per_second = background.iterations_per_second
-        if trainer is not None:
-            statistics.model_iterations = trainer.iteration
-            statistics.loss = trainer.last_losses.get('total', float('nan'))
-            statistics.buffer_fill = (f'{trainer.frame_count}/'
-                                      f'{trainer.config.trainer.max_frames}')
+            statistics.model_iterations = progress.iteration
+            statistics.loss = progress.loss
+            statistics.buffer_fill = f'{progress.frame_count}/{progress.max_frames}'
         return statistics
 
     def stop_training(self) -> None:
