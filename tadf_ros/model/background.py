@@ -47,6 +47,13 @@ class BackgroundSchedule:
     torch_threads: int = 0
 
 
+def lower_thread_priority(nice: int) -> None:
+    """Give the calling thread (and the processes it starts) niceness ``nice`` (Linux)."""
+    if nice > 0 and hasattr(os, 'setpriority'):
+        with contextlib.suppress(OSError):  # not permitted: keep the process priority
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+
+
 class BackgroundTrainer:
     def __init__(self, make_trainer: Callable[[], Trainer], schedule: BackgroundSchedule,
                  reference_points_m: np.ndarray,
@@ -128,13 +135,8 @@ class BackgroundTrainer:
             self.trainer = trainer
         return True
 
-    def _lower_priority(self) -> None:
-        if self.schedule.nice > 0 and hasattr(os, 'setpriority'):
-            with contextlib.suppress(OSError):  # not permitted: keep the process priority
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.schedule.nice)
-
     def _run(self) -> None:
-        self._lower_priority()
+        lower_thread_priority(self.schedule.nice)
         if self.schedule.torch_threads > 0:
             torch.set_num_threads(self.schedule.torch_threads)
         if self.trainer is None and not self._build_trainer():

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import os
 import queue
 import threading
 import time
@@ -23,7 +22,11 @@ import torch
 
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
-from tadf_ros.model.background import BackgroundSchedule, TrainingProgress
+from tadf_ros.model.background import (
+    BackgroundSchedule,
+    TrainingProgress,
+    lower_thread_priority,
+)
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.frame_buffer import training_frame
 from tadf_ros.model.model import TADFModel
@@ -75,9 +78,6 @@ def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
     """The trainer process: build, then step while frames come in; answer commands between
     steps."""
     try:
-        if schedule.nice > 0:
-            with contextlib.suppress(OSError):
-                os.nice(schedule.nice)
         if schedule.torch_threads > 0:
             torch.set_num_threads(schedule.torch_threads)
         trainer = source.build()
@@ -214,6 +214,9 @@ class TrainingProcess:
 
     # the reader thread --------------------------------------------------------------------
     def _read(self) -> None:
+        # the child inherits this thread's niceness from its first instruction on: its start
+        # (an interpreter importing torch) must not take the CPU from the nodes either
+        lower_thread_priority(self.schedule.nice)
         self._process.start()
         while self._running:
             try:

@@ -1,0 +1,23 @@
+import numpy as np
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.geometry.direct import direct_deformation, reference_points
+
+INTRINSICS = CameraIntrinsics.pinhole(40, 30, 50.0, 50.0, 19.5, 14.5)
+
+
+def test_direct_follows_the_tracks_and_refuses_depth_speckles():
+    depth = np.full((30, 40), 0.05, np.float32)
+    uv = np.array([[10.0, 10.0], [20.0, 15.0], [30.0, 20.0]])
+    x_ref = reference_points(uv, depth, INTRINSICS)
+    field = np.zeros((30, 40, 2), np.float32)
+    field[..., 0] = 2.0
+    later = depth + 0.002
+    later[15, 22] = 0.15  # a stereo speckle where the second point is tracked to
+    delta = direct_deformation(uv, x_ref, field, later, INTRINSICS)
+    np.testing.assert_allclose(delta[0], [2.0 * 0.052 / 50 + (10 - 19.5) * 0.002 / 50,
+                                          (10 - 14.5) * 0.002 / 50, 0.002], atol=1e-7)
+    assert np.isnan(delta[1]).all() and np.isfinite(delta[2]).all()
+    speckled = depth.copy()
+    speckled[20, 30] = 0.01
+    assert np.isnan(reference_points(uv, speckled, INTRINSICS)[2]).all()
