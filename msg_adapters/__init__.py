@@ -20,6 +20,7 @@ from msg_adapters.image import (
                                       image_to_depth_m,
                                       image_to_mask,
                                       image_to_rgb8,
+                                      rgb8_to_compressed_image,
 )
 from msg_adapters.marker import (
                                       MarkerMesh,
@@ -35,6 +36,6 @@ __all__ = [
     'array_to_image', 'array_to_pointcloud', 'camera_info_to_intrinsics', 'deserialize',
     'header', 'image_to_array', 'image_to_depth_m', 'image_to_mask', 'image_to_rgb8',
     'intrinsics_to_camera_info', 'marker_to_mesh', 'mesh_from_marker_cdr', 'mesh_marker',
-    'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'pointcloud_to_array', 'serialize',
-    'stamp_ns', 'unpack_rgb',
+    'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'pointcloud_to_array',
+    'rgb8_to_compressed_image', 'serialize', 'stamp_ns', 'unpack_rgb',
 ]

@@ -13,6 +13,7 @@ MASK_IMAGE = 'mask/image'
 TRACKING_DISPLACEMENT = 'tracking/displacement'
 TRACKING_KEYPOINTS = 'tracking/keypoints'
 TRACKING_HEATMAP = 'tracking/heatmap'
+TRACKING_HEATMAP_COMPRESSED = 'tracking/heatmap/compressed'
 
 DEFORMATION_POINTS = 'deformation/points'
 DEFORMATION_MESH = 'deformation/mesh'

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -26,6 +27,7 @@ NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope', '--params-file', str(PARAMS
 OUTPUTS = {'/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
            '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',
            '/endoscope/tracking/heatmap': 'sensor_msgs/msg/Image',
+           '/endoscope/tracking/heatmap/compressed': 'sensor_msgs/msg/CompressedImage',
            '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
 
 
@@ -58,14 +60,18 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
     expected_stamps = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
     fields = []
     for topic in ('/endoscope/tracking/displacement', '/endoscope/tracking/keypoints',
-                  '/endoscope/tracking/heatmap'):
+                  '/endoscope/tracking/heatmap', '/endoscope/tracking/heatmap/compressed'):
         messages = [deserialize(data, OUTPUTS[topic]) for data in collector.messages[topic]]
         assert [stamp_ns(m) for m in messages] == expected_stamps, topic
         assert {m.header.frame_id for m in messages} == {'endoscope_left_optical_frame'}
         fields.append(messages)
-    displacement, keypoints, heatmap = fields
+    displacement, keypoints, heatmap, jpeg = fields
     assert {m.encoding for m in displacement} == {'32FC2'} and displacement[0].width == 160
     assert {m.encoding for m in heatmap} == {'rgb8'} and heatmap[0].height == 128
+    assert {m.format for m in jpeg} == {'jpeg'}
+    decoded = cv2.imdecode(np.asarray(jpeg[5].data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+    raw = np.asarray(heatmap[5].data, np.uint8).reshape(128, 160, 3)
+    assert decoded.shape == raw.shape and np.abs(decoded.astype(int) - raw).mean() < 8
     clouds = [pointcloud_to_array(m) for m in keypoints]
     assert clouds[0].dtype.names == ('u0', 'v0', 'u', 'v', 'visibility', 'confidence')
     assert keypoints[0].point_step == 24 and len(clouds[0]) == 12 * 16
@@ -114,7 +120,6 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
                   for topic, t in types.items()}
     tracker = start('tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2')
     rng = np.random.default_rng(0)
-    import cv2
 
     texture = cv2.GaussianBlur(rng.integers(0, 256, (128, 160, 3)).astype(np.uint8), (0, 0), 2)
     mask = np.zeros((128, 160), np.uint8)

@@ -14,7 +14,7 @@ from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
 from tadf_ros.ros.stream_node import StreamNode
-from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdr, keypoints_cdr
+from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 
 PARAMETERS = [
@@ -45,7 +45,8 @@ PARAMETERS = [
     *MASK_PARAMETERS,
     ParameterSpec('inputs.use_camera_info', True, 'wait for left/camera_info (the latest one '
                   'received is used) and check its size against the image'),
-    ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap', read_only=False),
+    ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap and '
+                  'tracking/heatmap/compressed (jpeg)', read_only=False),
     ParameterSpec('worker.queue_size', 2, 'frames waiting for the tracker; the oldest is '
                   'dropped (and counted) beyond this', 1, 100),
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
@@ -74,7 +75,9 @@ class TrackerNode(StreamNode):
             name: self.create_publisher(rclpy_class(msgtype), name, output_qos())
             for name, msgtype in ((contract.TRACKING_DISPLACEMENT, image_msg),
                                   (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
-                                  (contract.TRACKING_HEATMAP, image_msg))}
+                                  (contract.TRACKING_HEATMAP, image_msg),
+                                  (contract.TRACKING_HEATMAP_COMPRESSED,
+                                   'sensor_msgs/msg/CompressedImage'))}
         streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
             ['mask'] if values['inputs.use_mask'] else [])
         self._start_streams(values, streams)
@@ -134,8 +137,9 @@ class TrackerNode(StreamNode):
         self._outputs[contract.TRACKING_KEYPOINTS].publish(
             keypoints_cdr(result, stamp_ns, frame_id))
         if self.get_parameter('publish_heatmap').value:
-            self._outputs[contract.TRACKING_HEATMAP].publish(
-                heatmap_cdr(result, rgb, stamp_ns, frame_id))
+            raw, jpeg = heatmap_cdrs(result, rgb, stamp_ns, frame_id)
+            self._outputs[contract.TRACKING_HEATMAP].publish(raw)
+            self._outputs[contract.TRACKING_HEATMAP_COMPRESSED].publish(jpeg)
         self._last_visible_fraction = result.visible_fraction
         self.output_rate.record(time.monotonic() - arrival)
 

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from msg_adapters import array_to_image, array_to_pointcloud, serialize
+from msg_adapters import (
+    array_to_image,
+    array_to_pointcloud,
+    rgb8_to_compressed_image,
+    serialize,
+)
 from tadf_ros.contract import KEYPOINT_FIELDS
 from tadf_ros.geometry.colormap import heatmap_overlay
 from tadf_ros.tracking.grid_tracker import TrackingResult
@@ -31,8 +36,10 @@ def keypoints_cdr(result: TrackingResult, stamp_ns: int, frame_id: str) -> bytes
                                          frame_id=frame_id))
 
 
-def heatmap_cdr(result: TrackingResult, rgb: np.ndarray, stamp_ns: int, frame_id: str) -> bytes:
+def heatmap_cdrs(result: TrackingResult, rgb: np.ndarray, stamp_ns: int,
+                 frame_id: str) -> tuple[bytes, bytes]:
+    """The heatmap as a raw rgb8 Image and as a jpeg CompressedImage (CDR bytes)."""
     field = result.dense_displacement
-    magnitude = np.hypot(field[..., 0], field[..., 1])
-    return serialize(array_to_image(heatmap_overlay(rgb, magnitude), 'rgb8', stamp_ns=stamp_ns,
-                                    frame_id=frame_id))
+    overlay = heatmap_overlay(rgb, np.hypot(field[..., 0], field[..., 1]))
+    return (serialize(array_to_image(overlay, 'rgb8', stamp_ns=stamp_ns, frame_id=frame_id)),
+            serialize(rgb8_to_compressed_image(overlay, stamp_ns=stamp_ns, frame_id=frame_id)))
