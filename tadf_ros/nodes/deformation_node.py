@@ -65,7 +65,7 @@ PARAMETERS = [
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
                   'model surface)'),
-    ParameterSpec('model.training_process', True, 'train in a child process of its own (false: '
+    ParameterSpec('model.training_process', False, 'train in a child process of its own (false: '
                   'a thread of the node, which shares the interpreter lock with its work)'),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
