@@ -107,17 +107,31 @@ def _input_messages(stamp: int, image: np.ndarray, mask: np.ndarray, encoding='r
                                                               frame_id='cam'))}
 
 
-def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
+def _input_publishers(node) -> dict:
+    """Reliable publishers of the tracker's inputs, by topic."""
     from rclpy.qos import QoSProfile
+
+    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+             '/endoscope/mask/image': 'sensor_msgs/msg/Image'}
+    return {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+            for topic, t in types.items()}
+
+
+def _final_tracker_values(collector) -> dict:
+    """The tracker's diagnostics values, the latest of each key."""
+    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
+                   collector.messages['/diagnostics']]
+    return {kv.key: kv.value for d in diagnostics for s in d.status
+            if 'tadf_tracker' in s.name for kv in s.values}
+
+
+def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     from std_srvs.srv import Trigger
 
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
-    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-             '/endoscope/mask/image': 'sensor_msgs/msg/Image'}
-    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
-                  for topic, t in types.items()}
+    publishers = _input_publishers(node)
     tracker = start('tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2')
     rng = np.random.default_rng(0)
 
@@ -156,10 +170,7 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     assert np.median(moved['u'] - moved['u0']) == pytest.approx(2.0, abs=0.1)
     after_reset = pointcloud_to_array(clouds[3])
     assert np.abs(after_reset['u'] - after_reset['u0']).max() < 0.1
-    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
-                   collector.messages['/diagnostics']]
-    final = {kv.key: kv.value for d in diagnostics for s in d.status
-             if 'tadf_tracker' in s.name for kv in s.values}
+    final = _final_tracker_values(collector)
     assert final['skipped.image_encoding'] == '1'
     assert final['skipped.size_mismatch'] == '1'
     assert final['skipped.mask_all_excluded'] == '1'
@@ -168,15 +179,9 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
 
 
 def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):
-    from rclpy.qos import QoSProfile
-
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
-    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-             '/endoscope/mask/image': 'sensor_msgs/msg/Image'}
-    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
-                  for topic, t in types.items()}
+    publishers = _input_publishers(node)
     tracker = start('tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2', '-p',
                     'sync.queue_size:=2')
     texture = np.random.default_rng(1).integers(0, 256, (128, 160, 4)).astype(np.uint8)
@@ -204,8 +209,5 @@ def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):
     clouds = [deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
               for d in collector.messages['/endoscope/tracking/keypoints']]
     assert [stamp_ns(c) for c in clouds] == [2 * 10**9, 3 * 10**9, 4 * 10**9], log
-    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
-                   collector.messages['/diagnostics']]
-    final = {kv.key: kv.value for d in diagnostics for s in d.status
-             if 'tadf_tracker' in s.name for kv in s.values}
+    final = _final_tracker_values(collector)
     assert final['skipped.camera_info_missing'] == '1'
