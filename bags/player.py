@@ -31,6 +31,8 @@ class PlayOptions:
     clock_hz: float | None = None
     delay_s: float = 0.0
     wait_for_subscribers_s: float = 0.0
+    # topic -> subscribers to wait for (1 where not given)
+    subscribers: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.rate <= 0:
@@ -41,6 +43,8 @@ class PlayOptions:
             raise ConfigError(f'--duration must be positive, got {self.duration_s}')
         if self.clock_hz is not None and self.clock_hz <= 0:
             raise ConfigError(f'--clock must be positive, got {self.clock_hz}')
+        if any(count < 1 for count in self.subscribers.values()):
+            raise ConfigError(f'--subscribers counts must be at least 1, got {self.subscribers}')
 
 
 def open_bag(path: Path) -> Reader:
@@ -79,6 +83,7 @@ class BagPlayer:
                 by_topic[name] = node.create_publisher(rclpy_class(connection.msgtype), name,
                                                        to_rclpy(qos_profiles[0]))
             self.publishers[connection.id] = by_topic[name]
+        self._by_topic = by_topic
         self.clock_publisher = None
         if options.clock_hz:
             from rclpy.qos import QoSProfile
@@ -99,10 +104,12 @@ class BagPlayer:
 
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
-        publishers = set(self.publishers.values()) | (
-            {self.clock_publisher} if self.clock_publisher else set())
+        wanted = [(publisher, self.options.subscribers.get(topic, 1))
+                  for topic, publisher in self._by_topic.items()]
+        if self.clock_publisher:
+            wanted.append((self.clock_publisher, 1))
         while time.monotonic() < deadline and not stop.is_set():
-            if all(p.get_subscription_count() > 0 for p in publishers):
+            if all(p.get_subscription_count() >= count for p, count in wanted):
                 return
             time.sleep(0.05)
 

@@ -22,6 +22,10 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 RECORD_DEPTH = 200
 
 
+# logged once every topic has a subscription (tadf-demo starts its player after it)
+ALL_SUBSCRIBED = 'subscribed to every topic'
+
+
 class BagRecorder:
     """Records ``topics`` through ``node``; call ``discover`` until all are subscribed."""
 
@@ -62,6 +66,8 @@ class BagRecorder:
                     self._warned.add(topic)
                 continue
             self._subscribe(topic, msgtype)
+        if not self.pending:
+            self.node.get_logger().info(f'{ALL_SUBSCRIBED}: {len(self.topics)}')
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy

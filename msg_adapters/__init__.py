@@ -4,6 +4,13 @@ from msg_adapters.camera_info import (
                                       camera_info_to_intrinsics,
                                       intrinsics_to_camera_info,
 )
+from msg_adapters.compressed import (
+                                      array_to_compressed_image,
+                                      compressed_depth_to_depth_m,
+                                      compressed_image_to_mask,
+                                      compressed_image_to_rgb8,
+                                      depth_to_compressed_depth,
+)
 from msg_adapters.errors import MessageConversionError
 from msg_adapters.flavours import (
                                       RCLPY,
@@ -20,7 +27,6 @@ from msg_adapters.image import (
                                       image_to_depth_m,
                                       image_to_mask,
                                       image_to_rgb8,
-                                      rgb8_to_compressed_image,
 )
 from msg_adapters.marker import (
                                       MarkerMesh,
@@ -33,9 +39,11 @@ from msg_adapters.pointcloud import array_to_pointcloud, pack_rgb, pointcloud_to
 
 __all__ = [
     'RCLPY', 'ROSBAGS', 'MarkerMesh', 'MessageConversionError',
-    'array_to_image', 'array_to_pointcloud', 'camera_info_to_intrinsics', 'deserialize',
+    'array_to_compressed_image', 'array_to_image', 'array_to_pointcloud',
+    'camera_info_to_intrinsics', 'compressed_depth_to_depth_m', 'compressed_image_to_mask',
+    'compressed_image_to_rgb8', 'depth_to_compressed_depth', 'deserialize',
     'header', 'image_to_array', 'image_to_depth_m', 'image_to_mask', 'image_to_rgb8',
     'intrinsics_to_camera_info', 'marker_to_mesh', 'mesh_from_marker_cdr', 'mesh_marker',
     'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'pointcloud_to_array',
-    'rgb8_to_compressed_image', 'serialize', 'stamp_ns', 'unpack_rgb',
+    'serialize', 'stamp_ns', 'unpack_rgb',
 ]

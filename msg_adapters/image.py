@@ -122,21 +122,3 @@ def image_to_mask(msg: Any) -> np.ndarray:
     if msg.encoding not in ('mono8', '8UC1'):
         raise MessageConversionError(f'mask image must be mono8, got {msg.encoding!r}')
     return image_to_array(msg) == 255
-
-
-def rgb8_to_compressed_image(rgb: np.ndarray, *, stamp_ns: int, frame_id: str,
-                             jpeg_quality: int = 90, flavour: Flavour = ROSBAGS) -> Any:
-    """A sensor_msgs/CompressedImage (format "jpeg") of an (H, W, 3) uint8 RGB array."""
-    import cv2
-
-    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise MessageConversionError(f'jpeg needs an (H, W, 3) uint8 array, got {rgb.shape} '
-                                     f'{rgb.dtype}')
-    ok, encoded = cv2.imencode('.jpg', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-    if not ok:
-        raise MessageConversionError('jpeg encoding failed')
-    return flavour.new('sensor_msgs/msg/CompressedImage',
-                       header=header(flavour, stamp_ns, frame_id), format='jpeg',
-                       data=np.asarray(encoded, np.uint8).reshape(-1))
-

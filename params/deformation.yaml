@@ -35,6 +35,9 @@
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask
     instruments.max_saturation: 0.27
+    transport.image: raw
+    transport.mask: raw
+    transport.depth: raw
     qos.reliability: best_effort
     qos.depth: 5
     sync.queue_size: 10

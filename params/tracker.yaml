@@ -18,6 +18,8 @@
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask
     instruments.max_saturation: 0.27
+    transport.image: raw
+    transport.mask: raw
     inputs.use_camera_info: true
     publish_heatmap: true
     worker.queue_size: 2

@@ -41,6 +41,24 @@ STREAMS = {
     'displacement': (TRACKING_DISPLACEMENT, 'sensor_msgs/msg/Image'),
 }
 
+# image_transport: transport -> suffix of the base topic; every non-raw one is a CompressedImage
+TRANSPORT_SUFFIXES = {'raw': '', 'compressed': '/compressed', 'compressedDepth': '/compressedDepth'}
+COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
+# stream -> the transport parameter that picks its topic, and the transports it may take
+TRANSPORT_PARAMETER = {'image': 'transport.image', 'right_image': 'transport.image',
+                       'mask': 'transport.mask', 'depth': 'transport.depth'}
+TRANSPORTS = {'transport.image': ('raw', 'compressed'), 'transport.mask': ('raw', 'compressed'),
+              'transport.depth': ('raw', 'compressedDepth')}
+
+
+def stream_topic(stream: str, transport: str = 'raw') -> tuple[str, str]:
+    """(topic, message type) of ``stream`` carried by ``transport``: 'depth' with
+    'compressedDepth' -> ('depth/image/compressedDepth', 'sensor_msgs/msg/CompressedImage')."""
+    topic, msgtype = STREAMS[stream]
+    if transport == 'raw':
+        return topic, msgtype
+    return topic + TRANSPORT_SUFFIXES[transport], COMPRESSED_IMAGE
+
 # deformation/points and tracking/keypoints: float32 fields in this order
 POINT_FIELDS = ('x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb')
 KEYPOINT_FIELDS = ('u0', 'v0', 'u', 'v', 'visibility', 'confidence')

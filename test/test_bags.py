@@ -12,6 +12,9 @@ from rosbags.rosbag2 import Reader
 
 from bags.from_endonerf import convert
 from msg_adapters import (
+    compressed_depth_to_depth_m,
+    compressed_image_to_mask,
+    compressed_image_to_rgb8,
     deserialize,
     image_to_array,
     image_to_depth_m,
@@ -74,6 +77,40 @@ def test_converted_bag_holds_the_contract_topics(phantom_bag, small_phantom):
     mcap_files = list(phantom_bag.glob('*.mcap'))
     with mcap_files[0].open('rb') as stream:
         assert sum(1 for _ in make_reader(stream).iter_messages()) == 72
+
+
+def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
+    from tadf_ros.cli.demo import _bag_transports
+
+    out = tmp_path / 'compressed_bag'
+    convert(small_phantom, out, compressed=True)
+    sequence = EndoNerfSequence(small_phantom, clean=False)
+    with AnyReader([out], default_typestore=TYPESTORE) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics == {
+            '/endoscope/left/image_rect/compressed': 'sensor_msgs/msg/CompressedImage',
+            '/endoscope/right/image_rect/compressed': 'sensor_msgs/msg/CompressedImage',
+            '/endoscope/mask/image/compressed': 'sensor_msgs/msg/CompressedImage',
+            '/endoscope/depth/image/compressedDepth': 'sensor_msgs/msg/CompressedImage',
+            '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+            '/endoscope/right/camera_info': 'sensor_msgs/msg/CameraInfo'}
+        for connection, timestamp, data in reader.messages():
+            message = reader.deserialize(data, connection.msgtype)
+            frame = sequence.frame(round((timestamp - 1000 * 10**9) * 15 / 1e9))
+            if connection.topic.endswith('left/image_rect/compressed'):
+                assert message.format == 'jpeg'
+                error = np.abs(compressed_image_to_rgb8(message).astype(int) - frame.rgb)
+                assert error.mean() < 3
+            elif connection.topic.endswith('compressedDepth'):
+                assert message.format == '16UC1; compressedDepth png'
+                np.testing.assert_allclose(compressed_depth_to_depth_m(message), frame.depth_m,
+                                           atol=1e-6)
+            elif connection.topic.endswith('mask/image/compressed'):
+                np.testing.assert_array_equal(compressed_image_to_mask(message),
+                                              frame.tool_mask)
+    assert _bag_transports(out, '/endoscope') == {
+        'transport.image': 'compressed', 'transport.mask': 'compressed',
+        'transport.depth': 'compressedDepth'}
 
 
 def test_sqlite3_storage_holds_the_same_payloads(small_phantom, phantom_bag, tmp_path):

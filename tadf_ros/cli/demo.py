@@ -17,6 +17,7 @@ from pathlib import Path
 
 from bags.from_endonerf import convert
 from bags.reading import message_count
+from bags.recorder import ALL_SUBSCRIBED
 from tadf_ros import contract
 from tadf_ros.cli.commands import child_command
 from tadf_ros.cli.common import parse_size, run_command
@@ -54,22 +55,53 @@ def _input_bag(args: argparse.Namespace, out: Path) -> tuple[Path, Path | None]:
     return bag, source
 
 
-def _bag_frame_count(bag: Path, namespace: str) -> int:
-    image_topic = contract.in_namespace(namespace, contract.LEFT_IMAGE)
+def _bag_transports(bag: Path, namespace: str) -> dict[str, str]:
+    """transport.* parameter -> the transport the bag holds its streams in (raw when both or
+    neither are there)."""
+    transports = {}
+    for stream in ('image', 'mask', 'depth'):
+        parameter = contract.TRANSPORT_PARAMETER[stream]
+        present = [transport for transport in contract.TRANSPORTS[parameter]
+                   if message_count(bag, contract.in_namespace(
+                       namespace, contract.stream_topic(stream, transport)[0])) is not None]
+        transports[parameter] = present[0] if present else 'raw'
+    return transports
+
+
+def _bag_topic(namespace: str, stream: str, transports: dict[str, str]) -> str:
+    transport = transports.get(contract.TRANSPORT_PARAMETER.get(stream, ''), 'raw')
+    return contract.in_namespace(namespace, contract.stream_topic(stream, transport)[0])
+
+
+def _bag_frame_count(bag: Path, namespace: str, transports: dict[str, str]) -> int:
+    image_topic = _bag_topic(namespace, 'image', transports)
     count = message_count(bag, image_topic)
     if count is None:
         raise CommandError(f'{bag} has no {image_topic}')
     return count
 
 
-def _node_inputs(bag: Path, namespace: str, deformation_parameters: list[str]) -> list[str]:
-    """The bag's topics the nodes subscribe to (the player waits for a subscriber on each)."""
+def _node_inputs(bag: Path, namespace: str, transports: dict[str, str],
+                 deformation_parameters: list[str]) -> dict[str, int]:
+    """The bag's topics the nodes subscribe to, with how many of the two nodes do (the player
+    waits for that many subscribers on each)."""
     stereo = 'depth_source:=stereo' in deformation_parameters
-    topics = [contract.LEFT_IMAGE, contract.LEFT_CAMERA_INFO, contract.MASK_IMAGE]
-    topics += ([contract.RIGHT_IMAGE, contract.RIGHT_CAMERA_INFO] if stereo
-               else [contract.DEPTH_IMAGE])
-    named = [contract.in_namespace(namespace, topic) for topic in topics]
-    return [topic for topic in named if message_count(bag, topic) is not None]
+    streams = {'image': 2, 'camera_info': 2, 'mask': 2}
+    streams.update({'right_image': 1, 'right_camera_info': 1} if stereo else {'depth': 1})
+    named = {_bag_topic(namespace, stream, transports): count
+             for stream, count in streams.items()}
+    return {topic: count for topic, count in named.items()
+            if message_count(bag, topic) is not None}
+
+
+def _wait_for_line(log: Path, text: str, process: subprocess.Popen, timeout_s: float) -> None:
+    """Wait until ``process`` wrote ``text`` into ``log``."""
+    deadline = time.monotonic() + timeout_s
+    while text not in log.read_text(errors='replace'):
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise CommandError(f'{log.stem} did not report "{text}" within {timeout_s:.0f} s '
+                               f'(see logs/{log.name})')
+        time.sleep(0.1)
 
 
 class _Processes:
@@ -103,9 +135,12 @@ def run_demo(args: argparse.Namespace) -> Path:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     bag, sequence = _input_bag(args, out)
-    frames = _bag_frame_count(bag, args.namespace)
-    node_parameters = list(REPLAY_PARAMETERS)
-    if message_count(bag, contract.in_namespace(args.namespace, contract.MASK_IMAGE)) is None:
+    transports = _bag_transports(bag, args.namespace)
+    frames = _bag_frame_count(bag, args.namespace, transports)
+    node_parameters = list(REPLAY_PARAMETERS) + [
+        f'{parameter}:={transport}' for parameter, transport in transports.items()
+        if transport != 'raw']
+    if message_count(bag, _bag_topic(args.namespace, 'mask', transports)) is None:
         print(f'{bag} has no mask topic: the nodes run with inputs.use_mask false and find '
               'instruments by colour', flush=True)
         node_parameters.append('inputs.use_mask:=false')
@@ -124,10 +159,12 @@ def run_demo(args: argparse.Namespace) -> Path:
         recorder = processes.start('record', [
             *child_command('tadf-record'), str(outputs), *[
                 contract.in_namespace(args.namespace, t) for t in OUTPUT_TOPICS], '/diagnostics'])
+        _wait_for_line(out / 'logs' / 'record.log', ALL_SUBSCRIBED, recorder, timeout_s=60)
+        inputs = _node_inputs(bag, args.namespace, transports, args.deformation_param)
         player = processes.start('play', [
             *child_command('tadf-play'), str(bag), '--rate', str(args.rate),
-            '--topics', *_node_inputs(bag, args.namespace, args.deformation_param),
-            '--wait-for-subscribers', '60', '--delay', '2'])
+            '--topics', *inputs, '--wait-for-subscribers', '60', '--delay', '2',
+            '--subscribers', *[f'{topic}:={count}' for topic, count in inputs.items()]])
         topic = contract.in_namespace(args.namespace, contract.DEFORMATION_POINTS)
         published = count_messages(topic, 'sensor_msgs/msg/PointCloud2', frames, 20.0,
                                    [player], [(recorder, 'tadf-record stopped early (see '

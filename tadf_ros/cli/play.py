@@ -11,6 +11,16 @@ from tadf_ros.cli.common import run_command
 from tadf_ros.errors import ConfigError
 
 
+def parse_subscribers(items: list[str]) -> dict[str, int]:
+    counts = {}
+    for item in items:
+        topic, separator, count = item.partition(':=')
+        if not separator or not count.isdigit():
+            raise ConfigError(f'--subscribers needs TOPIC:=COUNT, got {item!r}')
+        counts[topic] = int(count)
+    return counts
+
+
 def parse_remap(items: list[str]) -> dict[str, str]:
     remap = {}
     for item in items:
@@ -41,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='seconds to wait after creating publishers (default 0)')
     parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
                         help='wait up to SECONDS until every topic has a subscriber (default 0)')
+    parser.add_argument('--subscribers', nargs='+', default=[], metavar='TOPIC:=COUNT',
+                        help='with --wait-for-subscribers: wait for COUNT subscribers on TOPIC '
+                        '(default 1 each)')
     return parser
 
 
@@ -50,7 +63,8 @@ def _main(argv: list[str] | None = None) -> int:
                           duration_s=args.duration, topics=args.topics,
                           remap=parse_remap(args.remap),
                           clock_hz=args.clock, delay_s=args.delay,
-                          wait_for_subscribers_s=args.wait_for_subscribers)
+                          wait_for_subscribers_s=args.wait_for_subscribers,
+                          subscribers=parse_subscribers(args.subscribers))
     count = play(args.bag, options)
     print(f'published {count} messages from {args.bag}')
     return 0

@@ -20,7 +20,12 @@ from tadf_ros.model.background import BackgroundSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import OK, WARN
-from tadf_ros.ros.inputs import MASK_PARAMETERS, SYNC_PARAMETERS
+from tadf_ros.ros.inputs import (
+    DEPTH_TRANSPORT_PARAMETERS,
+    IMAGE_TRANSPORT_PARAMETERS,
+    MASK_PARAMETERS,
+    SYNC_PARAMETERS,
+)
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
@@ -83,6 +88,8 @@ PARAMETERS = [
                   '(and counted) beyond this', 1, 100),
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *MASK_PARAMETERS,
+    *IMAGE_TRANSPORT_PARAMETERS,
+    *DEPTH_TRANSPORT_PARAMETERS,
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,
 ]

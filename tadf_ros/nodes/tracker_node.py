@@ -9,7 +9,7 @@ from typing import Any
 from tadf_ros import contract
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.ros.health import OK, WARN, RateMeter
-from tadf_ros.ros.inputs import MASK_PARAMETERS, SYNC_PARAMETERS
+from tadf_ros.ros.inputs import IMAGE_TRANSPORT_PARAMETERS, MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
@@ -43,6 +43,7 @@ PARAMETERS = [
     ParameterSpec('lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key '
                   'points (px)', 0, 50),
     *MASK_PARAMETERS,
+    *IMAGE_TRANSPORT_PARAMETERS,
     ParameterSpec('inputs.use_camera_info', True, 'wait for left/camera_info (the latest one '
                   'received is used) and check its size against the image'),
     ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap and '

@@ -10,12 +10,17 @@ import numpy as np
 from msg_adapters import (
     MessageConversionError,
     camera_info_to_intrinsics,
+    compressed_depth_to_depth_m,
+    compressed_image_to_mask,
+    compressed_image_to_rgb8,
     image_to_array,
     image_to_depth_m,
     image_to_mask,
     image_to_rgb8,
+    msgtype_of,
     stamp_ns,
 )
+from tadf_ros.contract import COMPRESSED_IMAGE
 from tadf_ros.errors import InputError
 from tadf_ros.pipeline.input_frame import InputFrame
 
@@ -27,11 +32,19 @@ def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarr
     return array
 
 
+def _compressed(message: Any) -> bool:
+    return msgtype_of(message) == COMPRESSED_IMAGE
+
+
+def _rgb(message: Any) -> np.ndarray:
+    return compressed_image_to_rgb8(message) if _compressed(message) else image_to_rgb8(message)
+
+
 def decode(messages: dict[str, Any]) -> InputFrame:
     """Decode a synchronised set (keys of STREAMS) into an InputFrame, or raise InputError."""
     image = messages['image']
     try:
-        rgb = image_to_rgb8(image)
+        rgb = _rgb(image)
     except MessageConversionError as error:
         raise InputError('image_encoding', f'left image: {error}') from None
     shape = rgb.shape[:2]
@@ -47,7 +60,8 @@ def decode(messages: dict[str, Any]) -> InputFrame:
         fields['intrinsics'] = intrinsics
     if 'mask' in messages:
         try:
-            excluded = _same_size('mask', image_to_mask(messages['mask']), shape)
+            excluded = _same_size('mask', (compressed_image_to_mask if _compressed(
+                messages['mask']) else image_to_mask)(messages['mask']), shape)
         except MessageConversionError as error:
             raise InputError('mask_encoding', f'mask: {error}') from None
     else:
@@ -56,7 +70,8 @@ def decode(messages: dict[str, Any]) -> InputFrame:
         raise InputError('mask_all_excluded', 'the mask excludes every pixel')
     if 'depth' in messages:
         try:
-            depth = _same_size('depth', image_to_depth_m(messages['depth']), shape)
+            depth = _same_size('depth', (compressed_depth_to_depth_m if _compressed(
+                messages['depth']) else image_to_depth_m)(messages['depth']), shape)
         except MessageConversionError as error:
             raise InputError('depth_encoding', f'depth: {error}') from None
         if not np.isfinite(depth[~excluded]).any():
@@ -64,8 +79,8 @@ def decode(messages: dict[str, Any]) -> InputFrame:
         fields['depth_m'] = depth
     if 'right_image' in messages:
         try:
-            fields['right_rgb'] = _same_size('right image', image_to_rgb8(
-                messages['right_image']), shape)
+            fields['right_rgb'] = _same_size('right image', _rgb(messages['right_image']),
+                                             shape)
         except MessageConversionError as error:
             raise InputError('image_encoding', f'right image: {error}') from None
     if 'right_camera_info' in messages:

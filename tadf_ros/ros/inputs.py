@@ -9,10 +9,11 @@ from typing import Any
 
 from msg_adapters import deserialize, stamp_ns
 from msg_adapters.flavours import rclpy_class
-from tadf_ros.contract import STREAMS
+from tadf_ros.contract import TRANSPORT_PARAMETER, TRANSPORTS, stream_topic
 from tadf_ros.pipeline.sync import ApproximateTimeSync
 from tadf_ros.ros.health import DropCounter
 from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.qos import latched_qos
 from tadf_ros.tracking.instruments import DETECTION_MODES
 
 SYNC_PARAMETERS = [
@@ -33,6 +34,27 @@ MASK_PARAMETERS = [
     ParameterSpec('instruments.max_saturation', 0.27, 'HSV saturation below which a pixel counts '
                   'as instrument or highlight', 0.01, 0.99),
 ]
+
+
+IMAGE_TRANSPORT_PARAMETERS = [
+    ParameterSpec('transport.image', 'raw', 'image_transport of the left and right images: raw '
+                  '(left/image_rect) or compressed (left/image_rect/compressed, jpeg or png)',
+                  choices=TRANSPORTS['transport.image']),
+    ParameterSpec('transport.mask', 'raw', 'image_transport of the mask: raw (mask/image) or '
+                  'compressed (mask/image/compressed; png keeps it exact, jpeg is thresholded '
+                  'at 128)', choices=TRANSPORTS['transport.mask']),
+]
+
+DEPTH_TRANSPORT_PARAMETERS = [
+    ParameterSpec('transport.depth', 'raw', 'image_transport of the depth: raw (depth/image) or '
+                  'compressedDepth (depth/image/compressedDepth, 16UC1 or 32FC1 in PNG)',
+                  choices=TRANSPORTS['transport.depth']),
+]
+
+
+def input_topic(stream: str, values: dict[str, Any]) -> tuple[str, str]:
+    """(topic, message type) of an input stream under the node's transport.* parameters."""
+    return stream_topic(stream, values.get(TRANSPORT_PARAMETER.get(stream, ''), 'raw'))
 
 
 # Streams used as last received rather than matched by stamp: drivers latch camera_info or
@@ -64,17 +86,29 @@ class SynchronisedInputs:
             [name for name in streams if name not in LATEST_STREAMS], self._emit,
             queue_size=int(values['sync.queue_size']),
             slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
+        self._topics = {name: input_topic(name, values) for name in streams}
         self._subscriptions = [
-            node.create_subscription(rclpy_class(STREAMS[name][1]), STREAMS[name][0],
+            node.create_subscription(rclpy_class(msgtype), topic,
                                      lambda data, n=name: self._receive(n, data), qos, raw=True)
-            for name in streams]
+            for name, (topic, msgtype) in self._topics.items()]
+        # the latched twin: a volatile publisher (the usual driver) is incompatible with it,
+        # which is expected and not worth rclpy's warning
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        quiet = SubscriptionEventCallbacks(incompatible_qos=lambda _: None,
+                                           use_default_callbacks=False)
+        self._subscriptions += [
+            node.create_subscription(rclpy_class(self._topics[name][1]), self._topics[name][0],
+                                     lambda data, n=name: self._receive(n, data), latched_qos(),
+                                     raw=True, event_callbacks=quiet)
+            for name in self._latest_streams]
 
     def topic(self, stream: str) -> str:
-        return self.node.resolve_topic_name(STREAMS[stream][0])
+        return self.node.resolve_topic_name(self._topics[stream][0])
 
     def _receive(self, stream: str, data: bytes) -> None:
         try:
-            message = deserialize(data, STREAMS[stream][1])
+            message = deserialize(data, self._topics[stream][1])
         except Exception as error:  # a corrupt payload must not stop the node
             self._drops.drop('undecodable', f'{self.topic(stream)}: {error}')
             return

@@ -23,6 +23,16 @@ def input_qos(values: dict[str, Any]) -> Any:
                       reliability=reliability, durability=DurabilityPolicy.VOLATILE)
 
 
+def latched_qos() -> Any:
+    """Reliable, transient local, depth 1: what a driver that latches its camera_info offers.
+    A volatile subscription never gets a message published before it existed, so the latest-
+    received streams subscribe with this profile too."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def output_qos(depth: int = 10) -> Any:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from msg_adapters import (
+    array_to_compressed_image,
     array_to_image,
     array_to_pointcloud,
-    rgb8_to_compressed_image,
     serialize,
 )
 from tadf_ros.contract import KEYPOINT_FIELDS
@@ -42,4 +42,5 @@ def heatmap_cdrs(result: TrackingResult, rgb: np.ndarray, stamp_ns: int,
     field = result.dense_displacement
     overlay = heatmap_overlay(rgb, np.hypot(field[..., 0], field[..., 1]))
     return (serialize(array_to_image(overlay, 'rgb8', stamp_ns=stamp_ns, frame_id=frame_id)),
-            serialize(rgb8_to_compressed_image(overlay, stamp_ns=stamp_ns, frame_id=frame_id)))
+            serialize(array_to_compressed_image(overlay, 'jpeg', stamp_ns=stamp_ns,
+                                                frame_id=frame_id)))
