@@ -30,6 +30,8 @@
     export.ply_dir: ""
     checkpoint.save_path: ""
     checkpoint.resume_path: ""
+    reference.follow_tracker: true
+    reference.tracker_reset_service: tadf_tracker/reset_reference
     worker.queue_size: 4
     diagnostics_period_s: 1.0
     inputs.use_mask: true

@@ -14,6 +14,7 @@ TRACKING_DISPLACEMENT = 'tracking/displacement'
 TRACKING_KEYPOINTS = 'tracking/keypoints'
 TRACKING_HEATMAP = 'tracking/heatmap'
 TRACKING_HEATMAP_COMPRESSED = 'tracking/heatmap/compressed'
+TRACKING_REFERENCE = 'tracking/reference'
 
 DEFORMATION_POINTS = 'deformation/points'
 DEFORMATION_MESH = 'deformation/mesh'

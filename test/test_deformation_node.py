@@ -5,6 +5,7 @@ from msg_adapters import (
     ROSBAGS,
     array_to_image,
     deserialize,
+    header,
     intrinsics_to_camera_info,
     mesh_from_marker_cdr,
     pointcloud_to_array,
@@ -17,6 +18,7 @@ from ros_helpers import PARAMS, Collector, spin_until, start, stop
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.ground_truth import load_ground_truth
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
+from tadf_ros.ros.qos import latched_qos
 
 pytestmark = pytest.mark.ros
 
@@ -155,6 +157,9 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
              '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
     publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
                   for topic, t in types.items()}
+    reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
+                                      '/endoscope/tracking/reference', latched_qos())
+    reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))  # as the tracker announces it
     deformation = start('tadf-deformation', *COMMON, *DEFORMATION, '-p', 'model.enabled:=false',
                         '-p', f'export.ply_dir:={tmp_path / "ply"}')
     rng = np.random.default_rng(0)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from tadf_ros.ros.inputs import (
 )
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
-from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
+from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
 from tadf_ros.ros.stream_node import StreamNode
 
 PARAMETERS = [
@@ -84,6 +85,12 @@ PARAMETERS = [
                   '~/save_checkpoint (empty: none on shutdown)'),
     ParameterSpec('checkpoint.resume_path', '', 'checkpoint to resume from (its reference is '
                   'kept)'),
+    ParameterSpec('reference.follow_tracker', True, 'take the reference the tracker announces on '
+                  'tracking/reference, and publish a frame only while it is this node\'s too '
+                  '(false: the first frame and each reset are the reference)'),
+    ParameterSpec('reference.tracker_reset_service', 'tadf_tracker/reset_reference', 'the '
+                  'tracker\'s reset service: called by this node\'s ~/reset_reference, and when '
+                  'this node has no frame of the tracker\'s reference (it started later)'),
     ParameterSpec('worker.queue_size', 4, 'frames waiting for the worker; the oldest is dropped '
                   '(and counted) beyond this', 1, 100),
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
@@ -149,6 +156,15 @@ class DeformationNode(StreamNode):
             ['mask'] if values['inputs.use_mask'] else [])
         streams += (['right_image', 'right_camera_info'] if values['depth_source'] == 'stereo'
                     else ['depth'])
+        self._follow = bool(values['reference.follow_tracker'])
+        self._tracker_references: deque[int] = deque(maxlen=16)
+        self._reset_asked_for: int | None = None
+        if self._follow:
+            self.create_subscription(rclpy_class('std_msgs/msg/Header'),
+                                     contract.TRACKING_REFERENCE, self._tracker_reference,
+                                     latched_qos())
+            self._tracker_reset = self.create_client(
+                Trigger, values['reference.tracker_reset_service'])
         if values['checkpoint.resume_path']:
             path = Path(values['checkpoint.resume_path'])
             iteration = self.session.resume(path)
@@ -175,6 +191,54 @@ class DeformationNode(StreamNode):
             response.success, response.message = False, str(error)
         return response
 
+    def _tracker_reference(self, header: Any) -> None:
+        from msg_adapters import stamp_ns
+
+        self._tracker_references.append(stamp_ns(header))
+
+    def _reset(self, request: Any, response: Any) -> Any:
+        if not self._follow:
+            return super()._reset(request, response)
+        response.success = self._ask_tracker_for_reference('reset requested')
+        response.message = ("the tracker's next frame becomes both nodes' reference"
+                            if response.success else
+                            f'the tracker\'s reset service {self._tracker_reset.srv_name} is '
+                            'not available')
+        return response
+
+    def _ask_tracker_for_reference(self, reason: str) -> bool:
+        from std_srvs.srv import Trigger
+
+        service = self._tracker_reset.srv_name
+        if not self._tracker_reset.service_is_ready():
+            self.get_logger().warning(f'{reason}; the tracker\'s reset service {service} is not '
+                                      'available (reset the tracker or restart it)')
+            return False
+        self._tracker_reset.call_async(Trigger.Request())
+        self.get_logger().info(f'{reason}: asked the tracker for a new reference ({service})')
+        return True
+
+    def _follows_tracker(self, stamp_ns: int) -> bool:
+        """Whether this frame starts this node's reference (it is the tracker's reference
+        frame); InputError while this node's reference is not the one the frame's displacement
+        refers to (the latest tracker reference with a stamp not after the frame's)."""
+        self._take_reset_request()  # a jump back in time: the tracker's reference decides
+        tracker = next((r for r in reversed(self._tracker_references) if r <= stamp_ns), None)
+        if tracker is None:
+            raise InputError('reference_unknown', 'no tracking/reference received for this '
+                             'frame yet (is the tracker running?)')
+        own = self.session.reference
+        if own is not None and own.stamp_ns == tracker:
+            return False
+        if tracker == stamp_ns:
+            return True
+        if self._reset_asked_for != tracker:
+            self._reset_asked_for = tracker
+            self._ask_tracker_for_reference(
+                f'this node has no frame of the tracker\'s reference ({tracker / 1e9:.3f} s)')
+        raise InputError('reference_mismatch', f'the displacement refers to the tracker\'s '
+                         f'reference at {tracker / 1e9:.3f} s, of which this node has no frame')
+
     def _training_failed(self, error: Exception) -> None:
         self.get_logger().error(f'training stopped: {type(error).__name__}: {error}; '
                                 'publishing the direct estimate')
@@ -184,8 +248,10 @@ class DeformationNode(StreamNode):
         stamp_ns, messages, arrival = item
         session = self.session
         try:
+            new_reference = (self._follows_tracker(stamp_ns) if self._follow
+                             else self._take_reset_request())
             frame = session.with_depth(self._decode(messages))
-            estimate = session.process(frame, new_reference=self._take_reset_request())
+            estimate = session.process(frame, new_reference=new_reference)
         except InputError as error:
             self.drops.drop(error.cause, str(error))
             return
@@ -218,7 +284,11 @@ class DeformationNode(StreamNode):
             'training_iterations_per_s': f'{statistics.iterations_per_second:.2f}',
             'loss': f'{statistics.loss:.5f}',
             'buffer_fill': statistics.buffer_fill,
-            'mesh_source': statistics.mesh_source})
+            'mesh_source': statistics.mesh_source,
+            'reference_stamp': (f'{self.session.reference.stamp_ns / 1e9:.3f}'
+                                if self.session.reference else ''),
+            'tracker_reference_stamp': (f'{self._tracker_references[-1] / 1e9:.3f}'
+                                        if self._tracker_references else '')})
 
     def close(self) -> None:
         super().close()

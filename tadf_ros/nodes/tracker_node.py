@@ -12,7 +12,7 @@ from tadf_ros.ros.health import OK, WARN, RateMeter
 from tadf_ros.ros.inputs import IMAGE_TRANSPORT_PARAMETERS, MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
-from tadf_ros.ros.qos import QOS_PARAMETERS, output_qos
+from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
@@ -79,6 +79,8 @@ class TrackerNode(StreamNode):
                                   (contract.TRACKING_HEATMAP, image_msg),
                                   (contract.TRACKING_HEATMAP_COMPRESSED,
                                    'sensor_msgs/msg/CompressedImage'))}
+        self._reference_publisher = self.create_publisher(
+            rclpy_class('std_msgs/msg/Header'), contract.TRACKING_REFERENCE, latched_qos())
         streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
             ['mask'] if values['inputs.use_mask'] else [])
         self._start_streams(values, streams)
@@ -125,11 +127,21 @@ class TrackerNode(StreamNode):
                             f'the reference {self.tracker.image_shape[1]} x '
                             f'{self.tracker.image_shape[0]} (reset the reference to change)')
             return
+        new_reference = not self.tracker.has_reference
         results = self.tracker.push(frame.rgb, frame.excluded)
+        if new_reference:
+            self._publish_reference(stamp_ns, frame.frame_id)
         self._pending[self.tracker.frame_index] = (stamp_ns, frame.frame_id, frame.rgb, arrival)
         for result in results:
             self._publish(result, *self._pending.pop(result.frame_index))
         self.processing_time.record(time.monotonic() - started)
+
+    def _publish_reference(self, stamp_ns: int, frame_id: str) -> None:
+        from msg_adapters import RCLPY, header
+
+        self._reference_publisher.publish(header(RCLPY, stamp_ns, frame_id))
+        self.get_logger().info(f'new reference at {stamp_ns / 1e9:.3f} s (published on '
+                               f'{self.resolve_topic_name(contract.TRACKING_REFERENCE)})')
 
     def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any,
                  arrival: float) -> None:

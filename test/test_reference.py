@@ -1,0 +1,114 @@
+"""The two nodes always agree on the reference (contract): a restarted tracker, a deformation
+node started late, ~/reset_reference on the deformation node and a looping bag, over DDS."""
+
+import numpy as np
+import pytest
+
+from msg_adapters import pointcloud_to_array, stamp_ns
+from msg_adapters.flavours import deserialize
+from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from tadf_ros.data.endonerf import EndoNerfSequence
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+POINTS = '/endoscope/deformation/points'
+REFERENCE = '/endoscope/tracking/reference'
+DIAGNOSTICS = '/diagnostics'
+COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
+          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
+TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
+           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
+               '-p', 'model.enabled:=false']
+FRAME_S = 1 / 15
+INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
+                                               'depth/image', 'mask/image')]
+
+
+def _reference_of(stamp, references):
+    """The tracker's reference for a frame: the latest received with a stamp not after it."""
+    return next(reference for reference in reversed(references) if reference <= stamp)
+
+
+def _headers(data):
+    return [stamp_ns(deserialize(d, 'std_msgs/msg/Header')) for d in data]
+
+
+def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, ros_node):
+    from std_srvs.srv import Trigger
+
+    node, executor = ros_node
+    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
+                                 REFERENCE: 'std_msgs/msg/Header',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    logs = []
+    phases = []  # (references received, clouds received) after each replay
+
+    def play(first_frame, frames):
+        offset = max(first_frame - 0.5, 0) * FRAME_S
+        player = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset',
+                       f'{offset:.4f}', '--duration',
+                       f'{(first_frame + frames - 0.5) * FRAME_S - offset:.4f}',
+                       '--topics', *INPUTS, '--wait-for-subscribers', '20', '--delay', '1')
+        assert player.wait(timeout=60) == 0, stop(player)
+        spin_until(executor, lambda: False, 1.0)
+        phases.append((len(collector.messages[REFERENCE]), collector.count(POINTS)))
+
+    def ready(count):
+        assert spin_until(executor, lambda: node.count_subscribers(
+            '/endoscope/left/image_rect') >= count, 30)
+
+    tracker = start('tadf-tracker', *TRACKER)
+    deformation = start('tadf-deformation', *DEFORMATION)
+    try:
+        ready(2)
+        play(0, 4)                                   # frames 0-3, reference 0
+        logs.append(stop(tracker))
+        tracker = start('tadf-tracker', *TRACKER)    # a restarted tracker: reference 5
+        ready(2)
+        play(5, 2)
+        logs.append(stop(deformation))
+        deformation = start('tadf-deformation', *DEFORMATION)  # starts late: asks for one
+        ready(2)
+        play(7, 3)
+        client = node.create_client(Trigger, '/endoscope/tadf_deformation/reset_reference')
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(executor, future.done, 10) and future.result().success
+        play(10, 2)                                  # reference 10
+        play(0, 3)                                   # the bag again: stamps jump back
+    finally:
+        logs += [stop(deformation), stop(tracker)]
+    references = _headers(collector.messages[REFERENCE])
+    stamps = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
+    assert references[:2] == [stamps[0], stamps[5]], logs
+    assert references[-2:] == [stamps[10], stamps[0]], logs
+    assert len(references) == 5 and references[2] in stamps[7:10], logs  # asked for at 7 or 8
+    clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
+    published = [stamp_ns(c) for c in clouds]
+    assert published[:6] == stamps[:4] + stamps[5:7], logs
+    assert published[-5:] == stamps[10:12] + stamps[:3], logs
+    assert references[2] in published  # the late node started at the reference it asked for
+    sequence = EndoNerfSequence(small_phantom, clean=False)
+    p = sequence.intrinsics.p
+    phase_of = np.searchsorted([clouds_seen for _, clouds_seen in phases],
+                               np.arange(len(clouds)), side='right')
+    for stamp, cloud, phase in zip(published, clouds, phase_of, strict=True):
+        reference = stamps.index(_reference_of(stamp, references[:phases[phase][0]]))
+        points = pointcloud_to_array(cloud)
+        x_ref = np.stack([points[n] - points['d' + n] for n in 'xyz'], -1)
+        depth = sequence.frame(reference).depth_m
+        z = depth[np.rint(points['v0']).astype(int), np.rint(points['u0']).astype(int)]
+        known = np.isfinite(x_ref).all(axis=1)
+        assert known.mean() > 0.5
+        np.testing.assert_allclose(x_ref[known, 2], z[known], atol=1e-6, err_msg=str(stamp))
+        np.testing.assert_allclose(x_ref[known, 0], (points['u0'][known] - p[0, 2]) / p[0, 0] *
+                                   z[known], atol=1e-6)
+        if stamp == stamps[reference]:
+            assert np.nanmax(np.abs([points['dx'], points['dy'], points['dz']])) < 1e-6
+    diagnostics = [deserialize(d, 'diagnostic_msgs/msg/DiagnosticArray')
+                   for d in collector.messages[DIAGNOSTICS]]
+    mismatched = [int(kv.value) for d in diagnostics for s in d.status
+                  if 'tadf_deformation' in s.name for kv in s.values
+                  if kv.key == 'skipped.reference_mismatch']
+    assert mismatched and max(mismatched) >= 1
