@@ -36,6 +36,11 @@ from msg_adapters.marker import (
                                       mesh_marker_cdr,
 )
 from msg_adapters.pointcloud import array_to_pointcloud, pack_rgb, pointcloud_to_array, unpack_rgb
+from msg_adapters.poses import (
+                                      point_stamped_to_array,
+                                      pose_array_to_positions,
+                                      positions_to_pose_array,
+)
 
 __all__ = [
     'RCLPY', 'ROSBAGS', 'MarkerMesh', 'MessageConversionError',
@@ -44,6 +49,7 @@ __all__ = [
     'compressed_image_to_rgb8', 'depth_to_compressed_depth', 'deserialize',
     'header', 'image_to_array', 'image_to_depth_m', 'image_to_mask', 'image_to_rgb8',
     'intrinsics_to_camera_info', 'marker_to_mesh', 'mesh_from_marker_cdr', 'mesh_marker',
-    'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'pointcloud_to_array',
+    'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'point_stamped_to_array', 'pointcloud_to_array',
+    'pose_array_to_positions', 'positions_to_pose_array',
     'serialize', 'stamp_ns', 'unpack_rgb',
 ]

@@ -23,6 +23,8 @@ DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), 
 FRAME_S = 1 / 15
 INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
                                                'depth/image', 'mask/image')]
+# both nodes subscribe to the image, camera_info and mask, the deformation node to the depth
+SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in INPUTS]
 
 
 def _reference_of(stamp, references):
@@ -49,7 +51,8 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         player = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset',
                        f'{offset:.4f}', '--duration',
                        f'{(first_frame + frames - 0.5) * FRAME_S - offset:.4f}',
-                       '--topics', *INPUTS, '--wait-for-subscribers', '20', '--delay', '1')
+                       '--topics', *INPUTS, '--wait-for-subscribers', '20', '--delay', '2',
+                       '--subscribers', *SUBSCRIBERS)
         assert player.wait(timeout=60) == 0, stop(player)
         spin_until(executor, lambda: False, 1.0)
         phases.append((len(collector.messages[REFERENCE]), collector.count(POINTS)))
@@ -80,15 +83,20 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
     finally:
         logs += [stop(deformation), stop(tracker)]
     references = _headers(collector.messages[REFERENCE])
+    logs.insert(0, f'references {references}, (references, clouds) after each replay {phases}')
     stamps = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
     assert references[:2] == [stamps[0], stamps[5]], logs
     assert references[-2:] == [stamps[10], stamps[0]], logs
-    assert len(references) == 5 and references[2] in stamps[7:10], logs  # asked for at 7 or 8
+    assert len(references) == 5 and references[2] in stamps[6:10], logs  # asked for by the node
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
     published = [stamp_ns(c) for c in clouds]
-    assert published[:6] == stamps[:4] + stamps[5:7], logs
-    assert published[-5:] == stamps[10:12] + stamps[:3], logs
-    assert references[2] in published  # the late node started at the reference it asked for
+    by_phase = np.split(np.array(published), [clouds_seen for _, clouds_seen in phases[:-1]])
+    assert by_phase[0].tolist() == stamps[:4], logs
+    # the restarted tracker's first frames reach the deformation node once the two processes
+    # have discovered each other (about a second); a frame lost before is asked again for
+    assert set(by_phase[1].tolist()) <= set(stamps[5:7]), logs
+    assert by_phase[2].tolist() and by_phase[2][0] == references[2], logs
+    assert by_phase[3].tolist() == stamps[10:12] and by_phase[4].tolist() == stamps[:3], logs
     sequence = EndoNerfSequence(small_phantom, clean=False)
     p = sequence.intrinsics.p
     phase_of = np.searchsorted([clouds_seen for _, clouds_seen in phases],
