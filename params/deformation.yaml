@@ -3,6 +3,8 @@
   ros__parameters:
     points.stride_px: 8
     mesh.stride_px: 4
+    mesh.publish_rate_hz: 2.0
+    mesh.max_triangles: 20000
     mesh.sdf_resolution: 64
     mesh.refresh_iterations: 500
     depth_source: topic

@@ -18,6 +18,8 @@ TRACKING_REFERENCE = 'tracking/reference'
 
 DEFORMATION_POINTS = 'deformation/points'
 DEFORMATION_MESH = 'deformation/mesh'
+DEFORMATION_TARGETS = 'deformation/targets'
+DEFORMATION_TARGETS_ADD = 'deformation/targets/add'
 DIAGNOSTICS = '/diagnostics'
 
 LEFT_FRAME_ID = 'endoscope_left_optical_frame'

@@ -23,8 +23,9 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     with AnyReader([out / 'outputs'], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     for topic in ('tracking/displacement', 'tracking/keypoints', 'tracking/heatmap',
-                  'deformation/points', 'deformation/mesh'):
+                  'deformation/points'):
         assert counts[f'/endoscope/{topic}'] == 10, counts
+    assert 1 <= counts['/endoscope/deformation/mesh'] <= 10  # at most mesh.publish_rate_hz
     assert counts['/diagnostics'] > 0
     report = json.loads((out / 'report.json').read_text())['summary']
     assert report['frames_with_points'] == 10

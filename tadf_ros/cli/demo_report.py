@@ -173,14 +173,15 @@ def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport
             cv2.imwrite(str(out / 'heatmap.png'),
                         cv2.cvtColor(image_to_rgb8(message), cv2.COLOR_RGB2BGR))
             break
-    meshes = topic_messages(outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH))
-    for _, data, _ in meshes:
-        mesh = mesh_from_marker_cdr(data)
-        if mesh.stamp_ns == stamp and len(mesh.points):
-            colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
-            faces = np.arange(len(mesh.points)).reshape(-1, 3)
-            render_mesh_png(out / 'mesh.png', mesh.points, faces, colours)
-            break
+    # the mesh comes at most mesh.publish_rate_hz: the latest one not after the frame
+    meshes = [mesh_from_marker_cdr(data) for _, data, _ in topic_messages(
+        outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH))]
+    meshes = [mesh for mesh in meshes if len(mesh.points) and mesh.stamp_ns <= stamp]
+    if meshes:
+        mesh = max(meshes, key=lambda m: m.stamp_ns)
+        colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
+        faces = np.arange(len(mesh.points)).reshape(-1, 3)
+        render_mesh_png(out / 'mesh.png', mesh.points, faces, colours)
     if per_frame:
         figure, axis = pyplot.subplots(figsize=(7, 3.5))
         for label, values in per_frame.items():

@@ -1,4 +1,4 @@
-"""Meshes coloured by displacement: depth-map meshes, KD-tree matching, PLY export."""
+"""Meshes coloured by displacement: depth-map meshes, decimation, KD-tree matching, PLY export."""
 
 from __future__ import annotations
 
@@ -38,6 +38,31 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     remap = np.full(len(vertices), -1)
     remap[used] = np.arange(len(used))
     return vertices[used], remap[faces]
+
+
+def decimated(vertices: np.ndarray, faces: np.ndarray,
+              max_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with at most ``max_triangles`` faces, by vertex clustering: the vertices in one
+    cell of a regular grid merge into their mean and faces that collapse are dropped; the cells
+    grow by 20 % until the faces fit (so about 0.7 to 1 x ``max_triangles`` remain). A mesh that
+    fits already is returned as it is."""
+    if len(faces) <= max_triangles:
+        return vertices, faces
+    low = vertices.min(axis=0)
+    extent = float((vertices.max(axis=0) - low).max())
+    # from a grid finer than a regular mesh of max_triangles over the whole extent would have
+    cell = 0.25 * extent / np.sqrt(max_triangles / 2)
+    while True:
+        keys = np.floor((vertices - low) / cell).astype(np.int64)
+        _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        merged = cluster.reshape(-1)[faces]
+        merged = merged[(merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2])
+                        & (merged[:, 0] != merged[:, 2])]
+        if len(merged) <= max_triangles:
+            sums = np.zeros((len(counts), 3))
+            np.add.at(sums, cluster.reshape(-1), vertices)
+            return sums / counts[:, None], merged
+        cell *= 1.2
 
 
 def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,

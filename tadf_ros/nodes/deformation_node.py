@@ -13,12 +13,15 @@ from typing import Any
 
 import numpy as np
 
+from msg_adapters import point_stamped_to_array, positions_to_pose_array, serialize
+from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
 from tadf_ros.errors import ConfigError, InputError, TadfError
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+from tadf_ros.pipeline.targets import Targets
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import OK, WARN
 from tadf_ros.ros.inputs import (
@@ -35,6 +38,12 @@ from tadf_ros.ros.stream_node import StreamNode
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
     ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
+    ParameterSpec('mesh.publish_rate_hz', 2.0, 'largest rate of deformation/mesh (Hz; 0: every '
+                  'frame); deformation/points and deformation/targets come every frame', 0.0,
+                  1000.0, read_only=False),
+    ParameterSpec('mesh.max_triangles', 20000, 'triangles of deformation/mesh at most (vertex '
+                  'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
+                  100, 10000000),
     ParameterSpec('mesh.sdf_resolution', 64, 'marching-cubes grid of the SDF mesh', 16, 256),
     ParameterSpec('mesh.refresh_iterations', 500, 'training iterations between SDF meshes '
                   '(0: never replace the depth-map mesh)', 0, 1000000),
@@ -128,6 +137,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
                                   torch_threads=values['model.torch_threads'])
     return SessionConfig(
         points_stride_px=values['points.stride_px'], mesh_stride_px=values['mesh.stride_px'],
+        mesh_max_triangles=values['mesh.max_triangles'],
         depth_source=values['depth_source'],
         stereo=StereoConfig(values['stereo.num_disparities'], values['stereo.block_size']),
         model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
@@ -152,6 +162,15 @@ class DeformationNode(StreamNode):
         self._mesh_publisher = self.create_publisher(
             rclpy_class('visualization_msgs/msg/Marker'), contract.DEFORMATION_MESH,
             output_qos())
+        self._mesh_published_at = -float('inf')
+        self.targets = Targets()
+        self._targets_publisher = self.create_publisher(
+            rclpy_class('geometry_msgs/msg/PoseArray'), contract.DEFORMATION_TARGETS,
+            output_qos())
+        self.create_subscription(rclpy_class('geometry_msgs/msg/PointStamped'),
+                                 contract.DEFORMATION_TARGETS_ADD, self._add_target,
+                                 output_qos())
+        self.create_service(Trigger, '~/clear_targets', self._clear_targets)
         streams = ['image', 'camera_info', 'displacement'] + (
             ['mask'] if values['inputs.use_mask'] else [])
         streams += (['right_image', 'right_camera_info'] if values['depth_source'] == 'stereo'
@@ -191,10 +210,28 @@ class DeformationNode(StreamNode):
             response.success, response.message = False, str(error)
         return response
 
-    def _tracker_reference(self, header: Any) -> None:
-        from msg_adapters import stamp_ns
+    def _add_target(self, message: Any) -> None:
+        reference = self.session.reference
+        frame_id = message.header.frame_id
+        if reference is not None and frame_id and frame_id != reference.frame_id:
+            self.drops.drop('target_frame', f'target in frame {frame_id!r}; targets must be in '
+                            f'the camera optical frame {reference.frame_id!r} (in RViz: set the '
+                            'fixed frame to it)')
+            return
+        point = point_stamped_to_array(message)
+        if not np.isfinite(point).all():
+            self.drops.drop('target_invalid', f'target {point.tolist()} is not finite')
+            return
+        self.targets.add(point, stamp_of(message))
+        self.get_logger().info(f'target {len(self.targets)} added at {point.round(4).tolist()} '
+                               f'm ({stamp_of(message) / 1e9:.3f} s)')
 
-        self._tracker_references.append(stamp_ns(header))
+    def _clear_targets(self, request: Any, response: Any) -> Any:
+        response.success, response.message = True, f'{self.targets.clear()} target(s) removed'
+        return response
+
+    def _tracker_reference(self, header: Any) -> None:
+        self._tracker_references.append(stamp_of(header))
 
     def _reset(self, request: Any, response: Any) -> Any:
         if not self._follow:
@@ -262,8 +299,16 @@ class DeformationNode(StreamNode):
                                    f'{len(reference.uv)} points have depth')
         self._points_publisher.publish(points_cdr(reference.uv, estimate.x_ref,
                                                   estimate.delta, stamp_ns, frame.frame_id))
-        self._mesh_publisher.publish(mesh_cdr(reference.mesh, estimate.delta, stamp_ns,
-                                              frame.frame_id))
+        positions = self.targets.observe(stamp_ns, estimate.x_ref + estimate.delta,
+                                         estimate.new_reference)
+        self._targets_publisher.publish(serialize(positions_to_pose_array(
+            positions, stamp_ns=stamp_ns, frame_id=frame.frame_id)))
+        rate = float(self.get_parameter('mesh.publish_rate_hz').value)
+        now = time.monotonic()
+        if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
+            self._mesh_published_at = now
+            self._mesh_publisher.publish(mesh_cdr(reference.published_mesh, estimate.delta,
+                                                  stamp_ns, frame.frame_id))
         self.output_rate.record(time.monotonic() - arrival)
 
     def _diagnose(self) -> None:
@@ -285,6 +330,9 @@ class DeformationNode(StreamNode):
             'loss': f'{statistics.loss:.5f}',
             'buffer_fill': statistics.buffer_fill,
             'mesh_source': statistics.mesh_source,
+            'mesh_triangles': (len(self.session.reference.published_mesh.faces)
+                               if self.session.reference else 0),
+            'targets': len(self.targets),
             'reference_stamp': (f'{self.session.reference.stamp_ns / 1e9:.3f}'
                                 if self.session.reference else ''),
             'tracker_reference_stamp': (f'{self._tracker_references[-1] / 1e9:.3f}'

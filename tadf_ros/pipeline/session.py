@@ -15,7 +15,7 @@ import numpy as np
 
 from tadf_ros.errors import CheckpointError, InputError
 from tadf_ros.geometry.direct import direct_deformation, reference_points
-from tadf_ros.geometry.mesh import MeshColouring, depth_mesh, export_ply
+from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
@@ -30,6 +30,7 @@ EstimateSource = Literal['direct', 'model']
 class SessionConfig:
     points_stride_px: int = 8  # spacing of the sampled reference points
     mesh_stride_px: int = 4  # spacing of the depth-map mesh vertices
+    mesh_max_triangles: int = 20000  # of the published mesh (the PLY export keeps them all)
     depth_source: Literal['topic', 'stereo'] = 'topic'
     stereo: StereoConfig = field(default_factory=StereoConfig)
     model_enabled: bool = True  # False: the direct estimate only
@@ -54,8 +55,17 @@ class Reference:
     uv: np.ndarray  # (N, 2) reference pixels of the published points
     x_ref: np.ndarray  # (N, 3) metres, NaN without depth
     depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
-    mesh: MeshColouring
+    mesh: MeshColouring | None = None
+    published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
     mesh_source: Literal['depth', 'sdf'] = 'depth'
+
+    def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, max_triangles: int,
+                 source: Literal['depth', 'sdf']) -> None:
+        self.mesh = MeshColouring(vertices, faces, self.x_ref)
+        small_vertices, small_faces = decimated(vertices, faces, max_triangles)
+        self.published_mesh = (self.mesh if small_faces is faces else
+                               MeshColouring(small_vertices, small_faces, self.x_ref))
+        self.mesh_source = source
 
 
 @dataclass(frozen=True)
@@ -153,7 +163,8 @@ class DeformationSession:
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
-                                   depth, MeshColouring(vertices, faces, x_ref))
+                                   depth)
+        self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
         self._mesh_in_use = None
         self._model_trusted = False
         self._surface = None
@@ -215,8 +226,7 @@ class DeformationSession:
         mesh = self.background.mesh if self.background is not None else None
         if mesh is not None and mesh is not self._mesh_in_use:
             self._mesh_in_use = mesh
-            self.reference.mesh = MeshColouring(mesh[0], mesh[1], self.reference.x_ref)
-            self.reference.mesh_source = 'sdf'
+            self.reference.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
 
     # checkpoints -------------------------------------------------------------------------
     def _checkpoint_extras(self) -> dict:
@@ -243,9 +253,9 @@ class DeformationSession:
         vertices, faces = np.asarray(extras['mesh_vertices']), np.asarray(extras['mesh_faces'])
         self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
                                    tuple(extras['shape']), np.asarray(extras['uv']), x_ref,
-                                   np.asarray(extras['depth_m']),
-                                   MeshColouring(vertices, faces, x_ref),
-                                   str(extras['mesh_source']))
+                                   np.asarray(extras['depth_m']))
+        self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
+                                str(extras['mesh_source']))
         if self.config.training_process:
             self.background = TrainingProcess(
                 CheckpointSource(path, self.config.model.trainer.device), trainer.config,

@@ -1,0 +1,123 @@
+"""Targets (deformation/targets/add -> deformation/targets) followed against ground truth, and
+a mesh that visualisers keep up with (mesh.publish_rate_hz, mesh.max_triangles), over DDS."""
+
+import numpy as np
+import pytest
+
+from msg_adapters import (
+    ROSBAGS,
+    array_to_image,
+    header,
+    intrinsics_to_camera_info,
+    mesh_from_marker_cdr,
+    pose_array_to_positions,
+    serialize,
+    stamp_ns,
+)
+from msg_adapters.flavours import deserialize, rclpy_class
+from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from tadf_ros.contract import frame_stamp_ns
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.ground_truth import load_ground_truth
+from tadf_ros.geometry.pinhole import depth_to_points
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+TARGETS = '/endoscope/deformation/targets'
+MESH = '/endoscope/deformation/mesh'
+FRAME = 'endoscope_left_optical_frame'
+COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
+          '-p', 'worker.queue_size:=50']
+TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
+           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
+               '-p', 'model.enabled:=false', '-p', 'mesh.max_triangles:=300',
+               '-p', 'mesh.publish_rate_hz:=4.0']
+INPUT_TYPES = {'left/image_rect': 'sensor_msgs/msg/Image',
+               'left/camera_info': 'sensor_msgs/msg/CameraInfo',
+               'depth/image': 'sensor_msgs/msg/Image', 'mask/image': 'sensor_msgs/msg/Image'}
+ADDED_AT = 2
+TARGET_PIXELS = [(60, 50), (100, 70), (80, 90)]  # (u, v) on tissue in the reference frame
+
+
+def _frame_messages(sequence, frame, stamp):
+    return {
+        'left/image_rect': array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME),
+        'left/camera_info': intrinsics_to_camera_info(sequence.intrinsics, stamp_ns=stamp,
+                                                      frame_id=FRAME),
+        'depth/image': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
+        'mask/image': array_to_image(frame.tool_mask.astype(np.uint8) * 255, 'mono8',
+                                     stamp_ns=stamp, frame_id=FRAME)}
+
+
+def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_node):
+    from rclpy.qos import QoSProfile
+    from std_srvs.srv import Trigger
+
+    node, executor = ros_node
+    sequence = EndoNerfSequence(small_phantom, clean=False)
+    frames = list(sequence)
+    stamps = [frame_stamp_ns(frame.index, 15.0, 1000.0) for frame in frames]
+    gt = load_ground_truth(small_phantom)
+    x_ref = depth_to_points(frames[0].depth_m.astype(np.float64), sequence.intrinsics)
+    truth = np.array([[x_ref[v, u] + gt['deformation'][t, v, u] for u, v in TARGET_PIXELS]
+                      for t in range(len(frames))])
+    assert np.isfinite(truth).all()
+    collector = Collector(node, {TARGETS: 'geometry_msgs/msg/PoseArray',
+                                 MESH: 'visualization_msgs/msg/Marker'})
+    publishers = {topic: node.create_publisher(rclpy_class(msgtype), f'/endoscope/{topic}',
+                                               QoSProfile(depth=50))
+                  for topic, msgtype in INPUT_TYPES.items()}
+    add = node.create_publisher(rclpy_class('geometry_msgs/msg/PointStamped'),
+                                '/endoscope/deformation/targets/add', QoSProfile(depth=10))
+    tracker = start('tadf-tracker', *TRACKER)
+    deformation = start('tadf-deformation', *DEFORMATION)
+    try:
+        assert spin_until(executor, lambda: publishers['left/image_rect'].get_subscription_count()
+                          >= 2 and add.get_subscription_count() >= 1, 30), stop(deformation)
+        spin_until(executor, lambda: False, 2.0)
+        for index, (frame, stamp) in enumerate(zip(frames, stamps, strict=True)):
+            for topic, message in _frame_messages(sequence, frame, stamp).items():
+                publishers[topic].publish(serialize(message))
+            spin_until(executor, lambda: False, 1 / 15)
+            if index == ADDED_AT:
+                assert spin_until(executor, lambda: collector.count(TARGETS) > ADDED_AT, 20)
+                for point in truth[ADDED_AT]:
+                    message = ROSBAGS.new(
+                        'geometry_msgs/msg/PointStamped',
+                        header=header(ROSBAGS, stamps[ADDED_AT], FRAME),
+                        point=ROSBAGS.new('geometry_msgs/msg/Point', x=point[0], y=point[1],
+                                          z=point[2]))
+                    add.publish(serialize(message))
+                spin_until(executor, lambda: False, 0.5)
+        assert spin_until(executor, lambda: collector.count(TARGETS) >= len(frames), 30)
+        client = node.create_client(Trigger, '/endoscope/tadf_deformation/clear_targets')
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(executor, future.done, 10) and future.result().success
+        assert future.result().message == '3 target(s) removed'
+        for topic, message in _frame_messages(sequence, frames[-1], stamps[-1] + 10**8).items():
+            publishers[topic].publish(serialize(message))
+        spin_until(executor, lambda: collector.count(TARGETS) > len(frames), 20)
+    finally:
+        log = stop(deformation)
+        stop(tracker)
+    arrays = [deserialize(d, 'geometry_msgs/msg/PoseArray') for d in collector.messages[TARGETS]]
+    assert [stamp_ns(a) for a in arrays] == stamps + [stamps[-1] + 10**8], log
+    assert {a.header.frame_id for a in arrays} == {FRAME}
+    positions = [pose_array_to_positions(a) for a in arrays]
+    assert [len(p) for p in positions[:ADDED_AT + 1]] == [0] * (ADDED_AT + 1)
+    assert all(len(p) == 3 for p in positions[ADDED_AT + 1:-1]) and len(positions[-1]) == 0
+    assert all(pose.orientation.w == 1.0 for pose in arrays[-2].poses)
+    followed = np.array(positions[ADDED_AT + 1:-1])
+    error = np.linalg.norm(followed - truth[ADDED_AT + 1:], axis=2)
+    still = np.linalg.norm(truth[ADDED_AT] - truth[ADDED_AT + 1:], axis=2)
+    # measured: mean error 0.55 mm (largest 2.1) while the targets move 2.1 mm on average
+    assert still.mean() > 0.5e-3
+    assert error.mean() < 0.5 * still.mean(), (error.mean(), still.mean())
+    meshes = [mesh_from_marker_cdr(d) for d in collector.messages[MESH]]
+    # 13 frames at 15 Hz, the mesh at most 4 Hz (and always with a new reference)
+    assert 1 <= len(meshes) <= 6, [m.stamp_ns for m in meshes]
+    assert meshes[0].stamp_ns == stamps[0]
+    assert all(0 < len(m.points) <= 3 * 300 for m in meshes)
+    assert all(len(m.points) == len(m.colors) for m in meshes)
