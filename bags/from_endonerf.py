@@ -14,6 +14,7 @@ from msg_adapters import (
     array_to_image,
     depth_to_compressed_depth,
     intrinsics_to_camera_info,
+    matrix_to_pose_stamped,
     serialize,
 )
 from msg_adapters.flavours import TYPESTORE
@@ -27,6 +28,8 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 COMPRESSED_TRANSPORTS = {'image': 'compressed', 'right_image': 'compressed',
                          'mask': 'compressed', 'depth': 'compressedDepth'}
 JPEG_QUALITY = 95
+# camera/pose (from camera_poses.npy) is the left camera's pose in this fixed frame
+POSE_FRAME_ID = 'world'
 
 
 def _image(rgb: np.ndarray, compressed: bool, stamp: int, frame_id: str) -> Any:
@@ -47,7 +50,8 @@ def convert(sequence_dir: Path, out: Path, *, fps: float = 15.0, start_stamp_s: 
         raise BagError(f'{out} exists already')
     sequence = EndoNerfSequence(sequence_dir, clean=False)
     streams = ['image', 'camera_info', 'depth'] + (['mask'] if sequence.has_masks else []) + (
-        ['right_image', 'right_camera_info'] if sequence.has_right else [])
+        ['right_image', 'right_camera_info'] if sequence.has_right else []) + (
+        ['camera_pose'] if sequence.camera_poses is not None else [])
     transports = COMPRESSED_TRANSPORTS if compressed else {}
     with Writer(out, version=9, storage_plugin=STORAGES[storage]) as writer:
         connections = {}
@@ -74,6 +78,9 @@ def convert(sequence_dir: Path, out: Path, *, fps: float = 15.0, start_stamp_s: 
                     array_to_compressed_image(mask, 'png', stamp_ns=stamp, frame_id=left_id)
                     if compressed else array_to_image(mask, 'mono8', stamp_ns=stamp,
                                                       frame_id=left_id))
+            if frame.camera_pose is not None:
+                messages['camera_pose'] = matrix_to_pose_stamped(
+                    frame.camera_pose, stamp_ns=stamp, frame_id=POSE_FRAME_ID)
             if frame.right_rgb is not None:
                 messages['right_image'] = _image(frame.right_rgb, compressed, stamp,
                                                  right_id)

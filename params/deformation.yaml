@@ -10,6 +10,7 @@
     depth_source: topic
     stereo.num_disparities: 64
     stereo.block_size: 5
+    camera_pose.enabled: false
     model.enabled: true
     model.use_tracks: true
     model.device: auto

@@ -9,6 +9,7 @@ RIGHT_IMAGE = 'right/image_rect'
 RIGHT_CAMERA_INFO = 'right/camera_info'
 DEPTH_IMAGE = 'depth/image'
 MASK_IMAGE = 'mask/image'
+CAMERA_POSE = 'camera/pose'
 
 TRACKING_DISPLACEMENT = 'tracking/displacement'
 TRACKING_KEYPOINTS = 'tracking/keypoints'
@@ -42,6 +43,7 @@ STREAMS = {
     'right_image': (RIGHT_IMAGE, 'sensor_msgs/msg/Image'),
     'right_camera_info': (RIGHT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo'),
     'displacement': (TRACKING_DISPLACEMENT, 'sensor_msgs/msg/Image'),
+    'camera_pose': (CAMERA_POSE, 'geometry_msgs/msg/PoseStamped'),
 }
 
 # image_transport: transport -> suffix of the base topic; every non-raw one is a CompressedImage

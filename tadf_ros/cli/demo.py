@@ -88,6 +88,8 @@ def _node_inputs(bag: Path, namespace: str, transports: dict[str, str],
     stereo = 'depth_source:=stereo' in deformation_parameters
     streams = {'image': 2, 'camera_info': 2, 'mask': 2}
     streams.update({'right_image': 1, 'right_camera_info': 1} if stereo else {'depth': 1})
+    if 'camera_pose.enabled:=true' in deformation_parameters:
+        streams['camera_pose'] = 1
     named = {_bag_topic(namespace, stream, transports): count
              for stream, count in streams.items()}
     return {topic: count for topic, count in named.items()

@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--highlights', action='store_true', help='add specular highlights')
     parser.add_argument('--texture-poor', action='store_true',
                         help='add a region with almost no texture')
+    parser.add_argument('--camera-motion', type=float, default=0.0, metavar='MM',
+                        help='the camera sweeps sideways by MM (camera_poses.npy; gt/ leaves '
+                        'its motion out)')
     return parser
 
 
@@ -42,7 +45,7 @@ def _main(argv: list[str] | None = None) -> int:
         frames=args.frames, width=args.size[0], height=args.size[1], seed=args.seed,
         tool=not args.no_tool, pull_m=args.pull_mm / 1000, depth_noise_m=args.depth_noise_mm / 1000,
         depth_dropout=args.depth_dropout, highlights=args.highlights,
-        texture_poor=args.texture_poor)
+        texture_poor=args.texture_poor, camera_motion_m=args.camera_motion / 1000)
     write_phantom(args.out, config, progress=ProgressBar('phantom'))
     print(args.out)
     return 0

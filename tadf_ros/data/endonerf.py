@@ -16,6 +16,8 @@ from tadf_ros.errors import SequenceError
 
 _FRAME_KEY = re.compile(r'(\d+)(?:\.(?:color|depth|mask))?\.png$', re.IGNORECASE)
 CALIBRATION_KEYS = ('fx', 'fy', 'cx', 'cy')
+# (T, 4, 4) float: the left camera optical frame's pose in a fixed frame per frame (optional)
+CAMERA_POSES = 'camera_poses.npy'
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,18 @@ class Frame:
     depth_m: np.ndarray  # (H, W) float32 metres, NaN where invalid
     tool_mask: np.ndarray  # (H, W) bool, True = excluded (tool); all False without masks/
     right_rgb: np.ndarray | None = None
+    camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- camera, with camera_poses.npy
+
+
+def _read_camera_poses(root: Path, frames: int) -> np.ndarray | None:
+    path = root / CAMERA_POSES
+    if not path.exists():
+        return None
+    poses = np.load(path, allow_pickle=False)
+    if poses.shape != (frames, 4, 4) or not np.isfinite(poses).all():
+        raise SequenceError(f'{path} must hold {frames} finite 4 x 4 poses, has shape '
+                            f'{poses.shape}')
+    return poses.astype(np.float64)
 
 
 def _frame_files(folder: Path) -> dict[int, Path]:
@@ -123,6 +137,7 @@ class EndoNerfSequence:
         self.height, self.width = first.shape[:2]
         self.intrinsics = _read_intrinsics(self.root, self.width, self.height)
         self.baseline_m = _read_baseline(self.root)
+        self.camera_poses = _read_camera_poses(self.root, len(self.keys))
 
     def _optional_frames(self, name: str) -> dict[int, Path] | None:
         folder = self.root / name
@@ -179,8 +194,9 @@ class EndoNerfSequence:
         if self._clean:
             depth_m = clean_depth(depth_m, tool_mask)
         right = self._rgb(self._rights[key]) if self._rights is not None else None
+        pose = self.camera_poses[position] if self.camera_poses is not None else None
         return Frame(index=position, rgb=rgb, depth_m=depth_m, tool_mask=tool_mask,
-                     right_rgb=right)
+                     right_rgb=right, camera_pose=pose)
 
     def __iter__(self) -> Iterator[Frame]:
         for position in range(len(self)):

@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.endonerf import CAMERA_POSES
 from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.pinhole import nearest_pixel
 
@@ -45,6 +46,10 @@ class PhantomConfig:
     highlights: bool = False
     texture_poor: bool = False
     lighting: bool = True
+    # the camera sweeps sideways (x) by this much, m(t) = A sin(2 pi t / period), m(0) = 0;
+    # camera_poses.npy holds its poses and gt/ excludes its motion
+    camera_motion_m: float = 0.0
+    camera_motion_period_frames: float = 30.0
 
     def __post_init__(self) -> None:
         if self.frames < 2:
@@ -274,6 +279,12 @@ def render(scene: PhantomScene, t: float, camera_x: float = 0.0) -> RenderedView
     return RenderedView(rgb=rgb, depth_m=depth, tool_mask=tool_mask, material=material)
 
 
+def camera_offset(config: PhantomConfig, t: float) -> float:
+    """x of the left camera at frame t (metres, in the reference camera frame)."""
+    return config.camera_motion_m * float(np.sin(2 * np.pi * t /
+                                                 config.camera_motion_period_frames))
+
+
 def _frame_name(index: int, kind: str) -> str:
     return f'frame-{index:06d}.{kind}.png'
 
@@ -292,14 +303,15 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
     visible = np.lib.format.open_memmap(out / 'gt' / 'visible.npy', 'w+', np.bool_, shape)
     reference: RenderedView | None = None
     depth_range = [np.inf, 0.0]
+    camera_x = [camera_offset(config, t) for t in range(config.frames)]
     for t in range(config.frames):
-        left = render(scene, t)
-        right = render(scene, t, camera_x=config.baseline_m)
+        left = render(scene, t, camera_x=camera_x[t])
+        right = render(scene, t, camera_x=camera_x[t] + config.baseline_m)
         if reference is None:
             reference = left
         a, b = reference.material[..., 0], reference.material[..., 1]
         moved = scene.position(a, b, t)
-        pixels = scene.project(moved)
+        pixels = scene.project(moved, camera_x[t])
         deformation[t] = np.where(reference.tool_mask[..., None], np.nan,
                                   scene.displacement(a, b, t)).astype(np.float32)
         tracks[t] = pixels.astype(np.float32)
@@ -331,6 +343,10 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
                     [0, 0, 1, 0, intrinsics.fx]], dtype=np.float64)
     poses = np.tile(np.concatenate([hwf.reshape(-1), depth_range]), (config.frames, 1))
     np.save(out / 'poses_bounds.npy', poses)
+    if config.camera_motion_m:
+        camera_poses = np.tile(np.eye(4), (config.frames, 1, 1))
+        camera_poses[:, 0, 3] = camera_x
+        np.save(out / CAMERA_POSES, camera_poses)
     calibration = {'fx': intrinsics.fx, 'fy': intrinsics.fy, 'cx': intrinsics.cx,
                    'cy': intrinsics.cy, 'baseline_m': config.baseline_m,
                    'width': config.width, 'height': config.height}

@@ -86,13 +86,19 @@ class MeshColouring:
             _, nearest = cKDTree(x_ref[known]).query(vertices, workers=-1)
             self._nearest = known[nearest]
 
-    def deformed(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Deformed vertices and their viridis colours (uint8) for one frame's Δx."""
+    def deformed(self, delta: np.ndarray, camera_motion: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Deformed vertices and their viridis colours (uint8) for one frame's Δx; with
+        ``camera_motion`` (4 x 4, current camera <- reference camera) the vertices move with
+        the camera first, and only Δx colours them."""
         if self._nearest is None:
             vertex_delta = np.full(self.vertices.shape, np.nan)
         else:
             vertex_delta = delta[self._nearest]
-        return deformed_mesh_colours(self.vertices, vertex_delta)
+        vertices = self.vertices
+        if camera_motion is not None:
+            vertices = vertices @ camera_motion[:3, :3].T + camera_motion[:3, 3]
+        return deformed_mesh_colours(vertices, vertex_delta)
 
 
 def export_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,

@@ -53,6 +53,9 @@ PARAMETERS = [
     ParameterSpec('stereo.num_disparities', 64, 'SGBM disparity range (multiple of 16)', 16,
                   512),
     ParameterSpec('stereo.block_size', 5, 'SGBM block size (odd)', 1, 31),
+    ParameterSpec('camera_pose.enabled', False, 'synchronise with camera/pose (the left camera '
+                  'optical frame in a fixed frame) and leave the camera\'s own motion out of the '
+                  'deformation (outputs stay in the current camera frame)'),
     ParameterSpec('model.enabled', True, 'train the TADF model (false: direct estimate only)'),
     ParameterSpec('model.use_tracks', True, 'feed P̂_t to the deformation field (false: the '
                   'EndoSurf baseline)'),
@@ -175,6 +178,7 @@ class DeformationNode(StreamNode):
             ['mask'] if values['inputs.use_mask'] else [])
         streams += (['right_image', 'right_camera_info'] if values['depth_source'] == 'stereo'
                     else ['depth'])
+        streams += ['camera_pose'] if values['camera_pose.enabled'] else []
         self._follow = bool(values['reference.follow_tracker'])
         self._tracker_references: deque[int] = deque(maxlen=16)
         self._reset_asked_for: int | None = None
@@ -308,7 +312,8 @@ class DeformationNode(StreamNode):
         if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
             self._mesh_published_at = now
             self._mesh_publisher.publish(mesh_cdr(reference.published_mesh, estimate.delta,
-                                                  stamp_ns, frame.frame_id))
+                                                  stamp_ns, frame.frame_id,
+                                                  estimate.camera_motion))
         self.output_rate.record(time.monotonic() - arrival)
 
     def _diagnose(self) -> None:

@@ -20,6 +20,7 @@ class InputFrame:
     right_rgb: np.ndarray | None = None
     right_intrinsics: CameraIntrinsics | None = None
     displacement: np.ndarray | None = None  # (H, W, 2) float32 px
+    camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- left camera optical frame
 
     @property
     def shape(self) -> tuple[int, int]:

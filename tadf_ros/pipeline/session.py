@@ -58,6 +58,7 @@ class Reference:
     mesh: MeshColouring | None = None
     published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
     mesh_source: Literal['depth', 'sdf'] = 'depth'
+    camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
 
     def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, max_triangles: int,
                  source: Literal['depth', 'sdf']) -> None:
@@ -78,6 +79,9 @@ class Estimate:
     source: EstimateSource
     new_reference: bool
     x_ref: np.ndarray  # (N, 3) the reference positions ``delta`` starts from
+    # (4, 4) current camera <- reference camera when poses are known: x_ref is then in the
+    # current camera frame and delta leaves the camera's motion out
+    camera_motion: np.ndarray | None = None
 
     @property
     def max_displacement_m(self) -> float:
@@ -139,11 +143,17 @@ class DeformationSession:
             raise InputError('size_mismatch', f'frame is {frame.shape[1]} x {frame.shape[0]}, '
                              f'the reference {reference.shape[1]} x {reference.shape[0]}')
         delta, x_ref, source = self._estimate(frame)
+        camera_motion = None
+        if reference.camera_pose is not None and frame.camera_pose is not None:
+            camera_motion = np.linalg.inv(frame.camera_pose) @ reference.camera_pose
+            moved = x_ref @ camera_motion[:3, :3].T + camera_motion[:3, 3]
+            delta, x_ref = x_ref + delta - moved, moved
         self._refresh_mesh()
-        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started, x_ref)
+        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started, x_ref,
+                            camera_motion)
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
         if self.config.ply_dir is not None:
-            vertices, colours = reference.mesh.deformed(delta)
+            vertices, colours = reference.mesh.deformed(delta, camera_motion)
             export_ply(self.config.ply_dir / f'mesh_{frame.stamp_ns}.ply', vertices,
                        reference.mesh.faces, colours)
         if self.background is not None:
@@ -165,6 +175,7 @@ class DeformationSession:
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
                                    depth)
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
+        self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
         self._model_trusted = False
         self._surface = None
@@ -234,7 +245,9 @@ class DeformationSession:
         return {'uv': reference.uv, 'x_ref': reference.x_ref, 'depth_m': reference.depth_m,
                 'stamp_ns': reference.stamp_ns, 'frame_id': reference.frame_id,
                 'shape': list(reference.shape), 'mesh_vertices': reference.mesh.vertices,
-                'mesh_faces': reference.mesh.faces, 'mesh_source': reference.mesh_source}
+                'mesh_faces': reference.mesh.faces, 'mesh_source': reference.mesh_source,
+                **({'camera_pose': reference.camera_pose}
+                   if reference.camera_pose is not None else {})}
 
     def save_checkpoint(self, path: Path) -> Path:
         """Write the model, its frames and the reference; the trainer pauses between steps."""
@@ -256,6 +269,8 @@ class DeformationSession:
                                    np.asarray(extras['depth_m']))
         self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
                                 str(extras['mesh_source']))
+        if 'camera_pose' in extras:
+            self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         if self.config.training_process:
             self.background = TrainingProcess(
                 CheckpointSource(path, self.config.model.trainer.device), trainer.config,

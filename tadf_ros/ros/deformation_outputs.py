@@ -32,8 +32,10 @@ def points_cdr(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray, stamp_ns: i
                                          frame_id=frame_id, is_dense=False))
 
 
-def mesh_cdr(mesh: MeshColouring, delta: np.ndarray, stamp_ns: int, frame_id: str) -> bytes:
-    """The deformation/mesh Marker of one frame's Δx."""
-    vertices, colours = mesh.deformed(delta)
+def mesh_cdr(mesh: MeshColouring, delta: np.ndarray, stamp_ns: int, frame_id: str,
+             camera_motion: np.ndarray | None = None) -> bytes:
+    """The deformation/mesh Marker of one frame's Δx (and the camera's motion since the
+    reference, when known)."""
+    vertices, colours = mesh.deformed(delta, camera_motion)
     return mesh_marker_cdr(vertices, mesh.faces, colours, stamp_ns=stamp_ns, frame_id=frame_id,
                            ns='deformation')

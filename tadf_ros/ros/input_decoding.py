@@ -18,6 +18,7 @@ from msg_adapters import (
     image_to_mask,
     image_to_rgb8,
     msgtype_of,
+    pose_stamped_to_matrix,
     stamp_ns,
 )
 from tadf_ros.contract import COMPRESSED_IMAGE
@@ -94,5 +95,10 @@ def decode(messages: dict[str, Any]) -> InputFrame:
             raise InputError('displacement_encoding',
                              f'displacement must be 32FC2, got {message.encoding!r}')
         fields['displacement'] = _same_size('displacement', image_to_array(message), shape)
+    if 'camera_pose' in messages:
+        try:
+            fields['camera_pose'] = pose_stamped_to_matrix(messages['camera_pose'])
+        except MessageConversionError as error:
+            raise InputError('camera_pose', f'camera/pose: {error}') from None
     return InputFrame(stamp_ns=stamp_ns(image), frame_id=image.header.frame_id, rgb=rgb,
                       excluded=excluded, **fields)
