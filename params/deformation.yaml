@@ -33,6 +33,8 @@
     export.ply_dir: ""
     checkpoint.save_path: ""
     checkpoint.resume_path: ""
+    checkpoint.autosave_period_s: 60.0
+    checkpoint.start_fresh_if_unreadable: false
     reference.follow_tracker: true
     reference.tracker_reset_service: tadf_tracker/reset_reference
     worker.queue_size: 4

@@ -59,14 +59,32 @@ def test_queues_are_bounded():
 
 def test_a_loop_that_jumps_back_in_time_starts_over():
     sync, emitted, jumps = _sync(('image', 'depth'))
-    for i in range(3):
+    for i in range(6):
         sync.add('image', (1000 + i) * MS * 66, 'i')
         sync.add('depth', (1000 + i) * MS * 66, 'd')
-    sync.add('image', 1000 * MS * 66, 'again')
-    assert jumps == [(1002 * MS * 66, 1000 * MS * 66)]
-    sync.add('depth', 1000 * MS * 66, 'again')
-    assert len(emitted) == 4 and emitted[-1][1] == {'image': 'again', 'depth': 'again'}
-    assert sync.counters.time_jumps_back == 1
+    for i in range(3):  # three rising stamps behind the last set: a new timeline
+        sync.add('depth', (1000 + i) * MS * 66, f'again {i}')
+        assert not jumps
+        sync.add('image', (1000 + i) * MS * 66, f'again {i}')
+    assert jumps == [(1005 * MS * 66, 1000 * MS * 66)]
+    assert [m for _, m in emitted[6:]] == [{'image': f'again {i}', 'depth': f'again {i}'}
+                                          for i in range(3)]
+    assert sync.counters.time_jumps_back == 1 and sync.counters.dropped_stale == 0
+
+
+def test_one_glitching_stamp_is_stale_and_the_timeline_goes_on():
+    sync, emitted, jumps = _sync(('image', 'depth'))
+    stamps = [(1000 + i) * MS * 66 for i in range(6)]
+    for index, stamp in enumerate(stamps):
+        if index == 3:
+            sync.add('image', 0, 'zero')
+            sync.add('depth', stamp - 3600 * 10**9, 'an hour back')
+        if index == 4:
+            sync.add('image', stamps[3], 'duplicate')
+        sync.add('image', stamp, 'i')
+        sync.add('depth', stamp, 'd')
+    assert not jumps and [stamp for stamp, _ in emitted] == stamps
+    assert sync.counters.dropped_stale == 3
 
 
 def test_a_missing_stream_is_reported_and_nothing_is_emitted():

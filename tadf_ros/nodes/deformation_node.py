@@ -6,6 +6,7 @@ The node holds parameters, topics, services and diagnostics; the work is a Defor
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 from msg_adapters import point_stamped_to_array, positions_to_pose_array, serialize
 from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
-from tadf_ros.errors import ConfigError, InputError, TadfError
+from tadf_ros.errors import CheckpointError, ConfigError, InputError, TadfError
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -97,6 +98,12 @@ PARAMETERS = [
                   '~/save_checkpoint (empty: none on shutdown)'),
     ParameterSpec('checkpoint.resume_path', '', 'checkpoint to resume from (its reference is '
                   'kept)'),
+    ParameterSpec('checkpoint.autosave_period_s', 60.0, 'write checkpoint.save_path this often '
+                  'while the model trains (s; 0: only on shutdown and ~/save_checkpoint), so that '
+                  'a killed node loses at most this much training', 0.0, 86400.0),
+    ParameterSpec('checkpoint.start_fresh_if_unreadable', False, 'start without the checkpoint '
+                  'when checkpoint.resume_path cannot be read (false: the node stops with the '
+                  'reason)'),
     ParameterSpec('reference.follow_tracker', True, 'take the reference the tracker announces on '
                   'tracking/reference, and publish a frame only while it is this node\'s too '
                   '(false: the first frame and each reset are the reference)'),
@@ -189,15 +196,42 @@ class DeformationNode(StreamNode):
             self._tracker_reset = self.create_client(
                 Trigger, values['reference.tracker_reset_service'])
         if values['checkpoint.resume_path']:
-            path = Path(values['checkpoint.resume_path'])
-            iteration = self.session.resume(path)
-            self.get_logger().info(f'resumed from {path} at iteration {iteration}')
+            self._resume(Path(values['checkpoint.resume_path']))
+        self._stop_autosave = threading.Event()
+        if values['checkpoint.save_path'] and values['checkpoint.autosave_period_s'] > 0:
+            threading.Thread(target=self._autosave, args=(values['checkpoint.autosave_period_s'],),
+                             name='checkpoint_autosave', daemon=True).start()
         self._start_streams(values, streams)
         self.create_service(Trigger, '~/save_checkpoint', self._save_service)
         model = self.session.config.model.trainer.device if values['model.enabled'] else None
         self.get_logger().info(
             f'deformation from {self.inputs.topic("displacement")} with depth from '
             f'{values["depth_source"]}; model {"on " + model if model else "off"}')
+
+    def _resume(self, path: Path) -> None:
+        try:
+            iteration = self.session.resume(path)
+        except CheckpointError as error:
+            if not self.values['checkpoint.start_fresh_if_unreadable']:
+                raise
+            self.get_logger().error(f'{error}; starting fresh '
+                                    '(checkpoint.start_fresh_if_unreadable)')
+            return
+        self.get_logger().info(f'resumed from {path} at iteration {iteration}')
+
+    def _autosave(self, period_s: float) -> None:
+        """Save the checkpoint every period while the model has trained since the last one;
+        a failure is logged (one line) and the node goes on."""
+        saved_iteration = -1
+        while not self._stop_autosave.wait(period_s):
+            background = self.session.background
+            if background is None or background.progress.iteration == saved_iteration:
+                continue
+            try:
+                saved_iteration = background.progress.iteration
+                self.save_checkpoint()
+            except TadfError as error:
+                self.get_logger().error(f'autosave failed: {error}')
 
     def save_checkpoint(self) -> str:
         path = self.values['checkpoint.save_path']
@@ -344,6 +378,7 @@ class DeformationNode(StreamNode):
                                         if self._tracker_references else '')})
 
     def close(self) -> None:
+        self._stop_autosave.set()
         super().close()
         if self.values['checkpoint.save_path'] and self.session.background is not None:
             try:

@@ -251,9 +251,10 @@ class DeformationSession:
 
     def save_checkpoint(self, path: Path) -> Path:
         """Write the model, its frames and the reference; the trainer pauses between steps."""
-        if self.background is None or self.reference is None:
+        background = self.background  # the worker may start a new reference meanwhile
+        if background is None or self.reference is None:
             raise CheckpointError('nothing to save yet (no reference frame)')
-        self.background.save(path, self._checkpoint_extras(), timeout=60)
+        background.save(path, self._checkpoint_extras(), timeout=60)
         return path
 
     def resume(self, path: Path) -> int:

@@ -2,9 +2,12 @@
 
 A set is emitted when the pivot stream (the first) has a message for which every other
 stream holds one within ``slop_ns``; that set and everything older is then removed. Queues are
-bounded (the oldest is dropped and counted). A stamp more than ``slop_ns`` older than the last
-emitted set (a bag that loops, a restarted driver) clears every queue and is reported, so that
-the owner can start over.
+bounded (the oldest is dropped and counted). Messages more than ``slop_ns`` older than the last
+emitted set are held aside: once ``jump_confirmations`` pivot messages with rising stamps are
+behind (a bag that loops, a restarted driver) every queue is cleared, the jump is reported so
+that the owner can start over, and the held messages are matched anew; when the old timeline
+goes on instead (one glitching stamp: zero, hours back) they are dropped as stale. A pivot
+message not newer than the last emitted set (a duplicate) is stale too.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ class SyncCounters:
     emitted: int = 0
     dropped_queue_full: int = 0
     dropped_unmatched: int = 0
+    dropped_stale: int = 0
     time_jumps_back: int = 0
 
 
@@ -32,6 +36,7 @@ class ApproximateTimeSync:
     queue_size: int = 10
     slop_ns: int = 10_000_000
     on_time_jump: Callable[[int, int], None] | None = None
+    jump_confirmations: int = 3
     counters: SyncCounters = field(default_factory=SyncCounters)
 
     def __post_init__(self) -> None:
@@ -41,7 +46,11 @@ class ApproximateTimeSync:
             raise ConfigError(f'queue_size must be at least 1, got {self.queue_size}')
         if self.slop_ns < 0:
             raise ConfigError(f'slop must not be negative, got {self.slop_ns} ns')
+        if self.jump_confirmations < 1:
+            raise ConfigError(f'jump_confirmations must be at least 1, got '
+                              f'{self.jump_confirmations}')
         self._queues: dict[str, deque[tuple[int, Any]]] = {s: deque() for s in self.streams}
+        self._behind: list[tuple[str, int, Any]] = []
         self.last_emitted_ns: int | None = None
 
     @property
@@ -51,17 +60,44 @@ class ApproximateTimeSync:
     def reset(self) -> None:
         for queue in self._queues.values():
             queue.clear()
+        self._behind.clear()
         self.last_emitted_ns = None
 
     def add(self, stream: str, stamp_ns: int, message: Any) -> None:
         if stream not in self._queues:
             raise KeyError(f'unknown stream {stream!r}')
-        if self.last_emitted_ns is not None and stamp_ns < self.last_emitted_ns - self.slop_ns:
-            previous = self.last_emitted_ns
-            self.counters.time_jumps_back += 1
-            self.reset()
-            if self.on_time_jump is not None:
-                self.on_time_jump(previous, stamp_ns)
+        last = self.last_emitted_ns
+        if last is not None and stamp_ns < last - self.slop_ns:
+            self._hold_behind(stream, stamp_ns, message)
+            return
+        if stream == self.pivot:
+            self.counters.dropped_stale += len(self._behind)
+            self._behind.clear()
+            if last is not None and stamp_ns <= last:
+                self.counters.dropped_stale += 1
+                return
+        self._insert(stream, stamp_ns, message)
+        self._match()
+
+    def _hold_behind(self, stream: str, stamp_ns: int, message: Any) -> None:
+        self._behind.append((stream, stamp_ns, message))
+        if len(self._behind) > self.queue_size * len(self.streams):
+            self._behind.pop(0)
+            self.counters.dropped_stale += 1
+        pivots = [stamp for name, stamp, _ in self._behind if name == self.pivot]
+        rising = all(later > earlier for earlier, later in zip(pivots, pivots[1:], strict=False))
+        if len(pivots) < self.jump_confirmations or not rising:
+            return
+        previous, held = self.last_emitted_ns, list(self._behind)
+        self.counters.time_jumps_back += 1
+        self.reset()
+        if self.on_time_jump is not None:
+            self.on_time_jump(previous, pivots[0])
+        for name, stamp, held_message in held:
+            self._insert(name, stamp, held_message)
+        self._match()
+
+    def _insert(self, stream: str, stamp_ns: int, message: Any) -> None:
         queue = self._queues[stream]
         position = len(queue)
         while position > 0 and queue[position - 1][0] > stamp_ns:
@@ -70,7 +106,6 @@ class ApproximateTimeSync:
         if len(queue) > self.queue_size:
             queue.popleft()
             self.counters.dropped_queue_full += 1
-        self._match()
 
     def _closest(self, stream: str, stamp_ns: int) -> tuple[int, Any] | None:
         best = None

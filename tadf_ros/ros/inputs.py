@@ -143,11 +143,13 @@ class SynchronisedInputs:
         """Warn (at most every warn_after_s) when inputs come but never form a set, and once
         when sets start to be lost (a stream lacked a message for some stamp)."""
         counters = self.sync.counters
-        dropped = counters.dropped_unmatched + counters.dropped_queue_full
+        dropped = (counters.dropped_unmatched + counters.dropped_queue_full
+                   + counters.dropped_stale)
         if dropped and not self._reported_drops:
             self.node.get_logger().warning(
-                f'{dropped} input message(s) dropped unmatched: some stream had no message '
-                f'with their stamp (counted in diagnostics as sync_dropped_*)')
+                f'{dropped} input message(s) dropped: some stream had no message with their '
+                'stamp, or a stamp was behind the last set without a new timeline starting '
+                '(counted in diagnostics as sync_dropped_*)')
         self._reported_drops = dropped
         now = time.monotonic()
         if (sum(self.received.values()) and now - self._last_set_wall > self._warn_after_s

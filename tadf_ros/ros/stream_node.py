@@ -108,6 +108,7 @@ class StreamNode(Node):
             'worker_dropped_frames': self.worker.dropped,
             'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
             'sync_dropped_unmatched': counters.dropped_unmatched,
+            'sync_dropped_stale': counters.dropped_stale,
             'time_jumps_back': counters.time_jumps_back, 'skipped_inputs': self.drops.total,
             **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
             **{f'received.{stream}': count for stream, count in self.inputs.received.items()},

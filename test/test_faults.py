@@ -1,0 +1,90 @@
+"""Crashes and restarts: a deformation node killed with SIGKILL resumes from its autosave with
+the same reference; an unreadable checkpoint stops the node with one line, or is skipped when
+told to."""
+
+import time
+
+import numpy as np
+import pytest
+
+from msg_adapters import pointcloud_to_array
+from msg_adapters.flavours import deserialize
+from ros_helpers import PARAMS, Collector, run, spin_until, start, stop
+
+pytestmark = pytest.mark.ros
+
+POINTS = '/endoscope/deformation/points'
+COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
+          '-p', 'worker.queue_size:=50']
+TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
+           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
+               '-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256']
+INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
+                                               'depth/image', 'mask/image')]
+SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in INPUTS]
+
+
+def _play(bag, *options):
+    return start('tadf-play', bag, '--rate', '0.5', '--topics', *INPUTS,
+                 '--wait-for-subscribers', '20', '--subscribers', *SUBSCRIBERS, '--delay', '2',
+                 *options)
+
+
+def _x_ref(data):
+    points = pointcloud_to_array(deserialize(data, 'sensor_msgs/msg/PointCloud2'))
+    return np.stack([points[n] - points['d' + n] for n in 'xyz'], -1)
+
+
+@pytest.mark.slow
+def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path):
+    node, executor = ros_node
+    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2'})
+    checkpoint = tmp_path / 'autosave.pt'
+    autosave = ['-p', f'checkpoint.save_path:={checkpoint}',
+                '-p', 'checkpoint.autosave_period_s:=1.0']
+    tracker = start('tadf-tracker', *TRACKER)
+    deformation = start('tadf-deformation', *DEFORMATION, *autosave)
+    logs = []
+    try:
+        first = _play(phantom_bag, '--duration', '0.37')  # frames 0-5
+        assert spin_until(executor, lambda: collector.count(POINTS) >= 6, 60), stop(deformation)
+        assert spin_until(executor, checkpoint.exists, 30), stop(deformation)
+        assert first.wait(timeout=30) == 0
+        deformation.kill()
+        deformation.wait(timeout=10)
+        started = time.monotonic()
+        deformation = start('tadf-deformation', *DEFORMATION, *autosave,
+                            '-p', f'checkpoint.resume_path:={checkpoint}')
+        second = _play(phantom_bag, '--start-offset', '0.37')  # frames 6-11
+        assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
+        print(f'the resumed node published {time.monotonic() - started:.1f} s after its start '
+              '(the player waits 2 s before it plays)')
+        assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 30)
+        assert second.wait(timeout=30) == 0
+    finally:
+        logs += [stop(deformation, timeout=60), stop(tracker)]
+    assert 'resumed from' in logs[0], logs
+    x_ref = [_x_ref(data) for data in collector.messages[POINTS]]
+    np.testing.assert_allclose(x_ref[6], x_ref[0], atol=1e-6)  # the same reference
+    np.testing.assert_allclose(x_ref[11], x_ref[0], atol=1e-6)
+
+
+def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_path,
+                                                                            ros_node):
+    node, executor = ros_node
+    broken = tmp_path / 'broken.pt'
+    broken.write_bytes(b'PK\x03\x04 a truncated zip, not a checkpoint')
+    result = run('tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}',
+                 timeout=60)
+    assert result.returncode == 2
+    message = result.stderr.strip().splitlines()
+    assert len(message) == 1 and str(broken) in message[0], result.stderr
+    fresh = start('tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}',
+                  '-p', 'checkpoint.start_fresh_if_unreadable:=true')
+    try:
+        assert spin_until(executor, lambda: node.count_subscribers(
+            '/endoscope/tracking/displacement') >= 1, 30), stop(fresh)
+    finally:
+        log = stop(fresh)
+    assert 'starting fresh' in log and str(broken) in log
