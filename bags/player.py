@@ -12,9 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rosbags.rosbag2 import Reader
-
 from bags.qos import to_rclpy
+from bags.reading import open_bag, recovery_note
 from msg_adapters.flavours import rclpy_class
 from tadf_ros.errors import BagError, ConfigError, TadfError
 from tadf_ros.ros.dds import use_project_profile
@@ -47,18 +46,6 @@ class PlayOptions:
             raise ConfigError(f'--subscribers counts must be at least 1, got {self.subscribers}')
 
 
-def open_bag(path: Path) -> Reader:
-    """An opened rosbag2 Reader, or a BagError that says what is wrong with the bag."""
-    if not Path(path).exists():
-        raise BagError(f'bag {path} does not exist')
-    reader = Reader(path)
-    try:
-        reader.open()
-    except Exception as error:  # rosbags raises several types for damaged bags
-        raise BagError(f'cannot open bag {path}: {error} (truncated or not a rosbag2?)') from None
-    return reader
-
-
 class BagPlayer:
     """Plays one bag through ``node``'s publishers (one per selected topic)."""
 
@@ -67,6 +54,9 @@ class BagPlayer:
         self.options = options
         self.reader = open_bag(bag)
         self.published = 0
+        note = recovery_note(self.reader)
+        if note is not None:
+            node.get_logger().warning(note)
         available = {c.topic for c in self.reader.connections}
         wanted = set(options.topics) if options.topics else available
         missing = wanted - available

@@ -1,25 +1,54 @@
-"""Both tadf_ros nodes in /endoscope with the installed parameter files (ROS installations)."""
+"""Both tadf_ros nodes with the installed parameter files (ROS installations), optionally RViz2.
+
+ros2 launch tadf_ros tadf.launch.py [namespace:=/endoscope] [params_file:=FILE]
+    [use_sim_time:=false] [rviz:=false]
+"""
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from launch import LaunchDescription
 
+NODES = (('tadf-tracker', 'tadf_tracker', 'tracker.yaml'),
+         ('tadf-deformation', 'tadf_deformation', 'deformation.yaml'))
+
+
+def _true(value: str) -> bool:
+    return value.strip().lower() in ('true', '1', 'yes')
+
+
+def _nodes(context):
+    share = get_package_share_directory('tadf_ros')
+    namespace = LaunchConfiguration('namespace').perform(context)
+    extra = LaunchConfiguration('params_file').perform(context)
+    sim_time = _true(LaunchConfiguration('use_sim_time').perform(context))
+    actions = [Node(package='tadf_ros', executable=executable, name=name, namespace=namespace,
+                    parameters=[os.path.join(share, 'params', defaults),
+                                {'use_sim_time': sim_time}, *([extra] if extra else [])],
+                    output='screen')
+               for executable, name, defaults in NODES]
+    if _true(LaunchConfiguration('rviz').perform(context)):
+        actions.append(Node(package='rviz2', executable='rviz2', name='rviz2',
+                            arguments=['-d', os.path.join(share, 'rviz', 'tadf.rviz')],
+                            parameters=[{'use_sim_time': sim_time}], output='screen'))
+    return actions
+
 
 def generate_launch_description():
-    params = os.path.join(get_package_share_directory('tadf_ros'), 'params')
-    namespace = LaunchConfiguration('namespace')
     return LaunchDescription([
         DeclareLaunchArgument('namespace', default_value='/endoscope',
-                              description='namespace of the input and output topics'),
-        Node(package='tadf_ros', executable='tadf-tracker', name='tadf_tracker',
-             namespace=namespace, parameters=[os.path.join(params, 'tracker.yaml')],
-             output='screen'),
-        Node(package='tadf_ros', executable='tadf-deformation', name='tadf_deformation',
-             namespace=namespace, parameters=[os.path.join(params, 'deformation.yaml')],
-             output='screen'),
+                              description='namespace of the input and output topics (the RViz '
+                              'configuration shows /endoscope)'),
+        DeclareLaunchArgument('params_file', default_value='',
+                              description='a parameters YAML applied to both nodes after the '
+                              'installed defaults (keys under /** or the node names)'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='use /clock (tadf-play --clock) instead of wall time'),
+        DeclareLaunchArgument('rviz', default_value='false',
+                              description='also start RViz2 with the installed rviz/tadf.rviz'),
+        OpaqueFunction(function=_nodes),
     ])

@@ -219,12 +219,31 @@ def test_record_keeps_every_published_image(tmp_path, ros_context):
         (512, 640, 3)
 
 
-def test_truncated_bag_gives_a_clear_error(phantom_bag, tmp_path):
+def test_a_truncated_bag_plays_what_can_be_read(phantom_bag, tmp_path):
+    from bags.reading import message_count
+    from bags.recovery import recover_mcap
+
     broken = tmp_path / 'broken'
     shutil.copytree(phantom_bag, broken)
     mcap_file = next(broken.glob('*.mcap'))
-    os.truncate(mcap_file, mcap_file.stat().st_size // 2)
-    result = run('tadf-play', broken)
+    os.truncate(mcap_file, mcap_file.stat().st_size * 6 // 10)  # a killed recorder: no footer
+    recovered = recover_mcap(mcap_file)
+    assert 0 < len(recovered.messages_read) < 72
+    original = _bag_messages(phantom_bag)
+    topics = {c.id: c.topic for c in recovered.connections}
+    by_topic: dict[str, list[bytes]] = {}
+    for channel, _, data in recovered.messages_read:
+        by_topic.setdefault(topics[channel], []).append(data)
+    for topic, payloads in by_topic.items():  # each topic's first messages, intact
+        assert payloads == [data for _, data in original[topic][:len(payloads)]]
+        assert message_count(broken, topic) == len(payloads)
+    result = run('tadf-play', broken, '--rate', '20')
+    assert result.returncode == 0, result.stderr
+    assert f'published {len(recovered.messages_read)} messages' in result.stdout
+    assert f'recovered {len(recovered.messages_read)} message(s)' in result.stderr
+    (tmp_path / 'not_a_bag').mkdir()
+    (tmp_path / 'not_a_bag' / 'x.mcap').write_bytes(b'garbage')
+    result = run('tadf-play', tmp_path / 'not_a_bag')
     assert result.returncode != 0
     assert 'cannot open bag' in result.stderr and len(result.stderr.strip().splitlines()) == 1
 

@@ -19,3 +19,27 @@ def test_parameters_are_documented_and_in_the_params_file(specs, params_file):
     values = yaml.safe_load((ROOT / 'params' / params_file).read_text())['/**'][
         'ros__parameters']
     assert values == {spec.name: spec.default for spec in specs}
+
+
+def test_visualiser_configs_show_the_contract_topics():
+    import json
+
+    from tadf_ros import contract
+
+    rviz = yaml.safe_load((ROOT / 'rviz' / 'tadf.rviz').read_text())['Visualization Manager']
+    shown = {display['Topic']['Value'] for display in rviz['Displays']}
+    expected = {contract.in_namespace(contract.DEFAULT_NAMESPACE, topic) for topic in (
+        contract.LEFT_IMAGE, contract.TRACKING_HEATMAP, contract.DEFORMATION_POINTS,
+        contract.DEFORMATION_MESH, contract.DEFORMATION_TARGETS)}
+    assert shown == expected
+    assert rviz['Global Options']['Fixed Frame'] == contract.LEFT_FRAME_ID
+    publish_point = [tool for tool in rviz['Tools'] if tool['Class'].endswith('PublishPoint')]
+    assert publish_point[0]['Topic']['Value'] == contract.in_namespace(
+        contract.DEFAULT_NAMESPACE, contract.DEFORMATION_TARGETS_ADD)
+    layout = json.loads((ROOT / 'foxglove' / 'tadf.json').read_text())
+    panels = set(layout['configById'])
+    text = json.dumps(layout['layout'])
+    assert all(panel in text for panel in panels)
+    assert set(layout['configById']['3D!tadf']['topics']) == expected - {
+        contract.in_namespace(contract.DEFAULT_NAMESPACE, t) for t in (
+            contract.LEFT_IMAGE, contract.TRACKING_HEATMAP)}

@@ -28,7 +28,7 @@ def test_colcon_builds_the_package_with_its_share_files_and_scripts(tmp_path):
     prefix = tmp_path / 'install' / 'tadf_ros'
     share = prefix / 'share' / 'tadf_ros'
     for name in ('package.xml', 'launch/tadf.launch.py', 'params/tracker.yaml',
-                 'params/deformation.yaml'):
+                 'params/deformation.yaml', 'rviz/tadf.rviz', 'foxglove/tadf.json'):
         assert (share / name).is_file(), name
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' /
             'tadf_ros').is_file()
