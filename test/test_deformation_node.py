@@ -27,11 +27,13 @@ MESH = '/endoscope/deformation/mesh'
 DIAGNOSTICS = '/diagnostics'
 OUTPUTS = {POINTS: 'sensor_msgs/msg/PointCloud2', MESH: 'visualization_msgs/msg/Marker',
            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
-COMMON = ['--ros-args', '-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable',
-          '-p', 'qos.depth:=50']
-TRACKER = ['--params-file', str(PARAMS / 'tracker.yaml'), '-p', 'grid.rows:=12',
+# the params file first: what comes after it on the command line wins
+COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50']
+TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
+           '-p', 'grid.rows:=12',
            '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
-DEFORMATION = ['--params-file', str(PARAMS / 'deformation.yaml'), '-p', 'model.width:=32',
+DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
+               '-p', 'model.width:=32',
                '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
                '-p', 'model.takeover_agreement_m:=1.0',
                '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
@@ -61,8 +63,8 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     collector = Collector(node, OUTPUTS)
     checkpoint = tmp_path / 'deformation.pt'
     save = ['-p', f'checkpoint.save_path:={checkpoint}']
-    tracker = start('tadf-tracker', *COMMON, *TRACKER)
-    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, *save)
+    tracker = start('tadf-tracker', *TRACKER)
+    deformation = start('tadf-deformation', *DEFORMATION, *save)
     logs = []
     try:
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
@@ -75,7 +77,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
         assert first.wait(timeout=30) == 0
         logs.append(stop(deformation, timeout=60))
         assert checkpoint.exists(), logs[-1]
-        deformation = start('tadf-deformation', *COMMON, *DEFORMATION, *save, '-p',
+        deformation = start('tadf-deformation', *DEFORMATION, *save, '-p',
                             f'checkpoint.resume_path:={checkpoint}')
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
         second = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset', '0.45',
@@ -161,7 +163,7 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
                                       '/endoscope/tracking/reference', latched_qos())
     reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))  # as the tracker announces it
-    deformation = start('tadf-deformation', *COMMON, *DEFORMATION, '-p', 'model.enabled:=false',
+    deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',
                         '-p', f'export.ply_dir:={tmp_path / "ply"}')
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)

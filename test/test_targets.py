@@ -50,6 +50,22 @@ def _frame_messages(sequence, frame, stamp):
                                      stamp_ns=stamp, frame_id=FRAME)}
 
 
+def _set_parameter(node, executor, name, value):
+    """The result of setting one parameter of the running deformation node."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    client = node.create_client(SetParameters, '/endoscope/tadf_deformation/set_parameters')
+    assert client.wait_for_service(timeout_sec=10)
+    kind, field = ((ParameterType.PARAMETER_DOUBLE, 'double_value') if isinstance(value, float)
+                   else (ParameterType.PARAMETER_INTEGER, 'integer_value'))
+    request = SetParameters.Request(parameters=[
+        Parameter(name=name, value=ParameterValue(type=kind, **{field: value}))])
+    future = client.call_async(request)
+    assert spin_until(executor, future.done, 10)
+    return future.result().results[0]
+
+
 def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_node):
     from rclpy.qos import QoSProfile
     from std_srvs.srv import Trigger
@@ -96,9 +112,17 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
         future = client.call_async(Trigger.Request())
         assert spin_until(executor, future.done, 10) and future.result().success
         assert future.result().message == '3 target(s) removed'
+        assert _set_parameter(node, executor, 'mesh.publish_rate_hz', 0.0).successful
+        assert _set_parameter(node, executor, 'model.takeover_agreement_m', 0.002).successful
+        assert _set_parameter(node, executor, 'instruments.max_saturation', 0.2).successful
+        refused = _set_parameter(node, executor, 'points.stride_px', 4)
+        assert not refused.successful and 'read-only' in refused.reason
+        assert not _set_parameter(node, executor, 'alert_displacement_m', 5.0).successful
+        meshes_before = collector.count(MESH)
         for topic, message in _frame_messages(sequence, frames[-1], stamps[-1] + 10**8).items():
             publishers[topic].publish(serialize(message))
-        spin_until(executor, lambda: collector.count(TARGETS) > len(frames), 20)
+        spin_until(executor, lambda: collector.count(TARGETS) > len(frames)
+                   and collector.count(MESH) > meshes_before, 20)
     finally:
         log = stop(deformation)
         stop(tracker)
@@ -116,8 +140,9 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
     assert still.mean() > 0.5e-3
     assert error.mean() < 0.5 * still.mean(), (error.mean(), still.mean())
     meshes = [mesh_from_marker_cdr(d) for d in collector.messages[MESH]]
-    # 13 frames at 15 Hz, the mesh at most 4 Hz (and always with a new reference)
-    assert 1 <= len(meshes) <= 6, [m.stamp_ns for m in meshes]
+    # 12 frames at 15 Hz, the mesh at most 4 Hz (and always with a new reference), then one
+    assert 2 <= len(meshes) <= 7, [m.stamp_ns for m in meshes]
+    assert meshes[-1].stamp_ns == stamps[-1] + 10**8  # every frame after the rate was set to 0
     assert meshes[0].stamp_ns == stamps[0]
     assert all(0 < len(m.points) <= 3 * 300 for m in meshes)
     assert all(len(m.points) == len(m.colors) for m in meshes)

@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +81,7 @@ PARAMETERS = [
     ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
                   'over only once its median difference from the direct estimate (on points '
                   'both know) is below this (m), and hands back while it exceeds twice this',
-                  0.0, 1.0),
+                  0.0, 1.0, read_only=False),
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
                   'model surface)'),
@@ -202,6 +203,7 @@ class DeformationNode(StreamNode):
             threading.Thread(target=self._autosave, args=(values['checkpoint.autosave_period_s'],),
                              name='checkpoint_autosave', daemon=True).start()
         self._start_streams(values, streams)
+        self.runtime_handlers['model.takeover_agreement_m'] = self._set_takeover_agreement
         self.create_service(Trigger, '~/save_checkpoint', self._save_service)
         model = self.session.config.model.trainer.device if values['model.enabled'] else None
         self.get_logger().info(
@@ -247,6 +249,9 @@ class DeformationNode(StreamNode):
         except TadfError as error:
             response.success, response.message = False, str(error)
         return response
+
+    def _set_takeover_agreement(self, value: float) -> None:
+        self.session.config = replace(self.session.config, takeover_agreement_m=float(value))
 
     def _add_target(self, message: Any) -> None:
         reference = self.session.reference

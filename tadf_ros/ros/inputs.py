@@ -32,7 +32,7 @@ MASK_PARAMETERS = [
                   'highlights by their low saturation and exclude them too: never, when_no_mask '
                   '(inputs.use_mask false) or always', choices=DETECTION_MODES),
     ParameterSpec('instruments.max_saturation', 0.27, 'HSV saturation below which a pixel counts '
-                  'as instrument or highlight', 0.01, 0.99),
+                  'as instrument or highlight', 0.01, 0.99, read_only=False),
 ]
 
 

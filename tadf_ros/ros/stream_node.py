@@ -3,6 +3,7 @@ the reset service, stamps that jump back, and /diagnostics."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -10,7 +11,7 @@ import numpy as np
 from rclpy.node import Node
 
 from tadf_ros import contract
-from tadf_ros.errors import InputError
+from tadf_ros.errors import InputError, TadfError
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
@@ -29,6 +30,9 @@ class StreamNode(Node):
         self.output_rate = RateMeter()
         self._reset_requested = False
         self._warned: set[str] = set()
+        # parameter -> what applies a new value at run time (others are read-only or read
+        # where they are used)
+        self.runtime_handlers: dict[str, Callable[[Any], None]] = {}
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
 
     def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
@@ -43,6 +47,27 @@ class StreamNode(Node):
                                          self.drops, self._time_jumped)
         self.create_service(Trigger, '~/reset_reference', self._reset)
         self.create_timer(values['diagnostics_period_s'], self._diagnose)
+        self.runtime_handlers['instruments.max_saturation'] = self._set_max_saturation
+        self.add_on_set_parameters_callback(self._parameters_set)
+
+    def _set_max_saturation(self, value: float) -> None:
+        if self._instruments is not None:
+            self._instruments = InstrumentDetector(float(value))
+
+    def _parameters_set(self, parameters: list) -> Any:
+        """Apply a change of a parameter that may change at run time (read-only ones are
+        refused by rclpy with a reason before this)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        for parameter in parameters:
+            handler = self.runtime_handlers.get(parameter.name)
+            if handler is None:
+                continue
+            try:
+                handler(parameter.value)
+            except (TadfError, ValueError) as error:
+                return SetParametersResult(successful=False, reason=f'{parameter.name}: {error}')
+        return SetParametersResult(successful=True)
 
     def _process(self, item: tuple[int, dict, float]) -> None:
         raise NotImplementedError
