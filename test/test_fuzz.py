@@ -1,0 +1,154 @@
+"""Bad input mixed into a good stream, into both nodes over DDS: every good frame is published,
+each bad kind is skipped under a named cause (or is stale), no glitching stamp resets the
+reference, and the nodes stay up."""
+
+import numpy as np
+import pytest
+
+from msg_adapters import (
+    array_to_image,
+    intrinsics_to_camera_info,
+    serialize,
+    stamp_ns,
+)
+from msg_adapters.flavours import deserialize, rclpy_class
+from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.endonerf import EndoNerfSequence
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+FRAME = 'endoscope_left_optical_frame'
+POINTS = '/endoscope/deformation/points'
+REFERENCE = '/endoscope/tracking/reference'
+DIAGNOSTICS = '/diagnostics'
+COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
+          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
+TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
+           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
+               '-p', 'model.enabled:=false']
+TOPICS = {'image': ('/endoscope/left/image_rect', 'sensor_msgs/msg/Image'),
+          'camera_info': ('/endoscope/left/camera_info', 'sensor_msgs/msg/CameraInfo'),
+          'depth': ('/endoscope/depth/image', 'sensor_msgs/msg/Image'),
+          'mask': ('/endoscope/mask/image', 'sensor_msgs/msg/Image')}
+SECOND = 10**9
+
+
+def _good(sequence, frame, stamp):
+    return {'camera_info': intrinsics_to_camera_info(sequence.intrinsics, stamp_ns=stamp,
+                                                     frame_id=FRAME),
+            'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME),
+            'depth': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
+            'mask': array_to_image(frame.tool_mask.astype(np.uint8) * 255, 'mono8',
+                                   stamp_ns=stamp, frame_id=FRAME)}
+
+
+def _bad_kinds(sequence, frame, stamp, previous_stamp):
+    """kind -> (messages of one set, the cause the deformation node counts it under)."""
+    def variant(**changes):
+        messages = _good(sequence, frame, changes.pop('stamp', stamp))
+        messages.update(changes)
+        return messages
+
+    short = array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME)
+    short.data = short.data[:-7]
+    empty = array_to_image(frame.rgb[:1, :1], 'rgb8', stamp_ns=stamp, frame_id=FRAME)
+    empty.width = empty.height = 0
+    empty.data = empty.data[:0]
+    uncalibrated = intrinsics_to_camera_info(sequence.intrinsics, stamp_ns=stamp, frame_id=FRAME)
+    uncalibrated.k[:] = 0
+    uncalibrated.p[:] = 0
+    big = CameraIntrinsics.pinhole(4096, 4096, 3000, 3000, 2048, 2048)
+    depth = frame.depth_m.copy()
+    return {
+        'wrong encoding': (variant(image=array_to_image(
+            frame.rgb[..., 0].astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)),
+            'image_encoding'),
+        'data shorter than step x height': (variant(image=short), 'image_encoding'),
+        'zero-size image': (variant(image=empty), 'image_encoding'),
+        'depth all NaN': (variant(depth=array_to_image(np.full_like(depth, np.nan), '32FC1',
+                                                       stamp_ns=stamp, frame_id=FRAME)),
+                          'depth_invalid'),
+        'depth inf and negative': (variant(depth=array_to_image(
+            np.where(np.arange(depth.size).reshape(depth.shape) % 2, np.inf, -1.0).astype(
+                np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)), 'depth_invalid'),
+        'depth of another size': (variant(depth=array_to_image(depth[:-8], '32FC1',
+                                                               stamp_ns=stamp, frame_id=FRAME)),
+                                  'size_mismatch'),
+        'camera_info all zero': (variant(camera_info=uncalibrated), 'camera_info'),
+        'mask of another size': (variant(mask=array_to_image(
+            np.zeros((10, 10), np.uint8), 'mono8', stamp_ns=stamp, frame_id=FRAME)),
+            'size_mismatch'),
+        'stamp zero': (variant(stamp=0), 'stale'),
+        'stamp an hour back': (variant(stamp=stamp - 3600 * SECOND), 'stale'),
+        'duplicated stamp': (variant(stamp=previous_stamp), 'stale'),
+        '4096 x 4096 image': (variant(
+            image=array_to_image(np.zeros((4096, 4096), np.uint8), 'mono8', stamp_ns=stamp,
+                                 frame_id=FRAME),
+            camera_info=intrinsics_to_camera_info(big, stamp_ns=stamp, frame_id=FRAME)),
+            'size_mismatch'),
+    }
+
+
+def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_phantom,
+                                                                       ros_node):
+    from rclpy.qos import QoSProfile
+
+    node, executor = ros_node
+    sequence = EndoNerfSequence(small_phantom, clean=False)
+    frames = list(sequence)
+    good_stamps = [5000 * SECOND + i * SECOND // 15 for i in range(len(frames))]
+    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
+                                 REFERENCE: 'std_msgs/msg/Header',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    publishers = {name: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=50))
+                  for name, (topic, msgtype) in TOPICS.items()}
+    tracker = start('tadf-tracker', *TRACKER)
+    deformation = start('tadf-deformation', *DEFORMATION)
+    expected = {}
+    try:
+        assert spin_until(executor, lambda: publishers['image'].get_subscription_count() >= 2
+                          and publishers['depth'].get_subscription_count() >= 1, 30)
+        spin_until(executor, lambda: False, 1.5)
+
+        def send(messages):
+            for name, message in messages.items():
+                publishers[name].publish(serialize(message))
+            spin_until(executor, lambda: False, 0.12)
+
+        for index, (frame, stamp) in enumerate(zip(frames, good_stamps, strict=True)):
+            send(_good(sequence, frame, stamp))
+            kinds = list(_bad_kinds(sequence, frame, stamp + SECOND // 30, stamp).items())
+            if index < len(kinds):
+                kind, (messages, cause) = kinds[index]
+                send(messages)
+                expected[kind] = cause
+            if index == 5:
+                publishers['image'].publish(b'\x00\x01 not CDR')
+                expected['undecodable CDR'] = 'undecodable'
+        assert spin_until(executor, lambda: collector.count(POINTS) >= len(frames), 30)
+        spin_until(executor, lambda: False, 1.0)
+    finally:
+        logs = [stop(deformation), stop(tracker)]
+    assert len(expected) >= 12
+    clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
+    assert [stamp_ns(c) for c in clouds] == good_stamps, logs
+    references = [stamp_ns(deserialize(d, 'std_msgs/msg/Header'))
+                  for d in collector.messages[REFERENCE]]
+    assert references == [good_stamps[0]], logs  # no glitching stamp reset it
+    values = {'tadf_tracker': {}, 'tadf_deformation': {}}
+    for data in collector.messages[DIAGNOSTICS]:
+        for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
+            for name in values:
+                if name in status.name:
+                    values[name] = {kv.key: kv.value for kv in status.values}
+    # a set the tracker skips never reaches the deformation node (it lacks a displacement)
+    for kind, cause in expected.items():
+        key = 'sync_dropped_stale' if cause == 'stale' else f'skipped.{cause}'
+        assert any(int(node_values.get(key, 0)) >= 1 for node_values in values.values()), (
+            kind, key, values)
+    for node_values in values.values():
+        assert int(node_values['sync_dropped_stale']) >= 3
+        assert int(node_values['time_jumps_back']) == 0
+    assert deformation.returncode == 0 and tracker.returncode == 0
