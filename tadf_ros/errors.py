@@ -36,5 +36,9 @@ class CheckpointError(TadfError, OSError):
     """A checkpoint or weights file that is missing, corrupt or of another kind."""
 
 
+class ExportError(TadfError, OSError):
+    """A file output (a PLY mesh) that cannot be written: full disk, unwritable folder."""
+
+
 class CommandError(TadfError):
     """A command-line usage error that argparse cannot detect (printed as one line)."""

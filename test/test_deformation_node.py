@@ -206,3 +206,46 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     assert [p.name for p in plies] == [f'mesh_{10**9}.ply', f'mesh_{5 * 10**9}.ply']
     mesh = trimesh.load(plies[1], process=False)
     assert len(mesh.faces) > 0 and mesh.visual.vertex_colors.dtype == np.uint8
+
+
+def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, tmp_path):
+    from rclpy.qos import QoSProfile
+
+    node, executor = ros_node
+    collector = Collector(node, OUTPUTS)
+    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+             '/endoscope/depth/image': 'sensor_msgs/msg/Image',
+             '/endoscope/mask/image': 'sensor_msgs/msg/Image',
+             '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
+    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+                  for topic, t in types.items()}
+    reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
+                                      '/endoscope/tracking/reference', latched_qos())
+    reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))
+    blocked = tmp_path / 'a_file'
+    blocked.write_text('not a folder')
+    deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',
+                        '-p', f'export.ply_dir:={blocked / "ply"}')
+    rgb = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    depth = np.full((48, 64), 0.08, np.float32)
+    mask = np.zeros((48, 64), np.uint8)
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
+                                                for p in publishers.values()), 30)
+        executor.spin_once(timeout_sec=0.5)
+        for second in (1, 2, 3):
+            field = np.full((48, 64, 2), 0.5 * (second - 1), np.float32)
+            for topic, data in _frame(second * 10**9, rgb, depth, mask, field).items():
+                publishers[topic].publish(data)
+            spin_until(executor, lambda: False, 0.2)
+        spin_until(executor, lambda: collector.count(POINTS) >= 3, 10)
+        spin_until(executor, lambda: int(_last_status(collector, 'tadf_deformation').get(
+            'ply_export_failures', 0)) >= 3, 5)
+    finally:
+        log = stop(deformation)
+    assert [stamp_ns(deserialize(d, OUTPUTS[POINTS])) for d in collector.messages[POINTS]] == [
+        10**9, 2 * 10**9, 3 * 10**9], log
+    assert int(_last_status(collector, 'tadf_deformation')['ply_export_failures']) == 3
+    assert log.count('cannot write') == 1 and str(blocked) in log
+    assert deformation.returncode == 0

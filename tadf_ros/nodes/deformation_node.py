@@ -18,7 +18,7 @@ import numpy as np
 from msg_adapters import point_stamped_to_array, positions_to_pose_array, serialize
 from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
-from tadf_ros.errors import CheckpointError, ConfigError, InputError, TadfError
+from tadf_ros.errors import CheckpointError, ConfigError, ExportError, InputError, TadfError
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -174,6 +174,7 @@ class DeformationNode(StreamNode):
             rclpy_class('visualization_msgs/msg/Marker'), contract.DEFORMATION_MESH,
             output_qos())
         self._mesh_published_at = -float('inf')
+        self.export_failures = 0
         self.targets = Targets()
         self._targets_publisher = self.create_publisher(
             rclpy_class('geometry_msgs/msg/PoseArray'), contract.DEFORMATION_TARGETS,
@@ -249,6 +250,14 @@ class DeformationNode(StreamNode):
         except TadfError as error:
             response.success, response.message = False, str(error)
         return response
+
+    def _export_mesh(self, estimate: Any) -> None:
+        try:
+            self.session.export_mesh(estimate)
+        except ExportError as error:
+            self.export_failures += 1
+            self._warn_once('ply_export', f'{error} (export.ply_dir; the topics go on, '
+                            'failures counted as ply_export_failures)')
 
     def _set_takeover_agreement(self, value: float) -> None:
         self.session.config = replace(self.session.config, takeover_agreement_m=float(value))
@@ -346,6 +355,7 @@ class DeformationNode(StreamNode):
                                          estimate.new_reference)
         self._targets_publisher.publish(serialize(positions_to_pose_array(
             positions, stamp_ns=stamp_ns, frame_id=frame.frame_id)))
+        self._export_mesh(estimate)
         rate = float(self.get_parameter('mesh.publish_rate_hz').value)
         now = time.monotonic()
         if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
@@ -377,6 +387,7 @@ class DeformationNode(StreamNode):
             'mesh_triangles': (len(self.session.reference.published_mesh.faces)
                                if self.session.reference else 0),
             'targets': len(self.targets),
+            'ply_export_failures': self.export_failures,
             'reference_stamp': (f'{self.session.reference.stamp_ns / 1e9:.3f}'
                                 if self.session.reference else ''),
             'tracker_reference_stamp': (f'{self._tracker_references[-1] / 1e9:.3f}'

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from tadf_ros.errors import CheckpointError, InputError
+from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import regular_query_grid
@@ -152,14 +152,23 @@ class DeformationSession:
         estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started, x_ref,
                             camera_motion)
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
-        if self.config.ply_dir is not None:
-            vertices, colours = reference.mesh.deformed(delta, camera_motion)
-            export_ply(self.config.ply_dir / f'mesh_{frame.stamp_ns}.ply', vertices,
-                       reference.mesh.faces, colours)
         if self.background is not None:
             self.background.add_frame(frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded,
                                       frame.displacement)
         return estimate
+
+    def export_mesh(self, estimate: Estimate) -> Path | None:
+        """Write the estimate's full mesh as PLY into ply_dir (None when not configured);
+        ExportError when it cannot be written."""
+        if self.config.ply_dir is None:
+            return None
+        path = self.config.ply_dir / f'mesh_{estimate.stamp_ns}.ply'
+        vertices, colours = self.reference.mesh.deformed(estimate.delta, estimate.camera_motion)
+        try:
+            export_ply(path, vertices, self.reference.mesh.faces, colours)
+        except OSError as error:
+            raise ExportError(f'cannot write {path}: {error.strerror or error}') from None
+        return path
 
     def _start_reference(self, frame: InputFrame) -> None:
         self.stop_training()
