@@ -40,5 +40,9 @@ class ExportError(TadfError, OSError):
     """A file output (a PLY mesh) that cannot be written: full disk, unwritable folder."""
 
 
+class TrainingError(TadfError, ArithmeticError):
+    """A training step that went wrong: a loss that is not finite."""
+
+
 class CommandError(TadfError):
     """A command-line usage error that argparse cannot detect (printed as one line)."""

@@ -217,3 +217,39 @@ def test_lpips_from_a_weights_file(tmp_path):
     torch.save({'nope': torch.zeros(1)}, tmp_path / 'bad.pth')
     with pytest.raises(CheckpointError, match='not an LPIPS'):
         LPIPS.from_file(tmp_path / 'bad.pth')
+
+
+def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_state(
+        phantom_frames):
+    import time
+
+    import torch
+
+    from tadf_ros.errors import TrainingError
+    from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
+
+    trainer = _trainer(phantom_frames[:3], small_model_config())
+    errors = []
+    background = BackgroundTrainer(lambda: trainer, BackgroundSchedule(
+        takeover_iterations=2, snapshot_every=5, mesh_every=0, nice=0), np.zeros((1, 3)),
+        errors.append)
+    try:
+        deadline = time.monotonic() + 60
+        while background.progress.iteration < 6 and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+        def poison() -> None:  # what a diverging step leaves: weights that are NaN
+            with torch.no_grad():
+                for parameter in trainer.model.parameters():
+                    parameter.fill_(float('nan'))
+
+        assert background.run_between_steps(poison, timeout=30)
+        deadline = time.monotonic() + 60
+        while (not errors or background.progress.iteration < 12) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        background.stop()
+    assert len(errors) == 1 and isinstance(errors[0], TrainingError), errors
+    assert background.restarts == 1
+    assert background.progress.iteration >= 12 and np.isfinite(background.progress.loss)
+    assert all(torch.isfinite(p).all() for p in trainer.model.parameters())

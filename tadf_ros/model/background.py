@@ -54,6 +54,10 @@ def lower_thread_priority(nice: int) -> None:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
+# failed steps in a row after which training stops for good
+MAX_RESTARTS = 3
+
+
 class BackgroundTrainer:
     def __init__(self, make_trainer: Callable[[], Trainer], schedule: BackgroundSchedule,
                  reference_points_m: np.ndarray,
@@ -71,6 +75,7 @@ class BackgroundTrainer:
         self.query: DeformationQuery | None = None
         self.mesh: tuple[np.ndarray, np.ndarray] | None = None
         self.iterations_per_second = 0.0
+        self.restarts = 0  # from the last good state, after a failed step
         self._thread = threading.Thread(target=self._run, daemon=True, name='tadf-training')
         self._thread.start()
 
@@ -142,6 +147,7 @@ class BackgroundTrainer:
         if self.trainer is None and not self._build_trainer():
             return
         window_start, window_iterations = time.monotonic(), 0
+        good, failures = None, 0
         while True:
             with self._wake:
                 while self._running and not self._may_step() and not self._between_steps:
@@ -155,9 +161,18 @@ class BackgroundTrainer:
                 self.trainer.step()
                 window_iterations += 1
                 self._after_step()
-            except Exception as error:  # reported by the owner; training stops
+                failures = 0
+            except Exception as error:  # reported by the owner; restarted from a good state
                 self._on_error(error)
-                return
+                failures += 1
+                if good is None or failures > MAX_RESTARTS:
+                    return
+                self.query = None  # the direct estimate until the next snapshot
+                self.trainer.restore(good)
+                self.restarts += 1
+                continue
+            if self.trainer.iteration % self.schedule.snapshot_every == 0 or good is None:
+                good = self.trainer.good_state()
             elapsed = time.monotonic() - window_start
             if elapsed > 2.0:
                 self.iterations_per_second = window_iterations / elapsed

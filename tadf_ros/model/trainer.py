@@ -6,6 +6,7 @@ files live in their own modules.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import numpy as np
 import torch
 
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
-from tadf_ros.errors import CheckpointError, TadfError
+from tadf_ros.errors import CheckpointError, TadfError, TrainingError
 from tadf_ros.geometry.pinhole import depth_to_points
 from tadf_ros.model.checkpoint import TrainerCheckpoint, load_checkpoint, save_checkpoint
 from tadf_ros.model.config import TADFConfig
@@ -110,12 +111,27 @@ class Trainer:
                  if loss.track > 0 else None)
         losses = training_losses(self.model, rays, self.bounds.near, self.bounds.far, loss,
                                  self.generator, self.config.trainer.noise_fraction, pairs)
+        if not torch.isfinite(losses['total']):
+            raise TrainingError(f'loss is {float(losses["total"].detach())} at iteration '
+                                f'{self.iteration}')
         self.optimizer.zero_grad(set_to_none=True)
         losses['total'].backward()
         self.optimizer.step()
         self.iteration += 1
         self.last_losses = {name: float(value.detach()) for name, value in losses.items()}
         return self.last_losses
+
+    def good_state(self) -> dict:
+        """A copy of what a failed step may spoil: weights, optimiser state, iteration."""
+        return copy.deepcopy({'model': self.model.state_dict(),
+                              'optimizer': self.optimizer.state_dict(),
+                              'iteration': self.iteration})
+
+    def restore(self, state: dict) -> None:
+        """Go back to a ``good_state`` (the frame buffer is kept)."""
+        self.model.load_state_dict(state['model'])
+        self.optimizer.load_state_dict(state['optimizer'])
+        self.iteration = state['iteration']
 
     # queries ------------------------------------------------------------------------------
     def query(self) -> DeformationQuery:

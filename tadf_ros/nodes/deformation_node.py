@@ -25,7 +25,7 @@ from tadf_ros.model.background import BackgroundSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.pipeline.targets import Targets
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
-from tadf_ros.ros.health import OK, WARN
+from tadf_ros.ros.health import ERROR, ERROR_HOLD_S, OK, WARN
 from tadf_ros.ros.inputs import (
     DEPTH_TRANSPORT_PARAMETERS,
     IMAGE_TRANSPORT_PARAMETERS,
@@ -162,6 +162,7 @@ class DeformationNode(StreamNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('tadf_deformation', **kwargs)
         self.values = values = declare(self, PARAMETERS)
+        self._training_error: tuple[float, str] = (-float('inf'), '')
         self.session = DeformationSession(session_config(values), self._training_failed)
         from std_srvs.srv import Trigger
 
@@ -329,8 +330,10 @@ class DeformationNode(StreamNode):
                          f'reference at {tracker / 1e9:.3f} s, of which this node has no frame')
 
     def _training_failed(self, error: Exception) -> None:
-        self.get_logger().error(f'training stopped: {type(error).__name__}: {error}; '
-                                'publishing the direct estimate')
+        self._training_error = (time.monotonic(), f'{type(error).__name__}: {error}')
+        self.get_logger().error(f'training failed: {self._training_error[1]}; the direct '
+                                'estimate until the model, restarted from its last good state, '
+                                'takes over again')
         self.drops.drop('training_error', str(error))
 
     def _process(self, item: tuple[int, dict, float]) -> None:
@@ -370,7 +373,10 @@ class DeformationNode(StreamNode):
         maximum = statistics.max_displacement_m
         alert = float(self.get_parameter('alert_displacement_m').value)
         level, message = OK, f'estimate from {statistics.source}'
-        if self.session.reference is None:
+        failed_at, cause = self._training_error
+        if time.monotonic() - failed_at < ERROR_HOLD_S:
+            level, message = ERROR, f'training failed ({cause}); estimate from {statistics.source}'
+        elif self.session.reference is None:
             level, message = WARN, 'waiting for synchronised input'
         elif alert > 0 and maximum > alert:
             level, message = WARN, (f'displacement {maximum * 1e3:.1f} mm above the alert of '

@@ -70,4 +70,6 @@ def diagnostic_array(node: Any, name: str, level: int, message: str,
     return array
 
 
-OK, WARN = 0, 1
+OK, WARN, ERROR = 0, 1, 2
+# a training failure keeps the node's diagnostics at ERROR this long (s)
+ERROR_HOLD_S = 10.0
