@@ -171,9 +171,8 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     mask = np.zeros((48, 64), np.uint8)
     field = np.zeros((48, 64, 2), np.float32)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
-                                                for p in publishers.values()), 30), stop(
-            deformation)
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in [
+            *publishers.values(), reference]), 30), stop(deformation)
         executor.spin_once(timeout_sec=0.5)
         frames = [
             _frame(1 * 10**9, rgb, depth, mask, field),
@@ -231,8 +230,8 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
     depth = np.full((48, 64), 0.08, np.float32)
     mask = np.zeros((48, 64), np.uint8)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
-                                                for p in publishers.values()), 30)
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in [
+            *publishers.values(), reference]), 30)
         executor.spin_once(timeout_sec=0.5)
         for second in (1, 2, 3):
             field = np.full((48, 64, 2), 0.5 * (second - 1), np.float32)

@@ -66,8 +66,11 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
         logs += [stop(deformation, timeout=60), stop(tracker)]
     assert 'resumed from' in logs[0], logs
     x_ref = [_x_ref(data) for data in collector.messages[POINTS]]
-    np.testing.assert_allclose(x_ref[6], x_ref[0], atol=1e-6)  # the same reference
-    np.testing.assert_allclose(x_ref[11], x_ref[0], atol=1e-6)
+    # the same reference where it has depth (a trusted model also fills points without it)
+    known = np.isfinite(x_ref[0]).all(axis=1)
+    assert known.mean() > 0.5
+    for resumed in (x_ref[6], x_ref[11]):
+        np.testing.assert_allclose(resumed[known], x_ref[0][known], atol=1e-6)
 
 
 def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_path,

@@ -98,9 +98,13 @@ class BackgroundTrainer:
                                 trainer.frame_count, trainer.config.trainer.max_frames)
 
     def save(self, path: Path, extras: dict, timeout: float) -> None:
-        """Write a checkpoint between two steps; raises CheckpointError on failure."""
+        """Write a checkpoint between two steps (waiting, within ``timeout``, for a trainer
+        still being built); raises CheckpointError on failure."""
+        deadline = time.monotonic() + timeout
+        while self.trainer is None and self._thread.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
         if self.trainer is None:
-            raise CheckpointError('the trainer is still being built')
+            raise CheckpointError(f'the trainer was not built within {timeout:g} s')
         trainer = self.trainer
         if not self.run_between_steps(lambda: trainer.save(path, extras=extras), timeout):
             raise CheckpointError(f'the trainer did not pause to save within {timeout:g} s')

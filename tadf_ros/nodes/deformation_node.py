@@ -201,6 +201,7 @@ class DeformationNode(StreamNode):
         if values['checkpoint.resume_path']:
             self._resume(Path(values['checkpoint.resume_path']))
         self._stop_autosave = threading.Event()
+        self._save_lock = threading.Lock()
         if values['checkpoint.save_path'] and values['checkpoint.autosave_period_s'] > 0:
             threading.Thread(target=self._autosave, args=(values['checkpoint.autosave_period_s'],),
                              name='checkpoint_autosave', daemon=True).start()
@@ -241,7 +242,8 @@ class DeformationNode(StreamNode):
         path = self.values['checkpoint.save_path']
         if not path:
             raise ConfigError('checkpoint.save_path is not set')
-        return str(self.session.save_checkpoint(Path(path)))
+        with self._save_lock:  # the autosave, the service and the shutdown write one file
+            return str(self.session.save_checkpoint(Path(path)))
 
     # callbacks ---------------------------------------------------------------------------
     def _save_service(self, request: Any, response: Any) -> Any:
