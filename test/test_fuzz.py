@@ -22,8 +22,10 @@ FRAME = 'endoscope_left_optical_frame'
 POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
 DIAGNOSTICS = '/diagnostics'
+# a 100 Hz burst needs a slop under half its period
 COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
+          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3',
+          '-p', 'sync.slop_s:=0.004']
 TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
            '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
 DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
@@ -112,12 +114,15 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
                           and publishers['depth'].get_subscription_count() >= 1, 30)
         spin_until(executor, lambda: False, 1.5)
 
-        def send(messages):
+        def send(messages, pause_s=0.12):
             for name, message in messages.items():
                 publishers[name].publish(serialize(message))
-            spin_until(executor, lambda: False, 0.12)
+            spin_until(executor, lambda: False, pause_s)
 
         for index, (frame, stamp) in enumerate(zip(frames, good_stamps, strict=True)):
+            if index == 6:  # nothing for 5 s
+                spin_until(executor, lambda: False, 5.0)
+                expected_warning = 'nothing synchronised for'
             send(_good(sequence, frame, stamp))
             kinds = list(_bad_kinds(sequence, frame, stamp + SECOND // 30, stamp).items())
             if index < len(kinds):
@@ -127,11 +132,15 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
             if index == 5:
                 publishers['image'].publish(b'\x00\x01 not CDR')
                 expected['undecodable CDR'] = 'undecodable'
-        assert spin_until(executor, lambda: collector.count(POINTS) >= len(frames), 30)
+        for extra in range(8):  # a burst at 100 Hz after the last frame and its bad kind
+            good_stamps.append(good_stamps[-1] + (10 if extra else 100) * SECOND // 1000)
+            send(_good(sequence, frames[-1], good_stamps[-1]), pause_s=0.01)
+        assert spin_until(executor, lambda: collector.count(POINTS) >= len(good_stamps), 30)
         spin_until(executor, lambda: False, 1.0)
     finally:
         logs = [stop(deformation), stop(tracker)]
     assert len(expected) >= 12
+    assert expected_warning in logs[0]  # the gap was noticed, and nothing else happened
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
     assert [stamp_ns(c) for c in clouds] == good_stamps, logs
     references = [stamp_ns(deserialize(d, 'std_msgs/msg/Header'))
