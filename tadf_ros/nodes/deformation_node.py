@@ -191,6 +191,10 @@ class DeformationNode(StreamNode):
         streams += ['camera_pose'] if values['camera_pose.enabled'] else []
         self._follow = bool(values['reference.follow_tracker'])
         self._tracker_references: deque[int] = deque(maxlen=16)
+        # sets that came before the first tracking/reference (its latched sample can arrive a
+        # moment after the inputs match), processed once it is there
+        self._awaiting_reference: deque[tuple[int, dict, float]] = deque()
+        self._reference_lock = threading.Lock()
         self._reset_asked_for: int | None = None
         if self._follow:
             self.create_subscription(rclpy_class('std_msgs/msg/Header'),
@@ -286,7 +290,25 @@ class DeformationNode(StreamNode):
         return response
 
     def _tracker_reference(self, header: Any) -> None:
-        self._tracker_references.append(stamp_of(header))
+        with self._reference_lock:
+            self._tracker_references.append(stamp_of(header))
+            waiting = list(self._awaiting_reference)
+            self._awaiting_reference.clear()
+        for item in waiting:
+            self.worker.put(item)
+
+    def _await_reference(self, item: tuple[int, dict, float]) -> bool:
+        """Hold a set while no tracking/reference has come (bounded by worker.queue_size);
+        True when it was held."""
+        with self._reference_lock:
+            if self._tracker_references:
+                return False
+            if len(self._awaiting_reference) == self.values['worker.queue_size']:
+                self._awaiting_reference.popleft()
+                self.drops.drop('reference_unknown', 'no tracking/reference received yet (is the '
+                                'tracker running?); the oldest waiting frame dropped')
+            self._awaiting_reference.append(item)
+            return True
 
     def _reset(self, request: Any, response: Any) -> Any:
         if not self._follow:
@@ -317,8 +339,8 @@ class DeformationNode(StreamNode):
         self._take_reset_request()  # a jump back in time: the tracker's reference decides
         tracker = next((r for r in reversed(self._tracker_references) if r <= stamp_ns), None)
         if tracker is None:
-            raise InputError('reference_unknown', 'no tracking/reference received for this '
-                             'frame yet (is the tracker running?)')
+            raise InputError('reference_unknown', 'the frame is older than every '
+                             'tracking/reference received')
         own = self.session.reference
         if own is not None and own.stamp_ns == tracker:
             return False
@@ -341,6 +363,8 @@ class DeformationNode(StreamNode):
     def _process(self, item: tuple[int, dict, float]) -> None:
         stamp_ns, messages, arrival = item
         session = self.session
+        if self._follow and self._await_reference(item):
+            return
         try:
             new_reference = (self._follows_tracker(stamp_ns) if self._follow
                              else self._take_reset_request())
