@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.records import Chunk
+from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
 from tadf_ros.errors import BagError
@@ -37,7 +37,6 @@ class RecoveredBag:
     messages_read: list[tuple[int, int, bytes]]  # (channel id, log time ns, CDR), file order
     complete_chunks: int = 0
     cut_chunk_messages: int = 0  # messages read from the chunk the file ends in
-    schemas: dict[int, str] = field(default_factory=dict)
 
     @property
     def start_time(self) -> int:
@@ -65,8 +64,7 @@ def _string(data: memoryview, offset: int) -> tuple[str, int]:
 
 
 class _Records:
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    def __init__(self) -> None:
         self.schemas: dict[int, str] = {}
         self.channels: dict[int, tuple[str, int]] = {}  # id -> (topic, schema id)
         self.messages: list[tuple[int, int, bytes]] = []
@@ -105,11 +103,11 @@ class _Records:
                           message_start_time=start, message_end_time=end,
                           uncompressed_crc=crc, uncompressed_size=size)
             for record in breakup_chunk(chunk):
-                if hasattr(record, 'topic'):
+                if isinstance(record, Channel):
                     self.channels[record.id] = (record.topic, record.schema_id)
-                elif hasattr(record, 'encoding') and hasattr(record, 'name'):
+                elif isinstance(record, Schema):
                     self.schemas[record.id] = record.name
-                elif hasattr(record, 'log_time'):
+                elif isinstance(record, Message):
                     self.messages.append((record.channel_id, record.log_time, record.data))
         elif not compression:
             self.records(body[offset + 8:])
@@ -123,7 +121,7 @@ def recover_mcap(path: Path) -> RecoveredBag:
     if not raw.startswith(MAGIC):
         raise BagError(f'{path} is not an MCAP file')
     data = memoryview(raw)
-    records = _Records(path)
+    records = _Records()
     complete_chunks = cut = 0
     offset = len(MAGIC)
     try:
@@ -150,5 +148,4 @@ def recover_mcap(path: Path) -> RecoveredBag:
                                                msgcount=count))
     if not records.messages:
         raise BagError(f'{path} holds no readable message (cut before its first chunk ended?)')
-    return RecoveredBag(path, connections, records.messages, complete_chunks, cut,
-                        records.schemas)
+    return RecoveredBag(path, connections, records.messages, complete_chunks, cut)

@@ -65,3 +65,18 @@ def stop(process: subprocess.Popen, timeout: float = 15) -> str:
         process.kill()
         stdout, stderr = process.communicate()
     return stdout + stderr
+
+
+# the phantom bag's topics that both nodes subscribe to, with how many of the two nodes do
+NODE_INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
+                                                   'depth/image', 'mask/image')]
+NODE_SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in NODE_INPUTS]
+SMALL_GRID = ['-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+
+
+def node_args(params_file: str, *overrides: str) -> list[str]:
+    """--ros-args of a node in /endoscope: the project's params file first (what comes after it
+    on the command line wins), reliable inputs with deep queues, then ``overrides``."""
+    return ['--ros-args', '--params-file', str(PARAMS / params_file), '-r', '__ns:=/endoscope',
+            '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
+            '-p', 'worker.queue_size:=50', *overrides]

@@ -148,11 +148,11 @@ def _frame(stamp, rgb, depth, mask, displacement):
     return {topic: serialize(message) for topic, message in messages.items()}
 
 
-def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path):
+def _input_publishers(node):
+    """Reliable publishers of the deformation node's inputs by topic, and a latched
+    tracking/reference that announces 1 s as the tracker's reference."""
     from rclpy.qos import QoSProfile
 
-    node, executor = ros_node
-    collector = Collector(node, OUTPUTS)
     types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
              '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
              '/endoscope/depth/image': 'sensor_msgs/msg/Image',
@@ -162,7 +162,14 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
                   for topic, t in types.items()}
     reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
                                       '/endoscope/tracking/reference', latched_qos())
-    reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))  # as the tracker announces it
+    reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))
+    return publishers, reference
+
+
+def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path):
+    node, executor = ros_node
+    collector = Collector(node, OUTPUTS)
+    publishers, reference = _input_publishers(node)
     deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',
                         '-p', f'export.ply_dir:={tmp_path / "ply"}')
     rng = np.random.default_rng(0)
@@ -208,20 +215,9 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
 
 
 def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, tmp_path):
-    from rclpy.qos import QoSProfile
-
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
-    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-             '/endoscope/depth/image': 'sensor_msgs/msg/Image',
-             '/endoscope/mask/image': 'sensor_msgs/msg/Image',
-             '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
-    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
-                  for topic, t in types.items()}
-    reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
-                                      '/endoscope/tracking/reference', latched_qos())
-    reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))
+    publishers, reference = _input_publishers(node)
     blocked = tmp_path / 'a_file'
     blocked.write_text('not a folder')
     deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',

@@ -13,7 +13,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.contract import frame_stamp_ns
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import load_ground_truth
@@ -25,15 +25,10 @@ POINTS = '/endoscope/deformation/points'
 IMAGE = '/endoscope/left/image_rect/compressed'
 DEPTH = '/endoscope/depth/image/compressedDepth'
 CAMERA_INFO = '/endoscope/left/camera_info'
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable',
-          '-p', 'qos.depth:=50', '-p', 'worker.queue_size:=50', '-p', 'inputs.use_mask:=false',
-          '-p', 'transport.image:=compressed']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12',
-           '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.enabled:=false',
-               '-p', 'transport.depth:=compressedDepth']
+COMMON = ['-p', 'inputs.use_mask:=false', '-p', 'transport.image:=compressed']
+TRACKER = node_args('tracker.yaml', *SMALL_GRID, *COMMON)
+DEFORMATION = node_args('deformation.yaml', *COMMON, '-p', 'model.enabled:=false',
+                        '-p', 'transport.depth:=compressedDepth')
 LATE_BY = 2
 
 

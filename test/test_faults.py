@@ -9,26 +9,30 @@ import pytest
 
 from msg_adapters import pointcloud_to_array
 from msg_adapters.flavours import deserialize
-from ros_helpers import PARAMS, Collector, run, spin_until, start, stop
+from ros_helpers import (
+    NODE_INPUTS,
+    NODE_SUBSCRIBERS,
+    SMALL_GRID,
+    Collector,
+    node_args,
+    run,
+    spin_until,
+    start,
+    stop,
+)
 
 pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-          '-p', 'worker.queue_size:=50']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256']
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                               'depth/image', 'mask/image')]
-SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in INPUTS]
+TRACKER = node_args('tracker.yaml', *SMALL_GRID)
+DEFORMATION = node_args('deformation.yaml', '-p', 'model.width:=32',
+                        '-p', 'model.rays_per_batch:=256')
 
 
 def _play(bag, *options):
-    return start('tadf-play', bag, '--rate', '0.5', '--topics', *INPUTS,
-                 '--wait-for-subscribers', '20', '--subscribers', *SUBSCRIBERS, '--delay', '2',
-                 *options)
+    return start('tadf-play', bag, '--rate', '0.5', '--topics', *NODE_INPUTS,
+                 '--wait-for-subscribers', '20', '--subscribers', *NODE_SUBSCRIBERS,
+                 '--delay', '2', *options)
 
 
 def _x_ref(data):

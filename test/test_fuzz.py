@@ -12,7 +12,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.endonerf import EndoNerfSequence
 
@@ -23,13 +23,9 @@ POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
 DIAGNOSTICS = '/diagnostics'
 # a 100 Hz burst needs a slop under half its period
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3',
-          '-p', 'sync.slop_s:=0.004']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.enabled:=false']
+COMMON = ['-p', 'diagnostics_period_s:=0.3', '-p', 'sync.slop_s:=0.004']
+TRACKER = node_args('tracker.yaml', *SMALL_GRID, *COMMON)
+DEFORMATION = node_args('deformation.yaml', *COMMON, '-p', 'model.enabled:=false')
 TOPICS = {'image': ('/endoscope/left/image_rect', 'sensor_msgs/msg/Image'),
           'camera_info': ('/endoscope/left/camera_info', 'sensor_msgs/msg/CameraInfo'),
           'depth': ('/endoscope/depth/image', 'sensor_msgs/msg/Image'),

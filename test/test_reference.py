@@ -6,7 +6,16 @@ import pytest
 
 from msg_adapters import pointcloud_to_array, stamp_ns
 from msg_adapters.flavours import deserialize
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import (
+    NODE_INPUTS,
+    NODE_SUBSCRIBERS,
+    SMALL_GRID,
+    Collector,
+    node_args,
+    spin_until,
+    start,
+    stop,
+)
 from tadf_ros.data.endonerf import EndoNerfSequence
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -14,17 +23,10 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
 DIAGNOSTICS = '/diagnostics'
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-          '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.enabled:=false']
+TRACKER = node_args('tracker.yaml', *SMALL_GRID, '-p', 'diagnostics_period_s:=0.3')
+DEFORMATION = node_args('deformation.yaml', '-p', 'diagnostics_period_s:=0.3',
+                        '-p', 'model.enabled:=false')
 FRAME_S = 1 / 15
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                               'depth/image', 'mask/image')]
-# both nodes subscribe to the image, camera_info and mask, the deformation node to the depth
-SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in INPUTS]
 
 
 def _reference_of(stamp, references):
@@ -51,8 +53,8 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         player = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset',
                        f'{offset:.4f}', '--duration',
                        f'{(first_frame + frames - 0.5) * FRAME_S - offset:.4f}',
-                       '--topics', *INPUTS, '--wait-for-subscribers', '20', '--delay', '2',
-                       '--subscribers', *SUBSCRIBERS)
+                       '--topics', *NODE_INPUTS, '--wait-for-subscribers', '20', '--delay', '2',
+                       '--subscribers', *NODE_SUBSCRIBERS)
         assert player.wait(timeout=60) == 0, stop(player)
         spin_until(executor, lambda: False, 1.0)
         phases.append((len(collector.messages[REFERENCE]), collector.count(POINTS)))

@@ -15,7 +15,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.contract import frame_stamp_ns
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import load_ground_truth
@@ -26,13 +26,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 TARGETS = '/endoscope/deformation/targets'
 MESH = '/endoscope/deformation/mesh'
 FRAME = 'endoscope_left_optical_frame'
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-          '-p', 'worker.queue_size:=50']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.enabled:=false', '-p', 'mesh.max_triangles:=300',
-               '-p', 'mesh.publish_rate_hz:=4.0']
+TRACKER = node_args('tracker.yaml', *SMALL_GRID)
+DEFORMATION = node_args('deformation.yaml', '-p', 'model.enabled:=false',
+                        '-p', 'mesh.max_triangles:=300', '-p', 'mesh.publish_rate_hz:=4.0')
 INPUT_TYPES = {'left/image_rect': 'sensor_msgs/msg/Image',
                'left/camera_info': 'sensor_msgs/msg/CameraInfo',
                'depth/image': 'sensor_msgs/msg/Image', 'mask/image': 'sensor_msgs/msg/Image'}
