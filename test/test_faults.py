@@ -70,10 +70,11 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
         logs += [stop(deformation, timeout=60), stop(tracker)]
     assert 'resumed from' in logs[0], logs
     x_ref = [_x_ref(data) for data in collector.messages[POINTS]]
-    # the same reference where it has depth (a trusted model also fills points without it)
-    known = np.isfinite(x_ref[0]).all(axis=1)
-    assert known.mean() > 0.5
+    # the same reference: x - dx is known where the frame's displacement is (a trusted model
+    # also fills points without depth), so compare the points known in both frames
     for resumed in (x_ref[6], x_ref[11]):
+        known = np.isfinite(x_ref[0]).all(axis=1) & np.isfinite(resumed).all(axis=1)
+        assert known.mean() > 0.5
         np.testing.assert_allclose(resumed[known], x_ref[0][known], atol=1e-6)
 
 
