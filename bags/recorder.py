@@ -44,6 +44,7 @@ class BagRecorder:
         self._subscriptions: list[Any] = []
         self._warned: set[str] = set()
         self._closed = False
+        self.failure: OSError | None = None  # why writing stopped (a full disk), if it did
         self._timer = node.create_timer(0.05, self.discover)
 
     @property
@@ -84,9 +85,15 @@ class BagRecorder:
             durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
             else DurabilityPolicy.VOLATILE)
         with self._lock:
-            self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=TYPESTORE,
-                offered_qos_profiles=[from_rclpy(p) for p in offered[:1]])
+            if self._closed:
+                return
+            try:
+                self._connections[topic] = self._writer.add_connection(
+                    topic, msgtype, typestore=TYPESTORE,
+                    offered_qos_profiles=[from_rclpy(p) for p in offered[:1]])
+            except OSError as error:
+                self.failure, self._closed = error, True
+                return
         self._subscriptions.append(self.node.create_subscription(
             rclpy_class(msgtype), topic, lambda data, t=topic: self._write(t, data), qos,
             raw=True))
@@ -96,15 +103,23 @@ class BagRecorder:
         with self._lock:
             if self._closed:
                 return
-            self._writer.write(self._connections[topic], stamp, data)
+            try:
+                self._writer.write(self._connections[topic], stamp, data)
+            except OSError as error:
+                self.failure, self._closed = error, True
+                return
             self.counts[topic] += 1
 
     def close(self) -> None:
         with self._lock:
-            if self._closed:
+            if self._writer is None:
                 return
             self._closed = True
-            self._writer.close()
+            try:
+                self._writer.close()
+            except OSError as error:  # the footer and metadata did not fit either
+                self.failure = self.failure or error
+            self._writer = None
         self.node.destroy_timer(self._timer)
         for subscription in self._subscriptions:
             self.node.destroy_subscription(subscription)
@@ -127,11 +142,15 @@ def record(out: Path, topics: list[str], storage: str, stop: threading.Event,
         executor.add_node(node)
         if on_start is not None:
             on_start(recorder)
-        while not stop.is_set():
+        while not stop.is_set() and recorder.failure is None:
             executor.spin_once(timeout_sec=0.05)
     finally:
         if recorder is not None:
             recorder.close()
         node.destroy_node()
         rclpy.try_shutdown()
+    if recorder.failure is not None:
+        raise BagError(f'cannot write {out}: {recorder.failure.strerror or recorder.failure}; '
+                       f'recording stopped after {sum(recorder.counts.values())} message(s); '
+                       'tadf-play and bags.reading recover those that reached the disk')
     return dict(recorder.counts)

@@ -220,7 +220,7 @@ def test_lpips_from_a_weights_file(tmp_path):
 
 
 def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_state(
-        phantom_frames):
+        phantom_frames, tmp_path):
     import time
 
     import torch
@@ -247,6 +247,15 @@ def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_st
         deadline = time.monotonic() + 60
         while (not errors or background.progress.iteration < 12) and time.monotonic() < deadline:
             time.sleep(0.05)
+        # a checkpoint that cannot be written fails the caller, not the training thread
+        (tmp_path / 'a_file').write_text('')
+        with pytest.raises(CheckpointError, match='cannot write checkpoint'):
+            background.save(tmp_path / 'a_file' / 'model.pt', {}, timeout=30)
+        saved_at = background.progress.iteration
+        deadline = time.monotonic() + 60
+        while background.progress.iteration < saved_at + 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert background.progress.iteration >= saved_at + 2
     finally:
         background.stop()
     assert len(errors) == 1 and isinstance(errors[0], TrainingError), errors

@@ -71,7 +71,7 @@ class BackgroundTrainer:
         self._wake = threading.Condition()
         self._running = True
         self._frames_added = 0
-        self._between_steps: list[tuple[Callable[[], None], threading.Event]] = []
+        self._between_steps: list[tuple[Callable[[], None], threading.Event, list]] = []
         self.query: DeformationQuery | None = None
         self.mesh: tuple[np.ndarray, np.ndarray] | None = None
         self.iterations_per_second = 0.0
@@ -110,19 +110,26 @@ class BackgroundTrainer:
             raise CheckpointError(f'the trainer did not pause to save within {timeout:g} s')
 
     def run_between_steps(self, task: Callable[[], None], timeout: float) -> bool:
-        """Run ``task`` in the training thread between two steps; False on timeout."""
-        done = threading.Event()
+        """Run ``task`` in the training thread between two steps; False on timeout. What the
+        task raises is raised here, in the caller's thread (training goes on)."""
+        done, raised = threading.Event(), []
         with self._wake:
-            self._between_steps.append((task, done))
+            self._between_steps.append((task, done, raised))
             self._wake.notify()
-        return done.wait(timeout)
+        if not done.wait(timeout):
+            return False
+        if raised:
+            raise raised[0]
+        return True
 
     def _run_pending_tasks(self) -> None:
         with self._wake:
             tasks, self._between_steps = self._between_steps, []
-        for task, done in tasks:
+        for task, done, raised in tasks:
             try:
                 task()
+            except Exception as error:  # the caller's to handle
+                raised.append(error)
             finally:
                 done.set()
 

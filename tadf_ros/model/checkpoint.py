@@ -3,6 +3,9 @@ code (``torch.load(weights_only=True)``: tensors, numbers, strings, lists and di
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -53,17 +56,27 @@ def _from_storable(value: Any) -> Any:
 
 
 def save_checkpoint(checkpoint: TrainerCheckpoint, path: Path | str) -> Path:
-    """Write ``checkpoint`` to ``path`` atomically (temporary file, then rename)."""
+    """Write ``checkpoint`` to ``path`` atomically (temporary file, synced, then renamed); a
+    CheckpointError (no partial file left) when it cannot be written, e.g. on a full disk."""
     path = Path(path)
     temporary = path.with_suffix(path.suffix + '.tmp')
+    state = asdict(checkpoint) | {'format': FORMAT}
+    state['extras'] = _to_storable(checkpoint.extras)
+    # serialised in memory first: torch.save on a full disk fails with an opaque RuntimeError
+    serialised = io.BytesIO()
+    torch.save(state, serialised)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        state = asdict(checkpoint) | {'format': FORMAT}
-        state['extras'] = _to_storable(checkpoint.extras)
-        torch.save(state, temporary)
+        with open(temporary, 'wb') as file:
+            file.write(serialised.getbuffer())
+            file.flush()
+            os.fsync(file.fileno())
         temporary.replace(path)
     except OSError as error:
-        raise CheckpointError(f'cannot write checkpoint {path}: {error}') from None
+        with contextlib.suppress(OSError):
+            temporary.unlink(missing_ok=True)
+        raise CheckpointError(f'cannot write checkpoint {path}: {error.strerror or error}'
+                              ) from None
     return path
 
 

@@ -205,6 +205,7 @@ class DeformationNode(StreamNode):
         if values['checkpoint.resume_path']:
             self._resume(Path(values['checkpoint.resume_path']))
         self._stop_autosave = threading.Event()
+        self.autosave_failures = 0
         self._save_lock = threading.Lock()
         if values['checkpoint.save_path'] and values['checkpoint.autosave_period_s'] > 0:
             threading.Thread(target=self._autosave, args=(values['checkpoint.autosave_period_s'],),
@@ -231,7 +232,7 @@ class DeformationNode(StreamNode):
     def _autosave(self, period_s: float) -> None:
         """Save the checkpoint every period while the model has trained since the last one;
         a failure is logged (one line) and the node goes on."""
-        saved_iteration = -1
+        saved_iteration, last_error = -1, ''
         while not self._stop_autosave.wait(period_s):
             background = self.session.background
             if background is None or background.progress.iteration == saved_iteration:
@@ -240,7 +241,11 @@ class DeformationNode(StreamNode):
                 saved_iteration = background.progress.iteration
                 self.save_checkpoint()
             except TadfError as error:
-                self.get_logger().error(f'autosave failed: {error}')
+                self.autosave_failures += 1
+                if str(error) != last_error:  # once per cause; all counted in diagnostics
+                    self.get_logger().error(f'autosave failed: {error} (counted as '
+                                            'autosave_failures; the node goes on)')
+                last_error = str(error)
 
     def save_checkpoint(self) -> str:
         path = self.values['checkpoint.save_path']
@@ -420,6 +425,7 @@ class DeformationNode(StreamNode):
                                if self.session.reference else 0),
             'targets': len(self.targets),
             'ply_export_failures': self.export_failures,
+            'autosave_failures': self.autosave_failures,
             'reference_stamp': (f'{self.session.reference.stamp_ns / 1e9:.3f}'
                                 if self.session.reference else ''),
             'tracker_reference_stamp': (f'{self._tracker_references[-1] / 1e9:.3f}'

@@ -6,6 +6,7 @@ A node (or a test) feeds it decoded frames; it returns each frame's estimate.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -167,6 +168,8 @@ class DeformationSession:
         try:
             export_ply(path, vertices, self.reference.mesh.faces, colours)
         except OSError as error:
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)  # a partial file from a full disk
             raise ExportError(f'cannot write {path}: {error.strerror or error}') from None
         return path
 
