@@ -168,8 +168,9 @@ class BagPlayer:
         return self.published
 
 
-def play(bag: Path, options: PlayOptions) -> int:
-    """Play ``bag`` once (or looping) on a node of its own; returns the messages published."""
+def play(bag: Path, options: PlayOptions, stop: threading.Event | None = None) -> int:
+    """Play ``bag`` once (or looping, until ``stop`` is set) on a node of its own; returns the
+    messages published."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -179,7 +180,7 @@ def play(bag: Path, options: PlayOptions) -> int:
     player = None
     try:
         player = BagPlayer(node, bag, options)
-        count = player.play()
+        count = player.play(stop)
         if not player.wait_for_delivery():
             print('some reliable subscribers did not acknowledge the last messages within 5 s',
                   file=sys.stderr)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tadf_ros.cli.commands import CONSOLE_SCRIPTS
+
 BIN = Path(sys.executable).parent
 TOPICS = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
           '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
@@ -38,7 +40,7 @@ def _node_pids(parent: int) -> dict[str, int]:
     for pid in map(int, children.stdout.split()):
         command = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
         for name in ('tadf-tracker', 'tadf-deformation'):
-            if name in command:
+            if CONSOLE_SCRIPTS[name] in command:
                 pids[name] = pid
     return pids
 

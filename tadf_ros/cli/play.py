@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from bags.player import PlayOptions, play
@@ -65,7 +67,10 @@ def _main(argv: list[str] | None = None) -> int:
                           clock_hz=args.clock, delay_s=args.delay,
                           wait_for_subscribers_s=args.wait_for_subscribers,
                           subscribers=parse_subscribers(args.subscribers))
-    count = play(args.bag, options)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    count = play(args.bag, options, stop)
     print(f'published {count} messages from {args.bag}')
     return 0
 

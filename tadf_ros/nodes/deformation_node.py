@@ -403,11 +403,14 @@ class DeformationNode(StreamNode):
         statistics = self.session.statistics()
         maximum = statistics.max_displacement_m
         alert = float(self.get_parameter('alert_displacement_m').value)
+        # the worker replaces the reference meanwhile, and sets its mesh after it
+        reference = self.session.reference
+        mesh = reference.published_mesh if reference is not None else None
         level, message = OK, f'estimate from {statistics.source}'
         failed_at, cause = self._training_error
         if time.monotonic() - failed_at < ERROR_HOLD_S:
             level, message = ERROR, f'training failed ({cause}); estimate from {statistics.source}'
-        elif self.session.reference is None:
+        elif reference is None:
             level, message = WARN, 'waiting for synchronised input'
         elif alert > 0 and maximum > alert:
             level, message = WARN, (f'displacement {maximum * 1e3:.1f} mm above the alert of '
@@ -421,13 +424,11 @@ class DeformationNode(StreamNode):
             'loss': f'{statistics.loss:.5f}',
             'buffer_fill': statistics.buffer_fill,
             'mesh_source': statistics.mesh_source,
-            'mesh_triangles': (len(self.session.reference.published_mesh.faces)
-                               if self.session.reference else 0),
+            'mesh_triangles': len(mesh.faces) if mesh is not None else 0,
             'targets': len(self.targets),
             'ply_export_failures': self.export_failures,
             'autosave_failures': self.autosave_failures,
-            'reference_stamp': (f'{self.session.reference.stamp_ns / 1e9:.3f}'
-                                if self.session.reference else ''),
+            'reference_stamp': f'{reference.stamp_ns / 1e9:.3f}' if reference else '',
             'tracker_reference_stamp': (f'{self._tracker_references[-1] / 1e9:.3f}'
                                         if self._tracker_references else '')})
 

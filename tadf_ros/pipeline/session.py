@@ -7,6 +7,7 @@ A node (or a test) feeds it decoded frames; it returns each frame's estimate.
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -174,7 +175,7 @@ class DeformationSession:
         return path
 
     def _start_reference(self, frame: InputFrame) -> None:
-        self.stop_training()
+        self.stop_training(wait=False)
         config, intrinsics = self.config, frame.intrinsics
         height, width = frame.shape
         uv = regular_query_grid(width, height, config.points_stride_px)
@@ -310,8 +311,15 @@ class DeformationSession:
             statistics.buffer_fill = f'{progress.frame_count}/{progress.max_frames}'
         return statistics
 
-    def stop_training(self) -> None:
-        if self.background is not None:
-            self.background.stop()
-            self.background = None
+    def stop_training(self, wait: bool = True) -> None:
+        """Stop the trainer; without ``wait`` it finishes its step in a thread of its own
+        (a new reference must not wait seconds for a step on a CPU)."""
+        background, self.background = self.background, None
+        if background is None:
+            return
+        if wait:
+            background.stop()
+        else:
+            threading.Thread(target=background.stop, name='tadf-training-stop',
+                             daemon=True).start()
 

@@ -46,7 +46,7 @@ class StreamNode(Node):
         self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
                                          self.drops, self._time_jumped)
         self.create_service(Trigger, '~/reset_reference', self._reset)
-        self.create_timer(values['diagnostics_period_s'], self._diagnose)
+        self.create_timer(values['diagnostics_period_s'], self._diagnose_safely)
         self.runtime_handlers['instruments.max_saturation'] = self._set_max_saturation
         self.add_on_set_parameters_callback(self._parameters_set)
 
@@ -98,6 +98,13 @@ class StreamNode(Node):
 
     def _diagnose(self) -> None:
         raise NotImplementedError
+
+    def _diagnose_safely(self) -> None:
+        """A failing diagnostics report is counted (internal_error), not the node's end."""
+        try:
+            self._diagnose()
+        except Exception as error:  # noqa: BLE001 - a bug in a report must not stop the node
+            self._failed(error)
 
     def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
         self.worker.put((stamp_ns, messages, arrival))

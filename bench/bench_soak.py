@@ -1,0 +1,224 @@
+"""Soak: both nodes (default parameters, model on) while a 640 x 512 phantom bag plays in a loop
+at 15 Hz for --seconds; prints resident memory, latency and drops over time and draws them.
+
+Latency of a frame = arrival here of its deformation/points minus arrival of its left image
+(both through DDS); a frame is dropped when its image arrived and no points with its stamp did
+before the bag came round to that stamp again (each loop is a new reference, the same stamps).
+Memory: VmRSS of both node processes every 10 s.
+
+Run: .venv/bin/python bench/bench_soak.py [--seconds 1800] [--png out/soak.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tadf_ros.cli.commands import CONSOLE_SCRIPTS
+
+BIN = Path(sys.executable).parent
+IMAGE = '/endoscope/left/image_rect'
+POINTS = '/endoscope/deformation/points'
+NODES = ('tadf-tracker', 'tadf-deformation')
+INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
+                                              'depth/image', 'mask/image')]
+WINDOW_S = 60.0
+# the counters of a node's last diagnostics that say where frames were lost
+LOSS_COUNTERS = ('sync_dropped_', 'worker_dropped_frames', 'skipped.', 'time_jumps_back',
+                 'frames_published')
+
+
+def _stamp_ns(cdr: bytes) -> int:
+    """The header stamp of a little-endian CDR message that starts with std_msgs/Header."""
+    seconds, nanoseconds = struct.unpack_from('<iI', cdr, 4)
+    return seconds * 1_000_000_000 + nanoseconds
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    return float('nan')
+
+
+def _node_pids(parent: int) -> dict[str, int]:
+    children = subprocess.run(['pgrep', '-P', str(parent)], capture_output=True, text=True)
+    pids = {}
+    for pid in map(int, children.stdout.split()):
+        command = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
+        pids.update({name: pid for name in NODES if CONSOLE_SCRIPTS[name] in command})
+    return pids
+
+
+class FrameLedger:
+    """Latency and drops per window of time, from image and points arrivals."""
+
+    def __init__(self, start: float) -> None:
+        self.start = start
+        self.waiting: dict[int, float] = {}  # stamp -> arrival of its image
+        self.latency: dict[int, list[float]] = {}  # window -> latencies (ms)
+        self.dropped: dict[int, int] = {}
+        self.images = 0
+
+    def _window(self, arrival: float) -> int:
+        return int((arrival - self.start) // WINDOW_S)
+
+    def image(self, stamp: int, arrival: float) -> None:
+        self.images += 1
+        if stamp in self.waiting:  # the bag came round again: the last one never came out
+            window = self._window(self.waiting[stamp])
+            self.dropped[window] = self.dropped.get(window, 0) + 1
+        self.waiting[stamp] = arrival
+
+    def points(self, stamp: int, arrival: float) -> None:
+        image = self.waiting.pop(stamp, None)
+        if image is not None:
+            self.latency.setdefault(self._window(image), []).append(1000 * (arrival - image))
+
+
+def _draw(png: Path, rss: list[tuple[float, dict[str, float]]], ledger: FrameLedger) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    figure, (memory, timing) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    minutes = [(t - ledger.start) / 60 for t, _ in rss]
+    for name in NODES:
+        memory.plot(minutes, [sample[name] for _, sample in rss], label=name)
+    memory.set_ylabel('resident memory (MB)')
+    memory.legend()
+    windows = sorted(ledger.latency)
+    centres = [(w + 0.5) * WINDOW_S / 60 for w in windows]
+    timing.plot(centres, [np.percentile(ledger.latency[w], 95) for w in windows], 'o-',
+                label='p95 latency (ms)')
+    timing.plot(centres, [np.median(ledger.latency[w]) for w in windows], 's-',
+                label='median latency (ms)')
+    timing.bar(centres, [ledger.dropped.get(w, 0) for w in windows], width=0.6, color='tab:red',
+               alpha=0.5, label='frames dropped per minute')
+    timing.set_xlabel('minutes')
+    timing.legend()
+    figure.suptitle('soak: both nodes, a 640 x 512 phantom bag looped at 15 Hz')
+    figure.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(png, dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument('--seconds', type=float, default=1800.0)
+    parser.add_argument('--frames', type=int, default=60)
+    parser.add_argument('--png', type=Path, default=Path('out/soak.png'))
+    parser.add_argument('--deformation-param', nargs='+', default=[], metavar='NAME:=VALUE',
+                        help='deformation node parameters other than the defaults')
+    args = parser.parse_args()
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
+
+    from bags.from_endonerf import convert
+    from msg_adapters.flavours import deserialize, rclpy_class
+    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.ros.dds import use_project_profile
+
+    folder = Path(tempfile.mkdtemp())
+    bag = folder / 'bag'
+    convert(write_phantom(folder / 'seq', PhantomConfig(frames=args.frames)), bag)
+    use_project_profile()
+    rclpy.init()
+    node = rclpy.create_node('bench_soak')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    ledger = FrameLedger(time.monotonic())
+    node.create_subscription(rclpy_class('sensor_msgs/msg/Image'), IMAGE,
+                             lambda data: ledger.image(_stamp_ns(data), time.monotonic()),
+                             QoSProfile(depth=100), raw=True)
+    node.create_subscription(rclpy_class('sensor_msgs/msg/PointCloud2'), POINTS,
+                             lambda data: ledger.points(_stamp_ns(data), time.monotonic()),
+                             QoSProfile(depth=100), raw=True)
+    log = folder / 'bringup.log'
+    diagnostics: dict[str, dict[str, str]] = {}
+
+    def diagnose(data: bytes) -> None:
+        for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
+            diagnostics[status.name.split(':')[0]] = {
+                v.key: v.value for v in status.values
+                if v.key.startswith(LOSS_COUNTERS) and v.value != '0'}
+
+    node.create_subscription(rclpy_class('diagnostic_msgs/msg/DiagnosticArray'), '/diagnostics',
+                             lambda data: diagnose(data), QoSProfile(depth=10), raw=True)
+    overrides = ['--deformation-param', *args.deformation_param] if args.deformation_param else []
+    bringup = subprocess.Popen([str(BIN / 'tadf-bringup'), *overrides], stdout=log.open('w'),
+                               stderr=subprocess.STDOUT)
+    player = None
+    rss = []
+    try:
+        deadline = time.monotonic() + 60
+        while node.count_publishers(POINTS) == 0:
+            executor.spin_once(timeout_sec=0.1)
+            if time.monotonic() > deadline:
+                raise SystemExit('the nodes did not come up')
+        pids = _node_pids(bringup.pid)
+        player = subprocess.Popen([str(BIN / 'tadf-play'), str(bag), '--loop', '--topics',
+                                   *INPUTS, '--wait-for-subscribers', '30', '--subscribers',
+                                   f'{IMAGE}:=3', '/endoscope/depth/image:=1', '--delay', '2'],
+                                  stdout=subprocess.PIPE, text=True)
+        ledger.start = time.monotonic()
+        while time.monotonic() - ledger.start < args.seconds:
+            executor.spin_once(timeout_sec=0.1)
+            if not rss or time.monotonic() - rss[-1][0] >= 10:
+                if not all(Path(f'/proc/{pid}').exists() for pid in pids.values()):
+                    raise SystemExit(f'a node died; its log ({log}) ends:\n'
+                                     + ''.join(log.read_text().splitlines(True)[-30:]))
+                rss.append((time.monotonic(), {n: _rss_mb(p) for n, p in pids.items()}))
+        player.send_signal(signal.SIGINT)
+        published = player.communicate(timeout=30)[0].strip()
+        end = time.monotonic() + 3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if player is not None and player.poll() is None:
+            player.kill()
+        bringup.send_signal(signal.SIGINT)
+        bringup.wait(timeout=120)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    loop_s = args.frames / 15
+    print(f'{args.seconds / 60:.0f} min, a {args.frames}-frame 640 x 512 bag looped at 15 Hz '
+          f'({loop_s:.0f} s a loop); player: {published}; images received here: '
+          f'{ledger.images}\n')
+    print('| minutes | tracker RSS (MB) | deformation RSS (MB) | median latency (ms) | '
+          'p95 latency (ms) | frames dropped |\n|---|---|---|---|---|---|')
+    windows = sorted(ledger.latency)
+    for first in range(0, len(windows), 5):
+        group = windows[first:first + 5]
+        latency = np.concatenate([ledger.latency[w] for w in group])
+        last = [s for t, s in rss if (t - ledger.start) < (group[-1] + 1) * WINDOW_S][-1]
+        print(f'| {group[0]}-{group[-1] + 1} | {last["tadf-tracker"]:.0f} | '
+              f'{last["tadf-deformation"]:.0f} | {np.median(latency):.0f} | '
+              f'{np.percentile(latency, 95):.0f} | '
+              f'{sum(ledger.dropped.get(w, 0) for w in group)} |')
+    after_first_loop = [s for t, s in rss if t - ledger.start >= loop_s + 2]
+    if after_first_loop:
+        for name in NODES:
+            values = [s[name] for s in after_first_loop]
+            print(f'\n{name}: RSS after the first loop {values[0]:.0f} MB, at the end '
+                  f'{values[-1]:.0f} MB ({100 * (values[-1] / values[0] - 1):+.1f} %), '
+                  f'max {max(values):.0f} MB', end='')
+    print()
+    for name, values in sorted(diagnostics.items()):
+        print(f'{name}: ' + ', '.join(f'{key} {value}' for key, value in values.items()))
+    _draw(args.png, rss, ledger)
+    print(f'curve: {args.png}')
+
+
+if __name__ == '__main__':
+    main()
