@@ -7,11 +7,13 @@ before the bag came round to that stamp again (each loop is a new reference, the
 Memory: VmRSS of both node processes every 10 s.
 
 Run: .venv/bin/python bench/bench_soak.py [--seconds 1800] [--png out/soak.png]
+[--deformation-param NAME:=VALUE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import struct
 import subprocess
@@ -66,6 +68,8 @@ class FrameLedger:
         self.waiting: dict[int, float] = {}  # stamp -> arrival of its image
         self.latency: dict[int, list[float]] = {}  # window -> latencies (ms)
         self.dropped: dict[int, int] = {}
+        self.dropped_stamps: list[int] = []
+        self.first_stamp: int | None = None  # of the bag
         self.images = 0
 
     def _window(self, arrival: float) -> int:
@@ -73,9 +77,11 @@ class FrameLedger:
 
     def image(self, stamp: int, arrival: float) -> None:
         self.images += 1
+        self.first_stamp = stamp if self.first_stamp is None else min(stamp, self.first_stamp)
         if stamp in self.waiting:  # the bag came round again: the last one never came out
             window = self._window(self.waiting[stamp])
             self.dropped[window] = self.dropped.get(window, 0) + 1
+            self.dropped_stamps.append(stamp)
         self.waiting[stamp] = arrival
 
     def points(self, stamp: int, arrival: float) -> None:
@@ -117,6 +123,8 @@ def main() -> None:
     parser.add_argument('--seconds', type=float, default=1800.0)
     parser.add_argument('--frames', type=int, default=60)
     parser.add_argument('--png', type=Path, default=Path('out/soak.png'))
+    parser.add_argument('--samples', type=Path, default=Path('out/soak.json'),
+                        help='the raw samples (RSS, latencies, drops), JSON')
     parser.add_argument('--deformation-param', nargs='+', default=[], metavar='NAME:=VALUE',
                         help='deformation node parameters other than the defaults')
     args = parser.parse_args()
@@ -195,29 +203,43 @@ def main() -> None:
     print(f'{args.seconds / 60:.0f} min, a {args.frames}-frame 640 x 512 bag looped at 15 Hz '
           f'({loop_s:.0f} s a loop); player: {published}; images received here: '
           f'{ledger.images}\n')
-    print('| minutes | tracker RSS (MB) | deformation RSS (MB) | median latency (ms) | '
-          'p95 latency (ms) | frames dropped |\n|---|---|---|---|---|---|')
+    print('| minutes | tracker RSS mean / max (MB) | deformation RSS mean / max (MB) | '
+          'median latency (ms) | p95 latency (ms) | frames dropped |\n|---|---|---|---|---|---|')
     windows = sorted(ledger.latency)
     for first in range(0, len(windows), 5):
         group = windows[first:first + 5]
         latency = np.concatenate([ledger.latency[w] for w in group])
-        last = [s for t, s in rss if (t - ledger.start) < (group[-1] + 1) * WINDOW_S][-1]
-        print(f'| {group[0]}-{group[-1] + 1} | {last["tadf-tracker"]:.0f} | '
-              f'{last["tadf-deformation"]:.0f} | {np.median(latency):.0f} | '
-              f'{np.percentile(latency, 95):.0f} | '
+        memory = {name: [s[name] for t, s in rss
+                         if group[0] * WINDOW_S <= t - ledger.start < (group[-1] + 1) * WINDOW_S
+                         and t - ledger.start >= loop_s + 2] for name in NODES}
+        print(f'| {group[0]}-{group[-1] + 1} | '
+              + ' | '.join(f'{np.mean(memory[n]):.0f} / {max(memory[n], default=np.nan):.0f}'
+                           for n in NODES)
+              + f' | {np.median(latency):.0f} | {np.percentile(latency, 95):.0f} | '
               f'{sum(ledger.dropped.get(w, 0) for w in group)} |')
-    after_first_loop = [s for t, s in rss if t - ledger.start >= loop_s + 2]
-    if after_first_loop:
-        for name in NODES:
-            values = [s[name] for s in after_first_loop]
-            print(f'\n{name}: RSS after the first loop {values[0]:.0f} MB, at the end '
-                  f'{values[-1]:.0f} MB ({100 * (values[-1] / values[0] - 1):+.1f} %), '
-                  f'max {max(values):.0f} MB', end='')
+    after_first_loop = [(t, s) for t, s in rss if t - ledger.start >= loop_s + 2]
+    for name in NODES:
+        minutes = np.array([(t - ledger.start) / 60 for t, _ in after_first_loop])
+        values = np.array([s[name] for _, s in after_first_loop])
+        slope = np.polyfit(minutes, values, 1)[0] if len(values) > 1 else float('nan')
+        print(f'\n{name}: RSS after the first loop mean {values.mean():.0f} MB, max '
+              f'{values.max():.0f} MB, trend {slope * 60:+.0f} MB per hour '
+              f'({100 * slope * 60 / values.mean():+.1f} % per hour)', end='')
     print()
+    if ledger.dropped_stamps:
+        position = (np.asarray(ledger.dropped_stamps) - ledger.first_stamp) / 1e9 * 15
+        print(f'dropped frames in the first 10 frames of a loop (a new reference): '
+              f'{(position < 10).sum()} of {len(position)}')
     for name, values in sorted(diagnostics.items()):
         print(f'{name}: ' + ', '.join(f'{key} {value}' for key, value in values.items()))
     _draw(args.png, rss, ledger)
-    print(f'curve: {args.png}')
+    samples = args.samples
+    samples.parent.mkdir(parents=True, exist_ok=True)
+    samples.write_text(json.dumps({
+        'rss_mb': [[t - ledger.start, s] for t, s in rss],
+        'latency_ms_per_minute': {w: v for w, v in sorted(ledger.latency.items())},
+        'dropped_per_minute': ledger.dropped}))
+    print(f'curve: {args.png}, samples: {samples}')
 
 
 if __name__ == '__main__':

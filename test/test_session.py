@@ -8,7 +8,7 @@ import pytest
 import torch
 from session_helpers import phantom_input_frames, small_model_config
 
-from tadf_ros.errors import CheckpointError, InputError
+from tadf_ros.errors import CheckpointError, InputError, TrainingError
 from tadf_ros.model.background import BackgroundSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 
@@ -21,7 +21,8 @@ def frames(small_phantom):
 def _session(agreement_m: float, **changes) -> tuple[DeformationSession, list[Exception]]:
     errors: list[Exception] = []
     changes.setdefault('training_process', False)
-    config = SessionConfig(points_stride_px=16, mesh_stride_px=8, model=small_model_config(),
+    changes.setdefault('model', small_model_config())
+    config = SessionConfig(points_stride_px=16, mesh_stride_px=8,
                            schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
                                                        mesh_every=0, nice=0),
                            takeover_agreement_m=agreement_m, **changes)
@@ -144,6 +145,24 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
         assert resumed.process(frames[10]).source == 'model'
     finally:
         resumed.stop_training()
+
+
+@pytest.mark.slow
+def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_state(frames):
+    # a learning rate that makes the second step's loss NaN, every time
+    session, errors = _session(agreement_m=1.0, training_process=True,
+                               model=small_model_config(learning_rate=1e8))
+    try:
+        for frame in frames[:4]:
+            session.process(frame)
+        deadline = time.monotonic() + 90
+        while session.background.restarts < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert session.background.restarts >= 2
+        assert isinstance(errors[0], TrainingError), errors  # the child's error, as raised
+        assert session.process(frames[4]).source == 'direct'
+    finally:
+        session.stop_training()
 
 
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):

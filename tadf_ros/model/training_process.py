@@ -3,14 +3,17 @@ starve it; readers never wait for it.
 
 Frames go in reduced to the training resolution through a bounded queue (when it is full the
 frame is left out of training, and counted); progress, model snapshots and meshes come back.
-A trainer process that dies is reported through ``on_error`` and started again from the last
-snapshot's weights, with the frames that arrive from then on.
+A failed training step is reported through ``on_error`` and the trainer goes back to its last
+good state, as in BackgroundTrainer; a trainer process that dies (or fails more than
+MAX_RESTARTS steps in a row) is reported and started again from the last snapshot's weights,
+with the frames that arrive from then on.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import pickle
 import queue
 import threading
 import time
@@ -23,6 +26,7 @@ import torch
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
 from tadf_ros.model.background import (
+    MAX_RESTARTS,
     BackgroundSchedule,
     TrainingProgress,
     lower_thread_priority,
@@ -72,6 +76,15 @@ def _drain(source: multiprocessing.Queue) -> list:
     return items
 
 
+def _sendable(error: Exception) -> Exception:
+    """``error`` if it survives the trip to the parent (pickled by the queue), else its text."""
+    try:
+        pickle.loads(pickle.dumps(error))
+    except Exception:  # noqa: BLE001 - any exception type may fail to pickle
+        return RuntimeError(f'{type(error).__name__}: {error}')
+    return error
+
+
 def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
            initial: tuple[dict, int] | None, frames: multiprocessing.Queue,
            commands: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
@@ -87,6 +100,7 @@ def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
         results.put(('ready', trainer.normalisation.center, trainer.normalisation.scale,
                      trainer.reference_stamp_ns))
         window_start, window_iterations, since_snapshot = time.monotonic(), 0, 0
+        good, failures = None, 0
         while True:
             for command in _drain(commands):
                 if command[0] == 'stop':
@@ -105,7 +119,18 @@ def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
                 trainer.add_training_frame(stamp_ns, frame)
             if trainer.frame_count == 0:
                 continue
-            losses = trainer.step()
+            try:
+                losses = trainer.step()
+                failures = 0
+            except Exception as error:  # as in BackgroundTrainer: back to the last good state
+                failures += 1
+                results.put(('failed', _sendable(error)))
+                if good is None or failures > MAX_RESTARTS:
+                    raise
+                trainer.restore(good)
+                continue
+            if trainer.iteration % schedule.snapshot_every == 0 or good is None:
+                good = trainer.good_state()
             window_iterations += 1
             since_snapshot += 1
             iteration = trainer.iteration
@@ -156,7 +181,8 @@ class TrainingProcess:
         self._last_snapshot: tuple[dict, int] | None = None
         self._saves: dict[int, tuple[threading.Event, list]] = {}
         self._next_request = 0
-        self._restarts = 0
+        self._restarts = 0  # of the process
+        self.restarts = 0  # from the last good state, after a failed step
         self._running = True
         self._lock = threading.Lock()
         self._new_child(None)
@@ -246,6 +272,10 @@ class TrainingProcess:
             done, answer = self._saves.pop(message[1])
             answer.append(message[2])
             done.set()
+        elif kind == 'failed':  # a step failed; the child went back to its last good state
+            self.query = None  # the direct estimate until the next snapshot
+            self.restarts += 1
+            self._on_error(message[1])
         elif kind == 'error':
             self._process.join(timeout=10)
             self._child_died(message[1])
