@@ -7,7 +7,7 @@ before the bag came round to that stamp again (each loop is a new reference, the
 Memory: VmRSS of both node processes every 10 s.
 
 Run: .venv/bin/python bench/bench_soak.py [--seconds 1800] [--png out/soak.png]
-[--deformation-param NAME:=VALUE]
+[--deformation-param NAME:=VALUE] [--tracker-param NAME:=VALUE]
 """
 
 from __future__ import annotations
@@ -125,8 +125,11 @@ def main() -> None:
     parser.add_argument('--png', type=Path, default=Path('out/soak.png'))
     parser.add_argument('--samples', type=Path, default=Path('out/soak.json'),
                         help='the raw samples (RSS, latencies, drops), JSON')
-    parser.add_argument('--deformation-param', nargs='+', default=[], metavar='NAME:=VALUE',
-                        help='deformation node parameters other than the defaults')
+    parser.add_argument('--deformation-param', action='append', default=[],
+                        metavar='NAME:=VALUE', help='a deformation node parameter other than '
+                        'its default (repeat for more)')
+    parser.add_argument('--tracker-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a tracker parameter other than its default (repeat for more)')
     args = parser.parse_args()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -163,7 +166,9 @@ def main() -> None:
 
     node.create_subscription(rclpy_class('diagnostic_msgs/msg/DiagnosticArray'), '/diagnostics',
                              lambda data: diagnose(data), QoSProfile(depth=10), raw=True)
-    overrides = ['--deformation-param', *args.deformation_param] if args.deformation_param else []
+    overrides = [option for node in ('deformation', 'tracker')
+                 for value in getattr(args, f'{node}_param')
+                 for option in (f'--{node}-param', value)]
     bringup = subprocess.Popen([str(BIN / 'tadf-bringup'), *overrides], stdout=log.open('w'),
                                stderr=subprocess.STDOUT)
     player = None

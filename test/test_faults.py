@@ -1,8 +1,13 @@
 """Crashes and restarts: a deformation node killed with SIGKILL resumes from its autosave with
 the same reference; an unreadable checkpoint stops the node with one line, or is skipped when
-told to."""
+told to. Exposure: the nodes open no sockets beyond those of a DDS participant."""
 
+import contextlib
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,3 +101,48 @@ def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_
     finally:
         log = stop(fresh)
     assert 'starting fresh' in log and str(broken) in log
+
+
+def _inet_sockets(pid: int) -> list[tuple[str, int]]:
+    """(protocol, local port) of each TCP/UDP socket process ``pid`` holds."""
+    inodes = set()
+    for fd in Path(f'/proc/{pid}/fd').iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith('socket:['):
+                inodes.add(target[len('socket:['):-1])
+    found = []
+    for protocol in ('tcp', 'tcp6', 'udp', 'udp6'):
+        table = Path(f'/proc/{pid}/net/{protocol}')
+        for line in table.read_text().splitlines()[1:] if table.exists() else []:
+            fields = line.split()
+            if fields[9] in inodes:
+                found.append((protocol, int(fields[1].rsplit(':', 1)[1], 16)))
+    return found
+
+
+PARTICIPANT = ('import rclpy, sys, time; rclpy.init(); node = rclpy.create_node("plain"); '
+               'print("up", flush=True); time.sleep(60)')
+
+
+def test_the_nodes_open_no_sockets_beyond_those_of_a_dds_participant(ros_node):
+    node, executor = ros_node
+    plain = subprocess.Popen([sys.executable, '-c', PARTICIPANT], stdout=subprocess.PIPE,
+                             text=True)
+    nodes = {'tadf-tracker': start('tadf-tracker', *TRACKER),
+             'tadf-deformation': start('tadf-deformation', *DEFORMATION)}
+    try:
+        assert plain.stdout.readline().strip() == 'up'
+        assert spin_until(executor, lambda: node.count_publishers(POINTS) >= 1 and
+                          node.count_publishers('/endoscope/tracking/displacement') >= 1, 60)
+        time.sleep(2)  # the participants' discovery is under way: all sockets are open
+        participant = _inet_sockets(plain.pid)
+        opened = {name: _inet_sockets(process.pid) for name, process in nodes.items()}
+    finally:
+        plain.kill()
+        for process in nodes.values():
+            stop(process, timeout=60)
+    assert participant and all(protocol.startswith('udp') for protocol, _ in participant)
+    for name, sockets in opened.items():
+        assert not [s for s in sockets if s[0].startswith('tcp')], (name, sockets)
+        assert len(sockets) == len(participant), (name, sockets, participant)
