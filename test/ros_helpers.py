@@ -34,6 +34,9 @@ def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
     return condition()
 
 
+DIAGNOSTICS = '/diagnostics'
+
+
 class Collector:
     """Raw subscriptions of a test node; payloads kept per topic in arrival order."""
 
@@ -51,6 +54,18 @@ class Collector:
 
     def count(self, topic: str) -> int:
         return len(self.messages[topic])
+
+    def last_status(self, name: str) -> dict[str, str]:
+        """The key/values of the last /diagnostics status whose name contains ``name`` (this
+        collector must subscribe to /diagnostics)."""
+        from msg_adapters.flavours import deserialize
+
+        values: dict[str, str] = {}
+        for data in self.messages[DIAGNOSTICS]:
+            for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
+                if name in status.name:
+                    values = {kv.key: kv.value for kv in status.values}
+        return values
 
 
 def stop(process: subprocess.Popen, timeout: float = 15) -> str:

@@ -14,7 +14,7 @@ from msg_adapters import (
     unpack_rgb,
 )
 from msg_adapters.flavours import rclpy_class
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import DIAGNOSTICS, PARAMS, Collector, spin_until, start, stop
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.ground_truth import load_ground_truth
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
@@ -24,7 +24,6 @@ pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
 MESH = '/endoscope/deformation/mesh'
-DIAGNOSTICS = '/diagnostics'
 OUTPUTS = {POINTS: 'sensor_msgs/msg/PointCloud2', MESH: 'visualization_msgs/msg/Marker',
            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
 # the params file first: what comes after it on the command line wins
@@ -47,15 +46,6 @@ def _wait_subscribed(node, executor, topic, process, count=1):
     assert ready, stop(process)
 
 
-def _last_status(collector, name):
-    values = {}
-    for data in collector.messages[DIAGNOSTICS]:
-        for status in deserialize(data, OUTPUTS[DIAGNOSTICS]).status:
-            if name in status.name:
-                values = {kv.key: kv.value for kv in status.values}
-    return values
-
-
 @pytest.mark.slow
 def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_phantom,
                                                              ros_node, tmp_path):
@@ -72,7 +62,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
         first = start('tadf-play', phantom_bag, '--rate', '0.5', '--duration', '0.45',
                       '--wait-for-subscribers', '10', '--delay', '2')
         assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
-        spin_until(executor, lambda: int(_last_status(collector, 'tadf_deformation').get(
+        spin_until(executor, lambda: int(collector.last_status('tadf_deformation').get(
             'model_iterations', 0)) >= 8, 60)
         assert first.wait(timeout=30) == 0
         logs.append(stop(deformation, timeout=60))
@@ -123,7 +113,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
         'median_mm']
     assert np.nanmedian(np.linalg.norm(estimated[7], axis=1)) > 0.3 * np.nanmedian(
         np.linalg.norm(true[7], axis=1))
-    final = _last_status(collector, 'tadf_deformation')
+    final = collector.last_status('tadf_deformation')
     assert final['estimate_source'] == 'model' and int(final['model_iterations']) >= 8
     assert 'resumed from' in logs[-1]
 
@@ -200,7 +190,7 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     assert [stamp_ns(c) for c in clouds] == [10**9, 5 * 10**9], log
     moved = pointcloud_to_array(clouds[1])
     assert np.nanmedian(moved['dx']) == pytest.approx(0.08 / 140.0, rel=0.05)
-    final = _last_status(collector, 'tadf_deformation')
+    final = collector.last_status('tadf_deformation')
     assert final['skipped.depth_invalid'] == '1'
     assert final['skipped.size_mismatch'] == '1'
     assert int(final['sync_dropped_unmatched']) >= 1
@@ -235,12 +225,12 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
                 publishers[topic].publish(data)
             spin_until(executor, lambda: False, 0.2)
         spin_until(executor, lambda: collector.count(POINTS) >= 3, 10)
-        spin_until(executor, lambda: int(_last_status(collector, 'tadf_deformation').get(
+        spin_until(executor, lambda: int(collector.last_status('tadf_deformation').get(
             'ply_export_failures', 0)) >= 3, 5)
     finally:
         log = stop(deformation)
     assert [stamp_ns(deserialize(d, OUTPUTS[POINTS])) for d in collector.messages[POINTS]] == [
         10**9, 2 * 10**9, 3 * 10**9], log
-    assert int(_last_status(collector, 'tadf_deformation')['ply_export_failures']) == 3
+    assert int(collector.last_status('tadf_deformation')['ply_export_failures']) == 3
     assert log.count('cannot write') == 1 and str(blocked) in log
     assert deformation.returncode == 0

@@ -6,14 +6,13 @@ import contextlib
 import io
 import os
 import subprocess
-import time
 
 import pytest
 import trimesh
 
 from bags.reading import open_bag, recovery_note
-from msg_adapters.flavours import deserialize
 from ros_helpers import (
+    DIAGNOSTICS,
     NODE_INPUTS,
     NODE_SUBSCRIBERS,
     SMALL_GRID,
@@ -28,7 +27,6 @@ pytestmark = [pytest.mark.ros,
               pytest.mark.skipif(os.geteuid() != 0, reason='mounting a small tmpfs needs root')]
 
 POINTS = '/endoscope/deformation/points'
-DIAGNOSTICS = '/diagnostics'
 
 
 @contextlib.contextmanager
@@ -89,17 +87,12 @@ def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(phantom_ba
             assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 90), \
                 stop(deformation)
             assert player.wait(timeout=30) == 0
-            time.sleep(2)  # one more autosave period
-            spin_until(executor, lambda: False, 1.0)
+            spin_until(executor, lambda: False, 3.0)  # one more autosave period and report
         finally:
             logs = stop(deformation, timeout=60) + stop(tracker)
         disk_copy = {p.name: io.BytesIO(p.read_bytes()) for p in disk.iterdir()}
         left = sorted(disk_copy)
-    values = {}
-    for data in collector.messages[DIAGNOSTICS]:
-        for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
-            if 'tadf_deformation' in status.name:
-                values = {v.key: v.value for v in status.values}
+    values = collector.last_status('tadf_deformation')
     assert int(values['ply_export_failures']) >= 1, values
     assert int(values['autosave_failures']) >= 1, (values, logs)
     assert 'autosave failed: cannot write checkpoint' in logs and 'No space left' in logs, logs

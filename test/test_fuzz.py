@@ -12,7 +12,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
+from ros_helpers import DIAGNOSTICS, SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.endonerf import EndoNerfSequence
 
@@ -21,7 +21,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 FRAME = 'endoscope_left_optical_frame'
 POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
-DIAGNOSTICS = '/diagnostics'
 # a 100 Hz burst needs a slop under half its period
 COMMON = ['-p', 'diagnostics_period_s:=0.3', '-p', 'sync.slop_s:=0.004']
 TRACKER = node_args('tracker.yaml', *SMALL_GRID, *COMMON)
@@ -142,12 +141,7 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     references = [stamp_ns(deserialize(d, 'std_msgs/msg/Header'))
                   for d in collector.messages[REFERENCE]]
     assert references == [good_stamps[0]], logs  # no glitching stamp reset it
-    values = {'tadf_tracker': {}, 'tadf_deformation': {}}
-    for data in collector.messages[DIAGNOSTICS]:
-        for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
-            for name in values:
-                if name in status.name:
-                    values[name] = {kv.key: kv.value for kv in status.values}
+    values = {name: collector.last_status(name) for name in ('tadf_tracker', 'tadf_deformation')}
     # a set the tracker skips never reaches the deformation node (it lacks a displacement)
     for kind, cause in expected.items():
         key = 'sync_dropped_stale' if cause == 'stale' else f'skipped.{cause}'
