@@ -87,24 +87,31 @@ class SynchronisedInputs:
             queue_size=int(values['sync.queue_size']),
             slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
         self._topics = {name: input_topic(name, values) for name in streams}
-        self._subscriptions = [
-            node.create_subscription(rclpy_class(msgtype), topic,
-                                     lambda data, n=name: self._receive(n, data), qos, raw=True)
-            for name, (topic, msgtype) in self._topics.items()]
+        self._subscriptions = {
+            name: [node.create_subscription(rclpy_class(msgtype), topic,
+                                            lambda data, n=name: self._receive(n, data), qos,
+                                            raw=True)]
+            for name, (topic, msgtype) in self._topics.items()}
         # the latched twin: a volatile publisher (the usual driver) is incompatible with it,
         # which is expected and not worth rclpy's warning
         from rclpy.event_handler import SubscriptionEventCallbacks
 
         quiet = SubscriptionEventCallbacks(incompatible_qos=lambda _: None,
                                            use_default_callbacks=False)
-        self._subscriptions += [
-            node.create_subscription(rclpy_class(self._topics[name][1]), self._topics[name][0],
-                                     lambda data, n=name: self._receive(n, data), latched_qos(),
-                                     raw=True, event_callbacks=quiet)
-            for name in self._latest_streams]
+        for name in self._latest_streams:
+            self._subscriptions[name].append(node.create_subscription(
+                rclpy_class(self._topics[name][1]), self._topics[name][0],
+                lambda data, n=name: self._receive(n, data), latched_qos(), raw=True,
+                event_callbacks=quiet))
 
     def topic(self, stream: str) -> str:
         return self.node.resolve_topic_name(self._topics[stream][0])
+
+    def publishers(self) -> dict[str, int]:
+        """Publishers matched with each stream's subscription (this node's side of discovery;
+        its latched twin's not counted twice)."""
+        return {name: max(s.get_publisher_count() for s in subscriptions)
+                for name, subscriptions in self._subscriptions.items()}
 
     def _receive(self, stream: str, data: bytes) -> None:
         try:
@@ -137,7 +144,9 @@ class SynchronisedInputs:
     def waiting_for(self) -> list[str]:
         """Topics a set is waiting for (never received, or nothing queued to match)."""
         streams = [name for name in self._latest_streams if name not in self._latest]
-        return [self.topic(name) for name in streams + self.sync.waiting_for()]
+        publishers = self.publishers()
+        return [self.topic(name) + ('' if publishers[name] else ' (no publisher)')
+                for name in streams + self.sync.waiting_for()]
 
     def check_stalled(self) -> None:
         """Warn (at most every warn_after_s) when inputs come but never form a set, and once

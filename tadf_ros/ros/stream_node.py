@@ -144,6 +144,8 @@ class StreamNode(Node):
             'time_jumps_back': counters.time_jumps_back, 'skipped_inputs': self.drops.total,
             **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
             **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
+            **{f'publishers.{stream}': count
+               for stream, count in self.inputs.publishers().items()},
         }
         self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: {job}', level,
                                                    message, values))
