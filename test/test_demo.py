@@ -26,11 +26,13 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
                   'deformation/points'):
         assert counts[f'/endoscope/{topic}'] == 10, counts
     assert 1 <= counts['/endoscope/deformation/mesh'] <= 10  # at most mesh.publish_rate_hz
-    assert counts['/diagnostics'] > 0
+    assert counts['/diagnostics'] > 0 and counts['/endoscope/tracking/reference'] == 1
     report = json.loads((out / 'report.json').read_text())['summary']
     assert report['frames_with_points'] == 10
     assert report['causal']['rmse_mm'] < report['zero_estimate']['rmse_mm']
     assert 'final_model_offline' in report
+    tracks = report['tracks_forward_backward']
+    assert tracks['frames'] == 10 and tracks['points'] > 100 and tracks['within_1px'] > 0.8
     text = (out / 'report.md').read_text()
     assert 'published, causal' in text
     for name in ('heatmap.png', 'mesh.png', 'error_over_time.png', 'checkpoint.pt'):

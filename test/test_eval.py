@@ -29,7 +29,10 @@ def test_tadf_eval_writes_metrics_table_export_and_figures(small_phantom, tmp_pa
     assert tadf['iterations'] == 3 and tadf['vision']['psnr'] > 5
     assert np.isfinite(tadf['point_cloud']['mse_mm2'])
     table = (out / 'table.md').read_text()
-    assert table.count('\n') == 6 and '| tadf | w/ (0.2)' in table
+    rows = [line for line in table.splitlines() if line.startswith('|')]
+    assert len(rows) == 6 and '| tadf | w/ (0.2)' in table
+    tracks = direct['tracks_forward_backward']
+    assert tracks['within_1px'] > 0.8 and f'{tracks["within_1px"]:.3f} within 1 px' in table
     export = DeformationExport.load(tmp_path / 'deformation.npz')
     np.testing.assert_array_equal(export.uv, uv)
     assert export.method == 'direct' and export.causal and export.delta.shape == (12, 3, 3)

@@ -3,7 +3,7 @@ import pytest
 
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.evaluation.track_metrics import track_accuracy
+from tadf_ros.evaluation.track_metrics import forward_backward, track_accuracy
 from tadf_ros.tracking import (
     GridSpec,
     GridTracker,
@@ -13,6 +13,7 @@ from tadf_ros.tracking import (
     fill_invisible,
     grid_points,
 )
+from tadf_ros.tracking.backend import TrackState
 
 
 def test_grid_is_uniform_inside_the_margin():
@@ -124,3 +125,21 @@ def test_frames_of_another_size_are_rejected():
         tracker.process(np.zeros((32, 64, 3), np.uint8))
     with pytest.raises(ValueError, match='mask is'):
         tracker.process(np.zeros((64, 64, 3), np.uint8), np.zeros((3, 3), bool))
+
+
+def test_forward_backward_round_trip_is_small_for_the_tracks_and_shows_a_wrong_end(small_phantom):
+    frames = list(EndoNerfSequence(small_phantom))
+    tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
+    results = [tracker.process(frame.rgb, frame.tool_mask) for frame in frames]
+    first, last = (TrackState(r.points, r.visible, r.confidence)
+                   for r in (results[0], results[-1]))
+    images, masks = [f.rgb for f in frames], [f.tool_mask for f in frames]
+    consistent = forward_backward(images, masks, first, last,
+                                  LucasKanadeTracker(grid_shape=(12, 16)))
+    assert consistent.points > 0.5 * len(first.points) and consistent.frames == len(frames)
+    assert consistent.median_px < 0.5 and consistent.within_1px > 0.8
+    # the last frame's points 4 px off: tracked back, they land about that far from the start
+    shifted = TrackState(last.points + np.float32([4.0, 0.0]), last.visible, last.confidence)
+    wrong = forward_backward(images, masks, first, shifted,
+                             LucasKanadeTracker(grid_shape=(12, 16)))
+    assert wrong.median_px > 2.5 and wrong.within_1px < 0.2

@@ -32,7 +32,8 @@ from tadf_ros.ros.output_watch import count_messages
 REPLAY_PARAMETERS = ['qos.reliability:=reliable', 'qos.depth:=30', 'worker.queue_size:=30',
                      'sync.queue_size:=30']
 OUTPUT_TOPICS = [contract.TRACKING_DISPLACEMENT, contract.TRACKING_KEYPOINTS,
-                 contract.TRACKING_HEATMAP, contract.TRACKING_HEATMAP_COMPRESSED,
+                 contract.TRACKING_REFERENCE, contract.TRACKING_HEATMAP,
+                 contract.TRACKING_HEATMAP_COMPRESSED,
                  contract.DEFORMATION_POINTS, contract.DEFORMATION_MESH]
 
 

@@ -61,6 +61,44 @@ def consistency(bag: Path, namespace: str, export: DeformationExport) -> dict:
                               input_intrinsics(bag, namespace), scored).as_dict()
 
 
+def tracks_forward_backward(bag: Path, outputs: Path, namespace: str,
+                            stamps: np.ndarray) -> dict:
+    """Forward-backward consistency of the tracker's published key points over its first
+    reference: the last frame's points tracked back to the reference frame (Lucas-Kanade with
+    the defaults, masks or, without them, instruments found by colour, as the tracker does)."""
+    from tadf_ros.evaluation.track_metrics import forward_backward
+    from tadf_ros.tracking import LucasKanadeTracker
+    from tadf_ros.tracking.backend import TrackState
+
+    keypoints = {}
+    for _, data, msgtype in topic_messages(
+            outputs, contract.in_namespace(namespace, contract.TRACKING_KEYPOINTS)):
+        message = deserialize(data, msgtype)
+        keypoints[stamp_ns(message)] = pointcloud_to_array(message)
+    references = sorted(stamp_ns(deserialize(data, msgtype)) for _, data, msgtype in
+                        topic_messages(outputs, contract.in_namespace(
+                            namespace, contract.TRACKING_REFERENCE)))
+    index_of = {int(stamp): index for index, stamp in enumerate(stamps)}
+    if not references or references[0] not in index_of or references[0] not in keypoints:
+        raise BagError(f'{outputs} holds no key points of the tracker\'s reference frame')
+    first = index_of[references[0]]
+    end = index_of.get(references[1], len(stamps)) if len(references) > 1 else len(stamps)
+    last = max(i for i in range(first, end) if int(stamps[i]) in keypoints)
+    chosen = stamps[first:last + 1]
+    images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, chosen, image_to_rgb8)
+    masks = _input_arrays(bag, namespace, contract.MASK_IMAGE, chosen, image_to_mask)
+    detector = InstrumentDetector()
+    excluded = [mask if mask is not None else detector.excluded(image)
+                for image, mask in zip(images, masks, strict=True)]
+    ends = [keypoints[int(chosen[0])], keypoints[int(chosen[-1])]]
+    states = [TrackState(np.stack([cloud[u], cloud[v]], -1).astype(np.float32),
+                         cloud['visibility'] > 0.5, cloud['confidence'])
+              for cloud, (u, v) in zip(ends, [('u0', 'v0'), ('u', 'v')], strict=True)]
+    grid = (len(np.unique(ends[0]['v0'])), len(np.unique(ends[0]['u0'])))
+    return forward_backward(images, excluded, *states,
+                            LucasKanadeTracker(grid_shape=grid)).as_dict()
+
+
 def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> DeformationExport:
     """The causal export: each input frame's deformation/points as it was published."""
     topic = contract.in_namespace(namespace, contract.DEFORMATION_POINTS)
@@ -206,6 +244,8 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     summary: dict = {'frames': len(stamps), 'frames_with_points': published,
                      'model_takes_over_at_frame': takeover,
                      'consistency': consistency(input_bag, namespace, export),
+                     'tracks_forward_backward': tracks_forward_backward(input_bag, outputs,
+                                                                        namespace, stamps),
                      'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
                      'deformation': _last_diagnostics(outputs, 'tadf_deformation')}
     per_frame: dict[str, list[float]] = {}
@@ -270,6 +310,11 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
               f'- {scores["points"]} textured tissue reference points scored; depth '
               f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
               ' mm', '']
+    tracks = summary['tracks_forward_backward']
+    lines += [f'- key-point tracks followed from the last frame back to the reference land '
+              f'{tracks["median_px"]:.2f} px (median) from where they started; '
+              f'{tracks["within_1px"]:.3f} within 1 px, {tracks["within_3px"]:.3f} within 3 px '
+              f'({tracks["points"]} points visible at both ends, {tracks["frames"]} frames)', '']
     for node in ('tracker', 'deformation'):
         values = summary[node]
         if values:

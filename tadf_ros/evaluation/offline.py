@@ -17,10 +17,12 @@ from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import ConfigError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
+from tadf_ros.evaluation.track_metrics import ForwardBackward, forward_backward
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
+from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 METHODS = ('tadf', 'endosurf', 'direct')
@@ -61,6 +63,7 @@ class SequenceData:
     fields: np.ndarray  # (T, H, W, 2) P̂
     gt: dict | None
     stamps: np.ndarray
+    tracks_forward_backward: ForwardBackward
 
     @classmethod
     def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
@@ -72,11 +75,17 @@ class SequenceData:
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             frames = [_excluding(frame, detector.excluded(frame.rgb)) for frame in frames]
-        tracker = GridTracker(grid, LucasKanadeTracker(grid_shape=(grid.rows, grid.cols)))
-        fields = np.stack([tracker.process(f.rgb, f.tool_mask).dense_displacement
-                           for f in frames])
+        def backend() -> LucasKanadeTracker:
+            return LucasKanadeTracker(grid_shape=(grid.rows, grid.cols))
+
+        tracker = GridTracker(grid, backend())
+        results = [tracker.process(f.rgb, f.tool_mask) for f in frames]
+        fields = np.stack([result.dense_displacement for result in results])
+        ends = [TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1])]
+        consistency = forward_backward([f.rgb for f in frames], [f.tool_mask for f in frames],
+                                       *ends, backend())
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
-        return cls(sequence, frames, fields, load_ground_truth(root), stamps)
+        return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency)
 
 
 def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
@@ -166,7 +175,8 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
           else regular_query_grid(sequence.width, sequence.height, options.query_stride_px))
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics)
     result: dict = {'sequence': str(sequence.root), 'method': options.method,
-                    'noise': options.noise, 'frames': len(frames), 'points': len(uv)}
+                    'noise': options.noise, 'frames': len(frames), 'points': len(uv),
+                    'tracks_forward_backward': data.tracks_forward_backward.as_dict()}
     started = time.monotonic()
     if options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
@@ -307,4 +317,11 @@ def table_markdown(results: list[dict]) -> str:
             f'{number(consistency["photometric_error_estimated"])} | '
             f'{number(consistency["zero_motion_error"])} | {number(consistency["coverage"], 2)} | '
             f'{r.get("iterations", "-")} |')
+    for name, tracks in {Path(r['sequence']).name: r['tracks_forward_backward']
+                         for r in results}.items():
+        lines.append(f'\n{name}: key-point tracks followed from the last frame back to the '
+                     f'reference land {tracks["median_px"]:.2f} px (median) from where they '
+                     f'started; {tracks["within_1px"]:.3f} within 1 px, '
+                     f'{tracks["within_3px"]:.3f} within 3 px ({tracks["points"]} points '
+                     f'visible at both ends, {tracks["frames"]} frames)')
     return '\n'.join(lines) + '\n'

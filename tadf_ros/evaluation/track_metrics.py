@@ -1,12 +1,14 @@
-"""TAP-Vid style accuracy of key-point tracks against ground truth."""
+"""Key-point tracks scored: TAP-Vid style accuracy against ground truth, and forward-backward
+consistency where there is none."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from tadf_ros.errors import SequenceError
+from tadf_ros.tracking.backend import TrackerBackend, TrackState
 
 THRESHOLDS_PX = (1, 2, 4, 8, 16)
 
@@ -35,3 +37,42 @@ def track_accuracy(predicted: np.ndarray, predicted_visible: np.ndarray, true: n
         median_epe_px=float(np.median(error)), p95_epe_px=float(np.percentile(error, 95)),
         occlusion_accuracy=float((predicted_visible == true_visible).mean()),
         points=int(true_visible.sum()))
+
+
+@dataclass(frozen=True)
+class ForwardBackward:
+    """The tracks of the last frame followed back to the reference frame: how far each key
+    point visible at both ends lands from where it started (0 for perfectly consistent tracks)."""
+
+    median_px: float
+    mean_px: float
+    within_1px: float
+    within_3px: float
+    points: int  # key points visible in the last frame and again, tracked back, in the first
+    frames: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def forward_backward(frames_rgb: list[np.ndarray], excluded: list[np.ndarray],
+                     first: TrackState, last: TrackState,
+                     backend: TrackerBackend) -> ForwardBackward:
+    """``first`` and ``last`` are the forward tracks' states in the first (reference) and last
+    of ``frames_rgb``; ``backend`` (a fresh one, configured as forward) tracks ``last``'s points
+    back through the frames before it."""
+    frames = len(frames_rgb)
+    nan = float('nan')
+    states = dict(backend.start(frames_rgb[-1], last.points, excluded[-1]))
+    for index in range(frames - 2, -1, -1):
+        states.update(backend.track(frames_rgb[index], excluded[index]))
+    states.update(backend.flush())
+    back = states[frames - 1]
+    kept = first.visible & last.visible & back.visible
+    error = np.linalg.norm(back.points[kept] - first.points[kept], axis=1)
+    if frames < 2 or error.size == 0:
+        return ForwardBackward(nan, nan, nan, nan, 0, frames)
+    return ForwardBackward(median_px=float(np.median(error)), mean_px=float(error.mean()),
+                           within_1px=float((error < 1).mean()),
+                           within_3px=float((error < 3).mean()), points=int(error.size),
+                           frames=frames)
