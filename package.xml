@@ -21,6 +21,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-skimage</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- from PyPI (no rosdep keys): rosbags, mcap, trimesh, torch; see requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>

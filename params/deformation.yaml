@@ -38,6 +38,7 @@
     reference.follow_tracker: true
     reference.tracker_reset_service: tadf_tracker/reset_reference
     worker.queue_size: 4
+    worker.blas_threads: 1
     diagnostics_period_s: 1.0
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask

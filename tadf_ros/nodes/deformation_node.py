@@ -36,6 +36,7 @@ from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
 from tadf_ros.ros.stream_node import StreamNode
+from tadf_ros.ros.worker import BLAS_THREADS
 
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
@@ -113,6 +114,7 @@ PARAMETERS = [
                   'this node has no frame of the tracker\'s reference (it started later)'),
     ParameterSpec('worker.queue_size', 4, 'frames waiting for the worker; the oldest is dropped '
                   '(and counted) beyond this', 1, 100),
+    BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *MASK_PARAMETERS,
     *IMAGE_TRANSPORT_PARAMETERS,

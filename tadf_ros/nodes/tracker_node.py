@@ -15,6 +15,7 @@ from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
+from tadf_ros.ros.worker import BLAS_THREADS
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 
 PARAMETERS = [
@@ -50,6 +51,7 @@ PARAMETERS = [
                   'tracking/heatmap/compressed (jpeg)', read_only=False),
     ParameterSpec('worker.queue_size', 2, 'frames waiting for the tracker; the oldest is '
                   'dropped (and counted) beyond this', 1, 100),
+    BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,

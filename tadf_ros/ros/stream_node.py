@@ -17,7 +17,7 @@ from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import SynchronisedInputs
 from tadf_ros.ros.qos import input_qos
-from tadf_ros.ros.worker import LatestWorker
+from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 
@@ -42,6 +42,7 @@ class StreamNode(Node):
         self._instruments = (InstrumentDetector(values['instruments.max_saturation'])
                              if detects(values['inputs.instrument_detection'],
                                         'mask' in streams) else None)
+        limit_blas_threads(values['worker.blas_threads'])
         self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
         self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
                                          self.drops, self._time_jumped)

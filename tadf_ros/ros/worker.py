@@ -1,4 +1,5 @@
-"""A background worker fed through a bounded queue that drops the oldest item when full."""
+"""A background worker fed through a bounded queue that drops the oldest item when full, and
+the size of the numeric libraries' thread pools in a node."""
 
 from __future__ import annotations
 
@@ -8,6 +9,20 @@ from collections.abc import Callable
 from typing import Any
 
 from tadf_ros.errors import ConfigError
+from tadf_ros.ros.parameters import ParameterSpec
+
+BLAS_THREADS = ParameterSpec(
+    'worker.blas_threads', 1, "threads of numpy's and OpenCV's BLAS (OpenBLAS) in this node; 0 "
+    'keeps the library default (one per core; idle ones spin for a while, which takes CPU from '
+    'the other processes of a pipeline)', 0, 256)
+
+
+def limit_blas_threads(threads: int) -> None:
+    """Size the BLAS thread pools of this process (0: leave them as they are)."""
+    if threads > 0:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(threads, user_api='blas')
 
 
 class LatestWorker:

@@ -33,12 +33,16 @@ class Densifier:
     def __init__(self, grid_u: np.ndarray, grid_v: np.ndarray, width: int, height: int) -> None:
         self.along_u = interpolation_matrix(np.arange(width, dtype=np.float64), grid_u)
         self.along_v = interpolation_matrix(np.arange(height, dtype=np.float64), grid_v)
+        self._along_u_t = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
+        self._along_v = self.along_v.astype(np.float32)
 
     def __call__(self, grid_values: np.ndarray) -> np.ndarray:
-        grid_values = np.asarray(grid_values, dtype=np.float64)
-        channels = [self.along_v @ grid_values[..., k] @ self.along_u.T
-                    for k in range(grid_values.shape[2])]
-        return np.stack(channels, axis=-1).astype(np.float32)
+        grid_values = np.asarray(grid_values, dtype=np.float32)
+        dense = np.empty((len(self._along_v), self._along_u_t.shape[1], grid_values.shape[2]),
+                         np.float32)
+        for k in range(grid_values.shape[2]):
+            dense[..., k] = self._along_v @ grid_values[..., k] @ self._along_u_t
+        return dense
 
 
 def densify(grid_values: np.ndarray, grid_u: np.ndarray, grid_v: np.ndarray, width: int,
