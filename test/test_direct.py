@@ -1,7 +1,7 @@
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 
 INTRINSICS = CameraIntrinsics.pinhole(40, 30, 50.0, 50.0, 19.5, 14.5)
 
@@ -21,3 +21,21 @@ def test_direct_follows_the_tracks_and_refuses_depth_speckles():
     speckled = depth.copy()
     speckled[20, 30] = 0.01
     assert np.isnan(reference_points(uv, speckled, INTRINSICS)[2]).all()
+
+
+def test_neighbourhood_check_refuses_a_point_that_jumps_alone_and_keeps_smooth_motion():
+    rows, cols = np.mgrid[0:10, 0:12]
+    uv = np.stack([cols.ravel() * 8.0, rows.ravel() * 8.0], -1)
+    smooth = np.stack([uv[:, 0] * 1e-5, 0.002 + 0.0 * uv[:, 0], uv[:, 1] * -2e-5], -1)
+    check = NeighbourhoodCheck(uv, 0.003)
+    np.testing.assert_array_equal(check(smooth), smooth)  # up to 1.8 mm across the grid
+    jumped = smooth.copy()
+    jumped[30] = [0.0, 0.0, -0.1]  # onto the background, 100 mm away
+    checked = check(jumped)
+    assert np.isnan(checked[30]).all()
+    assert np.isfinite(np.delete(checked, 30, axis=0)).all()
+    isolated = np.full_like(smooth, np.nan)
+    isolated[[30, 60, 61]] = smooth[[30, 60, 61]]
+    checked = check(isolated)  # 30 has no known neighbour, 60 and 61 only each other
+    assert np.isnan(checked[30]).all() and np.isnan(checked[[60, 61]]).all()
+    np.testing.assert_array_equal(NeighbourhoodCheck(uv, 0.0)(jumped), jumped)

@@ -43,7 +43,11 @@ def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
     assert not estimated[:, ~with_depth].any()
     # measured on this clip: 0.84 .. 1.0 of the points with depth estimated in every frame
     assert (estimated[:, with_depth].mean(axis=1) > 0.7).all()
-    scores = json.loads((out / 'report.json').read_text())['summary']['consistency']
+    summary = json.loads((out / 'report.json').read_text())['summary']
+    tracks = summary['tracks_forward_backward']
+    # measured: 0.50 px median, 0.89 within 3 px, 468 points visible at both ends
+    assert tracks['median_px'] < 1.0 and tracks['within_3px'] > 0.75 and tracks['points'] > 300
+    scores = summary['consistency']
     # measured: 0.23 against zero motion's 0.75 on the estimated points, 0.56 against 0.72 on all
     assert scores['photometric_error_estimated'] < 0.5 * scores['zero_motion_error_estimated']
     assert scores['photometric_error'] < 0.9 * scores['zero_motion_error']

@@ -43,8 +43,10 @@ def render_mesh_png(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
         axis.add_collection(PolyCollection(triangles[order][:, :, :2],
                                            facecolors=np.clip(colour[order], 0, 1),
                                            edgecolors='none', antialiased=False))
-        low, high = triangles[..., :2].reshape(-1, 2).min(0), triangles[..., :2].reshape(
-            -1, 2).max(0)
+        # framed on the bulk of the surface: a few faces thrown far (depth outliers at an
+        # edge) must not shrink it to a dot
+        centres = triangles[..., :2].mean(axis=1)
+        low, high = np.percentile(centres, 1, axis=0), np.percentile(centres, 99, axis=0)
         pad = 0.05 * (high - low).max()
         axis.set_xlim(low[0] - pad, high[0] + pad)
         axis.set_ylim(high[1] + pad, low[1] - pad)  # image rows grow downwards

@@ -18,7 +18,7 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.evaluation.track_metrics import ForwardBackward, forward_backward
-from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
@@ -48,6 +48,8 @@ class EvalOptions:
     grid: GridSpec = field(default_factory=GridSpec)
     report_at_s: tuple[float, ...] = ()
     lpips_weights: Path | None = None
+    # direct: refuse a point whose Δx differs from its 8 neighbours' median by more (m; 0: off)
+    max_neighbour_difference_m: float = 0.003
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -180,8 +182,9 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     started = time.monotonic()
     if options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
-        delta = np.stack([direct_deformation(uv, x_ref, data.fields[i], frames[i].depth_m,
-                                             intrinsics, frames[i].tool_mask)
+        check = NeighbourhoodCheck(uv, options.max_neighbour_difference_m)
+        delta = np.stack([check(direct_deformation(uv, x_ref, data.fields[i], frames[i].depth_m,
+                                                   intrinsics, frames[i].tool_mask))
                           for i in range(len(frames))])
         delta[cleared] = np.nan
         delta[0] = 0.0

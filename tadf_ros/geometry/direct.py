@@ -56,3 +56,44 @@ def direct_deformation(uv: np.ndarray, x_reference: np.ndarray, displacement_px:
         column, row = nearest_pixel(moved_uv, width, height)
         moved_depth[excluded[row, column]] = np.nan
     return backproject(moved_uv, moved_depth, intrinsics) - x_reference
+
+
+class NeighbourhoodCheck:
+    """Refuses a point's Δx that differs from the median Δx of its ``neighbours`` nearest
+    reference points by more than ``max_difference_m`` (0: off), or that fewer than
+    ``min_known`` of them share. Tissue moves smoothly, so a point alone far from its
+    neighbours was tracked or depth-sampled across an edge (onto the background, a highlight),
+    and so was, on real stereo depth, most of a point without known neighbours."""
+
+    def __init__(self, uv: np.ndarray, max_difference_m: float, neighbours: int = 8,
+                 min_known: int = 2) -> None:
+        self.max_difference_m = max_difference_m
+        self.min_known = min_known
+        self._around: np.ndarray | None = None
+        if max_difference_m > 0 and len(uv) > neighbours:
+            from scipy.spatial import cKDTree
+
+            _, nearest = cKDTree(np.asarray(uv, np.float64)).query(uv, k=neighbours + 1)
+            self._around = nearest[:, 1:]
+
+    def __call__(self, delta: np.ndarray) -> np.ndarray:
+        """``delta`` (N, 3) with the refused points set to NaN (a copy)."""
+        if self._around is None:
+            return delta
+        around = delta[self._around]
+        with np.errstate(invalid='ignore'):
+            far = np.linalg.norm(delta - _nan_median(around), axis=1) > self.max_difference_m
+        alone = np.isfinite(around).all(axis=2).sum(axis=1) < self.min_known
+        checked = delta.copy()
+        checked[far | alone] = np.nan
+        return checked
+
+
+def _nan_median(values: np.ndarray) -> np.ndarray:
+    """Median over axis 1 of (N, k, C) ignoring NaN (NaN where all are): np.nanmedian's result,
+    several times faster for small k."""
+    ordered = np.sort(values, axis=1)  # NaN last
+    count = np.isfinite(ordered).sum(axis=1, keepdims=True)
+    low = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis=1)
+    high = np.take_along_axis(ordered, count // 2 - (count == 0), axis=1)
+    return np.where(count > 0, 0.5 * (low + high), np.nan)[:, 0]

@@ -40,6 +40,10 @@ from tadf_ros.ros.worker import BLAS_THREADS
 
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
+    ParameterSpec('direct.max_neighbour_difference_m', 0.003, 'the direct estimate of a point '
+                  'is refused (NaN) where it differs from the median of its 8 nearest '
+                  "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
+                  'across an edge jumps alone', 0.0, 1.0),
     ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
     ParameterSpec('mesh.publish_rate_hz', 2.0, 'largest rate of deformation/mesh (Hz; 0: every '
                   'frame); deformation/points and deformation/targets come every frame', 0.0,
@@ -156,6 +160,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
         takeover_agreement_m=values['model.takeover_agreement_m'],
         fill_without_depth=values['model.fill_without_depth'],
+        direct_max_neighbour_difference_m=values['direct.max_neighbour_difference_m'],
         training_process=values['model.training_process'],
         ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None)
 

@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from tadf_ros.errors import CheckpointError, ExportError, InputError
-from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
@@ -46,6 +46,9 @@ class SessionConfig:
     # once trusted, the model also estimates reference points without measured depth (their
     # x_ref where the pixel's ray meets the model's surface)
     fill_without_depth: bool = True
+    # the direct estimate of a point is refused where it differs from the median of its 8
+    # nearest neighbours' by more than this (m; 0: never)
+    direct_max_neighbour_difference_m: float = 0.003
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
 
 
@@ -61,6 +64,7 @@ class Reference:
     published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
     mesh_source: Literal['depth', 'sdf'] = 'depth'
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
+    neighbourhood: NeighbourhoodCheck | None = None  # of the direct estimate
 
     def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, max_triangles: int,
                  source: Literal['depth', 'sdf']) -> None:
@@ -188,6 +192,8 @@ class DeformationSession:
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
                                    depth)
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
+        self.reference.neighbourhood = NeighbourhoodCheck(
+            uv, config.direct_max_neighbour_difference_m)
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
         self._model_trusted = False
@@ -210,8 +216,9 @@ class DeformationSession:
         """(Δx, x_ref, source): the direct estimate, until the model has trained enough and
         agrees with it (and while it keeps agreeing)."""
         reference = self.reference
-        direct = direct_deformation(reference.uv, reference.x_ref, frame.displacement,
-                                    frame.depth_m, frame.intrinsics, frame.excluded)
+        direct = reference.neighbourhood(direct_deformation(
+            reference.uv, reference.x_ref, frame.displacement, frame.depth_m, frame.intrinsics,
+            frame.excluded))
         query = self.background.query if self.background is not None else None
         if query is None:
             return direct, reference.x_ref, 'direct'
@@ -283,6 +290,8 @@ class DeformationSession:
                                    np.asarray(extras['depth_m']))
         self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
                                 str(extras['mesh_source']))
+        self.reference.neighbourhood = NeighbourhoodCheck(
+            self.reference.uv, self.config.direct_max_neighbour_difference_m)
         if 'camera_pose' in extras:
             self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         if self.config.training_process:
