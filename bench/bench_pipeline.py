@@ -12,37 +12,17 @@ from __future__ import annotations
 import argparse
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tadf_ros.cli.commands import CONSOLE_SCRIPTS
+from node_processes import BIN, node_pids, rss_mb
 
-BIN = Path(sys.executable).parent
 TOPICS = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
           '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
           '/endoscope/deformation/points': 'sensor_msgs/msg/PointCloud2'}
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    return float('nan')
-
-
-def _node_pids(parent: int) -> dict[str, int]:
-    children = subprocess.run(['pgrep', '-P', str(parent)], capture_output=True, text=True)
-    pids = {}
-    for pid in map(int, children.stdout.split()):
-        command = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
-        for name in ('tadf-tracker', 'tadf-deformation'):
-            if CONSOLE_SCRIPTS[name] in command:
-                pids[name] = pid
-    return pids
 
 
 def main() -> None:
@@ -106,7 +86,7 @@ def main() -> None:
             print(f'| {topic} | {len(latency)} | {len(images) - len(latency)} | '
                   f'{np.median(latency):.0f} | {np.percentile(latency, 95):.0f} |')
         if args.loop_seconds > 0:
-            pids = _node_pids(bringup.pid)
+            pids = node_pids(bringup.pid)
             looping = subprocess.Popen([str(BIN / 'tadf-play'), str(bag), '--loop'],
                                        stdout=subprocess.DEVNULL)
             samples = []
@@ -114,7 +94,7 @@ def main() -> None:
             while time.monotonic() - start < args.loop_seconds:
                 executor.spin_once(timeout_sec=0.5)
                 if not samples or time.monotonic() - samples[-1][0] >= 10:
-                    samples.append((time.monotonic(), {n: _rss_mb(p) for n, p in pids.items()}))
+                    samples.append((time.monotonic(), {n: rss_mb(p) for n, p in pids.items()}))
             looping.send_signal(signal.SIGINT)
             looping.wait(timeout=30)
             print(f'\nresident memory over a {args.loop_seconds:.0f} s looped replay (MB):\n')

@@ -15,21 +15,11 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                              'depth/image', 'mask/image')]
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    return float('nan')
+from node_processes import BIN, INPUTS, rss_mb
 
 
 def main() -> None:
@@ -58,7 +48,7 @@ def main() -> None:
         started = time.monotonic()
         while time.monotonic() - started < args.seconds + 1 and player.poll() is None:
             time.sleep(5)
-            peak_rss = max(peak_rss, _rss_mb(recorder.pid))
+            peak_rss = max(peak_rss, rss_mb(recorder.pid))
         player.send_signal(signal.SIGINT)
         played = player.communicate(timeout=60)[0]
         time.sleep(2)

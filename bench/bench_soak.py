@@ -17,21 +17,16 @@ import json
 import signal
 import struct
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tadf_ros.cli.commands import CONSOLE_SCRIPTS
+from node_processes import BIN, INPUTS, NODES, node_pids, rss_mb
 
-BIN = Path(sys.executable).parent
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
-NODES = ('tadf-tracker', 'tadf-deformation')
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                              'depth/image', 'mask/image')]
 WINDOW_S = 60.0
 # the counters of a node's last diagnostics that say where frames were lost
 LOSS_COUNTERS = ('sync_dropped_', 'worker_dropped_frames', 'skipped.', 'time_jumps_back',
@@ -42,22 +37,6 @@ def _stamp_ns(cdr: bytes) -> int:
     """The header stamp of a little-endian CDR message that starts with std_msgs/Header."""
     seconds, nanoseconds = struct.unpack_from('<iI', cdr, 4)
     return seconds * 1_000_000_000 + nanoseconds
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    return float('nan')
-
-
-def _node_pids(parent: int) -> dict[str, int]:
-    children = subprocess.run(['pgrep', '-P', str(parent)], capture_output=True, text=True)
-    pids = {}
-    for pid in map(int, children.stdout.split()):
-        command = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
-        pids.update({name: pid for name in NODES if CONSOLE_SCRIPTS[name] in command})
-    return pids
 
 
 class FrameLedger:
@@ -179,7 +158,7 @@ def main() -> None:
             executor.spin_once(timeout_sec=0.1)
             if time.monotonic() > deadline:
                 raise SystemExit('the nodes did not come up')
-        pids = _node_pids(bringup.pid)
+        pids = node_pids(bringup.pid)
         player = subprocess.Popen([str(BIN / 'tadf-play'), str(bag), '--loop', '--topics',
                                    *INPUTS, '--wait-for-subscribers', '30', '--subscribers',
                                    f'{IMAGE}:=3', '/endoscope/depth/image:=1', '--delay', '2'],
@@ -191,7 +170,7 @@ def main() -> None:
                 if not all(Path(f'/proc/{pid}').exists() for pid in pids.values()):
                     raise SystemExit(f'a node died; its log ({log}) ends:\n'
                                      + ''.join(log.read_text().splitlines(True)[-30:]))
-                rss.append((time.monotonic(), {n: _rss_mb(p) for n, p in pids.items()}))
+                rss.append((time.monotonic(), {n: rss_mb(p) for n, p in pids.items()}))
         player.send_signal(signal.SIGINT)
         published = player.communicate(timeout=30)[0].strip()
         end = time.monotonic() + 3

@@ -28,14 +28,12 @@ from bags.from_endonerf import convert  # noqa: E402
 from bags.reading import topic_messages  # noqa: E402
 from msg_adapters import stamp_ns  # noqa: E402
 from msg_adapters.flavours import deserialize  # noqa: E402
+from node_processes import BIN, INPUTS  # noqa: E402
 from tadf_ros.data.phantom import PhantomConfig, write_phantom  # noqa: E402
 from two_hosts import TwoHosts, unavailable_reason  # noqa: E402
 
-BIN = Path(sys.executable).parent
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                              'depth/image', 'mask/image')]
 DIAGNOSTICS = '/diagnostics'
 NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope']
 # the counters of a node's last diagnostics that say where frames were lost
