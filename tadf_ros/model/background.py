@@ -58,6 +58,31 @@ def lower_thread_priority(nice: int) -> None:
 MAX_RESTARTS = 3
 
 
+class LastGoodState:
+    """What a failed training step goes back to: the trainer's state, kept after a successful
+    step every ``snapshot_every`` iterations (and after the first), and the failures in a row."""
+
+    def __init__(self, trainer: Trainer, snapshot_every: int) -> None:
+        self._trainer = trainer
+        self._snapshot_every = snapshot_every
+        self._state: dict | None = None
+        self.failures = 0
+
+    def stepped(self) -> None:
+        self.failures = 0
+        if self._state is None or self._trainer.iteration % self._snapshot_every == 0:
+            self._state = self._trainer.good_state()
+
+    def failed(self) -> bool:
+        """After a failed step: go back to the last good state; False (and nothing restored)
+        when there is none or the failures in a row exceed MAX_RESTARTS."""
+        self.failures += 1
+        if self._state is None or self.failures > MAX_RESTARTS:
+            return False
+        self._trainer.restore(self._state)
+        return True
+
+
 class BackgroundTrainer:
     def __init__(self, make_trainer: Callable[[], Trainer], schedule: BackgroundSchedule,
                  reference_points_m: np.ndarray,
@@ -158,7 +183,7 @@ class BackgroundTrainer:
         if self.trainer is None and not self._build_trainer():
             return
         window_start, window_iterations = time.monotonic(), 0
-        good, failures = None, 0
+        good = LastGoodState(self.trainer, self.schedule.snapshot_every)
         while True:
             with self._wake:
                 while self._running and not self._may_step() and not self._between_steps:
@@ -172,18 +197,14 @@ class BackgroundTrainer:
                 self.trainer.step()
                 window_iterations += 1
                 self._after_step()
-                failures = 0
             except Exception as error:  # reported by the owner; restarted from a good state
                 self._on_error(error)
-                failures += 1
-                if good is None or failures > MAX_RESTARTS:
+                if not good.failed():
                     return
                 self.query = None  # the direct estimate until the next snapshot
-                self.trainer.restore(good)
                 self.restarts += 1
                 continue
-            if self.trainer.iteration % self.schedule.snapshot_every == 0 or good is None:
-                good = self.trainer.good_state()
+            good.stepped()
             elapsed = time.monotonic() - window_start
             if elapsed > 2.0:
                 self.iterations_per_second = window_iterations / elapsed

@@ -26,8 +26,8 @@ import torch
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
 from tadf_ros.model.background import (
-    MAX_RESTARTS,
     BackgroundSchedule,
+    LastGoodState,
     TrainingProgress,
     lower_thread_priority,
 )
@@ -100,7 +100,7 @@ def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
         results.put(('ready', trainer.normalisation.center, trainer.normalisation.scale,
                      trainer.reference_stamp_ns))
         window_start, window_iterations, since_snapshot = time.monotonic(), 0, 0
-        good, failures = None, 0
+        good = LastGoodState(trainer, schedule.snapshot_every)
         while True:
             for command in _drain(commands):
                 if command[0] == 'stop':
@@ -121,16 +121,12 @@ def _train(source, schedule: BackgroundSchedule, reference_points: np.ndarray,
                 continue
             try:
                 losses = trainer.step()
-                failures = 0
             except Exception as error:  # as in BackgroundTrainer: back to the last good state
-                failures += 1
                 results.put(('failed', _sendable(error)))
-                if good is None or failures > MAX_RESTARTS:
+                if not good.failed():
                     raise
-                trainer.restore(good)
                 continue
-            if trainer.iteration % schedule.snapshot_every == 0 or good is None:
-                good = trainer.good_state()
+            good.stepped()
             window_iterations += 1
             since_snapshot += 1
             iteration = trainer.iteration
