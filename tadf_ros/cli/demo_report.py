@@ -4,6 +4,7 @@ report.md (errors against ground truth over time, the model's takeover, its offl
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -21,11 +22,13 @@ from msg_adapters import (
     stamp_ns,
 )
 from tadf_ros import contract
+from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import BagError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
+from tadf_ros.evaluation.track_metrics import forward_backward_text
 from tadf_ros.tracking.instruments import InstrumentDetector
 
 
@@ -45,23 +48,43 @@ def _input_arrays(bag: Path, namespace: str, topic: str, stamps: np.ndarray,
     return [by_stamp.get(int(stamp)) for stamp in stamps]
 
 
-def consistency(bag: Path, namespace: str, export: DeformationExport) -> dict:
+@dataclass(frozen=True)
+class InputFrames:
+    """The input bag's left images, depths and masks, one per stamp (None where missing), read
+    once for every score that needs them."""
+
+    images: list[np.ndarray]
+    depths: list[np.ndarray | None]
+    masks: list[np.ndarray | None]
+
+    @classmethod
+    def read(cls, bag: Path, namespace: str, stamps: np.ndarray) -> InputFrames:
+        images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, stamps, image_to_rgb8)
+        if any(image is None for image in images):
+            raise BagError(f'{bag} lacks left images for some published stamps')
+        return cls(images,
+                   _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m),
+                   _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask))
+
+    def excluded(self, index: int, detector: InstrumentDetector) -> np.ndarray:
+        """The frame's mask, or without one its instruments found by colour (as the nodes do
+        by default)."""
+        mask = self.masks[index]
+        return mask if mask is not None else detector.excluded(self.images[index])
+
+
+def consistency(inputs: InputFrames, intrinsics: CameraIntrinsics,
+                export: DeformationExport) -> dict:
     """Photometric and depth consistency of the published estimate (no ground truth needed);
-    reference points under the mask, or without one under detected instruments (as the nodes
-    do by default), are not scored."""
-    stamps = export.stamp_ns
-    images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, stamps, image_to_rgb8)
-    if any(image is None for image in images):
-        raise BagError(f'{bag} lacks left images for some published stamps')
-    depths = _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m)
-    masks = _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask)
-    excluded = masks[0] if masks[0] is not None else InstrumentDetector().excluded(images[0])
-    scored = textured_points(images[0], export.uv, excluded)
-    return consistency_scores(images[0], images, depths, export.uv, export.x_ref, export.delta,
-                              input_intrinsics(bag, namespace), scored).as_dict()
+    reference points under the mask, or without one under detected instruments, are not
+    scored."""
+    images = inputs.images
+    scored = textured_points(images[0], export.uv, inputs.excluded(0, InstrumentDetector()))
+    return consistency_scores(images[0], images, inputs.depths, export.uv, export.x_ref,
+                              export.delta, intrinsics, scored).as_dict()
 
 
-def tracks_forward_backward(bag: Path, outputs: Path, namespace: str,
+def tracks_forward_backward(inputs: InputFrames, outputs: Path, namespace: str,
                             stamps: np.ndarray) -> dict:
     """Forward-backward consistency of the tracker's published key points over its first
     reference: the last frame's points tracked back to the reference frame (Lucas-Kanade with
@@ -84,18 +107,14 @@ def tracks_forward_backward(bag: Path, outputs: Path, namespace: str,
     first = index_of[references[0]]
     end = index_of.get(references[1], len(stamps)) if len(references) > 1 else len(stamps)
     last = max(i for i in range(first, end) if int(stamps[i]) in keypoints)
-    chosen = stamps[first:last + 1]
-    images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, chosen, image_to_rgb8)
-    masks = _input_arrays(bag, namespace, contract.MASK_IMAGE, chosen, image_to_mask)
     detector = InstrumentDetector()
-    excluded = [mask if mask is not None else detector.excluded(image)
-                for image, mask in zip(images, masks, strict=True)]
-    ends = [keypoints[int(chosen[0])], keypoints[int(chosen[-1])]]
+    excluded = [inputs.excluded(i, detector) for i in range(first, last + 1)]
+    ends = [keypoints[int(stamps[first])], keypoints[int(stamps[last])]]
     states = [TrackState(np.stack([cloud[u], cloud[v]], -1).astype(np.float32),
                          cloud['visibility'] > 0.5, cloud['confidence'])
               for cloud, (u, v) in zip(ends, [('u0', 'v0'), ('u', 'v')], strict=True)]
     grid = (len(np.unique(ends[0]['v0'])), len(np.unique(ends[0]['u0'])))
-    return forward_backward(images, excluded, *states,
+    return forward_backward(inputs.images[first:last + 1], excluded, *states,
                             LucasKanadeTracker(grid_shape=grid)).as_dict()
 
 
@@ -238,13 +257,15 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     outputs = out / 'outputs'
     stamps = input_stamps(input_bag, namespace)
     export = export_from_points(outputs, namespace, stamps)
+    inputs = InputFrames.read(input_bag, namespace, stamps)
     export.save(out / 'deformation.npz')
     published = int(np.isfinite(export.delta).any(axis=(1, 2)).sum())
     takeover = _takeover_frame(outputs, namespace, stamps)
     summary: dict = {'frames': len(stamps), 'frames_with_points': published,
                      'model_takes_over_at_frame': takeover,
-                     'consistency': consistency(input_bag, namespace, export),
-                     'tracks_forward_backward': tracks_forward_backward(input_bag, outputs,
+                     'consistency': consistency(inputs, input_intrinsics(input_bag, namespace),
+                                                export),
+                     'tracks_forward_backward': tracks_forward_backward(inputs, outputs,
                                                                         namespace, stamps),
                      'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
                      'deformation': _last_diagnostics(outputs, 'tadf_deformation')}
@@ -310,11 +331,7 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
               f'- {scores["points"]} textured tissue reference points scored; depth '
               f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
               ' mm', '']
-    tracks = summary['tracks_forward_backward']
-    lines += [f'- key-point tracks followed from the last frame back to the reference land '
-              f'{tracks["median_px"]:.2f} px (median) from where they started; '
-              f'{tracks["within_1px"]:.3f} within 1 px, {tracks["within_3px"]:.3f} within 3 px '
-              f'({tracks["points"]} points visible at both ends, {tracks["frames"]} frames)', '']
+    lines += [f'- {forward_backward_text(summary["tracks_forward_backward"])}', '']
     for node in ('tracker', 'deformation'):
         values = summary[node]
         if values:

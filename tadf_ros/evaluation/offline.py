@@ -17,7 +17,11 @@ from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import ConfigError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
-from tadf_ros.evaluation.track_metrics import ForwardBackward, forward_backward
+from tadf_ros.evaluation.track_metrics import (
+    ForwardBackward,
+    forward_backward,
+    forward_backward_text,
+)
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer
@@ -322,9 +326,5 @@ def table_markdown(results: list[dict]) -> str:
             f'{r.get("iterations", "-")} |')
     for name, tracks in {Path(r['sequence']).name: r['tracks_forward_backward']
                          for r in results}.items():
-        lines.append(f'\n{name}: key-point tracks followed from the last frame back to the '
-                     f'reference land {tracks["median_px"]:.2f} px (median) from where they '
-                     f'started; {tracks["within_1px"]:.3f} within 1 px, '
-                     f'{tracks["within_3px"]:.3f} within 3 px ({tracks["points"]} points '
-                     f'visible at both ends, {tracks["frames"]} frames)')
+        lines.append(f'\n{name}: {forward_backward_text(tracks)}')
     return '\n'.join(lines) + '\n'

@@ -62,7 +62,9 @@ def forward_backward(frames_rgb: list[np.ndarray], excluded: list[np.ndarray],
     of ``frames_rgb``; ``backend`` (a fresh one, configured as forward) tracks ``last``'s points
     back through the frames before it."""
     frames = len(frames_rgb)
-    nan = float('nan')
+    nothing = ForwardBackward(*[float('nan')] * 4, 0, frames)
+    if frames < 2:
+        return nothing
     states = dict(backend.start(frames_rgb[-1], last.points, excluded[-1]))
     for index in range(frames - 2, -1, -1):
         states.update(backend.track(frames_rgb[index], excluded[index]))
@@ -70,9 +72,17 @@ def forward_backward(frames_rgb: list[np.ndarray], excluded: list[np.ndarray],
     back = states[frames - 1]
     kept = first.visible & last.visible & back.visible
     error = np.linalg.norm(back.points[kept] - first.points[kept], axis=1)
-    if frames < 2 or error.size == 0:
-        return ForwardBackward(nan, nan, nan, nan, 0, frames)
+    if error.size == 0:
+        return nothing
     return ForwardBackward(median_px=float(np.median(error)), mean_px=float(error.mean()),
                            within_1px=float((error < 1).mean()),
                            within_3px=float((error < 3).mean()), points=int(error.size),
                            frames=frames)
+
+
+def forward_backward_text(tracks: dict) -> str:
+    """One sentence of a ForwardBackward's ``as_dict``, for the reports."""
+    return (f'key-point tracks followed from the last frame back to the reference land '
+            f'{tracks["median_px"]:.2f} px (median) from where they started; '
+            f'{tracks["within_1px"]:.3f} within 1 px, {tracks["within_3px"]:.3f} within 3 px '
+            f'({tracks["points"]} points visible at both ends, {tracks["frames"]} frames)')
