@@ -60,11 +60,11 @@ class Reference:
     uv: np.ndarray  # (N, 2) reference pixels of the published points
     x_ref: np.ndarray  # (N, 3) metres, NaN without depth
     depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
+    neighbourhood: NeighbourhoodCheck  # of the direct estimate, over ``uv``
     mesh: MeshColouring | None = None
     published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
     mesh_source: Literal['depth', 'sdf'] = 'depth'
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
-    neighbourhood: NeighbourhoodCheck | None = None  # of the direct estimate
 
     def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, max_triangles: int,
                  source: Literal['depth', 'sdf']) -> None:
@@ -190,10 +190,8 @@ class DeformationSession:
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
-                                   depth)
+                                   depth, self._neighbourhood(uv))
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
-        self.reference.neighbourhood = NeighbourhoodCheck(
-            uv, config.direct_max_neighbour_difference_m)
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
         self._model_trusted = False
@@ -210,6 +208,9 @@ class DeformationSession:
             else:
                 self.background = BackgroundTrainer(source.build, config.schedule, x_ref,
                                                     self._on_training_error)
+
+    def _neighbourhood(self, uv: np.ndarray) -> NeighbourhoodCheck:
+        return NeighbourhoodCheck(uv, self.config.direct_max_neighbour_difference_m)
 
     # the estimate and its takeover gate --------------------------------------------------
     def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource]:
@@ -285,13 +286,12 @@ class DeformationSession:
             raise CheckpointError(f'{path} is not a deformation node checkpoint (no reference)')
         x_ref = np.asarray(extras['x_ref'])
         vertices, faces = np.asarray(extras['mesh_vertices']), np.asarray(extras['mesh_faces'])
+        uv = np.asarray(extras['uv'])
         self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
-                                   tuple(extras['shape']), np.asarray(extras['uv']), x_ref,
-                                   np.asarray(extras['depth_m']))
+                                   tuple(extras['shape']), uv, x_ref,
+                                   np.asarray(extras['depth_m']), self._neighbourhood(uv))
         self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
                                 str(extras['mesh_source']))
-        self.reference.neighbourhood = NeighbourhoodCheck(
-            self.reference.uv, self.config.direct_max_neighbour_difference_m)
         if 'camera_pose' in extras:
             self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         if self.config.training_process:
