@@ -11,6 +11,7 @@ import torch
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
+from tadf_ros.torch_device import flush_denormals
 
 
 def normalised_time(stamp_ns: int, reference_stamp_ns: int, time_scale_s: float) -> float:
@@ -57,6 +58,7 @@ class DeformationQuery:
 
         The canonical point of x_ref is c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref); its position at
         t is the x_o with x_o + Ψ_d(x_o, P̂_t, t) = c, found by fixed-point iteration."""
+        flush_denormals()
         was_training = self.model.training
         self.model.eval()
         finite = np.isfinite(x_reference_m).all(axis=1)
@@ -94,6 +96,7 @@ class DeformationQuery:
         """(N, 3) metres: where each reference pixel's ray first crosses the model's surface
         (SDF sign change, canonical points at the reference time), NaN where it does not
         between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
+        flush_denormals()
         device = self.device
         k = self.intrinsics
         uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)

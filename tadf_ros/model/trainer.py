@@ -24,7 +24,7 @@ from tadf_ros.model.mesh_extraction import reference_mesh
 from tadf_ros.model.model import RayBatch, TADFModel
 from tadf_ros.model.query import DeformationQuery, normalised_time
 from tadf_ros.model.scene import SceneNormalisation, ray_directions
-from tadf_ros.torch_device import select_device
+from tadf_ros.torch_device import flush_denormals, select_device
 
 
 @dataclass(frozen=True)
@@ -102,6 +102,7 @@ class Trainer:
 
     def step(self) -> dict[str, float]:
         """One optimisation step on a random batch of rays from the buffer."""
+        flush_denormals()
         self.model.train()
         for group in self.optimizer.param_groups:
             group['lr'] = self._learning_rate()
@@ -149,6 +150,7 @@ class Trainer:
     def render(self, stamp_ns: int, displacement_px: np.ndarray | None, scale: float,
                chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
         """Rendered RGB (h, w, 3) in [0, 1] and depth (h, w) metres at ``scale`` resolution."""
+        flush_denormals()
         self.model.eval()
         small = scaled_intrinsics(self.intrinsics, scale)
         v, u = np.mgrid[0:small.height, 0:small.width]
