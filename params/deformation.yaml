@@ -26,7 +26,7 @@
     model.takeover_iterations: 30
     model.takeover_agreement_m: 0.001
     model.fill_without_depth: true
-    model.training_process: false
+    model.training_process: true
     model.torch_threads: 1
     model.training_nice: 10
     model.seed: 0

@@ -148,6 +148,27 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
 
 
 @pytest.mark.slow
+def test_one_training_process_trains_one_reference_after_another(frames):
+    session, errors = _session(agreement_m=1.0, training_process=True)
+    try:
+        _feed_until_model_ready(session, frames)
+        process = session.background._process
+        assert session.process(frames[5], new_reference=True).source == 'direct'
+        assert session.background.query is None  # nothing of the old reference is used
+        for frame in frames[6:9]:
+            session.process(frame)
+        deadline = time.monotonic() + 120
+        while session.background.query is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert session.background.query.reference_stamp_ns == frames[5].stamp_ns
+        assert session.background._process is process and process.is_alive()
+        assert session.process(frames[9]).source == 'model'
+    finally:
+        session.stop_training()
+    assert not errors
+
+
+@pytest.mark.slow
 def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_state(frames):
     # a learning rate that makes the second step's loss NaN, every time
     session, errors = _session(agreement_m=1.0, training_process=True,

@@ -90,8 +90,9 @@ PARAMETERS = [
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
                   'model surface)'),
-    ParameterSpec('model.training_process', False, 'train in a child process of its own (false: '
-                  'a thread of the node, which shares the interpreter lock with its work)'),
+    ParameterSpec('model.training_process', True, 'train in a child process of its own, one for '
+                  'the node\'s life (false: a thread of the node, which shares the interpreter '
+                  'lock with its work)'),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
     ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
@@ -242,7 +243,7 @@ class DeformationNode(StreamNode):
         saved_iteration, last_error = -1, ''
         while not self._stop_autosave.wait(period_s):
             background = self.session.background
-            if background is None or background.progress.iteration == saved_iteration:
+            if not self.session.can_save or background.progress.iteration == saved_iteration:
                 continue
             try:
                 saved_iteration = background.progress.iteration
@@ -442,7 +443,7 @@ class DeformationNode(StreamNode):
     def close(self) -> None:
         self._stop_autosave.set()
         super().close()
-        if self.values['checkpoint.save_path'] and self.session.background is not None:
+        if self.values['checkpoint.save_path'] and self.session.can_save:
             try:
                 self.get_logger().info(f'saved {self.save_checkpoint()}')
             except TadfError as error:

@@ -15,6 +15,7 @@ from typing import Literal
 
 import numpy as np
 
+from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
@@ -113,7 +114,10 @@ class DeformationSession:
         self.config = config
         self._on_training_error = on_training_error
         self.reference: Reference | None = None
-        self.background: BackgroundTrainer | None = None
+        self.background: BackgroundTrainer | TrainingProcess | None = None
+        if config.model_enabled and config.training_process:
+            # started now, so that its start is over before the first frame
+            self.background = TrainingProcess(config.schedule, on_training_error)
         self._mesh_in_use: tuple | None = None
         self._model_trusted = False
         self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
@@ -179,7 +183,8 @@ class DeformationSession:
         return path
 
     def _start_reference(self, frame: InputFrame) -> None:
-        self.stop_training(wait=False)
+        if not isinstance(self.background, TrainingProcess):
+            self.stop_training(wait=False)
         config, intrinsics = self.config, frame.intrinsics
         height, width = frame.shape
         uv = regular_query_grid(width, height, config.points_stride_px)
@@ -202,12 +207,20 @@ class DeformationSession:
 
             source = ReferenceSource(model_config, intrinsics, depth_m, stamp_ns, excluded)
             if config.training_process:
-                self.background = TrainingProcess(source, model_config, intrinsics,
-                                                  config.schedule, x_ref,
-                                                  self._on_training_error)
+                self._train_in_process(source, model_config, intrinsics, x_ref)
             else:
                 self.background = BackgroundTrainer(source.build, config.schedule, x_ref,
                                                     self._on_training_error)
+
+    def _train_in_process(self, source: ReferenceSource | CheckpointSource,
+                          model_config: TADFConfig, intrinsics: CameraIntrinsics,
+                          x_ref: np.ndarray) -> None:
+        """The trainer process takes the new reference; one is started when there is none
+        (or the last one gave up)."""
+        if not (isinstance(self.background, TrainingProcess) and self.background.running):
+            self.stop_training(wait=False)
+            self.background = TrainingProcess(self.config.schedule, self._on_training_error)
+        self.background.new_reference(source, model_config, intrinsics, x_ref)
 
     def _neighbourhood(self, uv: np.ndarray) -> NeighbourhoodCheck:
         return NeighbourhoodCheck(uv, self.config.direct_max_neighbour_difference_m)
@@ -270,6 +283,11 @@ class DeformationSession:
                 **({'camera_pose': reference.camera_pose}
                    if reference.camera_pose is not None else {})}
 
+    @property
+    def can_save(self) -> bool:
+        """Whether there is a reference and a model to save."""
+        return self.background is not None and self.reference is not None
+
     def save_checkpoint(self, path: Path) -> Path:
         """Write the model, its frames and the reference; the trainer pauses between steps."""
         background = self.background  # the worker may start a new reference meanwhile
@@ -295,10 +313,10 @@ class DeformationSession:
         if 'camera_pose' in extras:
             self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         if self.config.training_process:
-            self.background = TrainingProcess(
-                CheckpointSource(path, self.config.model.trainer.device), trainer.config,
-                trainer.intrinsics, self.config.schedule, x_ref, self._on_training_error)
+            self._train_in_process(CheckpointSource(path, self.config.model.trainer.device),
+                                   trainer.config, trainer.intrinsics, x_ref)
         else:
+            self.stop_training(wait=False)
             self.background = BackgroundTrainer(lambda: trainer, self.config.schedule, x_ref,
                                                 self._on_training_error)
         if trainer.iteration >= self.config.schedule.takeover_iterations:
