@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.colormap import viridis
-from tadf_ros.geometry.pinhole import depth_to_points
+from tadf_ros.geometry.pinhole import backproject
 
 
 def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
@@ -23,9 +23,11 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    points = depth_to_points(depth, intrinsics)[::stride, ::stride]
-    rows, cols = points.shape[:2]
-    vertices = points.reshape(-1, 3)
+    rows, cols = depth[::stride, ::stride].shape
+    v, u = np.mgrid[0:rows, 0:cols] * stride
+    points = backproject(np.stack([u.reshape(-1), v.reshape(-1)], -1),
+                         depth[::stride, ::stride].reshape(-1), intrinsics)
+    vertices = points
     index = np.arange(rows * cols).reshape(rows, cols)
     a, b = index[:-1, :-1].reshape(-1), index[:-1, 1:].reshape(-1)
     c, d = index[1:, :-1].reshape(-1), index[1:, 1:].reshape(-1)
@@ -53,8 +55,11 @@ def decimated(vertices: np.ndarray, faces: np.ndarray,
     # from a grid finer than a regular mesh of max_triangles over the whole extent would have
     cell = 0.25 * extent / np.sqrt(max_triangles / 2)
     while True:
-        keys = np.floor((vertices - low) / cell).astype(np.int64)
-        _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        cells = np.floor((vertices - low) / cell).astype(np.int64)
+        size = cells.max(axis=0) + 1
+        # one integer per cell, ordered as the cells' (x, y, z) rows would sort
+        keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
+        _, cluster, counts = np.unique(keys, return_inverse=True, return_counts=True)
         merged = cluster.reshape(-1)[faces]
         merged = merged[(merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2])
                         & (merged[:, 0] != merged[:, 2])]
