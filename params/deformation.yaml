@@ -29,6 +29,7 @@
     model.training_process: true
     model.torch_threads: 1
     model.training_nice: 10
+    model.training_idle_policy: true
     model.seed: 0
     alert_displacement_m: 0.005
     export.ply_dir: ""

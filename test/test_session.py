@@ -1,7 +1,11 @@
 """The deformation node's work without ROS: reference, takeover gate, checkpoints."""
 
+import os
+import subprocess
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,9 +167,46 @@ def test_one_training_process_trains_one_reference_after_another(frames):
         assert session.background.query.reference_stamp_ns == frames[5].stamp_ns
         assert session.background._process is process and process.is_alive()
         assert session.process(frames[9]).source == 'model'
+        if hasattr(os, 'SCHED_IDLE'):  # Linux: the trainer runs on CPU time nothing else wants
+            assert os.sched_getscheduler(process.pid) == os.SCHED_IDLE
     finally:
         session.stop_training()
     assert not errors
+
+
+NODE_WITH_A_TRAINER = """
+import time
+from tadf_ros.model.background import BackgroundSchedule
+from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+if __name__ == '__main__':
+    session = DeformationSession(SessionConfig(schedule=BackgroundSchedule(nice=0)), print)
+    while session.background._process.pid is None:
+        time.sleep(0.05)
+    print(session.background._process.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def _gone(pid: int) -> bool:
+    status = Path(f'/proc/{pid}/status')
+    return not status.exists() or '\tZ' in status.read_text().split('State:')[1][:4]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path('/proc').is_dir(), reason='reads /proc')
+def test_the_trainer_process_ends_when_its_node_is_killed():
+    node = subprocess.Popen([sys.executable, '-c', NODE_WITH_A_TRAINER], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        trainer = int(node.stdout.readline())
+        assert not _gone(trainer)
+    finally:
+        node.kill()
+        node.wait()
+    deadline = time.monotonic() + 60
+    while not _gone(trainer) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _gone(trainer), 'the trainer process outlived its killed node'
 
 
 @pytest.mark.slow

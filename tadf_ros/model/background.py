@@ -42,16 +42,23 @@ class BackgroundSchedule:
     mesh_every: int = 500
     mesh_resolution: int = 64
     nice: int = 10  # scheduling niceness of the training thread (Linux), so inputs go first
+    # Linux SCHED_IDLE for the trainer process: it runs only on CPU time nothing else wants
+    idle_policy: bool = True
     # torch CPU threads (0: torch's default); torch has one pool per process, so this is the
     # process's setting, made by the component that does its heavy work
     torch_threads: int = 0
 
 
-def lower_thread_priority(nice: int) -> None:
-    """Give the calling thread (and the processes it starts) niceness ``nice`` (Linux)."""
+def lower_thread_priority(nice: int, idle_policy: bool = False) -> None:
+    """Give the calling thread (and the threads and processes it starts) niceness ``nice`` and,
+    with ``idle_policy``, the SCHED_IDLE policy (Linux; elsewhere nothing changes)."""
+    thread = threading.get_native_id()
     if nice > 0 and hasattr(os, 'setpriority'):
         with contextlib.suppress(OSError):  # not permitted: keep the process priority
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+            os.setpriority(os.PRIO_PROCESS, thread, nice)
+    if idle_policy and hasattr(os, 'SCHED_IDLE'):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(thread, os.SCHED_IDLE, os.sched_param(0))
 
 
 # failed steps in a row after which training stops for good

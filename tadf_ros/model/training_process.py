@@ -106,6 +106,7 @@ def _train(job: TrainingJob | None, schedule: BackgroundSchedule,
     """The trainer process: waits for a first job (None: none yet), then trains one job after
     another, until told to stop."""
     generation = job.generation if job is not None else -1
+    lower_thread_priority(schedule.nice, schedule.idle_policy)
     try:
         if schedule.torch_threads > 0:
             torch.set_num_threads(schedule.torch_threads)
@@ -119,21 +120,33 @@ def _train(job: TrainingJob | None, schedule: BackgroundSchedule,
         results.put((generation, 'error', f'{type(error).__name__}: {error}'))
 
 
+def _orphaned() -> bool:
+    """Whether the node that started this process is gone (killed: it could not say stop)."""
+    parent = multiprocessing.parent_process()
+    return parent is not None and not parent.is_alive()
+
+
 def _first_job(commands: multiprocessing.Queue,
                results: multiprocessing.Queue) -> TrainingJob | None:
-    """Wait for the first reference (None: told to stop first)."""
-    while True:
-        command = commands.get()
+    """Wait for the first reference (None: told to stop first, or orphaned)."""
+    while not _orphaned():
+        try:
+            command = commands.get(timeout=1.0)
+        except queue.Empty:
+            continue
         if command[0] == 'stop':
             return None
         if command[0] == 'reference':
             return command[1]
         results.put((-1, 'saved', command[1], 'there is no reference to save yet'))
+    return None
 
 
 def _run_commands(commands: multiprocessing.Queue, results: multiprocessing.Queue,
                   generation: int, trainer: Trainer) -> tuple[bool, TrainingJob | None]:
     """Saves between steps; (True, the next job or None to stop) when the job ends."""
+    if _orphaned():
+        return True, None
     for command in _drain(commands):
         if command[0] == 'stop':
             return True, None
@@ -334,9 +347,8 @@ class TrainingProcess:
 
     # the reader thread --------------------------------------------------------------------
     def _read(self) -> None:
-        # the child inherits this thread's niceness from its first instruction on: its start
-        # (an interpreter importing torch) must not take the CPU from the nodes either
-        lower_thread_priority(self.schedule.nice)
+        # this thread keeps the node's priority: a thread of lower priority that holds the
+        # interpreter lock while the CPU is busy would stall the node's threads
         self._process.start()
         while self._running:
             try:

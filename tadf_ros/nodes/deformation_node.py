@@ -95,8 +95,11 @@ PARAMETERS = [
                   'lock with its work)'),
     ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
                   256),
-    ParameterSpec('model.training_nice', 10, 'niceness of the training thread (0..19), so that '
-                  'inputs and outputs go first on a busy CPU', 0, 19),
+    ParameterSpec('model.training_nice', 10, 'niceness of the training thread or process '
+                  '(0..19), so that inputs and outputs go first on a busy CPU', 0, 19),
+    ParameterSpec('model.training_idle_policy', True, 'run the trainer process under Linux\'s '
+                  'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
+                  'niceness alone)'),
     ParameterSpec('model.seed', 0, 'seed of the model and its sampling', 0, 2**31 - 1),
     ParameterSpec('alert_displacement_m', 0.005, 'diagnostics level WARN above this largest '
                   'displacement (m)', 0.0, 1.0, read_only=False),
@@ -152,6 +155,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
                                   mesh_every=values['mesh.refresh_iterations'],
                                   mesh_resolution=values['mesh.sdf_resolution'],
                                   nice=values['model.training_nice'],
+                                  idle_policy=values['model.training_idle_policy'],
                                   torch_threads=values['model.torch_threads'])
     return SessionConfig(
         points_stride_px=values['points.stride_px'], mesh_stride_px=values['mesh.stride_px'],
