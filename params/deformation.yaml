@@ -23,7 +23,7 @@
     model.rays_per_batch: 1024
     model.iterations_per_frame: 0
     model.buffer_frames: 200
-    model.takeover_iterations: 30
+    model.takeover_iterations: 100
     model.takeover_agreement_m: 0.001
     model.fill_without_depth: true
     model.training_process: true

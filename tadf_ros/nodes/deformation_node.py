@@ -81,7 +81,7 @@ PARAMETERS = [
                   'frame (0: train continuously)', 0, 100000),
     ParameterSpec('model.buffer_frames', 200, 'frames kept for training (reference always '
                   'kept; older frames replaced at random)', 2, 100000),
-    ParameterSpec('model.takeover_iterations', 30, 'iterations after which the model replaces '
+    ParameterSpec('model.takeover_iterations', 100, 'iterations after which the model replaces '
                   'the direct estimate', 1, 10000000),
     ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
                   'over only once its median difference from the direct estimate (on points '
