@@ -39,10 +39,18 @@ def _demo(sequence: Path, out: Path, parameters: list[str]) -> dict:
     return json.loads((out / 'report.json').read_text())['summary']
 
 
-def _rmse(export: DeformationExport, true: np.ndarray, frames: slice) -> float:
+def _rmse(export: DeformationExport, true: np.ndarray, frames: slice,
+          points: np.ndarray | None = None) -> float:
+    """RMSE (mm) over ``frames``, on the (frames, points) where ``points`` is True if given."""
     estimated = export.delta[frames].astype(np.float64)
+    if points is not None:
+        estimated = np.where(points[frames][..., None], estimated, np.nan)
     return ground_truth_errors(estimated, true[frames])['rmse_mm'] if len(estimated) else \
         float('nan')
+
+
+def _known(export: DeformationExport) -> np.ndarray:
+    return np.isfinite(export.delta).all(axis=-1)
 
 
 def _offline_rate(sequence: Path, parameters: list[str], seconds: float = 20.0) -> float:
@@ -99,17 +107,24 @@ def main() -> None:
     live = runs['model']['deformation'].get('training_iterations_per_s', 'nan')
     print(f'training: live {live} it/s (last diagnostics), offline '
           f'{_offline_rate(sequence, args.deformation_param):.2f} it/s')
-    print('\n| run | RMSE before takeover (mm) | RMSE after (mm) | RMSE all (mm) | latency median '
-          '(ms) | latency p95 (ms) | dropped frames | published |\n'
+    # after the takeover the model also estimates points without depth, which direct leaves
+    # NaN: errors are compared on the points both runs estimate, those points apart
+    both = _known(exports['model']) & _known(exports['direct only'])
+    model_only = _known(exports['model']) & ~_known(exports['direct only'])
+    print('\n| run | RMSE before takeover (mm) | RMSE after, points both estimate (mm) | RMSE all '
+          '(mm) | latency median (ms) | latency p95 (ms) | dropped frames | published |\n'
           '|---|---|---|---|---|---|---|---|')
     for name, summary in runs.items():
         export, node = exports[name], summary['deformation']
         drops = int(node.get('worker_dropped_frames', 0)) + int(node.get('skipped_inputs', 0))
         print(f'| {name} | {_rmse(export, true, slice(1, split)):.3f} | '
-              f'{_rmse(export, true, slice(split, None)):.3f} | '
+              f'{_rmse(export, true, slice(split, None), both):.3f} | '
               f'{_rmse(export, true, slice(1, None)):.3f} | {node.get("latency_median_ms")} | '
               f'{node.get("latency_p95_ms")} | {drops} | {summary["frames_with_points"]}/'
               f'{summary["frames"]} |')
+    print(f'\nafter the takeover the model also estimated {int(model_only[split:].sum())} point '
+          f'values without measured depth: RMSE '
+          f'{_rmse(exports["model"], true, slice(split, None), model_only):.3f} mm')
     print(f'\noutputs in {out}')
 
 
