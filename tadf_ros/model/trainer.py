@@ -37,6 +37,8 @@ class Trainer:
     def __init__(self, config: TADFConfig, intrinsics: CameraIntrinsics,
                  normalisation: SceneNormalisation, bounds: SceneBounds,
                  reference_stamp_ns: int, recent_ray_fraction: float = 0.5) -> None:
+        # before torch's first parallel work: its worker threads, started then, inherit it
+        flush_denormals()
         self.config = config
         self.intrinsics = intrinsics
         self.normalisation = normalisation
