@@ -13,7 +13,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
+from ros_helpers import DIAGNOSTICS, SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.contract import frame_stamp_ns
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import load_ground_truth
@@ -56,7 +56,8 @@ def test_compressed_inputs_latched_camera_info_and_late_depth(small_phantom, ros
     frames = list(sequence)
     stamps = [frame_stamp_ns(frame.index, 15.0, 1000.0) for frame in frames]
     camera_info = _latched_camera_info(node, sequence)
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2'})
+    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
     image_publisher, depth_publisher = (
         node.create_publisher(rclpy_class('sensor_msgs/msg/CompressedImage'), topic,
                               QoSProfile(depth=50)) for topic in (IMAGE, DEPTH))
@@ -65,7 +66,11 @@ def test_compressed_inputs_latched_camera_info_and_late_depth(small_phantom, ros
     try:
         ready = spin_until(executor, lambda: image_publisher.get_subscription_count() >= 2
                            and depth_publisher.get_subscription_count() >= 1
-                           and camera_info.get_subscription_count() >= 4, 30)
+                           and camera_info.get_subscription_count() >= 4
+                           # the deformation node must see the tracker's output before the
+                           # reference frame comes, or it misses it (discovery)
+                           and int(collector.last_status('tadf_deformation').get(
+                               'publishers.displacement', 0)) >= 1, 30)
         assert ready, stop(deformation)
         spin_until(executor, lambda: False, 1.0)
         depths = [serialize(depth_to_compressed_depth(frame.depth_m, '16UC1', stamp_ns=stamp,
