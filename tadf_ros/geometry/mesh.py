@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.colormap import viridis
-from tadf_ros.geometry.pinhole import backproject
+from tadf_ros.geometry.pinhole import depth_to_points
 
 
 def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
@@ -23,11 +23,9 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    rows, cols = depth[::stride, ::stride].shape
-    v, u = np.mgrid[0:rows, 0:cols] * stride
-    points = backproject(np.stack([u.reshape(-1), v.reshape(-1)], -1),
-                         depth[::stride, ::stride].reshape(-1), intrinsics)
-    vertices = points
+    points = depth_to_points(depth, intrinsics, stride)
+    rows, cols = points.shape[:2]
+    vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
     a, b = index[:-1, :-1].reshape(-1), index[:-1, 1:].reshape(-1)
     c, d = index[1:, :-1].reshape(-1), index[1:, 1:].reshape(-1)

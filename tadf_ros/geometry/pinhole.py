@@ -34,12 +34,15 @@ def nearest_pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, 
     return column, row
 
 
-def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
-    """(H, W) depth -> (H, W, 3) points (NaN where invalid)."""
-    height, width = depth_m.shape
-    v, u = np.mgrid[0:height, 0:width]
+def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                    stride: int = 1) -> np.ndarray:
+    """(H, W) depth -> (H, W, 3) points (NaN where invalid); with ``stride``, only every
+    ``stride``-th pixel of every ``stride``-th row, (ceil(H / stride), ceil(W / stride), 3)."""
+    sampled = depth_m[::stride, ::stride]
+    rows, cols = sampled.shape
+    v, u = np.mgrid[0:rows, 0:cols] * stride
     uv = np.stack([u.reshape(-1), v.reshape(-1)], axis=-1)
-    return backproject(uv, depth_m.reshape(-1), intrinsics).reshape(height, width, 3)
+    return backproject(uv, sampled.reshape(-1), intrinsics).reshape(rows, cols, 3)
 
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

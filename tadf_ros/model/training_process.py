@@ -254,12 +254,7 @@ class TrainingProcess:
         self._generation = -1
         self._source = self._config = self._intrinsics = self._small = None
         self._reference_points = np.zeros((0, 3))
-        self.query: DeformationQuery | None = None
-        self.mesh: tuple[np.ndarray, np.ndarray] | None = None
-        self.iterations_per_second = 0.0
-        self.progress = TrainingProgress(0, float('nan'), 0, 0)
-        self._scene: tuple | None = None
-        self._last_snapshot: tuple[dict, int] | None = None
+        self._clear_reference_state(max_frames=0)
         self._new_child(None)
         # the child starts in the reader thread: handing it the reference takes until its
         # interpreter is up, and the caller (a node's worker) must not wait for that
@@ -273,12 +268,16 @@ class TrainingProcess:
             self._source, self._config, self._intrinsics = source, config, intrinsics
             self._small = scaled_intrinsics(intrinsics, config.trainer.train_scale)
             self._reference_points = reference_points_m
-            self.query = None
-            self.mesh = None
-            self.iterations_per_second = 0.0
-            self.progress = TrainingProgress(0, float('nan'), 0, config.trainer.max_frames)
-            self._scene = None
-            self._last_snapshot = None
+            self._clear_reference_state(config.trainer.max_frames)
+
+    def _clear_reference_state(self, max_frames: int) -> None:
+        """What the reader learns about a reference, before it has learnt anything."""
+        self.query: DeformationQuery | None = None
+        self.mesh: tuple[np.ndarray, np.ndarray] | None = None
+        self.iterations_per_second = 0.0
+        self.progress = TrainingProgress(0, float('nan'), 0, max_frames)
+        self._scene: tuple | None = None
+        self._last_snapshot: tuple[dict, int] | None = None
 
     def _job(self) -> TrainingJob | None:
         if self._source is None:
