@@ -67,6 +67,12 @@ class Collector:
                     values = {kv.key: kv.value for kv in status.values}
         return values
 
+    def deformation_sees_tracker(self) -> bool:
+        """Whether the deformation node reports the tracker's displacement publisher matched:
+        before that, a reference frame can be lost to discovery (this collector must subscribe
+        to /diagnostics)."""
+        return int(self.last_status('tadf_deformation').get('publishers.displacement', 0)) >= 1
+
 
 def stop(process: subprocess.Popen, timeout: float = 15) -> str:
     """SIGINT a process, wait for it and return what it printed."""

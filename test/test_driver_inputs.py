@@ -67,10 +67,7 @@ def test_compressed_inputs_latched_camera_info_and_late_depth(small_phantom, ros
         ready = spin_until(executor, lambda: image_publisher.get_subscription_count() >= 2
                            and depth_publisher.get_subscription_count() >= 1
                            and camera_info.get_subscription_count() >= 4
-                           # the deformation node must see the tracker's output before the
-                           # reference frame comes, or it misses it (discovery)
-                           and int(collector.last_status('tadf_deformation').get(
-                               'publishers.displacement', 0)) >= 1, 30)
+                           and collector.deformation_sees_tracker(), 30)
         assert ready, stop(deformation)
         spin_until(executor, lambda: False, 1.0)
         depths = [serialize(depth_to_compressed_depth(frame.depth_m, '16UC1', stamp_ns=stamp,

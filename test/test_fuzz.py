@@ -106,7 +106,8 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     expected = {}
     try:
         assert spin_until(executor, lambda: publishers['image'].get_subscription_count() >= 2
-                          and publishers['depth'].get_subscription_count() >= 1, 30)
+                          and publishers['depth'].get_subscription_count() >= 1
+                          and collector.deformation_sees_tracker(), 30), stop(deformation)
         spin_until(executor, lambda: False, 1.5)
 
         def send(messages, pause_s=0.12):

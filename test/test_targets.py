@@ -15,7 +15,7 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
-from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
+from ros_helpers import DIAGNOSTICS, SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.contract import frame_stamp_ns
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import load_ground_truth
@@ -76,7 +76,8 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
                       for t in range(len(frames))])
     assert np.isfinite(truth).all()
     collector = Collector(node, {TARGETS: 'geometry_msgs/msg/PoseArray',
-                                 MESH: 'visualization_msgs/msg/Marker'})
+                                 MESH: 'visualization_msgs/msg/Marker',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
     publishers = {topic: node.create_publisher(rclpy_class(msgtype), f'/endoscope/{topic}',
                                                QoSProfile(depth=50))
                   for topic, msgtype in INPUT_TYPES.items()}
@@ -86,7 +87,8 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
     deformation = start('tadf-deformation', *DEFORMATION)
     try:
         assert spin_until(executor, lambda: publishers['left/image_rect'].get_subscription_count()
-                          >= 2 and add.get_subscription_count() >= 1, 30), stop(deformation)
+                          >= 2 and add.get_subscription_count() >= 1
+                          and collector.deformation_sees_tracker(), 30), stop(deformation)
         spin_until(executor, lambda: False, 2.0)
         for index, (frame, stamp) in enumerate(zip(frames, stamps, strict=True)):
             for topic, message in _frame_messages(sequence, frame, stamp).items():
