@@ -11,6 +11,7 @@
     depth_source: topic
     stereo.num_disparities: 64
     stereo.block_size: 5
+    depth.fill_holes_px: 8.0
     camera_pose.enabled: false
     model.enabled: true
     model.use_tracks: true

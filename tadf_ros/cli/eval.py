@@ -13,6 +13,7 @@ from tadf_ros.cli.common import run_command
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
 from tadf_ros.model import TADFConfig
 from tadf_ros.tracking import GridSpec
 from tadf_ros.tracking.instruments import DETECTION_MODES
@@ -52,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
                         default='when_no_mask', help='exclude instruments and highlights found '
                         'by their low saturation (default when_no_mask: for sequences without '
                         'masks/, as the nodes do)')
+    parser.add_argument('--fill-depth-holes', type=float, default=DEFAULT_MAX_HOLE_PX,
+                        metavar='PX', help='fill depth holes whose every pixel lies within PX '
+                        'of valid depth, as the deformation node does (default '
+                        f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
+                        'depth')
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -72,7 +78,10 @@ def _main(argv: list[str] | None = None) -> int:
             raise CommandError(f'{args.query_uv} must hold (N, 2) pixels, holds {query_uv.shape}')
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
-    data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection)
+    if not 0 <= args.fill_depth_holes <= 64:
+        raise CommandError(f'--fill-depth-holes must be in [0, 64], got {args.fill_depth_holes}')
+    data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection,
+                             depth_fill_holes_px=args.fill_depth_holes)
     results = []
     for method in args.method:
         for noise in args.noise:

@@ -22,6 +22,7 @@ from tadf_ros.evaluation.track_metrics import (
     forward_backward,
     forward_backward_text,
 )
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer
@@ -70,17 +71,27 @@ class SequenceData:
     gt: dict | None
     stamps: np.ndarray
     tracks_forward_backward: ForwardBackward
+    # each frame's depth as measured (the frames' own have their small holes filled): what
+    # the point-cloud and depth-consistency metrics compare with
+    measured_depths: list[np.ndarray]
 
     @classmethod
     def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
-             detector: InstrumentDetector | None = None) -> SequenceData:
+             detector: InstrumentDetector | None = None,
+             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX) -> SequenceData:
         """The sequence tracked; instruments are found by colour where ``instrument_detection``
-        (one of DETECTION_MODES) says so, as the nodes do."""
+        (one of DETECTION_MODES) says so, and depth holes are filled up to
+        ``depth_fill_holes_px``, as the nodes do."""
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             frames = [_excluding(frame, detector.excluded(frame.rgb)) for frame in frames]
+        measured = [frame.depth_m for frame in frames]
+        if depth_fill_holes_px > 0:
+            frames = [replace(frame, depth_m=fill_depth_holes(frame.depth_m, depth_fill_holes_px,
+                                                               frame.tool_mask))
+                      for frame in frames]
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(grid_shape=(grid.rows, grid.cols))
 
@@ -91,7 +102,8 @@ class SequenceData:
         consistency = forward_backward([f.rgb for f in frames], [f.tool_mask for f in frames],
                                        *ends, backend())
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
-        return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency)
+        return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency,
+                   measured)
 
 
 def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
@@ -226,9 +238,8 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
     intrinsics = data.sequence.intrinsics
     mse, maxse, coverage = [], [], []
     for index in range(1, len(data.frames)):
-        frame = data.frames[index]
-        depth = frame.depth_m.copy()
-        depth[frame.tool_mask] = np.nan
+        depth = data.measured_depths[index].copy()
+        depth[data.frames[index].tool_mask] = np.nan
         cloud = depth_to_points(depth, intrinsics).reshape(-1, 3)
         a, b = point_cloud_errors(export.x_ref + export.delta[index], cloud)
         mse.append(a)
@@ -240,7 +251,7 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
                                'maxse_mm2': float(np.nanmean(maxse))},
                'coverage': float(np.mean(coverage)),
                'consistency': consistency_scores(
-                   reference.rgb, [f.rgb for f in data.frames], [f.depth_m for f in data.frames],
+                   reference.rgb, [f.rgb for f in data.frames], data.measured_depths,
                    export.uv, export.x_ref, export.delta, intrinsics, scored).as_dict()}
     if data.gt is not None:
         truth = ground_truth_at_pixels(data.gt, export.uv)

@@ -17,6 +17,7 @@ import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ExportError, InputError
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import regular_query_grid
@@ -36,6 +37,8 @@ class SessionConfig:
     mesh_max_triangles: int = 20000  # of the published mesh (the PLY export keeps them all)
     depth_source: Literal['topic', 'stereo'] = 'topic'
     stereo: StereoConfig = field(default_factory=StereoConfig)
+    # holes in the depth whose every pixel is within this of valid depth are filled (px; 0: none)
+    depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX
     model_enabled: bool = True  # False: the direct estimate only
     model: TADFConfig = field(default_factory=TADFConfig)
     schedule: BackgroundSchedule = field(default_factory=BackgroundSchedule)
@@ -127,16 +130,19 @@ class DeformationSession:
 
     # frames ------------------------------------------------------------------------------
     def with_depth(self, frame: InputFrame) -> InputFrame:
-        """The frame with the depth the configuration asks for (stereo matching or as given)."""
-        if self.config.depth_source != 'stereo':
-            return frame
-        if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
-            raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
-        depth = stereo_depth(frame.rgb, frame.right_rgb, frame.intrinsics,
-                             frame.right_intrinsics.baseline_m, self.config.stereo)
-        if not np.isfinite(depth[~frame.excluded]).any():
-            raise InputError('depth_invalid', 'stereo matching found no valid depth')
-        return replace(frame, depth_m=depth)
+        """The frame with the depth the configuration asks for (stereo matching or as given),
+        its small holes filled."""
+        depth = frame.depth_m
+        if self.config.depth_source == 'stereo':
+            if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
+                raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
+            depth = stereo_depth(frame.rgb, frame.right_rgb, frame.intrinsics,
+                                 frame.right_intrinsics.baseline_m, self.config.stereo)
+            if not np.isfinite(depth[~frame.excluded]).any():
+                raise InputError('depth_invalid', 'stereo matching found no valid depth')
+        if self.config.depth_fill_holes_px > 0:
+            depth = fill_depth_holes(depth, self.config.depth_fill_holes_px, frame.excluded)
+        return frame if depth is frame.depth_m else replace(frame, depth_m=depth)
 
     def process(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
         """The estimate of one frame (with depth); it becomes the reference when there is
