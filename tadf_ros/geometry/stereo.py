@@ -43,13 +43,26 @@ def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, left: CameraIntrin
 
 def stereo_disparity(left_rgb: np.ndarray, right_rgb: np.ndarray,
                      config: StereoConfig | None = None) -> np.ndarray:
-    """Disparity (H, W) float32 pixels of the left view, NaN where matching failed."""
+    """Disparity (H, W) float32 pixels of the left view, NaN where matching failed.
+
+    SGBM leaves the first ``num_disparities`` columns unmatched, although the right camera
+    sees every left pixel whose disparity is smaller than its column. Both images are padded
+    on the left by that many columns, so those pixels are matched too; a match that falls in
+    the padding, or left of the frame's smallest disparities (its 5th percentile: what the
+    right camera cannot see), is refused."""
     config = config or StereoConfig()
-    channels = 3
+    channels, pad = 3, config.num_disparities
     matcher = cv2.StereoSGBM_create(
         minDisparity=0, numDisparities=config.num_disparities, blockSize=config.block_size,
         P1=8 * channels * config.block_size ** 2, P2=32 * channels * config.block_size ** 2,
         uniquenessRatio=config.uniqueness_ratio, speckleWindowSize=100, speckleRange=2,
         disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    disparity = matcher.compute(left_rgb, right_rgb).astype(np.float32) / 16.0
-    return np.where(disparity > 0.5, disparity, np.nan).astype(np.float32)
+    left, right = (cv2.copyMakeBorder(image, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0)
+                   for image in (left_rgb, right_rgb))
+    disparity = matcher.compute(left, right)[:, pad:].astype(np.float32) / 16.0
+    column = np.arange(disparity.shape[1], dtype=np.float32)
+    disparity = np.where((disparity > 0.5) & (disparity <= column), disparity, np.nan)
+    found = np.isfinite(disparity)
+    if found.any():
+        disparity[:, :int(np.percentile(disparity[found], 5))] = np.nan
+    return disparity.astype(np.float32)
