@@ -17,6 +17,20 @@ def test_stereo_depth_matches_the_phantom_depth():
     assert np.median(error) < 0.001
 
 
+
+def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():
+    config = PhantomConfig(frames=3, width=320, height=256, seed=4)
+    scene = PhantomScene(config)
+    left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
+    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
+                         StereoConfig(num_disparities=48))
+    smallest = np.min(config.intrinsics.fx * config.baseline_m / left.depth_m)  # 16 px
+    seen = depth[:, int(smallest) + 10:48]  # within the disparity range, seen by both cameras
+    assert np.isfinite(seen).mean() > 0.9
+    assert np.nanmedian(np.abs(seen - left.depth_m[:, int(smallest) + 10:48])) < 0.001
+    assert np.isnan(depth[:, :int(smallest) - 2]).all()  # the right camera sees none of these
+
+
 def test_stereo_needs_a_baseline_and_matching_sizes():
     image = np.zeros((32, 48, 3), np.uint8)
     intrinsics = PhantomConfig(width=48, height=32).intrinsics
