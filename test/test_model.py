@@ -9,6 +9,7 @@ from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.torch_device import denormals_flushed
 
 
 @pytest.fixture(scope='module')
@@ -30,6 +31,27 @@ def test_training_lowers_the_loss(phantom_frames):
     losses = [trainer.step()['total'] for _ in range(40)]
     assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:5])
     assert trainer.iteration == 40
+
+
+def _subnormals_survive() -> bool:
+    return float((np.array([1e-310]) * 1.0)[0]) > 0.0
+
+
+def test_subnormals_are_flushed_only_while_the_model_works(phantom_frames):
+    import torch
+
+    if not torch.set_flush_denormal(False):
+        pytest.skip('this CPU cannot flush subnormals')
+    with denormals_flushed():
+        with denormals_flushed():
+            assert not _subnormals_survive()
+        assert not _subnormals_survive()  # the inner block leaves the outer one's mode
+    assert _subnormals_survive()
+    trainer = _trainer(phantom_frames[:3], small_model_config())
+    trainer.step()
+    trainer.deformation(np.array([[0.0, 0.0, 0.07]]), 66_666_667, None)
+    # left on, it made scipy's cKDTree build recurse without end on a real depth point cloud
+    assert _subnormals_survive()
 
 
 def _rigid_scene(shift_px: float, frames: int = 4):

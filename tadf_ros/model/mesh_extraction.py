@@ -9,14 +9,14 @@ from skimage import measure
 
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.scene import SceneNormalisation
-from tadf_ros.torch_device import flush_denormals
+from tadf_ros.torch_device import denormals_flushed
 
 
 @torch.no_grad()
+@denormals_flushed()
 def canonical_sdf(model: TADFModel, normalisation: SceneNormalisation, device: torch.device,
                   points_m: np.ndarray, chunk: int = 65536) -> np.ndarray:
     """SDF (metres) of the canonical surface at ``points_m`` (N, 3)."""
-    flush_denormals()
     was_training = model.training
     model.eval()
     normalised = torch.as_tensor(normalisation.to_normalised(points_m), dtype=torch.float32,

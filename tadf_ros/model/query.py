@@ -11,7 +11,7 @@ import torch
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
-from tadf_ros.torch_device import flush_denormals
+from tadf_ros.torch_device import denormals_flushed
 
 
 def normalised_time(stamp_ns: int, reference_stamp_ns: int, time_scale_s: float) -> float:
@@ -52,13 +52,13 @@ class DeformationQuery:
         return TrackLookup(tensor, self.intrinsics, self.normalisation)
 
     @torch.no_grad()
+    @denormals_flushed()
     def deformation(self, x_reference_m: np.ndarray, stamp_ns: int,
                     displacement_px: np.ndarray | None, iterations: int = 6) -> np.ndarray:
         """Δx (N, 3) metres of reference points at ``stamp_ns`` (NaN where x_ref is unknown).
 
         The canonical point of x_ref is c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref); its position at
         t is the x_o with x_o + Ψ_d(x_o, P̂_t, t) = c, found by fixed-point iteration."""
-        flush_denormals()
         was_training = self.model.training
         self.model.eval()
         finite = np.isfinite(x_reference_m).all(axis=1)
@@ -91,12 +91,12 @@ class DeformationQuery:
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
 
     @torch.no_grad()
+    @denormals_flushed()
     def reference_surface(self, uv: np.ndarray, near_m: float, far_m: float,
                           samples: int = 128) -> np.ndarray:
         """(N, 3) metres: where each reference pixel's ray first crosses the model's surface
         (SDF sign change, canonical points at the reference time), NaN where it does not
         between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
-        flush_denormals()
         device = self.device
         k = self.intrinsics
         uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)

@@ -24,7 +24,7 @@ from tadf_ros.model.mesh_extraction import reference_mesh
 from tadf_ros.model.model import RayBatch, TADFModel
 from tadf_ros.model.query import DeformationQuery, normalised_time
 from tadf_ros.model.scene import SceneNormalisation, ray_directions
-from tadf_ros.torch_device import flush_denormals, select_device
+from tadf_ros.torch_device import denormals_flushed, select_device
 
 
 @dataclass(frozen=True)
@@ -34,11 +34,11 @@ class SceneBounds:
 
 
 class Trainer:
+    # from before torch's first parallel work: its worker threads, started then, inherit it
+    @denormals_flushed()
     def __init__(self, config: TADFConfig, intrinsics: CameraIntrinsics,
                  normalisation: SceneNormalisation, bounds: SceneBounds,
                  reference_stamp_ns: int, recent_ray_fraction: float = 0.5) -> None:
-        # before torch's first parallel work: its worker threads, started then, inherit it
-        flush_denormals()
         self.config = config
         self.intrinsics = intrinsics
         self.normalisation = normalisation
@@ -102,9 +102,9 @@ class Trainer:
         progress = min(self.iteration / max(trainer.learning_rate_decay_iterations, 1), 1.0)
         return trainer.learning_rate * (0.1 ** progress)
 
+    @denormals_flushed()
     def step(self) -> dict[str, float]:
         """One optimisation step on a random batch of rays from the buffer."""
-        flush_denormals()
         self.model.train()
         for group in self.optimizer.param_groups:
             group['lr'] = self._learning_rate()
@@ -149,10 +149,10 @@ class Trainer:
         """Δx (N, 3) metres of reference points at ``stamp_ns`` (see DeformationQuery)."""
         return self.query().deformation(x_reference_m, stamp_ns, displacement_px)
 
+    @denormals_flushed()
     def render(self, stamp_ns: int, displacement_px: np.ndarray | None, scale: float,
                chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
         """Rendered RGB (h, w, 3) in [0, 1] and depth (h, w) metres at ``scale`` resolution."""
-        flush_denormals()
         self.model.eval()
         small = scaled_intrinsics(self.intrinsics, scale)
         v, u = np.mgrid[0:small.height, 0:small.width]
