@@ -16,18 +16,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 FRAMES = 12
 
 
-def _first_frames(clip: Path, out: Path, frames: int) -> Path:
-    """The clip's first frames as an EndoNeRF folder of links (the data stays in shared/)."""
+def _some_frames(clip: Path, out: Path, frames: slice) -> Path:
+    """Some of the clip's frames as an EndoNeRF folder of links (the data stays in shared/)."""
     for folder in ('images', 'depth', 'right'):
         (out / folder).mkdir(parents=True)
-        for path in sorted((clip / folder).iterdir())[:frames]:
+        for path in sorted((clip / folder).iterdir())[frames]:
             (out / folder / path.name).symlink_to(path)
     (out / 'calibration.yaml').symlink_to(clip / 'calibration.yaml')
     return out
 
 
 def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
-    clip = _first_frames(hamlyn_invivo, tmp_path / 'clip', FRAMES)
+    clip = _some_frames(hamlyn_invivo, tmp_path / 'clip', slice(FRAMES))
     out = tmp_path / 'demo'
     result = run('tadf-demo', '--input', clip, '--out', out, '--train-after', '0',
                  '--deformation-param', 'model.enabled:=false', timeout=300)
@@ -52,3 +52,19 @@ def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
     assert scores['photometric_error_estimated'] < 0.5 * scores['zero_motion_error_estimated']
     assert scores['photometric_error'] < 0.9 * scores['zero_motion_error']
     assert scores['points'] > 500
+
+
+def test_tadf_eval_scores_all_three_methods_on_real_frames(hamlyn_invivo, tmp_path):
+    # the last frames: with subnormals left flushed after training, scipy's KD-tree of the
+    # last frame's point cloud recursed without end (a segmentation fault)
+    clip = _some_frames(hamlyn_invivo, tmp_path / 'clip', slice(-FRAMES, None))
+    out = tmp_path / 'eval'
+    result = run('tadf-eval', clip, '--method', 'direct', 'tadf', 'endosurf', '--iterations', '3',
+                 '--out', out, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert [m['method'] for m in metrics] == ['direct', 'tadf', 'endosurf']
+    for method in metrics:
+        scores = method['consistency']
+        assert np.isfinite(scores['photometric_error']) and scores['points'] > 500
+        assert 0.4 < method['coverage'] < 0.9
