@@ -65,15 +65,18 @@ class Trainer:
                       reference_depth_m: np.ndarray, reference_stamp_ns: int,
                       excluded: np.ndarray | None = None,
                       recent_ray_fraction: float = 0.5) -> Trainer:
-        """A trainer whose scene is normalised on the reference frame's depth."""
+        """A trainer whose scene is normalised on the reference frame's depth; its rays span
+        that depth's 1st to 99th percentile with margins (not its extremes: a few stray far
+        stereo depths stretched the Hamlyn clip's range from 24-81 to 24-225 mm, which left a
+        few samples per ray on the tissue)."""
         depth = reference_depth_m.copy()
         if excluded is not None:
             depth[excluded] = np.nan
         points = depth_to_points(depth, intrinsics).reshape(-1, 3)
         normalisation = SceneNormalisation.from_points(points)
         valid = depth[np.isfinite(depth)]
-        bounds = SceneBounds(near=0.6 * float(valid.min()) / normalisation.scale,
-                             far=1.4 * float(valid.max()) / normalisation.scale)
+        bounds = SceneBounds(near=0.6 * float(np.percentile(valid, 1)) / normalisation.scale,
+                             far=1.4 * float(np.percentile(valid, 99)) / normalisation.scale)
         return cls(config, intrinsics, normalisation, bounds, reference_stamp_ns,
                    recent_ray_fraction)
 
