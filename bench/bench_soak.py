@@ -136,12 +136,16 @@ def main() -> None:
                              QoSProfile(depth=100), raw=True)
     log = folder / 'bringup.log'
     diagnostics: dict[str, dict[str, str]] = {}
+    work_p95_ms: dict[str, list[float]] = {}  # node -> its reports' p95 time per set
 
     def diagnose(data: bytes) -> None:
         for status in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
-            diagnostics[status.name.split(':')[0]] = {
-                v.key: v.value for v in status.values
-                if v.key.startswith(LOSS_COUNTERS) and v.value != '0'}
+            name = status.name.split(':')[0]
+            values = {v.key: v.value for v in status.values}
+            diagnostics[name] = {key: value for key, value in values.items()
+                                 if key.startswith(LOSS_COUNTERS) and value != '0'}
+            if float(values.get('work_p95_ms', 0)) > 0:
+                work_p95_ms.setdefault(name, []).append(float(values['work_p95_ms']))
 
     node.create_subscription(rclpy_class('diagnostic_msgs/msg/DiagnosticArray'), '/diagnostics',
                              lambda data: diagnose(data), QoSProfile(depth=10), raw=True)
@@ -216,6 +220,10 @@ def main() -> None:
               f'{(position < 10).sum()} of {len(position)}')
     for name, values in sorted(diagnostics.items()):
         print(f'{name}: ' + ', '.join(f'{key} {value}' for key, value in values.items()))
+    for name, values in sorted(work_p95_ms.items()):
+        print(f'{name}: worker time per set, p95 over 5 s: median of reports '
+              f'{np.median(values):.0f} ms, 90th percentile {np.percentile(values, 90):.0f} ms, '
+              f'max {max(values):.0f} ms')
     _draw(args.png, rss, ledger)
     samples = args.samples
     samples.parent.mkdir(parents=True, exist_ok=True)

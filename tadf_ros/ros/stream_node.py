@@ -132,11 +132,13 @@ class StreamNode(Node):
         """One DiagnosticStatus with ``values`` and the stream counters every node has."""
         self.inputs.check_stalled()
         rate, latency, latency_p95 = self.output_rate.summary()
+        _, work, work_p95 = self.worker.work.summary()
         counters = self.inputs.sync.counters
         values = {
             **values,
             'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
             'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
+            'work_median_ms': f'{work * 1e3:.1f}', 'work_p95_ms': f'{work_p95 * 1e3:.1f}',
             'frames_published': self.output_rate.count,
             'worker_dropped_frames': self.worker.dropped,
             'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,

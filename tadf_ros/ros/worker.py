@@ -4,11 +4,13 @@ the size of the numeric libraries' thread pools in a node."""
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from tadf_ros.errors import ConfigError
+from tadf_ros.ros.health import RateMeter
 from tadf_ros.ros.parameters import ParameterSpec
 
 BLAS_THREADS = ParameterSpec(
@@ -37,6 +39,7 @@ class LatestWorker:
         self._condition = threading.Condition()
         self._running = True
         self.dropped = 0
+        self.work = RateMeter()  # seconds each item took to process (queueing apart)
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -57,10 +60,12 @@ class LatestWorker:
                 if not self._queue:
                     return
                 item = self._queue.popleft()
+            started = time.monotonic()
             try:
                 self._process(item)
             except Exception as error:  # the node must keep running; the owner logs it
                 self._on_error(error)
+            self.work.record(time.monotonic() - started)
 
     def stop(self, drain: bool = True) -> None:
         with self._condition:
