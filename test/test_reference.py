@@ -81,15 +81,18 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         future = client.call_async(Trigger.Request())
         assert spin_until(executor, future.done, 10) and future.result().success
         play(10, 2)                                  # reference 10
-        play(0, 3)                                   # the bag again: stamps jump back
+        play(0, 4)                                   # the bag again: stamps jump back
+        play(0, 4)                                   # and again: the same reference stamp
     finally:
         logs += [stop(deformation), stop(tracker)]
     references = _headers(collector.messages[REFERENCE])
     logs.insert(0, f'references {references}, (references, clouds) after each replay {phases}')
     stamps = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
     assert references[:2] == [stamps[0], stamps[5]], logs
-    assert references[-2:] == [stamps[10], stamps[0]], logs
-    assert len(references) == 5 and references[2] in stamps[6:10], logs  # asked for by the node
+    assert references[-3:] == [stamps[10], stamps[0], stamps[0]], logs
+    assert len(references) == 6 and references[2] in stamps[6:10], logs  # asked for by the node
+    # each replay of the bag is a new reference, also where its stamp is the last one's
+    assert logs[-2].count(f'new reference at {stamps[0] / 1e9:.3f} s') == 2, logs
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
     published = [stamp_ns(c) for c in clouds]
     by_phase = np.split(np.array(published), [clouds_seen for _, clouds_seen in phases[:-1]])
@@ -98,7 +101,8 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
     # have discovered each other (about a second); a frame lost before is asked again for
     assert set(by_phase[1].tolist()) <= set(stamps[5:7]), logs
     assert by_phase[2].tolist() and by_phase[2][0] == references[2], logs
-    assert by_phase[3].tolist() == stamps[10:12] and by_phase[4].tolist() == stamps[:3], logs
+    assert by_phase[3].tolist() == stamps[10:12] and by_phase[4].tolist() == stamps[:4], logs
+    assert by_phase[5].tolist() == stamps[:4], logs
     sequence = EndoNerfSequence(small_phantom, clean=False)
     p = sequence.intrinsics.p
     phase_of = np.searchsorted([clouds_seen for _, clouds_seen in phases],

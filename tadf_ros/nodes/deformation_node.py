@@ -213,6 +213,7 @@ class DeformationNode(StreamNode):
         self._awaiting_reference: deque[tuple[int, dict, float]] = deque()
         self._reference_lock = threading.Lock()
         self._reset_asked_for: int | None = None
+        self._restart_pending = False  # stamps jumped back since this node's reference began
         if self._follow:
             self.create_subscription(rclpy_class('std_msgs/msg/Header'),
                                      contract.TRACKING_REFERENCE, self._tracker_reference,
@@ -358,15 +359,19 @@ class DeformationNode(StreamNode):
         """Whether this frame starts this node's reference (it is the tracker's reference
         frame); InputError while this node's reference is not the one the frame's displacement
         refers to (the latest tracker reference with a stamp not after the frame's)."""
-        self._take_reset_request()  # a jump back in time: the tracker's reference decides
+        if self._take_reset_request():
+            # a jump back in time: this node's reference starts again at the tracker's next
+            # one, even when that has the stamp of the current one (a bag played again)
+            self._restart_pending = True
         tracker = next((r for r in reversed(self._tracker_references) if r <= stamp_ns), None)
         if tracker is None:
             raise InputError('reference_unknown', 'the frame is older than every '
                              'tracking/reference received')
         own = self.session.reference
-        if own is not None and own.stamp_ns == tracker:
+        if own is not None and own.stamp_ns == tracker and not self._restart_pending:
             return False
         if tracker == stamp_ns:
+            self._restart_pending = False
             return True
         if self._reset_asked_for != tracker:
             self._reset_asked_for = tracker
