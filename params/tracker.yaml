@@ -22,7 +22,7 @@
     transport.mask: raw
     inputs.use_camera_info: true
     publish_heatmap: true
-    worker.queue_size: 2
+    worker.queue_size: 4
     worker.blas_threads: 1
     diagnostics_period_s: 1.0
     qos.reliability: best_effort

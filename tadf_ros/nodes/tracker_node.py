@@ -49,7 +49,7 @@ PARAMETERS = [
                   'received is used) and check its size against the image'),
     ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap and '
                   'tracking/heatmap/compressed (jpeg)', read_only=False),
-    ParameterSpec('worker.queue_size', 2, 'frames waiting for the tracker; the oldest is '
+    ParameterSpec('worker.queue_size', 4, 'frames waiting for the tracker; the oldest is '
                   'dropped (and counted) beyond this', 1, 100),
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
