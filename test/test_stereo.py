@@ -5,25 +5,26 @@ from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 
 
-def test_stereo_depth_matches_the_phantom_depth():
+def _phantom_stereo_depth():
+    """(phantom config, its left view, the depth stereo finds from the pair)."""
     config = PhantomConfig(frames=3, width=320, height=256, seed=4)
     scene = PhantomScene(config)
     left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
     depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
                          StereoConfig(num_disparities=48))
+    return config, left, depth
+
+
+def test_stereo_depth_matches_the_phantom_depth():
+    _, left, depth = _phantom_stereo_depth()
     valid = np.isfinite(depth)
     assert valid.mean() > 0.7
     error = np.abs(depth - left.depth_m)[valid]
     assert np.median(error) < 0.001
 
 
-
 def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():
-    config = PhantomConfig(frames=3, width=320, height=256, seed=4)
-    scene = PhantomScene(config)
-    left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
-    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
-                         StereoConfig(num_disparities=48))
+    config, left, depth = _phantom_stereo_depth()
     smallest = np.min(config.intrinsics.fx * config.baseline_m / left.depth_m)  # 16 px
     seen = depth[:, int(smallest) + 10:48]  # within the disparity range, seen by both cameras
     assert np.isfinite(seen).mean() > 0.9

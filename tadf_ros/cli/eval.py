@@ -13,7 +13,7 @@ from tadf_ros.cli.common import run_command
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.model import TADFConfig
 from tadf_ros.tracking import GridSpec
 from tadf_ros.tracking.instruments import DETECTION_MODES
@@ -78,8 +78,9 @@ def _main(argv: list[str] | None = None) -> int:
             raise CommandError(f'{args.query_uv} must hold (N, 2) pixels, holds {query_uv.shape}')
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
-    if not 0 <= args.fill_depth_holes <= 64:
-        raise CommandError(f'--fill-depth-holes must be in [0, 64], got {args.fill_depth_holes}')
+    if not 0 <= args.fill_depth_holes <= LARGEST_MAX_HOLE_PX:
+        raise CommandError(f'--fill-depth-holes must be in [0, {LARGEST_MAX_HOLE_PX:g}], got '
+                           f'{args.fill_depth_holes}')
     data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection,
                              depth_fill_holes_px=args.fill_depth_holes)
     results = []

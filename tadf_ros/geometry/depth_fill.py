@@ -15,16 +15,21 @@ import numpy as np
 from tadf_ros.errors import ConfigError
 
 DEFAULT_MAX_HOLE_PX = 8.0
+LARGEST_MAX_HOLE_PX = 64.0  # the largest setting the node and tadf-eval accept
+
+
+def _fill_sources(depth_m: np.ndarray, excluded: np.ndarray | None) -> np.ndarray:
+    """(H, W) bool: the pixels whose depth may fill a hole (measured, not excluded)."""
+    source = np.isfinite(depth_m) & (depth_m > 0)
+    return source if excluded is None else source & ~excluded
 
 
 def fillable_holes(depth_m: np.ndarray, max_hole_px: float,
                    excluded: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: the invalid pixels (not ``excluded``) of holes whose every pixel lies
     within ``max_hole_px`` of valid depth."""
-    invalid = ~np.isfinite(depth_m) | (depth_m <= 0)
-    if excluded is not None:
-        invalid &= ~excluded
-    source = ~invalid if excluded is None else ~invalid & ~excluded
+    source = _fill_sources(depth_m, excluded)
+    invalid = ~source if excluded is None else ~source & ~excluded
     if max_hole_px <= 0 or not invalid.any() or not source.any():
         return np.zeros(depth_m.shape, bool)
     distance = cv2.distanceTransform((~source).astype(np.uint8), cv2.DIST_L2, 3)
@@ -46,9 +51,7 @@ def fill_depth_holes(depth_m: np.ndarray, max_hole_px: float,
     holes = fillable_holes(depth, max_hole_px, excluded)
     if not holes.any():
         return depth
-    source = np.isfinite(depth) & (depth > 0)
-    if excluded is not None:
-        source &= ~excluded
+    source = _fill_sources(depth, excluded)
     radius = int(np.ceil(max_hole_px)) + 1
     size, sigma = (2 * radius + 1, 2 * radius + 1), radius / 2
     weight = cv2.GaussianBlur(source.astype(np.float32), size, sigma)

@@ -19,7 +19,7 @@ from msg_adapters import point_stamped_to_array, positions_to_pose_array, serial
 from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
 from tadf_ros.errors import CheckpointError, ConfigError, ExportError, InputError, TadfError
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -63,7 +63,8 @@ PARAMETERS = [
     ParameterSpec('stereo.block_size', 5, 'SGBM block size (odd)', 1, 31),
     ParameterSpec('depth.fill_holes_px', DEFAULT_MAX_HOLE_PX, 'holes in the depth (highlights, '
                   'stereo mismatches) whose every pixel lies within this of valid depth are '
-                  'filled from their rim; wider regions stay invalid (px; 0: none)', 0.0, 64.0),
+                  'filled from their rim; wider regions stay invalid (px; 0: none)', 0.0,
+                  LARGEST_MAX_HOLE_PX),
     ParameterSpec('camera_pose.enabled', False, 'synchronise with camera/pose (the left camera '
                   'optical frame in a fixed frame) and leave the camera\'s own motion out of the '
                   'deformation (outputs stay in the current camera frame)'),
