@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.colormap import viridis
-from tadf_ros.geometry.pinhole import depth_to_points
+from tadf_ros.geometry.pinhole import sampled_depth_to_points
 
 
 def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
@@ -17,13 +17,15 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
                max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
 
+    A vertex takes the median of the valid depths within stride / 2 px of its pixel (stereo
+    depth is too noisy for a mesh of single pixels) and exists only where its pixel has depth.
     Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
     of their depth (an occlusion edge), are left out.
     """
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    points = depth_to_points(depth, intrinsics, stride)
+    points = sampled_depth_to_points(_median_samples(depth, stride), intrinsics, stride)
     rows, cols = points.shape[:2]
     vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -38,6 +40,23 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     remap = np.full(len(vertices), -1)
     remap[used] = np.arange(len(used))
     return vertices[used], remap[faces]
+
+
+def _median_samples(depth: np.ndarray, stride: int) -> np.ndarray:
+    """Every ``stride``-th depth of every ``stride``-th row, as the median of the valid depths in
+    the square of radius stride // 2 around it; NaN where that pixel's own depth is."""
+    radius = stride // 2
+    centres = depth[::stride, ::stride]
+    if radius == 0:
+        return centres
+    padded = np.pad(depth, radius, constant_values=np.nan)
+    side = 2 * radius + 1
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side))[::stride, ::stride]
+    values = np.sort(windows.reshape(*centres.shape, side * side), axis=-1)  # NaN last
+    valid = np.isfinite(values).sum(axis=-1, keepdims=True)
+    low = np.take_along_axis(values, np.maximum(valid - 1, 0) // 2, axis=-1)
+    high = np.take_along_axis(values, valid // 2 - (valid == 0), axis=-1)
+    return np.where(np.isfinite(centres), 0.5 * (low + high)[..., 0], np.nan)
 
 
 def decimated(vertices: np.ndarray, faces: np.ndarray,

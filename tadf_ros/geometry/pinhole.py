@@ -38,11 +38,17 @@ def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                     stride: int = 1) -> np.ndarray:
     """(H, W) depth -> (H, W, 3) points (NaN where invalid); with ``stride``, only every
     ``stride``-th pixel of every ``stride``-th row, (ceil(H / stride), ceil(W / stride), 3)."""
-    sampled = depth_m[::stride, ::stride]
-    rows, cols = sampled.shape
+    return sampled_depth_to_points(depth_m[::stride, ::stride], intrinsics, stride)
+
+
+def sampled_depth_to_points(sampled_depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                            stride: int) -> np.ndarray:
+    """(rows, cols) depths of every ``stride``-th pixel of every ``stride``-th row ->
+    (rows, cols, 3) points."""
+    rows, cols = sampled_depth_m.shape
     v, u = np.mgrid[0:rows, 0:cols] * stride
     uv = np.stack([u.reshape(-1), v.reshape(-1)], axis=-1)
-    return backproject(uv, sampled.reshape(-1), intrinsics).reshape(rows, cols, 3)
+    return backproject(uv, sampled_depth_m.reshape(-1), intrinsics).reshape(rows, cols, 3)
 
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
