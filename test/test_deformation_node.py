@@ -35,6 +35,7 @@ DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), 
                '-p', 'model.width:=32',
                '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
                '-p', 'model.takeover_agreement_m:=1.0',
+               '-p', 'model.takeover_image_agreement_px:=0.0',
                '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
                '-p', 'mesh.publish_rate_hz:=0.0',  # every frame's mesh
                '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']

@@ -25,6 +25,7 @@ def frames(small_phantom):
 def _session(agreement_m: float, **changes) -> tuple[DeformationSession, list[Exception]]:
     errors: list[Exception] = []
     changes.setdefault('training_process', False)
+    changes.setdefault('takeover_image_agreement_px', 0.0)  # its own tests below
     changes.setdefault('model', small_model_config())
     config = SessionConfig(points_stride_px=16, mesh_stride_px=8,
                            schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
@@ -82,6 +83,39 @@ def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
     assert not errors
     assert trusted.source == 'model' and handed_back.source == 'direct'
     np.testing.assert_array_equal(handed_back.x_ref, session.reference.x_ref)
+
+
+def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):
+    sources = {}
+    for window in (3, 100):
+        session, errors = _session(agreement_m=1.0, takeover_image_agreement_px=1000.0,
+                                   takeover_window_frames=window)
+        try:
+            _feed_until_model_ready(session, frames)
+            sources[window] = [session.process(frame).source for frame in frames[4:12]]
+        finally:
+            session.stop_training()
+        assert not errors
+        assert 0 < session.statistics().model_track_difference_px < 1000
+    first_model = sources[3].index('model')
+    assert first_model <= 2 and set(sources[3][first_model:]) == {'model'}
+    assert set(sources[100]) == {'direct'}
+
+
+def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
+    session, errors = _session(agreement_m=1.0, takeover_image_agreement_px=1000.0,
+                               takeover_window_frames=2)
+    try:
+        _feed_until_model_ready(session, frames)
+        trusted = [session.process(frame).source for frame in frames[4:6]][-1]
+        off_track_px = session.statistics().model_track_difference_px
+        # a limit that the model's distance from the tracks exceeds many times
+        session.config = replace(session.config, takeover_image_agreement_px=off_track_px / 10)
+        kept_off = [session.process(frame).source for frame in frames[6:10]]
+    finally:
+        session.stop_training()
+    assert not errors
+    assert trusted == 'model' and kept_off == ['direct'] * 4
 
 
 @pytest.mark.slow

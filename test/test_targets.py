@@ -112,6 +112,8 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
         assert future.result().message == '3 target(s) removed'
         assert _set_parameter(node, executor, 'mesh.publish_rate_hz', 0.0).successful
         assert _set_parameter(node, executor, 'model.takeover_agreement_m', 0.002).successful
+        assert _set_parameter(node, executor, 'model.takeover_image_agreement_px',
+                              2.0).successful
         assert _set_parameter(node, executor, 'instruments.max_saturation', 0.2).successful
         refused = _set_parameter(node, executor, 'points.stride_px', 4)
         assert not refused.successful and 'read-only' in refused.reason

@@ -5,6 +5,7 @@ The node holds parameters, topics, services and diagnostics; the work is a Defor
 
 from __future__ import annotations
 
+import functools
 import sys
 import threading
 import time
@@ -92,6 +93,13 @@ PARAMETERS = [
                   'over only once its median difference from the direct estimate (on points '
                   'both know) is below this (m), and hands back while it exceeds twice this',
                   0.0, 1.0, read_only=False),
+    ParameterSpec('model.takeover_image_agreement_px', 1.0, 'and only once the median distance '
+                  'in the image between the model\'s points and the tracked pixels (points both '
+                  'estimate; median over model.takeover_window_frames frames) is below this '
+                  '(px; 0: not checked); it hands back while that exceeds 1.5 x this',
+                  0.0, 1000.0, read_only=False),
+    ParameterSpec('model.takeover_window_frames', 15, 'frames over which the image distance of '
+                  'model.takeover_image_agreement_px is taken', 1, 10000),
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
                   'model surface)'),
@@ -170,6 +178,8 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         depth_fill_holes_px=values['depth.fill_holes_px'],
         model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
         takeover_agreement_m=values['model.takeover_agreement_m'],
+        takeover_image_agreement_px=values['model.takeover_image_agreement_px'],
+        takeover_window_frames=values['model.takeover_window_frames'],
         fill_without_depth=values['model.fill_without_depth'],
         direct_max_neighbour_difference_m=values['direct.max_neighbour_difference_m'],
         training_process=values['model.training_process'],
@@ -230,7 +240,8 @@ class DeformationNode(StreamNode):
             threading.Thread(target=self._autosave, args=(values['checkpoint.autosave_period_s'],),
                              name='checkpoint_autosave', daemon=True).start()
         self._start_streams(values, streams)
-        self.runtime_handlers['model.takeover_agreement_m'] = self._set_takeover_agreement
+        for name in ('takeover_agreement_m', 'takeover_image_agreement_px'):
+            self.runtime_handlers[f'model.{name}'] = functools.partial(self._set_gate, name)
         self.create_service(Trigger, '~/save_checkpoint', self._save_service)
         model = self.session.config.model.trainer.device if values['model.enabled'] else None
         self.get_logger().info(
@@ -290,8 +301,8 @@ class DeformationNode(StreamNode):
             self._warn_once('ply_export', f'{error} (export.ply_dir; the topics go on, '
                             'failures counted as ply_export_failures)')
 
-    def _set_takeover_agreement(self, value: float) -> None:
-        self.session.config = replace(self.session.config, takeover_agreement_m=float(value))
+    def _set_gate(self, name: str, value: float) -> None:
+        self.session.config = replace(self.session.config, **{name: float(value)})
 
     def _add_target(self, message: Any) -> None:
         reference = self.session.reference
@@ -442,6 +453,7 @@ class DeformationNode(StreamNode):
             'estimate_source': statistics.source,
             'max_displacement_mm': f'{maximum * 1e3:.2f}',
             'model_direct_difference_mm': f'{statistics.model_direct_difference_m * 1e3:.2f}',
+            'model_track_difference_px': f'{statistics.model_track_difference_px:.2f}',
             'model_iterations': statistics.model_iterations,
             'training_iterations_per_s': f'{statistics.iterations_per_second:.2f}',
             'loss': f'{statistics.loss:.5f}',

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -20,7 +21,7 @@ from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
-from tadf_ros.geometry.pinhole import regular_query_grid
+from tadf_ros.geometry.pinhole import project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
@@ -47,6 +48,11 @@ class SessionConfig:
     # points both know) is at most this, after schedule.takeover_iterations, and hands back
     # to it while the difference exceeds twice this
     takeover_agreement_m: float = 0.001
+    # and, in the image, once the median distance between where the model and the tracks put
+    # the points both estimate, the median over the last takeover_window_frames frames, is at
+    # most this (px; 0: not checked); it hands back while that exceeds 1.5 x this
+    takeover_image_agreement_px: float = 1.0
+    takeover_window_frames: int = 15
     # once trusted, the model also estimates reference points without measured depth (their
     # x_ref where the pixel's ray meets the model's surface)
     fill_without_depth: bool = True
@@ -104,6 +110,7 @@ class SessionStatistics:
     source: str = 'none'
     max_displacement_m: float = 0.0
     model_direct_difference_m: float = float('nan')
+    model_track_difference_px: float = float('nan')  # the image gate's windowed median
     model_iterations: int = 0
     iterations_per_second: float = 0.0
     loss: float = float('nan')
@@ -127,6 +134,7 @@ class DeformationSession:
         self._last_source = 'none'
         self._last_max_m = 0.0
         self._last_difference_m = float('nan')
+        self._image_differences: deque[float] = deque(maxlen=config.takeover_window_frames)
 
     # frames ------------------------------------------------------------------------------
     def with_depth(self, frame: InputFrame) -> InputFrame:
@@ -206,6 +214,7 @@ class DeformationSession:
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
         self._model_trusted = False
+        self._image_differences.clear()
         self._surface = None
         if config.model_enabled:
             model_config, stamp_ns = config.model, frame.stamp_ns
@@ -245,17 +254,42 @@ class DeformationSession:
         x_ref = self._model_reference(query)
         model = query.deformation(x_ref, frame.stamp_ns, frame.displacement)
         both = np.isfinite(direct).all(axis=1) & np.isfinite(model).all(axis=1)
-        difference = (float(np.median(np.linalg.norm(model[both] - direct[both], axis=1)))
-                      if both.any() else float('inf'))
-        self._last_difference_m = difference
-        agreement = self.config.takeover_agreement_m
-        if difference <= agreement:
-            self._model_trusted = True
-        elif difference > 2 * agreement:
-            self._model_trusted = False
+        if both.any():
+            self._last_difference_m = float(np.median(
+                np.linalg.norm(model[both] - direct[both], axis=1)))
+            # direct's points project onto the tracked pixels
+            off_track = np.linalg.norm(
+                project(x_ref[both] + model[both], frame.intrinsics)
+                - project(reference.x_ref[both] + direct[both], frame.intrinsics), axis=1)
+            self._image_differences.append(float(np.nanmedian(off_track)))
+        else:
+            self._last_difference_m = float('inf')
+        self._model_trusted = self._gate(self._model_trusted)
         if self._model_trusted:
             return model, x_ref, 'model'
         return direct, reference.x_ref, 'direct'
+
+    def _gate(self, trusted: bool) -> bool:
+        """Whether the model is trusted now. It takes over once it agrees with the direct
+        estimate in 3D (median) and with the tracks in the image (median over a full window of
+        frames), and hands back when either difference grows past its margin."""
+        config = self.config
+        in_3d, limit_m = self._last_difference_m, config.takeover_agreement_m
+        in_image, limit_px = self.image_difference_px, config.takeover_image_agreement_px
+        if limit_px <= 0:
+            in_image, limit_px = 0.0, 1.0
+        elif len(self._image_differences) < config.takeover_window_frames and not trusted:
+            return False
+        if trusted:
+            return in_3d <= 2 * limit_m and in_image <= 1.5 * limit_px
+        return in_3d <= limit_m and in_image <= limit_px
+
+    @property
+    def image_difference_px(self) -> float:
+        """The median over the window of the frames' median distance between the model's points
+        and the tracks in the image (px; NaN before a model)."""
+        values = self._image_differences
+        return float(np.median(values)) if values else float('nan')
 
     def _model_reference(self, query: object) -> np.ndarray:
         """The reference points, those without depth placed on the model's surface (once per
@@ -335,6 +369,7 @@ class DeformationSession:
         statistics = SessionStatistics(
             source=self._last_source, max_displacement_m=self._last_max_m,
             model_direct_difference_m=self._last_difference_m,
+            model_track_difference_px=self.image_difference_px,
             mesh_source=self.reference.mesh_source if self.reference else '')
         if background is not None:
             progress = background.progress
