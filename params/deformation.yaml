@@ -42,7 +42,7 @@
     checkpoint.start_fresh_if_unreadable: false
     reference.follow_tracker: true
     reference.tracker_reset_service: tadf_tracker/reset_reference
-    worker.queue_size: 4
+    worker.queue_size: 8
     worker.blas_threads: 1
     diagnostics_period_s: 1.0
     inputs.use_mask: true

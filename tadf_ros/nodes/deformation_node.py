@@ -133,8 +133,9 @@ PARAMETERS = [
     ParameterSpec('reference.tracker_reset_service', 'tadf_tracker/reset_reference', 'the '
                   'tracker\'s reset service: called by this node\'s ~/reset_reference, and when '
                   'this node has no frame of the tracker\'s reference (it started later)'),
-    ParameterSpec('worker.queue_size', 4, 'frames waiting for the worker; the oldest is dropped '
-                  '(and counted) beyond this', 1, 100),
+    ParameterSpec('worker.queue_size', 8, 'frames waiting for the worker (a new reference takes '
+                  'it about 0.1 s at 640 x 512); the oldest is dropped (and counted) beyond this',
+                  1, 100),
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *MASK_PARAMETERS,
