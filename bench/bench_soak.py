@@ -42,8 +42,9 @@ def _stamp_ns(cdr: bytes) -> int:
 class FrameLedger:
     """Latency and drops per window of time, from image and points arrivals."""
 
-    def __init__(self, start: float) -> None:
+    def __init__(self, start: float, seconds: float) -> None:
         self.start = start
+        self.seconds = seconds  # images after this are not counted (the player's last ones)
         self.waiting: dict[int, float] = {}  # stamp -> arrival of its image
         self.latency: dict[int, list[float]] = {}  # window -> latencies (ms)
         self.dropped: dict[int, int] = {}
@@ -55,6 +56,8 @@ class FrameLedger:
         return int((arrival - self.start) // WINDOW_S)
 
     def image(self, stamp: int, arrival: float) -> None:
+        if arrival - self.start >= self.seconds:
+            return
         self.images += 1
         self.first_stamp = stamp if self.first_stamp is None else min(stamp, self.first_stamp)
         if stamp in self.waiting:  # the bag came round again: the last one never came out
@@ -127,7 +130,7 @@ def main() -> None:
     node = rclpy.create_node('bench_soak')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    ledger = FrameLedger(time.monotonic())
+    ledger = FrameLedger(time.monotonic(), args.seconds)
     node.create_subscription(rclpy_class('sensor_msgs/msg/Image'), IMAGE,
                              lambda data: ledger.image(_stamp_ns(data), time.monotonic()),
                              QoSProfile(depth=100), raw=True)

@@ -26,7 +26,7 @@
     model.buffer_frames: 200
     model.takeover_iterations: 100
     model.takeover_agreement_m: 0.001
-    model.takeover_image_agreement_px: 1.0
+    model.takeover_image_agreement_px: 0.6
     model.takeover_window_frames: 15
     model.fill_without_depth: true
     model.training_process: true

@@ -50,8 +50,9 @@ class SessionConfig:
     takeover_agreement_m: float = 0.001
     # and, in the image, once the median distance between where the model and the tracks put
     # the points both estimate, the median over the last takeover_window_frames frames, is at
-    # most this (px; 0: not checked); it hands back while that exceeds 1.5 x this
-    takeover_image_agreement_px: float = 1.0
+    # most this (px; 0: not checked); it hands back at a frame whose own distance exceeds
+    # 1.5 x this
+    takeover_image_agreement_px: float = 0.6
     takeover_window_frames: int = 15
     # once trusted, the model also estimates reference points without measured depth (their
     # x_ref where the pixel's ray meets the model's surface)
@@ -270,19 +271,19 @@ class DeformationSession:
         return direct, reference.x_ref, 'direct'
 
     def _gate(self, trusted: bool) -> bool:
-        """Whether the model is trusted now. It takes over once it agrees with the direct
-        estimate in 3D (median) and with the tracks in the image (median over a full window of
-        frames), and hands back when either difference grows past its margin."""
+        """Whether the model is trusted for this frame. It takes over once it agrees with the
+        direct estimate in 3D (median) and with the tracks in the image (median over a full
+        window of frames), and hands back at the first frame where the 3D difference exceeds
+        twice its limit or the frame's own image distance 1.5 x its limit (a snapshot of the
+        model grows worse with every frame it has not been trained on)."""
         config = self.config
         in_3d, limit_m = self._last_difference_m, config.takeover_agreement_m
-        in_image, limit_px = self.image_difference_px, config.takeover_image_agreement_px
-        if limit_px <= 0:
-            in_image, limit_px = 0.0, 1.0
-        elif len(self._image_differences) < config.takeover_window_frames and not trusted:
-            return False
+        limit_px, window = config.takeover_image_agreement_px, self._image_differences
         if trusted:
-            return in_3d <= 2 * limit_m and in_image <= 1.5 * limit_px
-        return in_3d <= limit_m and in_image <= limit_px
+            return in_3d <= 2 * limit_m and (limit_px <= 0 or window[-1] <= 1.5 * limit_px)
+        return in_3d <= limit_m and (limit_px <= 0 or (
+            len(window) == config.takeover_window_frames
+            and self.image_difference_px <= limit_px))
 
     @property
     def image_difference_px(self) -> float:
