@@ -15,6 +15,7 @@ import pytest
 from msg_adapters import pointcloud_to_array
 from msg_adapters.flavours import deserialize
 from ros_helpers import (
+    DIAGNOSTICS,
     NODE_INPUTS,
     NODE_SUBSCRIBERS,
     SMALL_GRID,
@@ -48,7 +49,8 @@ def _x_ref(data):
 @pytest.mark.slow
 def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path):
     node, executor = ros_node
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2'})
+    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
     checkpoint = tmp_path / 'autosave.pt'
     autosave = ['-p', f'checkpoint.save_path:={checkpoint}',
                 '-p', 'checkpoint.autosave_period_s:=1.0']
@@ -56,6 +58,8 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
     deformation = start('tadf-deformation', *DEFORMATION, *autosave)
     logs = []
     try:
+        # a frame published before the node matched the tracker's publisher would be lost
+        assert spin_until(executor, collector.deformation_sees_tracker, 30), stop(deformation)
         first = _play(phantom_bag, '--duration', '0.37')  # frames 0-5
         assert spin_until(executor, lambda: collector.count(POINTS) >= 6, 60), stop(deformation)
         assert spin_until(executor, checkpoint.exists, 30), stop(deformation)
@@ -65,10 +69,18 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
         started = time.monotonic()
         deformation = start('tadf-deformation', *DEFORMATION, *autosave,
                             '-p', f'checkpoint.resume_path:={checkpoint}')
+
+        def resumed_node_sees_tracker():  # the killed node's last reports had published frames
+            return (collector.last_status('tadf_deformation').get('frames_published') == '0'
+                    and collector.deformation_sees_tracker())
+
+        assert spin_until(executor, resumed_node_sees_tracker, 30), stop(deformation)
+        ready = time.monotonic() - started
         second = _play(phantom_bag, '--start-offset', '0.37')  # frames 6-11
         assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
-        print(f'the resumed node published {time.monotonic() - started:.1f} s after its start '
-              '(the player waits 2 s before it plays)')
+        print(f'the resumed node reported the tracker matched {ready:.1f} s after its start and '
+              f'published {time.monotonic() - started:.1f} s after it (the player waits 2 s '
+              'before it plays)')
         assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 30)
         assert second.wait(timeout=30) == 0
     finally:
