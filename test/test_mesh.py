@@ -1,4 +1,4 @@
-"""Depth-map meshes: noise smoothed, holes and occlusion edges left open."""
+"""Depth-map meshes: noise and millimetre steps smoothed, holes and occlusion edges left open."""
 
 import numpy as np
 
@@ -27,4 +27,12 @@ def test_holes_stay_open_and_occlusion_edges_are_cut():
     assert not ((u > 21) & (u < 39) & (v > 41) & (v < 59)).any()
     corners = vertices[faces][..., 2]
     assert (corners.max(axis=1) - corners.min(axis=1) < 0.01).all()
-    assert np.isin(np.round(vertices[:, 2], 6), [0.05, 0.08]).all()  # the median keeps the step
+    assert np.isin(np.round(vertices[:, 2], 6), [0.05, 0.08]).all()  # no blur across the step
+
+
+def test_depth_in_whole_millimetres_gives_a_mesh_without_terraces():
+    true = 0.04 + 0.0001 * np.arange(160)[None].repeat(128, axis=0)  # a step every 10 px
+    vertices, _ = depth_mesh(np.round(true * 1000) / 1000, CAMERA, stride=4)
+    column = np.round(vertices[:, 0] / vertices[:, 2] * 200.0 + 80.0)
+    residual = np.sqrt(((vertices[:, 2] - (0.04 + 0.0001 * column)) ** 2).mean())
+    assert residual < 0.5 * 0.001 / np.sqrt(12)  # half the error of millimetre steps

@@ -17,15 +17,15 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
                max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
 
-    A vertex takes the median of the valid depths within stride / 2 px of its pixel (stereo
-    depth is too noisy for a mesh of single pixels) and exists only where its pixel has depth.
+    A vertex takes the robust mean of the depths within ``stride`` px of its pixel (see
+    ``_smoothed_samples``) and exists only where its pixel has depth.
     Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
     of their depth (an occlusion edge), are left out.
     """
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    points = sampled_depth_to_points(_median_samples(depth, stride), intrinsics, stride)
+    points = sampled_depth_to_points(_smoothed_samples(depth, stride), intrinsics, stride)
     rows, cols = points.shape[:2]
     vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -42,21 +42,25 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     return vertices[used], remap[faces]
 
 
-def _median_samples(depth: np.ndarray, stride: int) -> np.ndarray:
-    """Every ``stride``-th depth of every ``stride``-th row, as the median of the valid depths in
-    the square of radius stride // 2 around it; NaN where that pixel's own depth is."""
-    radius = stride // 2
+def _smoothed_samples(depth: np.ndarray, stride: int,
+                      max_deviation: float = 0.05) -> np.ndarray:
+    """Every ``stride``-th depth of every ``stride``-th row, as the mean of the valid depths
+    within ``stride`` px of it that lie within ``max_deviation`` of their median (an
+    occlusion edge or a stereo speckle does not blur in); NaN where that pixel's own depth is.
+    Depth in whole millimetres (16UC1) is terraced, and stereo depth noisy: the vertices of
+    single pixels make a spiky mesh."""
     centres = depth[::stride, ::stride]
-    if radius == 0:
-        return centres
-    padded = np.pad(depth, radius, constant_values=np.nan)
-    side = 2 * radius + 1
+    padded = np.pad(depth, stride, constant_values=np.nan)
+    side = 2 * stride + 1
     windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side))[::stride, ::stride]
     values = np.sort(windows.reshape(*centres.shape, side * side), axis=-1)  # NaN last
     valid = np.isfinite(values).sum(axis=-1, keepdims=True)
     low = np.take_along_axis(values, np.maximum(valid - 1, 0) // 2, axis=-1)
     high = np.take_along_axis(values, valid // 2 - (valid == 0), axis=-1)
-    return np.where(np.isfinite(centres), 0.5 * (low + high)[..., 0], np.nan)
+    median = 0.5 * (low + high)
+    near = np.abs(values - median) <= max_deviation * median  # False for NaN
+    mean = np.where(near, values, 0.0).sum(axis=-1) / np.maximum(near.sum(axis=-1), 1)
+    return np.where(np.isfinite(centres), mean, np.nan)
 
 
 def decimated(vertices: np.ndarray, faces: np.ndarray,

@@ -95,9 +95,9 @@ PARAMETERS = [
                   0.0, 1.0, read_only=False),
     ParameterSpec('model.takeover_image_agreement_px', 0.6, 'and only once the median distance '
                   'in the image between the model\'s points and the tracked pixels (points both '
-                  'estimate; median over model.takeover_window_frames frames) is below this '
-                  '(px; 0: not checked); it hands back at a frame whose own distance exceeds '
-                  '1.5 x this', 0.0, 1000.0, read_only=False),
+                  'estimate; median over model.takeover_window_frames frames, and in the '
+                  'frame) is below this (px; 0: not checked); it hands back at a frame whose '
+                  'own distance exceeds 1.5 x this', 0.0, 1000.0, read_only=False),
     ParameterSpec('model.takeover_window_frames', 15, 'frames over which the image distance of '
                   'model.takeover_image_agreement_px is taken', 1, 10000),
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '

@@ -273,9 +273,9 @@ class DeformationSession:
     def _gate(self, trusted: bool) -> bool:
         """Whether the model is trusted for this frame. It takes over once it agrees with the
         direct estimate in 3D (median) and with the tracks in the image (median over a full
-        window of frames), and hands back at the first frame where the 3D difference exceeds
-        twice its limit or the frame's own image distance 1.5 x its limit (a snapshot of the
-        model grows worse with every frame it has not been trained on)."""
+        window of frames, and in this frame), and hands back at the first frame whose 3D
+        difference exceeds twice its limit or whose own image distance 1.5 x its limit (a
+        snapshot of the model grows worse with every frame it has not been trained on)."""
         config = self.config
         in_3d, limit_m = self._last_difference_m, config.takeover_agreement_m
         limit_px, window = config.takeover_image_agreement_px, self._image_differences
@@ -283,7 +283,7 @@ class DeformationSession:
             return in_3d <= 2 * limit_m and (limit_px <= 0 or window[-1] <= 1.5 * limit_px)
         return in_3d <= limit_m and (limit_px <= 0 or (
             len(window) == config.takeover_window_frames
-            and self.image_difference_px <= limit_px))
+            and self.image_difference_px <= limit_px and window[-1] <= limit_px))
 
     @property
     def image_difference_px(self) -> float:
