@@ -39,3 +39,24 @@ def test_neighbourhood_check_refuses_a_point_that_jumps_alone_and_keeps_smooth_m
     checked = check(isolated)  # 30 has no known neighbour, 60 and 61 only each other
     assert np.isnan(checked[30]).all() and np.isnan(checked[[60, 61]]).all()
     np.testing.assert_array_equal(NeighbourhoodCheck(uv, 0.0)(jumped), jumped)
+
+
+def test_a_depth_radius_takes_the_millimetre_steps_out_of_direct():
+    camera = CameraIntrinsics.pinhole(160, 128, 200.0, 200.0, 79.5, 63.5)
+    columns = np.arange(160)[None].repeat(128, axis=0)
+
+    def tilted(shift_px):  # a plane rising 0.1 mm a pixel, moved sideways, stored in whole mm
+        return np.round((0.04 + 0.0001 * (columns - shift_px)) * 1000) / 1000
+
+    rows, cols = np.mgrid[20:108:8, 20:140:8]
+    uv = np.stack([cols.ravel(), rows.ravel()], -1).astype(float)
+    field = np.zeros((128, 160, 2), np.float32)
+    field[..., 0] = 3.0
+    true_z = 0.04 + 0.0001 * uv[:, 0]  # each point keeps its depth as it moves
+    errors = {}
+    for radius in (0, 4):
+        x_ref = reference_points(uv, tilted(0), camera, depth_radius_px=radius)
+        delta = direct_deformation(uv, x_ref, field, tilted(3), camera, depth_radius_px=radius)
+        errors[radius] = np.sqrt(((x_ref[:, 2] + delta[:, 2] - true_z) ** 2).mean())
+    assert errors[0] > 0.2e-3  # the steps' error, about 1 mm / sqrt(12)
+    assert errors[4] < 0.5 * errors[0]

@@ -14,6 +14,7 @@ from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
+from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.model import TADFConfig
 from tadf_ros.tracking import GridSpec
 from tadf_ros.tracking.instruments import DETECTION_MODES
@@ -58,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
                         'of valid depth, as the deformation node does (default '
                         f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
                         'depth')
+    parser.add_argument('--depth-radius', type=int, default=0, metavar='PX',
+                        help='direct and the reference points take the robust mean of the '
+                        'depths within PX of their pixel, as the deformation node\'s '
+                        'direct.depth_radius_px (default 0: the pixel\'s own depth)')
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -81,6 +86,9 @@ def _main(argv: list[str] | None = None) -> int:
     if not 0 <= args.fill_depth_holes <= LARGEST_MAX_HOLE_PX:
         raise CommandError(f'--fill-depth-holes must be in [0, {LARGEST_MAX_HOLE_PX:g}], got '
                            f'{args.fill_depth_holes}')
+    if not 0 <= args.depth_radius <= MAX_DEPTH_RADIUS_PX:
+        raise CommandError(f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got '
+                           f'{args.depth_radius}')
     data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection,
                              depth_fill_holes_px=args.fill_depth_holes)
     results = []
@@ -90,7 +98,8 @@ def _main(argv: list[str] | None = None) -> int:
                                   iterations=args.iterations, config=config, query_uv=query_uv,
                                   query_stride_px=args.query_stride, eval_scale=args.eval_scale,
                                   report_at_s=tuple(args.report_at),
-                                  lpips_weights=args.lpips_weights)
+                                  lpips_weights=args.lpips_weights,
+                                  depth_radius_px=args.depth_radius)
             run_dir = args.out / f'{method}_noise{noise:g}'
             result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))
             results.append(result)

@@ -55,6 +55,9 @@ class EvalOptions:
     lpips_weights: Path | None = None
     # direct: refuse a point whose Δx differs from its 8 neighbours' median by more (m; 0: off)
     max_neighbour_difference_m: float = 0.003
+    # direct and the reference points: depth as the robust mean within this of the pixel (px;
+    # 0: the pixel's own)
+    depth_radius_px: int = 0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -191,7 +194,8 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     intrinsics = sequence.intrinsics
     uv = (options.query_uv if options.query_uv is not None
           else regular_query_grid(sequence.width, sequence.height, options.query_stride_px))
-    x_ref = reference_points(uv, frames[0].depth_m, intrinsics)
+    x_ref = reference_points(uv, frames[0].depth_m, intrinsics,
+                             depth_radius_px=options.depth_radius_px)
     result: dict = {'sequence': str(sequence.root), 'method': options.method,
                     'noise': options.noise, 'frames': len(frames), 'points': len(uv),
                     'tracks_forward_backward': data.tracks_forward_backward.as_dict()}
@@ -199,9 +203,9 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     if options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
         check = NeighbourhoodCheck(uv, options.max_neighbour_difference_m)
-        delta = np.stack([check(direct_deformation(uv, x_ref, data.fields[i], frames[i].depth_m,
-                                                   intrinsics, frames[i].tool_mask))
-                          for i in range(len(frames))])
+        delta = np.stack([check(direct_deformation(
+            uv, x_ref, data.fields[i], frames[i].depth_m, intrinsics, frames[i].tool_mask,
+            depth_radius_px=options.depth_radius_px)) for i in range(len(frames))])
         delta[cleared] = np.nan
         delta[0] = 0.0
         causal = True

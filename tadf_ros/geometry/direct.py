@@ -6,23 +6,33 @@ import cv2
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
 
 def reference_points(uv: np.ndarray, reference_depth_m: np.ndarray,
-                     intrinsics: CameraIntrinsics, speckle_fraction: float = 0.1) -> np.ndarray:
+                     intrinsics: CameraIntrinsics, speckle_fraction: float = 0.1,
+                     depth_radius_px: int = 0) -> np.ndarray:
     """x_o of reference pixels: (N, 3) metres, NaN where the reference depth is invalid or a
     speckle (see direct_deformation)."""
-    return backproject(uv, _depth_at(reference_depth_m, uv, speckle_fraction), intrinsics)
+    return backproject(uv, _depth_at(reference_depth_m, uv, speckle_fraction, depth_radius_px),
+                       intrinsics)
 
 
-def _depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float) -> np.ndarray:
+def _depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float,
+              radius_px: int = 0) -> np.ndarray:
     """Bilinear depth at ``uv``, NaN where it differs from its 5 x 5 neighbourhood's median by
-    more than ``speckle_fraction`` of it (a stereo speckle would throw the point far)."""
+    more than ``speckle_fraction`` of it (a stereo speckle would throw the point far); with
+    ``radius_px``, where it is valid, the robust mean of the depths within that of its nearest
+    pixel instead."""
     depth = sample_bilinear(depth_m, uv)
     local = sample_bilinear(_local_median(depth_m), uv)
     with np.errstate(invalid='ignore'):
         depth[~(np.abs(depth - local) <= speckle_fraction * local)] = np.nan
+    if radius_px > 0:
+        column, row = nearest_pixel(uv, depth_m.shape[1], depth_m.shape[0])
+        smoothed = robust_local_depth(np.asarray(depth_m, np.float64), row, column, radius_px)
+        depth = np.where(np.isfinite(depth), smoothed, np.nan)
     return depth
 
 
@@ -38,19 +48,20 @@ def _local_median(depth_m: np.ndarray) -> np.ndarray:
 def direct_deformation(uv: np.ndarray, x_reference: np.ndarray, displacement_px: np.ndarray,
                        depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                        excluded: np.ndarray | None = None,
-                       speckle_fraction: float = 0.1) -> np.ndarray:
+                       speckle_fraction: float = 0.1, depth_radius_px: int = 0) -> np.ndarray:
     """Δx (N, 3) metres: back-project uv + P̂_t(uv) with depth_t, minus x_reference.
 
     ``displacement_px`` is the dense field P̂_t (H, W, 2). NaN where any input is unknown, and
     where the tracked pixel falls on ``excluded`` pixels of frame t (the tool hides it: its
     depth is the tool's), and where the depth there differs from its neighbourhood's median by
-    more than ``speckle_fraction``.
+    more than ``speckle_fraction``. With ``depth_radius_px`` the depth is the robust mean of
+    the depths around the tracked pixel (see depth_smoothing), not its own.
     """
     moved_uv = uv + sample_bilinear(displacement_px, uv)
     depth = depth_m
     if excluded is not None:
         depth = np.where(excluded, np.nan, depth_m)
-    moved_depth = _depth_at(depth, moved_uv, speckle_fraction)
+    moved_depth = _depth_at(depth, moved_uv, speckle_fraction, depth_radius_px)
     if excluded is not None:
         height, width = excluded.shape
         column, row = nearest_pixel(moved_uv, width, height)

@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.colormap import viridis
+from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.pinhole import sampled_depth_to_points
 
 
@@ -17,15 +18,18 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
                max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
 
-    A vertex takes the robust mean of the depths within ``stride`` px of its pixel (see
-    ``_smoothed_samples``) and exists only where its pixel has depth.
+    A vertex takes the robust mean of the depths within ``stride`` px of its pixel (1 mm
+    terraces and stereo noise would make the mesh spiky) and exists only where its pixel has
+    depth.
     Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
     of their depth (an occlusion edge), are left out.
     """
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    points = sampled_depth_to_points(_smoothed_samples(depth, stride), intrinsics, stride)
+    rows, columns = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    points = sampled_depth_to_points(robust_local_depth(depth, rows, columns, stride),
+                                     intrinsics, stride)
     rows, cols = points.shape[:2]
     vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -40,27 +44,6 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     remap = np.full(len(vertices), -1)
     remap[used] = np.arange(len(used))
     return vertices[used], remap[faces]
-
-
-def _smoothed_samples(depth: np.ndarray, stride: int,
-                      max_deviation: float = 0.05) -> np.ndarray:
-    """Every ``stride``-th depth of every ``stride``-th row, as the mean of the valid depths
-    within ``stride`` px of it that lie within ``max_deviation`` of their median (an
-    occlusion edge or a stereo speckle does not blur in); NaN where that pixel's own depth is.
-    Depth in whole millimetres (16UC1) is terraced, and stereo depth noisy: the vertices of
-    single pixels make a spiky mesh."""
-    centres = depth[::stride, ::stride]
-    padded = np.pad(depth, stride, constant_values=np.nan)
-    side = 2 * stride + 1
-    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side))[::stride, ::stride]
-    values = np.sort(windows.reshape(*centres.shape, side * side), axis=-1)  # NaN last
-    valid = np.isfinite(values).sum(axis=-1, keepdims=True)
-    low = np.take_along_axis(values, np.maximum(valid - 1, 0) // 2, axis=-1)
-    high = np.take_along_axis(values, valid // 2 - (valid == 0), axis=-1)
-    median = 0.5 * (low + high)
-    near = np.abs(values - median) <= max_deviation * median  # False for NaN
-    mean = np.where(near, values, 0.0).sum(axis=-1) / np.maximum(near.sum(axis=-1), 1)
-    return np.where(np.isfinite(centres), mean, np.nan)
 
 
 def decimated(vertices: np.ndarray, faces: np.ndarray,

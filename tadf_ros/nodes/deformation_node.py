@@ -21,6 +21,7 @@ from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
 from tadf_ros.errors import CheckpointError, ConfigError, ExportError, InputError, TadfError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
+from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -46,6 +47,10 @@ PARAMETERS = [
                   'is refused (NaN) where it differs from the median of its 8 nearest '
                   "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
                   'across an edge jumps alone', 0.0, 1.0),
+    ParameterSpec('direct.depth_radius_px', 0, 'the direct estimate and the reference points '
+                  'take the robust mean of the depths within this of their pixel (depth in '
+                  'whole millimetres is terraced, stereo depth noisy; px; 0: the pixel\'s own)',
+                  0, MAX_DEPTH_RADIUS_PX),
     ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
     ParameterSpec('mesh.publish_rate_hz', 2.0, 'largest rate of deformation/mesh (Hz; 0: every '
                   'frame); deformation/points and deformation/targets come every frame', 0.0,
@@ -183,6 +188,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         takeover_window_frames=values['model.takeover_window_frames'],
         fill_without_depth=values['model.fill_without_depth'],
         direct_max_neighbour_difference_m=values['direct.max_neighbour_difference_m'],
+        direct_depth_radius_px=values['direct.depth_radius_px'],
         training_process=values['model.training_process'],
         ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None)
 

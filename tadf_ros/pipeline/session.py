@@ -60,6 +60,9 @@ class SessionConfig:
     # the direct estimate of a point is refused where it differs from the median of its 8
     # nearest neighbours' by more than this (m; 0: never)
     direct_max_neighbour_difference_m: float = 0.003
+    # the direct estimate and the reference points take the robust mean of the depths within
+    # this of their pixel (px; 0: the pixel's own depth)
+    direct_depth_radius_px: int = 0
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
 
 
@@ -205,7 +208,8 @@ class DeformationSession:
         uv = regular_query_grid(width, height, config.points_stride_px)
         depth = frame.depth_m.copy()
         depth[frame.excluded] = np.nan
-        x_ref = reference_points(uv, depth, intrinsics)
+        x_ref = reference_points(uv, depth, intrinsics,
+                                 depth_radius_px=config.direct_depth_radius_px)
         if not np.isfinite(x_ref).all(axis=1).any():
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
@@ -248,7 +252,7 @@ class DeformationSession:
         reference = self.reference
         direct = reference.neighbourhood(direct_deformation(
             reference.uv, reference.x_ref, frame.displacement, frame.depth_m, frame.intrinsics,
-            frame.excluded))
+            frame.excluded, depth_radius_px=self.config.direct_depth_radius_px))
         query = self.background.query if self.background is not None else None
         if query is None:
             return direct, reference.x_ref, 'direct'

@@ -1,0 +1,33 @@
+"""Depth at a pixel from its neighbourhood: the robust mean of the valid depths around it.
+
+Depth in whole millimetres (16UC1, the EndoNeRF and SCARED files) comes in terraces of 1 mm and
+stereo depth is noisy; a single pixel's value carries that error into a point, a mean over the
+neighbourhood does not. Depths far from the neighbourhood's median (the other side of an
+occlusion edge, a stereo speckle) are left out of the mean.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_DEPTH_RADIUS_PX = 16  # the largest radius a node or tadf-eval accepts
+
+
+def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray,
+                       radius_px: int, max_deviation: float = 0.05) -> np.ndarray:
+    """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
+    ``radius_px`` (a square) that lie within ``max_deviation`` of their median; NaN where the
+    pixel's own depth is NaN."""
+    padded = np.pad(depth_m, radius_px, constant_values=np.nan)
+    offsets = np.arange(2 * radius_px + 1)
+    window_rows = rows[..., None, None] + offsets[:, None]
+    window_columns = columns[..., None, None] + offsets[None, :]
+    values = padded[window_rows, window_columns].reshape(*rows.shape, -1)
+    values = np.sort(values, axis=-1)  # NaN last
+    valid = np.isfinite(values).sum(axis=-1, keepdims=True)
+    low = np.take_along_axis(values, np.maximum(valid - 1, 0) // 2, axis=-1)
+    high = np.take_along_axis(values, valid // 2 - (valid == 0), axis=-1)
+    median = 0.5 * (low + high)
+    near = np.abs(values - median) <= max_deviation * median  # False for NaN
+    mean = np.where(near, values, 0.0).sum(axis=-1) / np.maximum(near.sum(axis=-1), 1)
+    return np.where(np.isfinite(depth_m[rows, columns]), mean, np.nan)
