@@ -13,6 +13,16 @@ import numpy as np
 MAX_DEPTH_RADIUS_PX = 16  # the largest radius a node or tadf-eval accepts
 
 
+def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
+    """Median along ``axis`` ignoring NaN (NaN where all are), that axis removed: np.nanmedian's
+    result, several times faster for short axes and without its warning for all-NaN slices."""
+    ordered = np.sort(values, axis=axis)  # NaN last
+    count = np.isfinite(ordered).sum(axis=axis, keepdims=True)
+    low = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis=axis)
+    high = np.take_along_axis(ordered, count // 2 - (count == 0), axis=axis)
+    return np.squeeze(np.where(count > 0, 0.5 * (low + high), np.nan), axis=axis)
+
+
 def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray,
                        radius_px: int, max_deviation: float = 0.05) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
@@ -23,11 +33,7 @@ def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarra
     window_rows = rows[..., None, None] + offsets[:, None]
     window_columns = columns[..., None, None] + offsets[None, :]
     values = padded[window_rows, window_columns].reshape(*rows.shape, -1)
-    values = np.sort(values, axis=-1)  # NaN last
-    valid = np.isfinite(values).sum(axis=-1, keepdims=True)
-    low = np.take_along_axis(values, np.maximum(valid - 1, 0) // 2, axis=-1)
-    high = np.take_along_axis(values, valid // 2 - (valid == 0), axis=-1)
-    median = 0.5 * (low + high)
+    median = nan_median(values, axis=-1)[..., None]
     near = np.abs(values - median) <= max_deviation * median  # False for NaN
     mean = np.where(near, values, 0.0).sum(axis=-1) / np.maximum(near.sum(axis=-1), 1)
     return np.where(np.isfinite(depth_m[rows, columns]), mean, np.nan)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.geometry.depth_smoothing import robust_local_depth
+from tadf_ros.geometry.depth_smoothing import nan_median, robust_local_depth
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
 
@@ -93,18 +93,9 @@ class NeighbourhoodCheck:
             return delta
         around = delta[self._around]
         with np.errstate(invalid='ignore'):
-            far = np.linalg.norm(delta - _nan_median(around), axis=1) > self.max_difference_m
+            far = np.linalg.norm(delta - nan_median(around, axis=1), axis=1) > self.max_difference_m
         alone = np.isfinite(around).all(axis=2).sum(axis=1) < self.min_known
         checked = delta.copy()
         checked[far | alone] = np.nan
         return checked
 
-
-def _nan_median(values: np.ndarray) -> np.ndarray:
-    """Median over axis 1 of (N, k, C) ignoring NaN (NaN where all are): np.nanmedian's result,
-    several times faster for small k."""
-    ordered = np.sort(values, axis=1)  # NaN last
-    count = np.isfinite(ordered).sum(axis=1, keepdims=True)
-    low = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis=1)
-    high = np.take_along_axis(ordered, count // 2 - (count == 0), axis=1)
-    return np.where(count > 0, 0.5 * (low + high), np.nan)[:, 0]

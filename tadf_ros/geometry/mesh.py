@@ -27,9 +27,9 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     depth = depth_m.astype(np.float64, copy=True)
     if excluded is not None:
         depth[excluded] = np.nan
-    rows, columns = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
-    points = sampled_depth_to_points(robust_local_depth(depth, rows, columns, stride),
-                                     intrinsics, stride)
+    pixel_rows, pixel_columns = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    points = sampled_depth_to_points(
+        robust_local_depth(depth, pixel_rows, pixel_columns, stride), intrinsics, stride)
     rows, cols = points.shape[:2]
     vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
