@@ -24,7 +24,7 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     Triangles with an invalid corner, or whose corner depths differ by more than ``max_jump``
     of their depth (an occlusion edge), are left out.
     """
-    depth = depth_m.astype(np.float64, copy=True)
+    depth = depth_m.astype(np.float32, copy=True)  # the precision of depth images; faster means
     if excluded is not None:
         depth[excluded] = np.nan
     pixel_rows, pixel_columns = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
