@@ -46,3 +46,30 @@ def test_tadf_eval_rejects_bad_input(tmp_path):
     assert result.returncode != 0 and 'is not a folder' in result.stderr
     result = run('tadf-eval', tmp_path, '--method', 'nope', '--out', tmp_path / 'o')
     assert result.returncode != 0 and 'invalid choice' in result.stderr
+
+
+def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp_path):
+    runs = {}
+    for source in ('files', 'stereo'):
+        out = tmp_path / source
+        result = run('tadf-eval', small_phantom, '--method', 'direct', '--depth-source', source,
+                     '--out', out, timeout=300)
+        assert result.returncode == 0, result.stderr
+        runs[source] = json.loads((out / 'metrics.json').read_text())[0]
+    stereo, files = runs['stereo'], runs['files']
+    assert (stereo['depth_source'], files['depth_source']) == ('stereo', 'files')
+    assert stereo['coverage'] != files['coverage']  # another depth map, other holes
+    assert np.isfinite(stereo['ground_truth']['all']['rmse_mm'])
+
+
+def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
+    sequence = tmp_path / 'left_only'
+    sequence.mkdir()
+    for name in ('images', 'depth', 'masks', 'calibration.yaml'):
+        (sequence / name).symlink_to(small_phantom / name)
+    result = run('tadf-eval', sequence, '--method', 'direct', '--depth-source', 'stereo',
+                 '--out', tmp_path / 'o')
+    assert result.returncode != 0 and 'needs right/ images' in result.stderr
+    result = run('tadf-eval', small_phantom, '--depth-source', 'stereo',
+                 '--stereo-disparities', '50', '--out', tmp_path / 'o')
+    assert result.returncode != 0 and 'multiple of 16' in result.stderr

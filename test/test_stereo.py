@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.evaluation.offline import SequenceData
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.tracking import GridSpec
 
 
 def _phantom_stereo_depth():
@@ -41,3 +43,15 @@ def test_stereo_needs_a_baseline_and_matching_sizes():
         stereo_depth(image, image[:16], intrinsics, 0.005)
     with pytest.raises(ValueError, match='multiple of 16'):
         StereoConfig(num_disparities=20)
+
+
+def test_offline_evaluation_can_take_its_depth_from_stereo(small_phantom):
+    files = SequenceData.load(small_phantom, GridSpec(rows=8, cols=8))
+    stereo = SequenceData.load(small_phantom, GridSpec(rows=8, cols=8), stereo=StereoConfig())
+    assert (files.depth_source, stereo.depth_source) == ('files', 'stereo')
+    for matched, measured in zip(stereo.frames, files.frames, strict=True):
+        both = np.isfinite(matched.depth_m) & np.isfinite(measured.depth_m)
+        assert both.mean() > 0.5
+        ratio = np.median(matched.depth_m[both] / measured.depth_m[both])
+        assert abs(ratio - 1) < 0.03  # the baseline and focal length of calibration.yaml
+        assert np.isnan(matched.depth_m[matched.tool_mask]).all()

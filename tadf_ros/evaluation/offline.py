@@ -14,7 +14,7 @@ import numpy as np
 from tadf_ros.data.endonerf import EndoNerfSequence, Frame
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.errors import ConfigError
+from tadf_ros.errors import ConfigError, SequenceError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.evaluation.track_metrics import (
@@ -25,6 +25,7 @@ from tadf_ros.evaluation.track_metrics import (
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 from tadf_ros.tracking.backend import TrackState
@@ -77,16 +78,22 @@ class SequenceData:
     # each frame's depth as measured (the frames' own have their small holes filled): what
     # the point-cloud and depth-consistency metrics compare with
     measured_depths: list[np.ndarray]
+    depth_source: str = 'files'  # or 'stereo': matched from right/
 
     @classmethod
     def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
              detector: InstrumentDetector | None = None,
-             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX) -> SequenceData:
+             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX,
+             stereo: StereoConfig | None = None) -> SequenceData:
         """The sequence tracked; instruments are found by colour where ``instrument_detection``
         (one of DETECTION_MODES) says so, and depth holes are filled up to
-        ``depth_fill_holes_px``, as the nodes do."""
+        ``depth_fill_holes_px``, as the nodes do. With ``stereo`` the depth comes from
+        matching the `right/` images (the nodes' ``depth_source: stereo``), not from `depth/`."""
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
+        if stereo is not None:
+            frames = [replace(frame, depth_m=_stereo_depth(sequence, frame, stereo))
+                      for frame in frames]
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             frames = [_excluding(frame, detector.excluded(frame.rgb)) for frame in frames]
@@ -106,7 +113,17 @@ class SequenceData:
                                        *ends, backend())
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency,
-                   measured)
+                   measured, 'files' if stereo is None else 'stereo')
+
+
+def _stereo_depth(sequence: EndoNerfSequence, frame: Frame, stereo: StereoConfig) -> np.ndarray:
+    if frame.right_rgb is None or sequence.baseline_m <= 0:
+        raise SequenceError(f'{sequence.root}: stereo depth needs right/ images and a positive '
+                            'baseline_m in calibration.yaml')
+    depth = stereo_depth(frame.rgb, frame.right_rgb, sequence.intrinsics, sequence.baseline_m,
+                         stereo)
+    depth[frame.tool_mask] = np.nan
+    return depth
 
 
 def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
@@ -197,7 +214,8 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics,
                              depth_radius_px=options.depth_radius_px)
     result: dict = {'sequence': str(sequence.root), 'method': options.method,
-                    'noise': options.noise, 'frames': len(frames), 'points': len(uv),
+                    'noise': options.noise, 'depth_source': data.depth_source,
+                    'frames': len(frames), 'points': len(uv),
                     'tracks_forward_backward': data.tracks_forward_backward.as_dict()}
     started = time.monotonic()
     if options.method == 'direct':
