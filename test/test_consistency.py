@@ -3,7 +3,12 @@ import numpy as np
 import pytest
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.evaluation.consistency import consistency_scores, patches, textured_points
+from tadf_ros.evaluation.consistency import (
+    consistency_scores,
+    independent_depth_scores,
+    patches,
+    textured_points,
+)
 from tadf_ros.geometry.pinhole import backproject, regular_query_grid
 
 INTRINSICS = CameraIntrinsics.pinhole(160, 128, 200.0, 200.0, 79.5, 63.5)
@@ -48,3 +53,26 @@ def test_the_true_motion_is_consistent_and_zero_motion_is_not():
     assert partial.coverage == pytest.approx(0.5, abs=0.02)
     assert partial.photometric_error_estimated < 0.05
     assert partial.photometric_error == pytest.approx(0.5, abs=0.05)
+
+
+def test_the_depth_change_is_scored_against_the_other_source_not_the_absolute_depth():
+    uv = regular_query_grid(160, 128, 16)
+    # the other source sees the surface 2 mm deeper everywhere (a bias of its own) and it
+    # comes 1 mm closer in frame 1, 3 mm in frame 2
+    other = [np.full((128, 160), DEPTH_M + 0.002, np.float32) - change
+             for change in (0.0, 0.001, 0.003)]
+    x_ref = backproject(uv, np.full(len(uv), DEPTH_M), INTRINSICS)
+    true = np.zeros((3, len(uv), 3))
+    true[1, :, 2], true[2, :, 2] = -0.001, -0.003
+    scored = np.ones(len(uv), bool)
+    exact = independent_depth_scores(uv, x_ref, true, INTRINSICS, other, scored, 'stereo')
+    assert exact.depth_change_error_median_mm < 1e-3 and exact.samples == 2 * len(uv)
+    off = true.copy()
+    off[2, :, 2] += 0.0005
+    off[1, : len(uv) // 2] = np.nan  # not estimated: not scored
+    worse = independent_depth_scores(uv, x_ref, off, INTRINSICS, other, scored, 'stereo')
+    assert worse.samples == 2 * len(uv) - len(uv) // 2
+    assert worse.depth_change_error_p90_mm == pytest.approx(0.5, abs=1e-3)
+    other[2][:, :80] = np.nan  # where the other source has no depth: not scored
+    holes = independent_depth_scores(uv, x_ref, true, INTRINSICS, other, scored, 'stereo')
+    assert holes.samples < exact.samples and holes.source == 'stereo'

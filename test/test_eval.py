@@ -60,6 +60,10 @@ def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp
     assert (stereo['depth_source'], files['depth_source']) == ('stereo', 'files')
     assert stereo['coverage'] != files['coverage']  # another depth map, other holes
     assert np.isfinite(stereo['ground_truth']['all']['rmse_mm'])
+    # each is also scored against the depth source it did not use
+    assert (files['independent_depth']['source'], stereo['independent_depth']['source']) == (
+        'stereo', 'files')
+    assert files['independent_depth']['samples'] > 0 and stereo['independent_depth']['samples'] > 0
 
 
 def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
@@ -70,6 +74,10 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
     result = run('tadf-eval', sequence, '--method', 'direct', '--depth-source', 'stereo',
                  '--out', tmp_path / 'o')
     assert result.returncode != 0 and 'needs right/ images' in result.stderr
+    result = run('tadf-eval', sequence, '--method', 'direct', '--out', tmp_path / 'files')
+    assert result.returncode == 0, result.stderr
+    assert 'independent_depth' not in json.loads((tmp_path / 'files' / 'metrics.json')
+                                                 .read_text())[0]
     result = run('tadf-eval', small_phantom, '--depth-source', 'stereo',
                  '--stereo-disparities', '50', '--out', tmp_path / 'o')
     assert result.returncode != 0 and 'multiple of 16' in result.stderr

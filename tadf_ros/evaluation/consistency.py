@@ -119,3 +119,48 @@ def consistency_scores(reference_rgb: np.ndarray, frames_rgb: list[np.ndarray],
         depth_error_median_mm=float(np.median(depth_error) * 1e3) if len(depth_error)
         else float('nan'),
         points=int(scored.sum()))
+
+
+@dataclass(frozen=True)
+class IndependentDepthScores:
+    """How the estimated depth change agrees with that of a depth source the estimate did not
+    use (the other of `depth/` and stereo matching), where that source has depth."""
+
+    source: str  # 'stereo' or 'files'
+    depth_change_error_median_mm: float  # median |Δz - (z'_t(u_t) - z'_ref(u_ref))|
+    depth_change_error_p90_mm: float
+    samples: int  # (point, frame) pairs scored
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def independent_depth_scores(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray,
+                             intrinsics: CameraIntrinsics, depths_m: list[np.ndarray],
+                             scored: np.ndarray, source: str) -> IndependentDepthScores:
+    """Δz of ``delta`` (T, N, 3) against an independent source's depth ``depths_m`` (frames
+    0..T-1): at the reference pixel in frame 0, where x_ref + Δx_t projects in frame t.
+
+    A method's absolute z carries one depth error either way (``direct``'s frame t measures
+    it, a model's x_ref does); its displacement is what a better estimate improves, and an
+    independent source's errors do not favour the method that read its own depth files."""
+    column, row = nearest_pixel(np.asarray(uv, np.float64)[scored], intrinsics.width,
+                                intrinsics.height)
+    reference_z = depths_m[0][row, column]
+    x_ref = np.asarray(x_ref, np.float64)[scored]
+    errors = []
+    for index in range(1, len(delta)):
+        change = np.asarray(delta[index], np.float64)[scored]
+        moved = x_ref + change
+        known = np.isfinite(moved).all(axis=1) & np.isfinite(reference_z)
+        column, row = nearest_pixel(project(np.where(known[:, None], moved, 1.0), intrinsics),
+                                    intrinsics.width, intrinsics.height)
+        other = depths_m[index][row, column] - reference_z
+        known &= np.isfinite(other)
+        errors.append(np.abs(change[known, 2] - other[known]))
+    error = np.concatenate(errors) if errors else np.zeros(0)
+    if not len(error):
+        nan = float('nan')
+        return IndependentDepthScores(source, nan, nan, 0)
+    return IndependentDepthScores(source, float(np.median(error) * 1e3),
+                                  float(np.percentile(error, 90) * 1e3), len(error))

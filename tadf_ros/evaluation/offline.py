@@ -15,7 +15,11 @@ from tadf_ros.data.endonerf import EndoNerfSequence, Frame
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import ConfigError, SequenceError
-from tadf_ros.evaluation.consistency import consistency_scores, textured_points
+from tadf_ros.evaluation.consistency import (
+    consistency_scores,
+    independent_depth_scores,
+    textured_points,
+)
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.evaluation.track_metrics import (
     ForwardBackward,
@@ -79,6 +83,9 @@ class SequenceData:
     # the point-cloud and depth-consistency metrics compare with
     measured_depths: list[np.ndarray]
     depth_source: str = 'files'  # or 'stereo': matched from right/
+    # the other source's depth (stereo for files, files for stereo; tool pixels NaN), where the
+    # sequence has right/ images besides depth/: what the independent-depth score compares with
+    independent_depths: list[np.ndarray] | None = None
 
     @classmethod
     def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
@@ -91,12 +98,22 @@ class SequenceData:
         matching the `right/` images (the nodes' ``depth_source: stereo``), not from `depth/`."""
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
+        matched = stereo or StereoConfig()
+        other = None  # the depth source the estimates do not use, where the sequence has both
         if stereo is not None:
+            other = [frame.depth_m for frame in frames]
             frames = [replace(frame, depth_m=_stereo_depth(sequence, frame, stereo))
                       for frame in frames]
+        elif sequence.has_right and sequence.baseline_m > 0:
+            other = [_stereo_depth(sequence, frame, matched) for frame in frames]
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
-            frames = [_excluding(frame, detector.excluded(frame.rgb)) for frame in frames]
+            excluded = [detector.excluded(frame.rgb) for frame in frames]
+            frames = [_excluding(frame, pixels) for frame, pixels in zip(frames, excluded,
+                                                                         strict=True)]
+            if other is not None:
+                other = [np.where(pixels, np.nan, depth).astype(np.float32)
+                         for depth, pixels in zip(other, excluded, strict=True)]
         measured = [frame.depth_m for frame in frames]
         if depth_fill_holes_px > 0:
             frames = [replace(frame, depth_m=fill_depth_holes(frame.depth_m, depth_fill_holes_px,
@@ -113,7 +130,7 @@ class SequenceData:
                                        *ends, backend())
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency,
-                   measured, 'files' if stereo is None else 'stereo')
+                   measured, 'files' if stereo is None else 'stereo', other)
 
 
 def _stereo_depth(sequence: EndoNerfSequence, frame: Frame, stereo: StereoConfig) -> np.ndarray:
@@ -275,6 +292,11 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
                'consistency': consistency_scores(
                    reference.rgb, [f.rgb for f in data.frames], data.measured_depths,
                    export.uv, export.x_ref, export.delta, intrinsics, scored).as_dict()}
+    if data.independent_depths is not None:
+        source = 'files' if data.depth_source == 'stereo' else 'stereo'
+        metrics['independent_depth'] = independent_depth_scores(
+            export.uv, export.x_ref, export.delta, intrinsics, data.independent_depths, scored,
+            source).as_dict()
     if data.gt is not None:
         truth = ground_truth_at_pixels(data.gt, export.uv)
         true, visible = truth.deformation, truth.visible
@@ -334,8 +356,9 @@ def table_markdown(results: list[dict]) -> str:
     """Rows shaped like the paper's Table I: method x noise x sequence."""
     lines = ['| sequence | method | noise | PSNR | SSIM | LPIPS | MSE (mm²) | MaxSE (mm²) | '
              'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | 1 - NCC | '
-             '1 - NCC estimated | 1 - NCC zero motion | coverage | iterations |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             '1 - NCC estimated | 1 - NCC zero motion | coverage | Δz vs other depth (mm) | '
+             'iterations |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
 
     def number(value, digits=3):
         return '-' if value is None or (isinstance(value, float) and np.isnan(value)) else \
@@ -345,6 +368,7 @@ def table_markdown(results: list[dict]) -> str:
         vision = r.get('vision') or {}
         gt = r.get('ground_truth') or {}
         consistency = r['consistency']
+        independent = r.get('independent_depth') or {}
         lines.append(
             f'| {Path(r["sequence"]).name} | {r["method"]} | {"w/" if r["noise"] else "w/o"}'
             f' ({r["noise"]:g}) | {number(vision.get("psnr"), 2)} | {number(vision.get("ssim"))} '
@@ -356,6 +380,7 @@ def table_markdown(results: list[dict]) -> str:
             f'{number(consistency["photometric_error"])} | '
             f'{number(consistency["photometric_error_estimated"])} | '
             f'{number(consistency["zero_motion_error"])} | {number(consistency["coverage"], 2)} | '
+            f'{number(independent.get("depth_change_error_median_mm"))} | '
             f'{r.get("iterations", "-")} |')
     for name, tracks in {Path(r['sequence']).name: r['tracks_forward_backward']
                          for r in results}.items():
