@@ -95,6 +95,15 @@ def _rigid_shift_error(config, shift_px: float, iterations: int) -> float:
     return float(np.median(np.linalg.norm(estimated - truth, axis=1)) / np.linalg.norm(truth))
 
 
+def test_the_track_offset_puts_the_untrained_model_on_the_tracks():
+    values = small_model_config(train_scale=1.0).to_dict()
+    values['deformation']['track_offset'] = True
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=0) < 1e-3
+    # EndoSurf has no P̂ to move along: the option changes nothing there
+    values['deformation']['use_tracks'] = False
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=0) == 1.0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('method', ['tadf', 'endosurf'])
 def test_track_supervision_starts_the_model_where_the_tracks_are(method):

@@ -20,6 +20,9 @@ class DeformationConfig:
     time_frequencies: int = 4
     track_frequencies: int = 4
     track_scale_px: float = 20.0  # P̂ is divided by this before encoding
+    # Not in the paper: Ψ_d = network + the lateral move back along P̂ at the point's depth,
+    # so that the network starts at the tracks and learns the rest (mostly the depth change)
+    track_offset: bool = False
 
 
 @dataclass

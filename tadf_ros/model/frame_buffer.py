@@ -96,7 +96,7 @@ class FrameBuffer:
         self._directions = ray_directions(uv, small).to(device)
         self.origin = torch.as_tensor(-normalisation.center / normalisation.scale,
                                       dtype=torch.float32, device=device)
-        self.lookup = TrackLookup(self.fields, small, normalisation)
+        self.lookup = TrackLookup(self.fields, small, normalisation, intrinsics)
 
     def __len__(self) -> int:
         return len(self.order)

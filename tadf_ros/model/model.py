@@ -42,7 +42,10 @@ class TADFModel(nn.Module):
 
     def delta_x(self, x_o: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
                 lookup: TrackLookup | None, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Δx = Ψ_d(x_o, P̂_t(x_o), t) for x_o (R, S, 3), time (R, 1, 1), frame (R,).
+        """Δx = Ψ_d(x_o, P̂_t(x_o), t) for x_o (R, S, 3), time (R, 1, 1), frame (R,); with
+        ``deformation.track_offset`` Ψ_d adds to its network's output the move back along
+        the track (TrackLookup.back_along_track), so that the network learns what the tracks
+        do not say.
 
         ``noise`` (bool, like x_o[..., 0]) clears those inputs x_o ("w/ noise")."""
         p_hat = None
@@ -50,7 +53,10 @@ class TADFModel(nn.Module):
             p_hat = (lookup(x_o, frame) if lookup is not None
                      else torch.zeros(*x_o.shape[:-1], 2, device=x_o.device))
         position = x_o if noise is None else torch.where(noise[..., None], 0.0, x_o)
-        return self.deformation(position, time.expand(*x_o.shape[:-1], 1), p_hat)
+        delta = self.deformation(position, time.expand(*x_o.shape[:-1], 1), p_hat)
+        if self.config.deformation.track_offset and p_hat is not None and lookup is not None:
+            delta = delta + lookup.back_along_track(x_o, p_hat)
+        return delta
 
     def render(self, rays: RayBatch, near: float, far: float, *, randomise: bool,
                generator: torch.Generator | None = None,

@@ -44,10 +44,13 @@ class TrackLookup:
     projection of x_o (normalised) into the reference view (the same static camera)."""
 
     def __init__(self, fields: torch.Tensor, intrinsics: CameraIntrinsics,
-                 normalisation: SceneNormalisation) -> None:
+                 normalisation: SceneNormalisation,
+                 value_intrinsics: CameraIntrinsics | None = None) -> None:
         self.fields = fields  # (F, H, W, 2) pixels of the full-resolution image
         self.height, self.width = fields.shape[1:3]
         self.intrinsics = intrinsics  # of the fields' resolution
+        # of the image whose pixels the values count (the full resolution)
+        self.value_intrinsics = value_intrinsics or intrinsics
         device = fields.device
         self.center = torch.as_tensor(normalisation.center, dtype=torch.float32, device=device)
         self.scale = float(normalisation.scale)
@@ -71,3 +74,13 @@ class TrackLookup:
 
         return ((1 - fu) * (1 - fv) * at(0, 0) + fu * (1 - fv) * at(0, 1)
                 + (1 - fu) * fv * at(1, 0) + fu * fv * at(1, 1))
+
+    def back_along_track(self, x_o: torch.Tensor, p_hat: torch.Tensor) -> torch.Tensor:
+        """(R, S, 3) normalised: the move that takes x_o, at its depth, back by its pixel
+        displacement ``p_hat`` (R, S, 2), i.e. onto the ray of the reference pixel it was
+        tracked from; depth changes are left to the network."""
+        z = (x_o[..., 2] * self.scale + self.center[2]).clamp_min(1e-6)
+        k = self.value_intrinsics
+        lateral = torch.stack([-z * p_hat[..., 0] / k.fx, -z * p_hat[..., 1] / k.fy,
+                               torch.zeros_like(z)], dim=-1)
+        return lateral / self.scale
