@@ -47,7 +47,7 @@ def test_stereo_needs_a_baseline_and_matching_sizes():
 
 def test_offline_evaluation_can_take_its_depth_from_stereo(small_phantom):
     files = SequenceData.load(small_phantom, GridSpec(rows=8, cols=8))
-    stereo = SequenceData.load(small_phantom, GridSpec(rows=8, cols=8), stereo=StereoConfig())
+    stereo = SequenceData.load(small_phantom, GridSpec(rows=8, cols=8), depth_source='stereo')
     assert (files.depth_source, stereo.depth_source) == ('files', 'stereo')
     for matched, measured in zip(stereo.frames, files.frames, strict=True):
         both = np.isfinite(matched.depth_m) & np.isfinite(measured.depth_m)

@@ -12,7 +12,14 @@ import numpy as np
 from tadf_ros.cli.common import run_command
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError, ConfigError
-from tadf_ros.evaluation.offline import METHODS, EvalOptions, SequenceData, evaluate, table_markdown
+from tadf_ros.evaluation.offline import (
+    DEPTH_SOURCES,
+    METHODS,
+    EvalOptions,
+    SequenceData,
+    evaluate,
+    table_markdown,
+)
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
@@ -64,14 +71,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help='direct and the reference points take the robust mean of the '
                         'depths within PX of their pixel, as the deformation node\'s '
                         'direct.depth_radius_px (default 0: the pixel\'s own depth)')
-    parser.add_argument('--depth-source', choices=('files', 'stereo'), default='files',
+    parser.add_argument('--depth-source', choices=DEPTH_SOURCES, default='files',
                         help='files: the depth/ images; stereo: depth matched from the right/ '
                         'images with the baseline of calibration.yaml, as the deformation '
                         'node\'s depth_source: stereo (default files)')
     parser.add_argument('--stereo-disparities', type=int, default=StereoConfig.num_disparities,
-                        metavar='N', help='disparity range of the stereo matcher (a multiple of '
-                        f'16; default {StereoConfig.num_disparities}, the node\'s '
-                        'stereo.num_disparities)')
+                        metavar='N', help='disparity range of the stereo matcher, for '
+                        '--depth-source stereo and for the score against the depth source not '
+                        'used (a multiple of 16; default '
+                        f'{StereoConfig.num_disparities}, the node\'s stereo.num_disparities; '
+                        'the Hamlyn clip needs 128)')
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -98,14 +107,13 @@ def _main(argv: list[str] | None = None) -> int:
     if not 0 <= args.depth_radius <= MAX_DEPTH_RADIUS_PX:
         raise CommandError(f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got '
                            f'{args.depth_radius}')
-    stereo = None
-    if args.depth_source == 'stereo':
-        try:
-            stereo = StereoConfig(num_disparities=args.stereo_disparities)
-        except ConfigError as error:
-            raise CommandError(f'--stereo-disparities: {error}') from None
+    try:
+        stereo = StereoConfig(num_disparities=args.stereo_disparities)
+    except ConfigError as error:
+        raise CommandError(f'--stereo-disparities: {error}') from None
     data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection,
-                             depth_fill_holes_px=args.fill_depth_holes, stereo=stereo)
+                             depth_fill_holes_px=args.fill_depth_holes,
+                             depth_source=args.depth_source, stereo=stereo)
     results = []
     for method in args.method:
         for noise in args.noise:

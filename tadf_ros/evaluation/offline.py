@@ -36,6 +36,7 @@ from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 METHODS = ('tadf', 'endosurf', 'direct')
+DEPTH_SOURCES = ('files', 'stereo')  # depth/ images, or matched from right/
 Progress = Callable[[int, int, str], None]
 FPS = 15.0
 
@@ -90,22 +91,26 @@ class SequenceData:
     @classmethod
     def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
              detector: InstrumentDetector | None = None,
-             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX,
+             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX, depth_source: str = 'files',
              stereo: StereoConfig | None = None) -> SequenceData:
         """The sequence tracked; instruments are found by colour where ``instrument_detection``
         (one of DETECTION_MODES) says so, and depth holes are filled up to
-        ``depth_fill_holes_px``, as the nodes do. With ``stereo`` the depth comes from
-        matching the `right/` images (the nodes' ``depth_source: stereo``), not from `depth/`."""
+        ``depth_fill_holes_px``, as the nodes do. With ``depth_source`` 'stereo' the depth
+        comes from matching the `right/` images with ``stereo`` (the nodes' ``depth_source:
+        stereo``), not from `depth/`; the source not used is kept to score against."""
+        if depth_source not in DEPTH_SOURCES:
+            raise ConfigError(f'depth_source must be one of {", ".join(DEPTH_SOURCES)}, got '
+                              f'{depth_source!r}')
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
-        matched = stereo or StereoConfig()
+        stereo = stereo or StereoConfig()
         other = None  # the depth source the estimates do not use, where the sequence has both
-        if stereo is not None:
+        if depth_source == 'stereo':
             other = [frame.depth_m for frame in frames]
             frames = [replace(frame, depth_m=_stereo_depth(sequence, frame, stereo))
                       for frame in frames]
         elif sequence.has_right and sequence.baseline_m > 0:
-            other = [_stereo_depth(sequence, frame, matched) for frame in frames]
+            other = [_stereo_depth(sequence, frame, stereo) for frame in frames]
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             excluded = [detector.excluded(frame.rgb) for frame in frames]
@@ -130,7 +135,7 @@ class SequenceData:
                                        *ends, backend())
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency,
-                   measured, 'files' if stereo is None else 'stereo', other)
+                   measured, depth_source, other)
 
 
 def _stereo_depth(sequence: EndoNerfSequence, frame: Frame, stereo: StereoConfig) -> np.ndarray:
