@@ -1,6 +1,7 @@
 import cv2
 import numpy as np
 import pytest
+import torch
 from session_helpers import phantom_input_frames, small_model_config
 
 from tadf_ros.camera import CameraIntrinsics
@@ -9,6 +10,7 @@ from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.model.scene import SceneNormalisation, TrackLookup
 from tadf_ros.torch_device import denormals_flushed
 
 
@@ -293,3 +295,20 @@ def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_st
     assert background.restarts == 1
     assert background.progress.iteration >= 12 and np.isfinite(background.progress.loss)
     assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+
+
+def test_the_track_lookup_reads_p_hat_at_the_reference_pixel_of_the_point():
+    intrinsics = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+    normalisation = SceneNormalisation(np.zeros(3), 0.1)
+    columns = np.arange(64, dtype=np.float32)
+    field = np.zeros((1, 48, 64, 2), np.float32)
+    field[0, :, :, 0] = 0.2 * columns  # the tissue at column r is at 1.2 r in frame t
+    lookup = TrackLookup(torch.as_tensor(field), intrinsics, normalisation)
+    reference = np.array([10.0, 20.0, 40.0])
+    now = 1.2 * reference
+    depth = 0.08
+    x_o = np.stack([(now - intrinsics.cx) / intrinsics.fx * depth,
+                    np.zeros(3), np.full(3, depth)], -1) / normalisation.scale
+    p_hat = lookup(torch.as_tensor(x_o, dtype=torch.float32)[:, None], torch.zeros(3,
+                                                                                  dtype=torch.long))
+    np.testing.assert_allclose(p_hat[:, 0, 0].numpy(), 0.2 * reference, atol=0.02)

@@ -40,8 +40,16 @@ def ray_directions(uv: torch.Tensor, intrinsics: CameraIntrinsics) -> torch.Tens
 
 
 class TrackLookup:
-    """P̂_t(x_o): the displacement field of each ray's frame, sampled bilinearly at the
-    projection of x_o (normalised) into the reference view (the same static camera)."""
+    """P̂_t(x_o): the displacement field of each ray's frame at the reference pixel of x_o
+    (normalised), bilinearly (the same static camera).
+
+    P̂_t is indexed by reference pixels: the tissue at reference pixel r is at r + P̂_t(r) in
+    frame t. A point x_o of frame t projects to its current pixel u, so its reference pixel
+    is the r with r + P̂_t(r) = u, found by fixed-point iteration r = u - P̂_t(r) from r = u.
+    Sampling P̂_t at u itself is off by about P̂'s change over the distance moved: on the
+    Hamlyn clip (10-20 px of motion) by 1.3 px (median), on the phantoms by 0.04 px."""
+
+    reference_pixel_iterations = 4
 
     def __init__(self, fields: torch.Tensor, intrinsics: CameraIntrinsics,
                  normalisation: SceneNormalisation,
@@ -51,6 +59,8 @@ class TrackLookup:
         self.intrinsics = intrinsics  # of the fields' resolution
         # of the image whose pixels the values count (the full resolution)
         self.value_intrinsics = value_intrinsics or intrinsics
+        self._to_field_px = (self.width / self.value_intrinsics.width,
+                             self.height / self.value_intrinsics.height)
         device = fields.device
         self.center = torch.as_tensor(normalisation.center, dtype=torch.float32, device=device)
         self.scale = float(normalisation.scale)
@@ -60,14 +70,24 @@ class TrackLookup:
         metres = x_o * self.scale + self.center
         z = metres[..., 2].clamp_min(1e-6)
         k = self.intrinsics
-        u = (k.fx * metres[..., 0] / z + k.cx).clamp(0, self.width - 1)
-        v = (k.fy * metres[..., 1] / z + k.cy).clamp(0, self.height - 1)
+        u = k.fx * metres[..., 0] / z + k.cx
+        v = k.fy * metres[..., 1] / z + k.cy
+        base = frame.reshape(-1, *([1] * (x_o.dim() - 2))) * (self.height * self.width)
+        p_hat = self._sample(u, v, base)
+        for _ in range(self.reference_pixel_iterations):
+            moved = p_hat.detach()
+            p_hat = self._sample(u - moved[..., 0] * self._to_field_px[0],
+                                 v - moved[..., 1] * self._to_field_px[1], base)
+        return p_hat
+
+    def _sample(self, u: torch.Tensor, v: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        u = u.clamp(0, self.width - 1)
+        v = v.clamp(0, self.height - 1)
         u0 = u.detach().floor().clamp(max=self.width - 2)
         v0 = v.detach().floor().clamp(max=self.height - 2)
         fu, fv = (u - u0)[..., None], (v - v0)[..., None]
         u0, v0 = u0.long(), v0.long()
         flat = self.fields.reshape(-1, 2)
-        base = frame.reshape(-1, *([1] * (x_o.dim() - 2))) * (self.height * self.width)
 
         def at(dv: int, du: int) -> torch.Tensor:
             return flat[base + (v0 + dv) * self.width + (u0 + du)]
