@@ -3,7 +3,7 @@
   ros__parameters:
     points.stride_px: 8
     direct.max_neighbour_difference_m: 0.003
-    direct.depth_radius_px: 0
+    direct.depth_radius_px: 4
     mesh.stride_px: 4
     mesh.publish_rate_hz: 2.0
     mesh.max_triangles: 20000

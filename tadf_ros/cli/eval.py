@@ -21,7 +21,7 @@ from tadf_ros.evaluation.offline import (
     table_markdown,
 )
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
-from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.tracking import GridSpec
@@ -67,10 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
                         'of valid depth, as the deformation node does (default '
                         f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
                         'depth')
-    parser.add_argument('--depth-radius', type=int, default=0, metavar='PX',
+    parser.add_argument('--depth-radius', type=int, default=DEFAULT_DEPTH_RADIUS_PX,
+                        metavar='PX',
                         help='direct and the reference points take the robust mean of the '
                         'depths within PX of their pixel, as the deformation node\'s '
-                        'direct.depth_radius_px (default 0: the pixel\'s own depth)')
+                        f'direct.depth_radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
+                        'pixel\'s own depth)')
     parser.add_argument('--depth-source', choices=DEPTH_SOURCES, default='files',
                         help='files: the depth/ images; stereo: depth matched from the right/ '
                         'images with the baseline of calibration.yaml, as the deformation '

@@ -27,6 +27,7 @@ from tadf_ros.evaluation.track_metrics import (
     forward_backward_text,
 )
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
@@ -63,7 +64,7 @@ class EvalOptions:
     max_neighbour_difference_m: float = 0.003
     # direct and the reference points: depth as the robust mean within this of the pixel (px;
     # 0: the pixel's own)
-    depth_radius_px: int = 0
+    depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

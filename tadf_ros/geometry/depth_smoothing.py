@@ -11,6 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 MAX_DEPTH_RADIUS_PX = 16  # the largest radius a node or tadf-eval accepts
+# the nodes' and tadf-eval's radius for direct and the reference points (docs/RESULTS.md,
+# "Which depth radius": better against ground truth on both phantoms and the SCARED frame)
+DEFAULT_DEPTH_RADIUS_PX = 4
 
 
 def nan_median(values: np.ndarray, axis: int) -> np.ndarray:

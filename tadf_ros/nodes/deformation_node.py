@@ -21,7 +21,7 @@ from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
 from tadf_ros.errors import CheckpointError, ConfigError, ExportError, InputError, TadfError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
-from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -47,7 +47,8 @@ PARAMETERS = [
                   'is refused (NaN) where it differs from the median of its 8 nearest '
                   "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
                   'across an edge jumps alone', 0.0, 1.0),
-    ParameterSpec('direct.depth_radius_px', 0, 'the direct estimate and the reference points '
+    ParameterSpec('direct.depth_radius_px', DEFAULT_DEPTH_RADIUS_PX, 'the direct estimate and '
+                  'the reference points '
                   'take the robust mean of the depths within this of their pixel (depth in '
                   'whole millimetres is terraced, stereo depth noisy; px; 0: the pixel\'s own)',
                   0, MAX_DEPTH_RADIUS_PX),

@@ -19,6 +19,7 @@ import numpy as np
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import project, regular_query_grid
@@ -62,7 +63,7 @@ class SessionConfig:
     direct_max_neighbour_difference_m: float = 0.003
     # the direct estimate and the reference points take the robust mean of the depths within
     # this of their pixel (px; 0: the pixel's own depth)
-    direct_depth_radius_px: int = 0
+    direct_depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
 
 
