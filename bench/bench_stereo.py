@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
 
 SCARED_CONFIGS = [StereoConfig(32, 5, 10), StereoConfig(64, 5, 10), StereoConfig(128, 5, 10),
@@ -42,6 +43,26 @@ def scared(folder: Path) -> None:
               f'{(error > 3).mean():.3f} | {elapsed:.0f} |')
     print('\nEPE and bad-pixel shares are over the pixels SGBM matched (valid share of the '
           'scored ones).')
+    depth_radius(left, right, truth, scored)
+
+
+def depth_radius(left: np.ndarray, right: np.ndarray, truth: np.ndarray,
+                 scored: np.ndarray, samples: int = 20000) -> None:
+    """The robust local mean that `direct.depth_radius_px` takes of the depth, here of the
+    disparity (locally the same within its 5 % band), against the ground truth."""
+    disparity = stereo_disparity(left, right, StereoConfig())
+    rows, columns = np.nonzero(scored & np.isfinite(disparity))
+    chosen = np.random.default_rng(0).choice(len(rows), min(samples, len(rows)), replace=False)
+    rows, columns = rows[chosen], columns[chosen]
+    print(f'\nRobust local mean of the disparity (direct.depth_radius_px), {len(rows)} matched '
+          'non-occluded pixels\n\n| radius (px) | EPE (px) | median (px) | > 1 px |\n'
+          '|---|---|---|---|')
+    for radius in (0, 2, 4, 7):
+        estimate = (disparity[rows, columns] if radius == 0
+                    else robust_local_depth(disparity, rows, columns, radius))
+        error = np.abs(estimate - truth[rows, columns])[np.isfinite(estimate)]
+        print(f'| {radius} | {error.mean():.3f} | {np.median(error):.3f} | '
+              f'{(error > 1).mean():.3f} |')
 
 
 def phantom() -> None:
