@@ -4,12 +4,13 @@ import pytest
 import torch
 from session_helpers import phantom_input_frames, small_model_config
 
-from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
 from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.model.frame_buffer import training_frame
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
 from tadf_ros.torch_device import denormals_flushed
 
@@ -312,3 +313,29 @@ def test_the_track_lookup_reads_p_hat_at_the_reference_pixel_of_the_point():
     p_hat = lookup(torch.as_tensor(x_o, dtype=torch.float32)[:, None], torch.zeros(3,
                                                                                   dtype=torch.long))
     np.testing.assert_allclose(p_hat[:, 0, 0].numpy(), 0.2 * reference, atol=0.02)
+
+
+def test_a_training_frame_averages_each_small_pixel_and_keeps_no_depth_across_an_edge():
+    full = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+    small = scaled_intrinsics(full, 0.25)
+    columns = np.arange(64)
+    depth = np.tile(np.floor(0.05 * 1000 + columns / 8.0) / 1000, (48, 1)).astype(np.float32)
+    depth[:, 40:] = 0.09  # the background from column 40 on
+    depth[:, 42:44] = 0.05  # a thin closer strip: the small pixel of columns 40-43 mixes both
+    depth[:4, 12:16] = np.nan  # a hole: the small pixel (0, 3) has no depth at all
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[:, ::2] = 200  # stripes one pixel wide: a picked pixel would see only one of them
+    excluded = np.zeros((48, 64), bool)
+    excluded[:, :8] = True  # a tool over the first two small columns
+    frame = training_frame(rgb, depth, excluded, None, full, small)
+    depth_small = frame.depth_m.reshape(12, 16)
+    colours = frame.colors.reshape(12, 16, 3)
+    tissue = frame.tissue.reshape(12, 16)
+    assert not tissue[:, :2].any() and tissue[:, 2:].all()
+    np.testing.assert_allclose(colours[:, 2:], 100 / 255, atol=1e-3)
+    # the terraces of whole millimetres average out to the mean of each 4-pixel block
+    expected = depth[4:, 8:40].reshape(11, 4, 8, 4).mean(axis=(1, 3))
+    np.testing.assert_allclose(depth_small[1:, 2:10], expected, atol=1e-6)
+    assert np.isnan(depth_small[:, 10]).all()  # 0.09 and 0.05 in one small pixel
+    assert np.isnan(depth_small[0, 3]) and np.isfinite(depth_small[0, 4])
+    assert np.isnan(depth_small[:, :2]).all()  # under the tool

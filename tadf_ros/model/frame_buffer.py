@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -21,6 +22,8 @@ from tadf_ros.model.model import RayBatch
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup, ray_directions
 
 FRAME_TENSORS = ('colors', 'depths', 'valid', 'fields', 'times')
+# a training pixel's depths spread more than this share of their mean: an edge, no depth
+DEPTH_SPREAD_FRACTION = 0.02
 
 
 def at_pixel_centres(array: np.ndarray, intrinsics: CameraIntrinsics,
@@ -46,16 +49,36 @@ class TrainingFrame:
 def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
                    displacement_px: np.ndarray | None, intrinsics: CameraIntrinsics,
                    small: CameraIntrinsics) -> TrainingFrame:
-    """Full-resolution inputs sampled at the pixel centres of the training resolution."""
-    tissue = ~at_pixel_centres(excluded, intrinsics, small).reshape(-1)
-    depth = at_pixel_centres(depth_m, intrinsics, small).reshape(-1)
+    """Full-resolution inputs at the training resolution: colour and depth are the means over
+    each small pixel's tissue pixels (what a camera of that resolution would see: a picked
+    pixel aliases texture and keeps the depth files' millimetre steps), P̂ is sampled at the
+    pixel centres. A small pixel is tissue where most of it is; its depth is NaN where less
+    than half of it has depth or where that depth spreads over more than
+    ``DEPTH_SPREAD_FRACTION`` of its mean (an occlusion edge: no depth between the two)."""
+    size = (small.width, small.height)
+    tissue_full = (~excluded).astype(np.float32)
+    tissue_share = cv2.resize(tissue_full, size, interpolation=cv2.INTER_AREA)
+    tissue = tissue_share >= 0.5
+    colour_sum = cv2.resize(rgb.astype(np.float32) * tissue_full[..., None], size,
+                            interpolation=cv2.INTER_AREA)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        colours = np.where(tissue[..., None], colour_sum / tissue_share[..., None], 0.0)
+    known = (np.isfinite(depth_m) & ~excluded).astype(np.float32)
+    depth = np.where(known > 0, depth_m, 0.0).astype(np.float32)
+    known_share = cv2.resize(known, size, interpolation=cv2.INTER_AREA)
+    depth_sum = cv2.resize(depth, size, interpolation=cv2.INTER_AREA)
+    square_sum = cv2.resize(depth * depth, size, interpolation=cv2.INTER_AREA)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        mean = depth_sum / known_share
+        spread = np.sqrt(np.maximum(square_sum / known_share - mean * mean, 0.0))
+    keep = tissue & (known_share >= 0.5) & (spread <= DEPTH_SPREAD_FRACTION * mean)
     field = np.zeros((small.height, small.width, 2), np.float32)
     if displacement_px is not None:
         field = np.nan_to_num(at_pixel_centres(displacement_px, intrinsics, small))
     return TrainingFrame(
-        colors=(at_pixel_centres(rgb, intrinsics, small).reshape(-1, 3) / 255.0).astype(
-            np.float32), depth_m=np.where(tissue, depth, np.nan).astype(np.float32),
-        tissue=tissue, field=field.astype(np.float32))
+        colors=(colours.reshape(-1, 3) / 255.0).astype(np.float32),
+        depth_m=np.where(keep, mean, np.nan).reshape(-1).astype(np.float32),
+        tissue=tissue.reshape(-1), field=field.astype(np.float32))
 
 
 @dataclass
