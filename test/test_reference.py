@@ -17,6 +17,7 @@ from ros_helpers import (
     stop,
 )
 from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, robust_local_depth
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -111,8 +112,11 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         reference = stamps.index(_reference_of(stamp, references[:phases[phase][0]]))
         points = pointcloud_to_array(cloud)
         x_ref = np.stack([points[n] - points['d' + n] for n in 'xyz'], -1)
-        depth = sequence.frame(reference).depth_m
-        z = depth[np.rint(points['v0']).astype(int), np.rint(points['u0']).astype(int)]
+        frame = sequence.frame(reference)
+        depth = np.where(frame.tool_mask, np.nan, frame.depth_m)  # the node excludes the tool
+        # the node's reference points take the robust mean of the depths around their pixel
+        z = robust_local_depth(depth, np.rint(points['v0']).astype(int),
+                               np.rint(points['u0']).astype(int), DEFAULT_DEPTH_RADIUS_PX)
         known = np.isfinite(x_ref).all(axis=1)
         assert known.mean() > 0.5
         np.testing.assert_allclose(x_ref[known, 2], z[known], atol=1e-6, err_msg=str(stamp))
