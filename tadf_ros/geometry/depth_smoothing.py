@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 MAX_DEPTH_RADIUS_PX = 16  # the largest radius a node or tadf-eval accepts
+CENTRE_RADIUS_PX = 2  # the robust mean keeps the depths near the median of this square
 # the nodes' and tadf-eval's radius for direct and the reference points (docs/RESULTS.md,
 # "Which depth radius": better against ground truth on both phantoms and the SCARED frame)
 DEFAULT_DEPTH_RADIUS_PX = 4
@@ -29,14 +30,20 @@ def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
 def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray,
                        radius_px: int, max_deviation: float = 0.05) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
-    ``radius_px`` (a square) that lie within ``max_deviation`` of their median; NaN where the
-    pixel's own depth is NaN."""
+    ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the 5 x 5
+    around the pixel (a median of the whole square costs a sort of (2 r + 1)² values per
+    pixel: 15 ms for 5120 pixels at r = 4); NaN where the pixel's own depth is NaN."""
     padded = np.pad(depth_m, radius_px, constant_values=np.nan)
-    offsets = np.arange(2 * radius_px + 1)
-    window_rows = rows[..., None, None] + offsets[:, None]
-    window_columns = columns[..., None, None] + offsets[None, :]
-    values = padded[window_rows, window_columns].reshape(*rows.shape, -1)
-    median = nan_median(values, axis=-1)[..., None]
+    side = 2 * radius_px + 1
+    offsets = np.arange(side)
+    window = (offsets[:, None] * padded.shape[1] + offsets[None, :]).reshape(-1)
+    corners = (np.asarray(rows) * padded.shape[1] + np.asarray(columns)).reshape(-1)
+    values = padded.reshape(-1)[corners[:, None] + window]  # (pixels, side²)
+    centre = min(radius_px, CENTRE_RADIUS_PX)
+    inner = values.reshape(-1, side, side)[:, radius_px - centre:radius_px + centre + 1,
+                                           radius_px - centre:radius_px + centre + 1]
+    median = nan_median(inner.reshape(len(corners), -1), axis=-1)[:, None]
     near = np.abs(values - median) <= max_deviation * median  # False for NaN
-    mean = np.where(near, values, 0.0).sum(axis=-1) / np.maximum(near.sum(axis=-1), 1)
-    return np.where(np.isfinite(depth_m[rows, columns]), mean, np.nan)
+    mean = values.sum(axis=-1, where=near) / np.maximum(near.sum(axis=-1), 1)
+    own = depth_m[rows, columns].reshape(-1)
+    return np.where(np.isfinite(own), mean, np.nan).reshape(np.shape(rows))

@@ -31,7 +31,7 @@ def _depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float,
         depth[~(np.abs(depth - local) <= speckle_fraction * local)] = np.nan
     if radius_px > 0:
         column, row = nearest_pixel(uv, depth_m.shape[1], depth_m.shape[0])
-        smoothed = robust_local_depth(np.asarray(depth_m, np.float64), row, column, radius_px)
+        smoothed = robust_local_depth(depth_m, row, column, radius_px)
         depth = np.where(np.isfinite(depth), smoothed, np.nan)
     return depth
 
