@@ -30,9 +30,9 @@ def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
 def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray,
                        radius_px: int, max_deviation: float = 0.05) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
-    ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the 5 x 5
-    around the pixel (a median of the whole square costs a sort of (2 r + 1)² values per
-    pixel: 15 ms for 5120 pixels at r = 4); NaN where the pixel's own depth is NaN."""
+    ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the smaller
+    square within ``CENTRE_RADIUS_PX`` (the whole square's median would sort (2 r + 1)² values
+    per pixel); NaN where the pixel's own depth is NaN."""
     padded = np.pad(depth_m, radius_px, constant_values=np.nan)
     side = 2 * radius_px + 1
     offsets = np.arange(side)

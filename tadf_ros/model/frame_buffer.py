@@ -63,9 +63,9 @@ def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
                             interpolation=cv2.INTER_AREA)
     with np.errstate(invalid='ignore', divide='ignore'):
         colours = np.where(tissue[..., None], colour_sum / tissue_share[..., None], 0.0)
-    known = (np.isfinite(depth_m) & ~excluded).astype(np.float32)
-    depth = np.where(known > 0, depth_m, 0.0).astype(np.float32)
-    known_share = cv2.resize(known, size, interpolation=cv2.INTER_AREA)
+    known = np.isfinite(depth_m) & ~excluded
+    depth = np.where(known, depth_m, 0.0).astype(np.float32)
+    known_share = cv2.resize(known.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     depth_sum = cv2.resize(depth, size, interpolation=cv2.INTER_AREA)
     square_sum = cv2.resize(depth * depth, size, interpolation=cv2.INTER_AREA)
     with np.errstate(invalid='ignore', divide='ignore'):
