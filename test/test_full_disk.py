@@ -83,6 +83,9 @@ def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(phantom_ba
             '-p', 'checkpoint.autosave_period_s:=1.0', '-p', f'export.ply_dir:={disk}',
             '-p', 'mesh.publish_rate_hz:=0.0', '-p', 'diagnostics_period_s:=0.3'))
         try:
+            # a frame published before the node matched the tracker's publisher would be lost
+            assert spin_until(executor, collector.deformation_sees_tracker, 30), \
+                stop(deformation)
             player = _play(phantom_bag, *NODE_SUBSCRIBERS)
             assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 90), \
                 stop(deformation)
