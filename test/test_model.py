@@ -134,9 +134,15 @@ def test_the_reference_surface_meets_the_measured_depth(phantom_frames):
     x_ref = depth_to_points(depth, reference.intrinsics)[uv[:, 1].astype(int),
                                                         uv[:, 0].astype(int)]
     known = np.isfinite(x_ref).all(axis=1)
-    surface = trainer.query().reference_surface(uv[known], 0.6 * np.nanmin(depth),
-                                                1.4 * np.nanmax(depth))
-    error_mm = np.abs(surface[:, 2] - x_ref[known, 2]) * 1000
+    hidden = known & (np.arange(len(uv)) % 2 == 0)
+    on_instrument = hidden & (np.arange(len(uv)) % 4 == 0)
+    filled = trainer.query().with_surface_points(uv, np.where(hidden[:, None], np.nan, x_ref),
+                                                 on_instrument)
+    shown = known & ~hidden
+    np.testing.assert_array_equal(filled[shown], x_ref[shown])
+    assert np.isnan(filled[on_instrument]).all()
+    hidden &= ~on_instrument
+    error_mm = np.abs(filled[hidden, 2] - x_ref[hidden, 2]) * 1000
     # measured: every ray meets the surface, median 0.67 mm, p90 1.5 mm (after 2: 0.6 % met)
     assert np.isfinite(error_mm).mean() > 0.95
     assert np.nanmedian(error_mm) < 2.0

@@ -122,8 +122,10 @@ def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
 def test_the_trusted_model_estimates_points_without_depth(frames):
     hole = np.zeros(frames[0].shape, bool)
     hole[:, :frames[0].shape[1] // 4] = True
-    holed = [replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32))
-             for f in frames]
+    instrument = np.zeros_like(hole)  # no depth there either: a tool in a stereo hole
+    instrument[:frames[0].shape[0] // 4, :frames[0].shape[1] // 8] = True
+    holed = [replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32),
+                     excluded=f.excluded | instrument) for f in frames]
     for fill in (True, False):
         session, errors = _session(agreement_m=1.0, fill_without_depth=fill)
         try:
@@ -135,7 +137,9 @@ def test_the_trusted_model_estimates_points_without_depth(frames):
         finally:
             session.stop_training()
         assert not errors and later.source == 'model'
-        without_depth = ~np.isfinite(session.reference.x_ref).all(axis=1)
+        on_instrument = session.reference.excluded_points
+        assert on_instrument.any() and not np.isfinite(later.delta[on_instrument]).any()
+        without_depth = ~np.isfinite(session.reference.x_ref).all(axis=1) & ~on_instrument
         assert without_depth.mean() > 0.15
         assert not np.isfinite(first.delta[without_depth]).any()
         filled = np.isfinite(later.x_ref[without_depth]).all(axis=1)

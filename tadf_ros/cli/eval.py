@@ -83,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
                         'used (a multiple of 16; default '
                         f'{StereoConfig.num_disparities}, the node\'s stereo.num_disparities; '
                         'the Hamlyn clip needs 128)')
+    parser.add_argument('--fill-without-depth', action=argparse.BooleanOptionalAction,
+                        default=True, help='tadf / endosurf: place the reference points '
+                        'without depth on the trained model\'s surface and estimate them too, '
+                        'as the deformation node\'s model.fill_without_depth (default on)')
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -124,7 +128,8 @@ def _main(argv: list[str] | None = None) -> int:
                                   query_stride_px=args.query_stride, eval_scale=args.eval_scale,
                                   report_at_s=tuple(args.report_at),
                                   lpips_weights=args.lpips_weights,
-                                  depth_radius_px=args.depth_radius)
+                                  depth_radius_px=args.depth_radius,
+                                  fill_without_depth=args.fill_without_depth)
             run_dir = args.out / f'{method}_noise{noise:g}'
             result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))
             results.append(result)

@@ -29,7 +29,7 @@ from tadf_ros.evaluation.track_metrics import (
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
-from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
+from tadf_ros.geometry.pinhole import depth_to_points, nearest_pixel, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
@@ -65,6 +65,9 @@ class EvalOptions:
     # direct and the reference points: depth as the robust mean within this of the pixel (px;
     # 0: the pixel's own)
     depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
+    # tadf / endosurf: the reference points without depth placed on the trained model's surface,
+    # as the deformation node's model.fill_without_depth does once it trusts the model
+    fill_without_depth: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -262,6 +265,10 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
         result['quality_over_time'] = _train(trainer, options, data, uv, x_ref, progress)
         result['iterations'] = trainer.iteration
         result['train_seconds'] = time.monotonic() - started
+        if options.fill_without_depth:
+            column, row = nearest_pixel(uv, sequence.width, sequence.height)
+            x_ref = trainer.query().with_surface_points(uv, x_ref,
+                                                        frames[0].tool_mask[row, column])
         delta = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
                           for i in range(len(frames))])
         result['vision'] = _vision_metrics(trainer, data, options.eval_scale,

@@ -90,6 +90,21 @@ class DeformationQuery:
             x_o = canonical - self.model.delta_x(x_o, time, frame, lookup, noise)
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
 
+    def with_surface_points(self, uv: np.ndarray, x_reference_m: np.ndarray,
+                            excluded: np.ndarray) -> np.ndarray:
+        """``x_reference_m`` with its unknown rows (no reference depth) placed where their
+        pixel's ray meets the model's surface, searched between 0.6 x the nearest and 1.4 x the
+        farthest known reference depth. Rows ``excluded`` (N,) (on an instrument in the
+        reference frame: tissue never seen) and rows the surface does not cross stay NaN."""
+        missing = ~np.isfinite(x_reference_m).all(axis=1) & ~excluded
+        known = x_reference_m[np.isfinite(x_reference_m).all(axis=1), 2]
+        if not missing.any() or not len(known):
+            return x_reference_m
+        filled = x_reference_m.copy()
+        filled[missing] = self.reference_surface(np.asarray(uv)[missing], 0.6 * float(known.min()),
+                                                 1.4 * float(known.max()))
+        return filled
+
     @torch.no_grad()
     @denormals_flushed()
     def reference_surface(self, uv: np.ndarray, near_m: float, far_m: float,

@@ -22,7 +22,7 @@ from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
-from tadf_ros.geometry.pinhole import project, regular_query_grid
+from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
@@ -75,6 +75,7 @@ class Reference:
     uv: np.ndarray  # (N, 2) reference pixels of the published points
     x_ref: np.ndarray  # (N, 3) metres, NaN without depth
     depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
+    excluded_points: np.ndarray  # (N,) on an excluded pixel (an instrument) of the reference
     neighbourhood: NeighbourhoodCheck  # of the direct estimate, over ``uv``
     mesh: MeshColouring | None = None
     published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
@@ -214,8 +215,9 @@ class DeformationSession:
         if not np.isfinite(x_ref).all(axis=1).any():
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
+        column, row = nearest_pixel(uv, width, height)
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
-                                   depth, self._neighbourhood(uv))
+                                   depth, frame.excluded[row, column], self._neighbourhood(uv))
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
@@ -301,16 +303,11 @@ class DeformationSession:
         """The reference points, those without depth placed on the model's surface (once per
         model snapshot) where the configuration asks for it."""
         reference = self.reference
-        missing = ~np.isfinite(reference.x_ref).all(axis=1)
-        if not self.config.fill_without_depth or not missing.any():
+        if not self.config.fill_without_depth:
             return reference.x_ref
         if self._surface is None or self._surface[0] is not query:
-            known = reference.depth_m[np.isfinite(reference.depth_m)]
-            filled = reference.x_ref.copy()
-            filled[missing] = query.reference_surface(reference.uv[missing],
-                                                      0.6 * float(known.min()),
-                                                      1.4 * float(known.max()))
-            self._surface = (query, filled)
+            self._surface = (query, query.with_surface_points(reference.uv, reference.x_ref,
+                                                              reference.excluded_points))
         return self._surface[1]
 
     def _refresh_mesh(self) -> None:
@@ -323,6 +320,7 @@ class DeformationSession:
     def _checkpoint_extras(self) -> dict:
         reference = self.reference
         return {'uv': reference.uv, 'x_ref': reference.x_ref, 'depth_m': reference.depth_m,
+                'excluded_points': reference.excluded_points,
                 'stamp_ns': reference.stamp_ns, 'frame_id': reference.frame_id,
                 'shape': list(reference.shape), 'mesh_vertices': reference.mesh.vertices,
                 'mesh_faces': reference.mesh.faces, 'mesh_source': reference.mesh_source,
@@ -351,9 +349,12 @@ class DeformationSession:
         x_ref = np.asarray(extras['x_ref'])
         vertices, faces = np.asarray(extras['mesh_vertices']), np.asarray(extras['mesh_faces'])
         uv = np.asarray(extras['uv'])
+        # checkpoints written before instruments were kept out of the fill have no such rows
+        excluded = np.asarray(extras.get('excluded_points', np.zeros(len(uv), bool)), bool)
         self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
                                    tuple(extras['shape']), uv, x_ref,
-                                   np.asarray(extras['depth_m']), self._neighbourhood(uv))
+                                   np.asarray(extras['depth_m']), excluded,
+                                   self._neighbourhood(uv))
         self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
                                 str(extras['mesh_source']))
         if 'camera_pose' in extras:
