@@ -22,14 +22,16 @@ def frames(small_phantom):
     return phantom_input_frames(small_phantom)
 
 
-def _session(agreement_m: float, **changes) -> tuple[DeformationSession, list[Exception]]:
+def _session(agreement_m: float, mesh_every: int = 0,
+             **changes) -> tuple[DeformationSession, list[Exception]]:
     errors: list[Exception] = []
     changes.setdefault('training_process', False)
     changes.setdefault('takeover_image_agreement_px', 0.0)  # its own tests below
     changes.setdefault('model', small_model_config())
     config = SessionConfig(points_stride_px=16, mesh_stride_px=8,
                            schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
-                                                       mesh_every=0, nice=0),
+                                                       mesh_every=mesh_every,
+                                                       mesh_resolution=32, nice=0),
                            takeover_agreement_m=agreement_m, **changes)
     return DeformationSession(config, errors.append), errors
 
@@ -83,6 +85,23 @@ def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
     assert not errors
     assert trusted.source == 'model' and handed_back.source == 'direct'
     np.testing.assert_array_equal(handed_back.x_ref, session.reference.x_ref)
+
+
+def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_trusted(frames):
+    for agreement_m, source in ((0.0, 'depth'), (1.0, 'sdf')):
+        session, errors = _session(agreement_m=agreement_m, mesh_every=1)
+        try:
+            _feed_until_model_ready(session, frames)
+            deadline = time.monotonic() + 60
+            while session.background.mesh is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert session.background.mesh is not None
+            later = [session.process(frame) for frame in frames[4:6]]
+        finally:
+            session.stop_training()
+        assert not errors
+        assert {e.source for e in later} == {'model' if agreement_m else 'direct'}
+        assert session.statistics().mesh_source == source
 
 
 def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):

@@ -33,7 +33,9 @@ def reference_mesh(model: TADFModel, normalisation: SceneNormalisation, device: 
     """Marching cubes of the canonical SDF around the reference points; only the part
     within ``max_distance_m`` of them is kept. Vertices in metres, faces (F, 3)."""
     points = reference_points_m[np.isfinite(reference_points_m).all(axis=1)]
-    low, high = points.min(axis=0), points.max(axis=0)
+    # percentiles: a few stray depths (stereo outliers far behind the tissue) would stretch
+    # the grid and leave a handful of cells on the tissue
+    low, high = np.percentile(points, [1, 99], axis=0)
     pad = 0.05 * (high - low).max()
     axes = [np.linspace(low[i] - pad, high[i] + pad, resolution) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing='ij'), -1).reshape(-1, 3)

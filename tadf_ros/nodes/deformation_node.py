@@ -60,8 +60,9 @@ PARAMETERS = [
                   'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
                   100, 10000000),
     ParameterSpec('mesh.sdf_resolution', 64, 'marching-cubes grid of the SDF mesh', 16, 256),
-    ParameterSpec('mesh.refresh_iterations', 500, 'training iterations between SDF meshes '
-                  '(0: never replace the depth-map mesh)', 0, 1000000),
+    ParameterSpec('mesh.refresh_iterations', 500, 'training iterations between SDF meshes; '
+                  'one replaces the depth-map mesh once the model is trusted (0: never)', 0,
+                  1000000),
     ParameterSpec('depth_source', 'topic', 'depth from depth/image, or from the stereo pair '
                   '(semi-global matching; baseline from right/camera_info)',
                   choices=('topic', 'stereo')),

@@ -311,8 +311,11 @@ class DeformationSession:
         return self._surface[1]
 
     def _refresh_mesh(self) -> None:
+        """The model's surface replaces the depth-map mesh once the model is trusted (an
+        untrusted model's surface can be in pieces: on a real clip 38 triangles after 200
+        iterations); the last one adopted stays after a hand-back."""
         mesh = self.background.mesh if self.background is not None else None
-        if mesh is not None and mesh is not self._mesh_in_use:
+        if mesh is not None and self._model_trusted and mesh is not self._mesh_in_use:
             self._mesh_in_use = mesh
             self.reference.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
 
