@@ -82,13 +82,17 @@ def test_tadf_recovers_a_known_rigid_shift_better_than_zero():
     assert _rigid_shift_error(config, shift_px=1.5, iterations=200) < 0.25
 
 
-def _rigid_shift_error(config, shift_px: float, iterations: int) -> float:
-    """Median error, as a share of the shift, of the deformation at the last frame."""
+def _rigid_shift_error(config, shift_px: float, iterations: int,
+                       later_depth: bool = True) -> float:
+    """Median error, as a share of the shift, of the deformation at the last frame; without
+    ``later_depth`` only the reference frame has depth."""
     intrinsics, depth, images, fields = _rigid_scene(shift_px=shift_px)
     trainer = Trainer.for_reference(config, intrinsics, depth, 0, recent_ray_fraction=0.0)
     excluded = np.zeros(depth.shape, bool)
+    no_depth = np.full_like(depth, np.nan)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
-        trainer.add_frame(t * 10**8, image, depth, excluded, field)
+        trainer.add_frame(t * 10**8, image, depth if t == 0 or later_depth else no_depth,
+                          excluded, field)
     for _ in range(iterations):
         trainer.step()
     uv = regular_query_grid(64, 48, 8)
@@ -119,6 +123,45 @@ def test_track_supervision_starts_the_model_where_the_tracks_are(method):
     assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) < 0.1
     values['loss']['track'] = 0.0
     assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
+
+
+
+def test_track_pairs_take_reference_depths_where_the_reference_has_none():
+    intrinsics, depth, images, fields = _rigid_scene(shift_px=1.0)
+    left_unknown = depth.copy()
+    left_unknown[:, :32] = np.nan
+    trainer = Trainer.for_reference(small_model_config(train_scale=1.0), intrinsics, depth, 0)
+    for t, (image, field) in enumerate(zip(images, fields, strict=True)):
+        trainer.add_frame(t * 10**8, image, left_unknown if t == 0 else depth,
+                          np.zeros(depth.shape, bool), field)
+    buffer, generator = trainer.buffer, torch.Generator().manual_seed(0)
+    pixels = buffer.reference_pixels_without_depth()
+    assert len(pixels) == 32 * 48
+    measured = buffer.sample_track_pairs(4096, generator)
+    assert ((measured.x_ref - buffer.origin)[:, 0] > 0).all()  # the right half only
+    model_depth = torch.full((64 * 48,), float('nan'))
+    model_depth[pixels] = 0.5
+    both = buffer.sample_track_pairs(4096, generator, model_depth)
+    left = (both.x_ref - buffer.origin)[:, 0] < 0
+    assert 0.3 < left.float().mean() < 0.7
+    torch.testing.assert_close((both.x_ref - buffer.origin)[left, 2],
+                               torch.full((int(left.sum()),), 0.5))
+    trainer.config.loss.track, trainer.config.loss.track_model_depth_from = 1.0, 0
+    trainer.config.loss.track_model_depth_every = 1
+    for _ in range(3):  # each step places those pixels on the model's surface first
+        assert np.isfinite(trainer.step()['track'])
+
+@pytest.mark.slow
+def test_track_pairs_without_depth_in_the_later_frames_take_the_model_s_depth():
+    # measured, seeds 0 / 1: 99.6 / 98.9 % of the shift left over without, 8.9 / 6.7 % with
+    values = small_model_config(train_scale=1.0, learning_rate=3e-3).to_dict()
+    values['loss']['track'] = 1.0
+    values['loss']['track_model_depth'] = False
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100,
+                              later_depth=False) > 0.5  # no pair has depth at both ends
+    values['loss']['track_model_depth'] = True
+    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100,
+                              later_depth=False) < 0.25
 
 
 @pytest.mark.slow

@@ -65,6 +65,14 @@ class LossConfig:
     # 0 switches it off. It applies to TADF and EndoSurf alike.
     track: float = 0.0
     track_pairs_per_batch: int = 512
+    # Not in the paper: track pairs without measured depth at the tracked pixel take the
+    # model's own depth there, and from iteration track_model_depth_from on those without
+    # reference depth take its reference surface (refreshed every track_model_depth_every
+    # iterations; both detached), so that Ψ_d follows the tracks in the image where the
+    # depth maps have none
+    track_model_depth: bool = True
+    track_model_depth_from: int = 50
+    track_model_depth_every: int = 25
 
 
 @dataclass

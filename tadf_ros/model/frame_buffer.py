@@ -87,9 +87,11 @@ class TrackPairs:
     back-projected from measured depth, normalised): the direct estimate as supervision."""
 
     x_ref: torch.Tensor  # (K, 3)
-    x_now: torch.Tensor  # (K, 3)
+    x_now: torch.Tensor  # (K, 3), NaN rows where the tracked pixel has no measured depth
     time: torch.Tensor  # (K, 1) normalised time of the frame
     frame: torch.Tensor  # (K,) buffer slots
+    origin: torch.Tensor  # (3,) the camera centre
+    direction_now: torch.Tensor  # (K, 3) ray of the tracked pixel: x_now = origin + z * it
 
 
 class FrameBuffer:
@@ -177,9 +179,14 @@ class FrameBuffer:
                         time=self.times[choice][:, None], depth=self.depths[choice, pixel],
                         frame=choice, lookup=self.lookup, color=self.colors[choice, pixel])
 
-    def sample_track_pairs(self, count: int, generator: torch.Generator) -> TrackPairs | None:
-        """Up to ``count`` tracked reference pixels of random frames (not the reference) whose
-        reference and current positions both have depth; None before a second frame."""
+    def sample_track_pairs(self, count: int, generator: torch.Generator,
+                           reference_depths: torch.Tensor | None = None,
+                           unmeasured: bool = False) -> TrackPairs | None:
+        """Up to ``count`` tracked tissue pixels of the reference in random later frames, whose
+        reference and current positions both have depth; with ``unmeasured`` also those whose
+        tracked pixel is tissue without depth (x_now NaN), and with ``reference_depths`` (h * w,
+        normalised, NaN where unknown) those without measured reference depth where it has
+        one. None before a second frame."""
         device, small, full = self.device, self.small, self.intrinsics
         with self._lock:
             order = torch.as_tensor(self.order, device=device)
@@ -202,13 +209,33 @@ class FrameBuffer:
                                 padding_mode='zeros').reshape(-1)
         inside = (grid.abs() <= 1).all(-1)
         tau_ref = self.depths[reference, pixel]
-        keep = inside & torch.isfinite(tau_now) & torch.isfinite(tau_ref) & (tau_now > 0)
+        if reference_depths is not None:
+            tau_ref = torch.where(torch.isfinite(tau_ref), tau_ref, reference_depths[pixel])
+        measured_now = torch.isfinite(tau_now) & (tau_now > 0)
+        tau_now = torch.where(measured_now, tau_now, float('nan'))
+        usable_now = measured_now
+        if unmeasured:
+            column = now[:, 0].round().long().clamp(0, small.width - 1)
+            row = now[:, 1].round().long().clamp(0, small.height - 1)
+            usable_now = measured_now | self.valid[choice, row * small.width + column]
+        keep = inside & torch.isfinite(tau_ref) & self.valid[reference, pixel] & usable_now
         if not keep.any():
             return None
         directions_now = ray_directions(now[keep], small)
         return TrackPairs(x_ref=self.origin + tau_ref[keep, None] * self._directions[pixel[keep]],
                           x_now=self.origin + tau_now[keep, None] * directions_now,
-                          time=self.times[choice[keep]][:, None], frame=choice[keep])
+                          time=self.times[choice[keep]][:, None], frame=choice[keep],
+                          origin=self.origin, direction_now=directions_now)
+
+    def reference_pixels_without_depth(self) -> torch.Tensor:
+        """(M,) small pixels of the reference frame that are tissue without measured depth."""
+        with self._lock:
+            reference = self.order[0]
+        return torch.nonzero(self.valid[reference] & ~torch.isfinite(self.depths[reference]))[:, 0]
+
+    def directions(self, pixels: torch.Tensor) -> torch.Tensor:
+        """(M, 3) the rays of small pixels (normalised scene: x = origin + depth * ray)."""
+        return self._directions[pixels]
 
     # checkpoints ------------------------------------------------------------------------
     def state(self) -> dict:

@@ -8,19 +8,39 @@ import torch.nn.functional as F
 from tadf_ros.model.config import LossConfig
 from tadf_ros.model.frame_buffer import TrackPairs
 from tadf_ros.model.model import RayBatch, TADFModel
+from tadf_ros.model.scene import TrackLookup
 
 LOSS_NAMES = ('color', 'depth', 'eikonal', 'sdf_surface', 'angle', 'track')
 
 
 def track_loss(model: TADFModel, pairs: TrackPairs, rays: RayBatch) -> torch.Tensor:
     """L1 distance (normalised) between the canonical points of a reference point and of
-    where the tracks put it in a later frame: Ψ_d must map the direct estimate onto one point."""
-    x_now = pairs.x_now[:, None]
-    x_ref = pairs.x_ref[:, None]
+    where the tracks put it in a later frame: Ψ_d must map the direct estimate onto one point.
+    A tracked pixel without measured depth is taken at the depth the model gives the point."""
+    x_now = pairs.x_now
+    unmeasured = ~torch.isfinite(x_now).all(-1)
+    if unmeasured.any():
+        x_now = x_now.clone()
+        x_now[unmeasured] = _on_tracked_ray_at_model_depth(model, pairs, rays.lookup, unmeasured)
+    x_now, x_ref = x_now[:, None], pairs.x_ref[:, None]
     canonical_now = x_now + model.delta_x(x_now, pairs.time[:, None], pairs.frame, rays.lookup)
     canonical_ref = x_ref + model.delta_x(x_ref, torch.zeros_like(pairs.time)[:, None],
                                           pairs.frame, None)
     return (canonical_now - canonical_ref).abs().sum(-1).mean()
+
+
+@torch.no_grad()
+def _on_tracked_ray_at_model_depth(model: TADFModel, pairs: TrackPairs, lookup: TrackLookup,
+                                   rows: torch.Tensor, iterations: int = 4) -> torch.Tensor:
+    """The points of the tracked pixels' rays at the depth of where the model moves the
+    reference points ``rows`` by their frame's time (fixed point of x + Ψ_d(x, t) = c)."""
+    x_ref, time, frame = pairs.x_ref[rows][:, None], pairs.time[rows][:, None], pairs.frame[rows]
+    canonical = x_ref + model.delta_x(x_ref, torch.zeros_like(time), frame, None)
+    x = x_ref
+    for _ in range(iterations):
+        x = canonical - model.delta_x(x, time, frame, lookup)
+    depth = (x[:, 0] - pairs.origin)[:, 2:]
+    return pairs.origin + depth * pairs.direction_now[rows]
 
 
 def training_losses(model: TADFModel, rays: RayBatch, near: float, far: float,

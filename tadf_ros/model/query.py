@@ -112,27 +112,30 @@ class DeformationQuery:
         """(N, 3) metres: where each reference pixel's ray first crosses the model's surface
         (SDF sign change, canonical points at the reference time), NaN where it does not
         between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
-        device = self.device
-        k = self.intrinsics
+        device, k, scale = self.device, self.intrinsics, self.normalisation.scale
         uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)
         directions = torch.stack([(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy,
-                                  torch.ones_like(uv[:, 0])], -1).double()
-        depths = torch.linspace(near_m, far_m, samples, dtype=torch.float64, device=device)
-        metres = directions[:, None] * depths[None, :, None]
-        center = torch.as_tensor(self.normalisation.center, device=device)
-        x_o = ((metres - center) / self.normalisation.scale).float()
-        time = torch.zeros(len(uv), 1, 1, device=device)
-        frame = torch.zeros(len(uv), dtype=torch.long, device=device)
-        sdf, _ = self.model.sdf(x_o + self.model.delta_x(x_o, time, frame, None))
-        sdf = sdf[..., 0].double()
-        crossing = (sdf[:, :-1] > 0) & (sdf[:, 1:] <= 0)
-        found = crossing.any(dim=1)
-        first = crossing.float().argmax(dim=1)
-        rows = torch.arange(len(uv), device=device)
-        before, after = sdf[rows, first], sdf[rows, first + 1]
-        share = before / (before - after).clamp_min(1e-12)
-        depth = depths[first] + share * (depths[1] - depths[0])
-        points = directions * depth[:, None]
-        points[~found] = float('nan')
-        return points.cpu().numpy()
+                                  torch.ones_like(uv[:, 0])], -1)
+        origin = torch.as_tensor(-self.normalisation.center / scale, dtype=torch.float32,
+                                 device=device)
+        depths = torch.linspace(near_m / scale, far_m / scale, samples, device=device)
+        depth_m = first_surface_depths(self.model, origin, directions, depths).double() * scale
+        return (directions.double() * depth_m[:, None]).cpu().numpy()
 
+
+def first_surface_depths(model: TADFModel, origin: torch.Tensor, directions: torch.Tensor,
+                         depths: torch.Tensor) -> torch.Tensor:
+    """(N,) the ray parameter s at which each ray origin + s * direction (normalised; origin
+    (3,), directions (N, 3)) first crosses the model's surface from outside at the reference
+    time, interpolated between the ascending ``depths`` (S,); NaN where it does not."""
+    x_o = origin + depths[None, :, None] * directions[:, None]
+    time = torch.zeros(len(directions), 1, 1, device=x_o.device)
+    frame = torch.zeros(len(directions), dtype=torch.long, device=x_o.device)
+    sdf = model.sdf(x_o + model.delta_x(x_o, time, frame, None))[0][..., 0]
+    crossing = (sdf[:, :-1] > 0) & (sdf[:, 1:] <= 0)
+    first = crossing.float().argmax(dim=1)
+    rows = torch.arange(len(directions), device=x_o.device)
+    before, after = sdf[rows, first], sdf[rows, first + 1]
+    share = before / (before - after).clamp_min(1e-12)
+    depth = depths[first] + share * (depths[first + 1] - depths[first])
+    return torch.where(crossing.any(dim=1), depth, float('nan'))

@@ -22,9 +22,12 @@ from tadf_ros.model.frame_buffer import FrameBuffer, TrainingFrame, training_fra
 from tadf_ros.model.losses import training_losses
 from tadf_ros.model.mesh_extraction import reference_mesh
 from tadf_ros.model.model import RayBatch, TADFModel
-from tadf_ros.model.query import DeformationQuery, normalised_time
+from tadf_ros.model.query import DeformationQuery, first_surface_depths, normalised_time
 from tadf_ros.model.scene import SceneNormalisation, ray_directions
 from tadf_ros.torch_device import denormals_flushed, select_device
+
+SURFACE_SAMPLES = 64  # per ray, between the scene bounds, for the reference surface
+SURFACE_RAYS_PER_CHUNK = 1024
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,7 @@ class Trainer:
         self.generator.manual_seed(config.trainer.seed)
         self.iteration = 0
         self.last_losses: dict[str, float] = {}
+        self._reference_depths: torch.Tensor | None = None  # see _refresh_reference_depths
         self.extras: dict = {}
         self.buffer = FrameBuffer(config.trainer.max_frames, intrinsics,
                                   scaled_intrinsics(intrinsics, config.trainer.train_scale),
@@ -113,8 +117,12 @@ class Trainer:
             group['lr'] = self._learning_rate()
         rays = self.buffer.sample_rays(self.config.trainer.rays_per_batch, self.generator)
         loss = self.config.loss
-        pairs = (self.buffer.sample_track_pairs(loss.track_pairs_per_batch, self.generator)
-                 if loss.track > 0 else None)
+        pairs = None
+        if loss.track > 0:
+            self._refresh_reference_depths()
+            pairs = self.buffer.sample_track_pairs(loss.track_pairs_per_batch, self.generator,
+                                                   self._reference_depths,
+                                                   loss.track_model_depth)
         losses = training_losses(self.model, rays, self.bounds.near, self.bounds.far, loss,
                                  self.generator, self.config.trainer.noise_fraction, pairs)
         if not torch.isfinite(losses['total']):
@@ -126,6 +134,25 @@ class Trainer:
         self.iteration += 1
         self.last_losses = {name: float(value.detach()) for name, value in losses.items()}
         return self.last_losses
+
+    @torch.no_grad()
+    def _refresh_reference_depths(self) -> None:
+        """The model's reference surface at the reference's tissue pixels without measured
+        depth (LossConfig.track_model_depth), every ``track_model_depth_every`` iterations."""
+        loss = self.config.loss
+        since = self.iteration - loss.track_model_depth_from
+        if not loss.track_model_depth or since < 0 or since % loss.track_model_depth_every:
+            return
+        buffer = self.buffer
+        pixels = buffer.reference_pixels_without_depth()
+        depths = torch.full((buffer.small.width * buffer.small.height,), float('nan'),
+                            device=self.device)
+        samples = torch.linspace(self.bounds.near, self.bounds.far, SURFACE_SAMPLES,
+                                 device=self.device)
+        for chunk in torch.split(pixels, SURFACE_RAYS_PER_CHUNK):
+            depths[chunk] = first_surface_depths(self.model, buffer.origin,
+                                                 buffer.directions(chunk), samples)
+        self._reference_depths = depths
 
     def good_state(self) -> dict:
         """A copy of what a failed step may spoil: weights, optimiser state, iteration."""
