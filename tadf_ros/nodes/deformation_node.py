@@ -109,7 +109,7 @@ PARAMETERS = [
                   'model.takeover_image_agreement_px is taken', 1, 10000),
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
                   'reference points without measured depth (x_ref where the pixel ray meets the '
-                  'model surface)'),
+                  'model surface; not those on an excluded pixel of the reference frame)'),
     ParameterSpec('model.training_process', True, 'train in a child process of its own, one for '
                   'the node\'s life (false: a thread of the node, which shares the interpreter '
                   'lock with its work)'),
