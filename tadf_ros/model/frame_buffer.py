@@ -83,8 +83,9 @@ def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
 
 @dataclass
 class TrackPairs:
-    """Reference points and where the tracks say they are in a buffered frame (both
-    back-projected from measured depth, normalised): the direct estimate as supervision."""
+    """Reference points and where the tracks say they are in a buffered frame (normalised;
+    back-projected from measured depth, or from the model's own where none is measured): the
+    direct estimate as supervision."""
 
     x_ref: torch.Tensor  # (K, 3)
     x_now: torch.Tensor  # (K, 3), NaN rows where the tracked pixel has no measured depth
