@@ -1,5 +1,6 @@
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -81,3 +82,31 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
     result = run('tadf-eval', small_phantom, '--depth-source', 'stereo',
                  '--stereo-disparities', '50', '--out', tmp_path / 'o')
     assert result.returncode != 0 and 'multiple of 16' in result.stderr
+
+
+@pytest.mark.slow
+def test_tadf_eval_places_points_without_reference_depth_on_the_model_surface(small_phantom,
+                                                                               tmp_path):
+    sequence = tmp_path / 'holed'
+    sequence.mkdir()
+    for entry in small_phantom.iterdir():
+        if entry.name != 'depth':
+            (sequence / entry.name).symlink_to(entry)
+    (sequence / 'depth').mkdir()
+    for index, path in enumerate(sorted((small_phantom / 'depth').glob('*.png'))):
+        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if index == 0:
+            depth[:, :40] = 0  # the reference frame without depth in its left quarter
+        cv2.imwrite(str(sequence / 'depth' / path.name), depth)
+    out = tmp_path / 'eval'
+    result = run('tadf-eval', sequence, '--method', 'direct', 'tadf', '--iterations', '10',
+                 '--out', out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    direct = DeformationExport.load(out / 'direct_noise0' / 'deformation.npz')
+    tadf = DeformationExport.load(out / 'tadf_noise0' / 'deformation.npz')
+    hole = tadf.uv[:, 0] < 30
+    assert hole.any() and np.isnan(direct.x_ref[hole]).all()
+    placed = np.isfinite(tadf.x_ref[hole]).all(axis=1)
+    assert placed.mean() > 0.5 and np.isfinite(tadf.delta[:, hole][:, placed]).all()
+    measured = np.isfinite(direct.x_ref).all(axis=1)
+    np.testing.assert_array_equal(tadf.x_ref[measured], direct.x_ref[measured])
