@@ -33,12 +33,9 @@ def track_loss(model: TADFModel, pairs: TrackPairs, rays: RayBatch) -> torch.Ten
 def _on_tracked_ray_at_model_depth(model: TADFModel, pairs: TrackPairs, lookup: TrackLookup,
                                    rows: torch.Tensor, iterations: int = 4) -> torch.Tensor:
     """The points of the tracked pixels' rays at the depth of where the model moves the
-    reference points ``rows`` by their frame's time (fixed point of x + Ψ_d(x, t) = c)."""
-    x_ref, time, frame = pairs.x_ref[rows][:, None], pairs.time[rows][:, None], pairs.frame[rows]
-    canonical = x_ref + model.delta_x(x_ref, torch.zeros_like(time), frame, None)
-    x = x_ref
-    for _ in range(iterations):
-        x = canonical - model.delta_x(x, time, frame, lookup)
+    reference points ``rows`` by their frame's time (TADFModel.moved)."""
+    x = model.moved(pairs.x_ref[rows][:, None], pairs.time[rows][:, None], pairs.frame[rows],
+                    lookup, iterations)
     depth = (x[:, 0] - pairs.origin)[:, 2:]
     return pairs.origin + depth * pairs.direction_now[rows]
 

@@ -58,6 +58,18 @@ class TADFModel(nn.Module):
             delta = delta + lookup.back_along_track(x_o, p_hat)
         return delta
 
+    def moved(self, x_ref: torch.Tensor, time: torch.Tensor, frame: torch.Tensor,
+              lookup: TrackLookup | None, iterations: int,
+              noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Where the reference points x_ref (R, 1, 3) are at ``time``: their canonical point is
+        c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref), their position the x with x + Ψ_d(x, P̂_t, t) = c,
+        found by ``iterations`` fixed-point steps from x_ref."""
+        canonical = x_ref + self.delta_x(x_ref, torch.zeros_like(time), frame, None, noise)
+        x = x_ref
+        for _ in range(iterations):
+            x = canonical - self.delta_x(x, time, frame, lookup, noise)
+        return x
+
     def render(self, rays: RayBatch, near: float, far: float, *, randomise: bool,
                generator: torch.Generator | None = None,
                noise_fraction: float = 0.0) -> RenderOutput:

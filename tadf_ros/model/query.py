@@ -83,11 +83,7 @@ class DeformationQuery:
             generator.manual_seed(self.seed)
             noise = torch.rand(x_ref.shape[:-1], device=device,
                                generator=generator) < self.noise_fraction
-        canonical = x_ref + self.model.delta_x(x_ref, torch.zeros_like(time), frame, None,
-                                               noise)
-        x_o = x_ref.clone()
-        for _ in range(iterations):
-            x_o = canonical - self.model.delta_x(x_o, time, frame, lookup, noise)
+        x_o = self.model.moved(x_ref, time, frame, lookup, iterations, noise)
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
 
     def with_surface_points(self, uv: np.ndarray, x_reference_m: np.ndarray,
@@ -96,8 +92,9 @@ class DeformationQuery:
         pixel's ray meets the model's surface, searched between 0.6 x the nearest and 1.4 x the
         farthest known reference depth. Rows ``excluded`` (N,) (on an instrument in the
         reference frame: tissue never seen) and rows the surface does not cross stay NaN."""
-        missing = ~np.isfinite(x_reference_m).all(axis=1) & ~excluded
-        known = x_reference_m[np.isfinite(x_reference_m).all(axis=1), 2]
+        known_rows = np.isfinite(x_reference_m).all(axis=1)
+        missing = ~known_rows & ~excluded
+        known = x_reference_m[known_rows, 2]
         if not missing.any() or not len(known):
             return x_reference_m
         filled = x_reference_m.copy()
