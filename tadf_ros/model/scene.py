@@ -73,13 +73,16 @@ class TrackLookup:
         u = k.fx * metres[..., 0] / z + k.cx
         v = k.fy * metres[..., 1] / z + k.cy
         base = frame.reshape(-1, *([1] * (x_o.dim() - 2))) * (self.height * self.width)
+
+        def back_by(moved: torch.Tensor) -> torch.Tensor:
+            return self._sample(u - moved[..., 0] * self._to_field_px[0],
+                                v - moved[..., 1] * self._to_field_px[1], base)
+
         with torch.no_grad():  # only the last sample's gradient flows (through u, v)
             moved = self._sample(u, v, base)
             for _ in range(self.reference_pixel_iterations - 1):
-                moved = self._sample(u - moved[..., 0] * self._to_field_px[0],
-                                     v - moved[..., 1] * self._to_field_px[1], base)
-        return self._sample(u - moved[..., 0] * self._to_field_px[0],
-                            v - moved[..., 1] * self._to_field_px[1], base)
+                moved = back_by(moved)
+        return back_by(moved)
 
     def _sample(self, u: torch.Tensor, v: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
         u = u.clamp(0, self.width - 1)
