@@ -234,4 +234,4 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
         10**9, 2 * 10**9, 3 * 10**9], log
     assert int(collector.last_status('tadf_deformation')['ply_export_failures']) == 3
     assert log.count('cannot write') == 1 and str(blocked) in log
-    assert deformation.returncode == 0
+    assert deformation.returncode == 0, log
