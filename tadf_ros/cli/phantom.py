@@ -22,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='image size WxH (default 640x512)')
     parser.add_argument('--seed', type=int, default=0, help='scene seed (default 0)')
     parser.add_argument('--no-tool', action='store_true', help='no tool, breathing only')
+    parser.add_argument('--tool-sweep', action='store_true',
+                        help='the tool sweeps over the tissue along the lower border instead of '
+                        'grasping it')
     parser.add_argument('--pull-mm', type=float, default=6.0,
                         help='largest displacement of the tool pull in mm (default 6)')
     parser.add_argument('--depth-noise-mm', type=float, default=0.0,
@@ -43,7 +46,8 @@ def _main(argv: list[str] | None = None) -> int:
         raise CommandError(f'{args.out} exists and is not empty')
     config = PhantomConfig(
         frames=args.frames, width=args.size[0], height=args.size[1], seed=args.seed,
-        tool=not args.no_tool, pull_m=args.pull_mm / 1000, depth_noise_m=args.depth_noise_mm / 1000,
+        tool=not args.no_tool, tool_sweep=args.tool_sweep, pull_m=args.pull_mm / 1000,
+        depth_noise_m=args.depth_noise_mm / 1000,
         depth_dropout=args.depth_dropout, highlights=args.highlights,
         texture_poor=args.texture_poor, camera_motion_m=args.camera_motion / 1000)
     write_phantom(args.out, config, progress=ProgressBar('phantom'))

@@ -41,6 +41,9 @@ class PhantomConfig:
     pull_radius_m: float = 0.008
     tool: bool = True
     tool_radius_m: float = 0.0022
+    # the tool does not grasp: it sweeps over the tissue along the lower image border, in from
+    # the left and back out, its shaft leaving the image downwards (an instrument beside tissue)
+    tool_sweep: bool = False
     depth_noise_m: float = 0.0
     depth_dropout: float = 0.0
     highlights: bool = False
@@ -114,7 +117,7 @@ class PhantomScene:
 
     def pull_amount(self, t: float) -> float:
         """Share of the full pull applied at frame t (0 before the grasp, 1 when pulled)."""
-        if not self.config.tool or t <= self.grasp_frame:
+        if not self.config.tool or self.config.tool_sweep or t <= self.grasp_frame:
             return 0.0
         if t <= self.pulled_frame:
             s = (t - self.grasp_frame) / (self.pulled_frame - self.grasp_frame)
@@ -208,6 +211,8 @@ class PhantomScene:
     def tool_tip(self, t: float) -> np.ndarray | None:
         if not self.config.tool or t < self.enter_frame:
             return None
+        if self.config.tool_sweep:
+            return self._sweep_tip(t)
         grasp_point = self.position(self.grasp[0], self.grasp[1], t) - np.array([0, 0, 0.001])
         if self.grasp_frame <= t <= self.release_frame:
             return grasp_point
@@ -218,6 +223,27 @@ class PhantomScene:
         s = 0.5 - 0.5 * np.cos(np.pi * s)
         return (1 - s) * self._tool_far + s * grasp_point
 
+    def _sweep_tip(self, t: float) -> np.ndarray | None:
+        """Tip of the sweeping tool: 1.5 mm over the tissue, 50 px above the lower border,
+        from beyond the left border to the image centre and back."""
+        if t > self.leave_frame:
+            return None
+        span = self.leave_frame - self.enter_frame
+        s = 1.0 - abs(2.0 * (t - self.enter_frame) / span - 1.0)
+        s = 0.5 - 0.5 * np.cos(np.pi * s)
+        c = self.config
+        v = c.height - 50.0
+        u = -40.0 + s * (c.width / 2 + 40.0)
+        depth = c.distance_m
+        a, b = (u - self.cx) / self.focal * depth, (v - self.cy) / self.focal * depth
+        surface = self.position(np.asarray(a), np.asarray(b), t)
+        return np.array([surface[0], surface[1], surface[2] - 0.0015])
+
+    def _tool_far_end(self, tip: np.ndarray) -> np.ndarray:
+        if self.config.tool_sweep:
+            return tip + np.array([-0.05, 0.012, -0.01])
+        return self._tool_far
+
     def tool_depth(self, u: np.ndarray, v: np.ndarray, t: float,
                    camera_x: float = 0.0) -> np.ndarray:
         """Depth (m) of the tool shaft along each pixel ray; inf where the ray misses it."""
@@ -227,7 +253,7 @@ class PhantomScene:
         rays = np.stack([(u - self.cx) / self.focal, (v - self.cy) / self.focal,
                          np.ones_like(u)], axis=-1)
         origin = np.array([camera_x, 0.0, 0.0])
-        axis = self._tool_far - tip
+        axis = self._tool_far_end(tip) - tip
         w0 = origin - tip
         ray_ray = np.einsum('...i,...i->...', rays, rays)
         ray_axis = rays @ axis

@@ -15,12 +15,12 @@ def reference_points(uv: np.ndarray, reference_depth_m: np.ndarray,
                      depth_radius_px: int = 0) -> np.ndarray:
     """x_o of reference pixels: (N, 3) metres, NaN where the reference depth is invalid or a
     speckle (see direct_deformation)."""
-    return backproject(uv, _depth_at(reference_depth_m, uv, speckle_fraction, depth_radius_px),
+    return backproject(uv, depth_at(reference_depth_m, uv, speckle_fraction, depth_radius_px),
                        intrinsics)
 
 
-def _depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float,
-              radius_px: int = 0) -> np.ndarray:
+def depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float = 0.1,
+             radius_px: int = 0) -> np.ndarray:
     """Bilinear depth at ``uv``, NaN where it differs from its 5 x 5 neighbourhood's median by
     more than ``speckle_fraction`` of it (a stereo speckle would throw the point far); with
     ``radius_px``, where it is valid, the robust mean of the depths within that of its nearest
@@ -61,7 +61,7 @@ def direct_deformation(uv: np.ndarray, x_reference: np.ndarray, displacement_px:
     depth = depth_m
     if excluded is not None:
         depth = np.where(excluded, np.nan, depth_m)
-    moved_depth = _depth_at(depth, moved_uv, speckle_fraction, depth_radius_px)
+    moved_depth = depth_at(depth, moved_uv, speckle_fraction, depth_radius_px)
     if excluded is not None:
         height, width = excluded.shape
         column, row = nearest_pixel(moved_uv, width, height)

@@ -1,0 +1,314 @@
+"""The live estimator: each frame's deformation fitted to that frame's own observations.
+
+The displacement of the reference points is a smooth field: translations of a control grid of
+nodes over the reference image, interpolated bilinearly to each point (an embedded deformation
+grid whose nodes carry translations only; their rotation is what neighbouring translations
+differ by). Each frame the nodes are solved for by iteratively reweighted least squares:
+
+- the track: the point, moved, projects onto its tracked pixel (image residual, px; Cauchy);
+- the depth: its depth is frame t's depth at the tracked pixel (metres; Cauchy);
+- smoothness: neighbouring nodes move alike (membrane);
+- a temporal prior: the nodes stay near the previous frame's solution (warm start too).
+
+A point that has no observation (no depth at its tracked pixel, its track lost, its pixel under
+an instrument) is moved by its nodes, which its neighbours' observations place; an observation
+that disagrees with its neighbours' loses its weight instead of moving them. Reference points
+without measured depth start on a surface: the model's where one is given, else the same grid
+fitted to the reference depth.
+
+Each point also gets ``sigma``, its expected 3D position error (metres): from the residuals of
+the observations around it, and larger where it has fewer of its own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import ConfigError
+from tadf_ros.geometry.direct import depth_at
+from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Weights of the per-frame fit; residuals are divided by these scales."""
+
+    #: spacing of the control-grid nodes in the reference image (px)
+    node_spacing_px: float = 32.0
+    #: expected error of a good track (px), the Cauchy scale of the image residual
+    track_px: float = 0.5
+    #: expected error of a good depth sample (m), the Cauchy scale of the depth residual
+    depth_m: float = 0.0005
+    #: expected difference between the displacements of neighbouring nodes (m)
+    smoothness_m: float = 0.0005
+    #: expected change of a node's displacement from one frame to the next (m)
+    temporal_m: float = 0.003
+    #: reweighting passes per frame
+    iterations: int = 3
+    #: depth samples: robust mean within this radius of the tracked pixel (px)
+    depth_radius_px: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ('node_spacing_px', 'track_px', 'depth_m', 'smoothness_m', 'temporal_m'):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f'fit {name} must be positive, got {getattr(self, name)}')
+        if self.iterations < 1:
+            raise ConfigError(f'fit iterations must be at least 1, got {self.iterations}')
+
+
+@dataclass(frozen=True)
+class FitResult:
+    delta: np.ndarray  # (N, 3) metres, NaN only for points that are not tissue
+    sigma: np.ndarray  # (N,) metres, NaN where delta is
+    observed: np.ndarray  # (N,) bool: the point's own track was used
+
+
+def _axis(length: int, spacing: float) -> np.ndarray:
+    count = max(2, int(np.ceil((length - 1) / spacing)) + 1)
+    return np.linspace(0.0, length - 1.0, count)
+
+
+def _weights_1d(positions: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    step = axis[1] - axis[0]
+    index = np.clip(np.floor((positions - axis[0]) / step), 0, len(axis) - 2).astype(int)
+    fraction = np.clip((positions - axis[index]) / step, 0.0, 1.0)
+    return index, fraction
+
+
+class ControlGrid:
+    """Nodes on a regular grid over a width x height image; ``basis`` interpolates them to
+    pixels (N x K sparse, bilinear) and ``membrane`` (K x K) sums their neighbours'
+    squared differences."""
+
+    def __init__(self, width: int, height: int, spacing_px: float) -> None:
+        self.u_axis, self.v_axis = _axis(width, spacing_px), _axis(height, spacing_px)
+        self.shape = (len(self.v_axis), len(self.u_axis))
+        self.size = self.shape[0] * self.shape[1]
+        rows, cols = self.shape
+        index = np.arange(self.size).reshape(self.shape)
+        pairs = np.concatenate([np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], 1),
+                                np.stack([index[:-1].ravel(), index[1:].ravel()], 1)])
+        difference = scipy.sparse.csr_matrix(
+            (np.tile([1.0, -1.0], len(pairs)),
+             (np.repeat(np.arange(len(pairs)), 2), pairs.ravel())), shape=(len(pairs), self.size))
+        self.membrane = (difference.T @ difference).toarray()
+        del rows, cols
+
+    def interpolation(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The four nodes around each pixel (N, 4) and their bilinear weights (N, 4)."""
+        column, fu = _weights_1d(uv[:, 0], self.u_axis)
+        row, fv = _weights_1d(uv[:, 1], self.v_axis)
+        width = self.shape[1]
+        nodes = np.stack([row * width + column, row * width + column + 1,
+                          (row + 1) * width + column, (row + 1) * width + column + 1], 1)
+        weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], 1)
+        return nodes, weights
+
+    def basis(self, uv: np.ndarray) -> scipy.sparse.csr_matrix:
+        nodes, weights = self.interpolation(uv)
+        points = np.repeat(np.arange(len(uv)), 4)
+        return scipy.sparse.csr_matrix((weights.ravel(), (points, nodes.ravel())),
+                                       shape=(len(uv), self.size))
+
+
+def _cauchy(residual: np.ndarray) -> np.ndarray:
+    """IRLS weight of a residual in units of its scale."""
+    return 1.0 / (1.0 + residual ** 2)
+
+
+def _solve(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    try:
+        factor = scipy.linalg.cho_factor(normal, lower=True, check_finite=False)
+        return scipy.linalg.cho_solve(factor, rhs, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(normal, rhs, rcond=None)[0]
+
+
+# the entries (i, j), i >= j, of the symmetric per-point 3 x 3 normal block
+BLOCKS = ((0, 0), (1, 1), (2, 0), (2, 1), (2, 2))
+
+
+class BandedNormal:
+    """The normal equations of the node translations, unknowns node-major (3 k + axis), in
+    the banded storage of scipy.linalg.solveh_banded (lower form): a node couples only with
+    the nodes one grid row or column away. Where each point's terms land is worked out once,
+    so that a frame's matrix is one weighted bincount."""
+
+    def __init__(self, grid: ControlGrid, uv: np.ndarray, regulariser: np.ndarray) -> None:
+        self.size = grid.size
+        columns = 3 * self.size
+        self._shape = (3 * (grid.shape[1] + 1) + 3, columns)
+        nodes, weights = grid.interpolation(uv)
+        first, second = nodes[:, :, None], nodes[:, None, :]  # node pairs (a, b)
+        product = (weights[:, :, None] * weights[:, None, :]).reshape(len(uv), 16)
+        positions, coefficients = [], []
+        for i, j in BLOCKS:
+            rows, cols = 3 * first + i, 3 * second + j
+            if i == j:
+                keep = (rows >= cols).reshape(len(uv), 16)
+                coefficients.append(np.where(keep, product, 0.0))
+            else:  # each pair's entry or its mirror, whichever is in the lower triangle
+                lower = 3 * first + i >= 3 * second + j
+                rows = np.where(lower, 3 * first + i, 3 * second + j)
+                cols = np.where(lower, 3 * second + j, 3 * first + i)
+                coefficients.append(product)
+            rows, cols = np.broadcast_arrays(rows, cols)
+            flat = np.where(rows >= cols, (rows - cols) * columns + cols, 0)
+            positions.append(flat.reshape(len(uv), 16))
+        self._positions = np.stack(positions).ravel()
+        self._coefficients = np.stack(coefficients)
+        regular = np.zeros(self._shape)
+        node_rows, node_cols = np.nonzero(np.tril(regulariser))
+        for axis in range(3):
+            rows, cols = 3 * node_rows + axis, 3 * node_cols + axis
+            np.add.at(regular.reshape(-1), (rows - cols) * columns + cols,
+                      regulariser[node_rows, node_cols])
+        self._regulariser = regular.reshape(-1)
+
+    def solve(self, blocks: dict[tuple[int, int], np.ndarray], rhs: np.ndarray) -> np.ndarray:
+        """Solve (regulariser + sum_i B_i^T M_i B_i) g = rhs; ``blocks`` holds the per-point
+        entries ``BLOCKS`` of the symmetric 3 x 3 M_i; ``rhs`` and the result (K, 3)."""
+        values = self._coefficients * np.stack([blocks[key] for key in BLOCKS])[:, :, None]
+        banded = self._regulariser + np.bincount(self._positions, values.ravel(),
+                                                 minlength=self._regulariser.size)
+        solution = scipy.linalg.solveh_banded(banded.reshape(self._shape), rhs.reshape(-1),
+                                              lower=True, check_finite=False)
+        return solution.reshape(self.size, 3)
+
+
+class FrameFitter:
+    """The fit of one reference: built when the reference starts, then one ``fit`` per frame
+    (warm-started from the last)."""
+
+    def __init__(self, uv: np.ndarray, x_ref: np.ndarray, reference_depth_m: np.ndarray,
+                 not_tissue: np.ndarray, intrinsics: CameraIntrinsics,
+                 config: FitConfig | None = None) -> None:
+        """``x_ref`` (N, 3) NaN where the reference has no depth; ``not_tissue`` (N,) the
+        points on an excluded pixel of the reference frame (never estimated)."""
+        self.config = config = config or FitConfig()
+        self.uv = np.asarray(uv, np.float64)
+        self.intrinsics = intrinsics
+        self.not_tissue = np.asarray(not_tissue, bool)
+        self.grid = ControlGrid(intrinsics.width, intrinsics.height, config.node_spacing_px)
+        self.basis = self.grid.basis(self.uv)
+        self.measured_reference = np.isfinite(x_ref).all(axis=1)
+        self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
+        self.nodes = np.zeros((self.grid.size, 3))
+        self._banded = BandedNormal(self.grid, self.uv, self.grid.membrane
+                                    / config.smoothness_m ** 2 + np.eye(self.grid.size)
+                                    / config.temporal_m ** 2)
+
+    def _complete_reference(self, x_ref: np.ndarray) -> np.ndarray:
+        """x_ref with the tissue points without depth on the grid's fit of the reference
+        depth (a smooth surface through the measured points)."""
+        missing = ~self.measured_reference & ~self.not_tissue
+        if not missing.any():
+            return x_ref
+        known = self.measured_reference
+        basis = self.basis[known]
+        normal = (basis.T @ basis).toarray() / self.config.depth_m ** 2 + (
+            self.grid.membrane / self.config.smoothness_m ** 2)
+        normal[np.diag_indices_from(normal)] += 1e-6 / self.config.smoothness_m ** 2
+        depth = x_ref[known, 2]
+        offset = float(np.median(depth))
+        heights = _solve(normal, basis.T @ (depth - offset) / self.config.depth_m ** 2)
+        filled = x_ref.copy()
+        filled[missing] = backproject(self.uv[missing],
+                                      self.basis[missing] @ heights + offset, self.intrinsics)
+        return filled
+
+    def use_surface(self, x_ref: np.ndarray) -> None:
+        """Take reference positions from elsewhere (the model's surface) for the points
+        without measured depth where ``x_ref`` has them."""
+        take = ~self.measured_reference & ~self.not_tissue & np.isfinite(x_ref).all(axis=1)
+        self.x_ref[take] = x_ref[take]
+
+    def fit(self, displacement_px: np.ndarray, depth_m: np.ndarray,
+            excluded: np.ndarray | None = None) -> FitResult:
+        """Frame t's estimate from its dense track field P̂_t (H, W, 2, NaN unknown), depth
+        (H, W, NaN invalid) and excluded pixels (H, W) bool."""
+        config, intrinsics = self.config, self.intrinsics
+        tissue = ~self.not_tissue
+        moved = self.uv + sample_bilinear(displacement_px, self.uv)
+        tracked = tissue & np.isfinite(moved).all(axis=1)
+        inside = ((moved[:, 0] >= 0) & (moved[:, 0] <= intrinsics.width - 1)
+                  & (moved[:, 1] >= 0) & (moved[:, 1] <= intrinsics.height - 1))
+        tracked &= inside
+        if excluded is not None and excluded.any():
+            column, row = nearest_pixel(np.where(tracked[:, None], moved, 0.0),
+                                        intrinsics.width, intrinsics.height)
+            tracked &= ~excluded[row, column]
+            depth_m = np.where(excluded, np.nan, depth_m)
+        observed_depth = np.full(len(self.uv), np.nan)
+        if tracked.any():
+            observed_depth[tracked] = depth_at(depth_m, moved[tracked],
+                                               radius_px=config.depth_radius_px)
+        has_depth = tracked & np.isfinite(observed_depth)
+        a = np.where(tracked, (moved[:, 0] - intrinsics.cx) / intrinsics.fx, 0.0)
+        b = np.where(tracked, (moved[:, 1] - intrinsics.cy) / intrinsics.fy, 0.0)
+        x_ref = np.where(tissue[:, None], self.x_ref, 0.0)
+        basis = self.basis
+        previous = self.nodes
+        nodes = previous.copy()
+        observed = np.nan_to_num(observed_depth)
+        track_weight = tracked.astype(np.float64)
+        depth_weight = has_depth.astype(np.float64)
+        for _ in range(config.iterations):
+            position = x_ref + basis @ nodes
+            z = np.maximum(position[:, 2], 1e-4)
+            # image residuals (px) of the linearised projection, and the depth residual (m)
+            su, sv = intrinsics.fx / z, intrinsics.fy / z
+            ru = su * (position[:, 0] - a * position[:, 2])
+            rv = sv * (position[:, 1] - b * position[:, 2])
+            rz = np.where(has_depth, position[:, 2] - observed, 0.0)
+            track_weight = tracked * _cauchy(np.hypot(ru, rv) / config.track_px)
+            depth_weight = has_depth * _cauchy(rz / config.depth_m)
+            wu = track_weight * su ** 2 / config.track_px ** 2
+            wv = track_weight * sv ** 2 / config.track_px ** 2
+            wz = depth_weight / config.depth_m ** 2
+            # residuals ru ∝ x - a z, rv ∝ y - b z, rz = z - depth over y = x_ref + B g: the
+            # per-point 3 x 3 normal blocks, and minus the residuals at g = 0
+            blocks = {(0, 0): wu, (1, 1): wv, (2, 0): -wu * a, (2, 1): -wv * b,
+                      (2, 2): wu * a * a + wv * b * b + wz}
+            cu = x_ref[:, 0] - a * x_ref[:, 2]
+            cv = x_ref[:, 1] - b * x_ref[:, 2]
+            cz = np.where(has_depth, x_ref[:, 2] - observed, 0.0)
+            rhs = np.stack([-(basis.T @ (wu * cu)), -(basis.T @ (wv * cv)),
+                            basis.T @ (wu * a * cu + wv * b * cv - wz * cz)], 1)
+            rhs += previous / config.temporal_m ** 2
+            nodes = self._banded.solve(blocks, rhs)
+        self.nodes = nodes
+        delta = basis @ nodes
+        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth,
+                            track_weight, depth_weight)
+        delta[self.not_tissue] = np.nan
+        sigma[self.not_tissue] = np.nan
+        return FitResult(delta, sigma, tracked & (track_weight > 0.5))
+
+    def _sigma(self, position: np.ndarray, moved: np.ndarray, observed_depth: np.ndarray,
+               tracked: np.ndarray, has_depth: np.ndarray, track_weight: np.ndarray,
+               depth_weight: np.ndarray) -> np.ndarray:
+        """Expected 3D error per point (m) from the residuals around it."""
+        config, intrinsics = self.config, self.intrinsics
+        z = np.maximum(position[:, 2], 1e-4)
+        projected = np.stack([intrinsics.fx * position[:, 0] / z + intrinsics.cx,
+                              intrinsics.fy * position[:, 1] / z + intrinsics.cy], 1)
+        lateral = np.where(tracked, np.linalg.norm(projected - moved, axis=1) * z
+                           / intrinsics.fx, np.nan)
+        along = np.where(has_depth, np.abs(position[:, 2] - observed_depth), np.nan)
+        squared = (np.nan_to_num(lateral) ** 2 + np.nan_to_num(along) ** 2)
+        count = tracked.astype(np.float64)
+        basis = self.basis
+        # the nodes' mean squared residual of the points they carry, back to the points
+        node_sum = basis.T @ squared
+        node_count = basis.T @ count
+        node_mean = node_sum / np.maximum(node_count, 1e-9)
+        local = (basis @ node_mean) / np.maximum(basis @ (node_count > 0), 1e-9)
+        floor = (config.track_px * z / intrinsics.fx) ** 2 + config.depth_m ** 2 / 4
+        unobserved = (~tracked).astype(np.float64) + (~has_depth) * 0.5
+        return np.sqrt(local + floor) * (1.0 + unobserved)
