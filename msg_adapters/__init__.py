@@ -30,18 +30,19 @@ from msg_adapters.image import (
 )
 from msg_adapters.marker import (
                                       MarkerMesh,
+                                      clear_targets_markers,
                                       marker_to_mesh,
                                       mesh_from_marker_cdr,
                                       mesh_marker,
                                       mesh_marker_cdr,
+                                      target_markers,
+                                      target_positions,
 )
 from msg_adapters.pointcloud import array_to_pointcloud, pack_rgb, pointcloud_to_array, unpack_rgb
 from msg_adapters.poses import (
                                       matrix_to_pose_stamped,
                                       point_stamped_to_array,
-                                      pose_array_to_positions,
                                       pose_stamped_to_matrix,
-                                      positions_to_pose_array,
 )
 
 __all__ = [
@@ -52,7 +53,6 @@ __all__ = [
     'header', 'image_to_array', 'image_to_depth_m', 'image_to_mask', 'image_to_rgb8',
     'intrinsics_to_camera_info', 'marker_to_mesh', 'mesh_from_marker_cdr', 'mesh_marker',
     'mesh_marker_cdr', 'msgtype_of', 'pack_rgb', 'point_stamped_to_array', 'pointcloud_to_array',
-    'matrix_to_pose_stamped', 'pose_array_to_positions', 'pose_stamped_to_matrix',
-    'positions_to_pose_array',
-    'serialize', 'stamp_ns', 'unpack_rgb',
+    'matrix_to_pose_stamped', 'pose_stamped_to_matrix', 'clear_targets_markers',
+    'serialize', 'stamp_ns', 'target_markers', 'target_positions', 'unpack_rgb',
 ]

@@ -16,8 +16,14 @@ from msg_adapters.cdr import CdrReader, CdrWriter
 from msg_adapters.errors import MessageConversionError
 from msg_adapters.flavours import ROSBAGS, Flavour, header
 
+SPHERE = 2
 TRIANGLE_LIST = 11
 ADD = 0
+DELETE = 2
+DELETEALL = 3
+TARGET_NAMESPACE = 'targets'
+TARGET_DIAMETER_M = 0.003
+TARGET_RGBA = (1.0, 0.2, 0.2, 1.0)
 
 
 @dataclass(frozen=True)
@@ -149,3 +155,44 @@ def marker_to_mesh(msg: Any) -> MarkerMesh:
     return MarkerMesh(stamp_ns=int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
                       frame_id=msg.header.frame_id, ns=msg.ns, marker_id=int(msg.id),
                       points=points, colors=colors)
+
+
+def target_markers(positions: np.ndarray, *, stamp_ns: int, frame_id: str,
+                   flavour: Flavour = ROSBAGS) -> Any:
+    """A visualization_msgs/MarkerArray with one SPHERE per row of ``positions`` (M, 3): id =
+    the row, ns 'targets'; a row that is not finite is sent as DELETE with a zero pose (no NaN
+    or inf in any field)."""
+    new = flavour.new
+    markers = []
+    for index, position in enumerate(np.asarray(positions, np.float64).reshape(-1, 3)):
+        known = bool(np.isfinite(position).all())
+        x, y, z = (float(value) for value in position) if known else (0.0, 0.0, 0.0)
+        markers.append(new(
+            'visualization_msgs/msg/Marker', header=header(flavour, stamp_ns, frame_id),
+            ns=TARGET_NAMESPACE, id=index, type=SPHERE, action=ADD if known else DELETE,
+            pose=new('geometry_msgs/msg/Pose',
+                     position=new('geometry_msgs/msg/Point', x=x, y=y, z=z),
+                     orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0,
+                                     w=1.0)),
+            scale=new('geometry_msgs/msg/Vector3', x=TARGET_DIAMETER_M, y=TARGET_DIAMETER_M,
+                      z=TARGET_DIAMETER_M),
+            color=_color(flavour, TARGET_RGBA)))
+    return new('visualization_msgs/msg/MarkerArray', markers=markers)
+
+
+def clear_targets_markers(*, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS) -> Any:
+    """A MarkerArray with one DELETEALL marker of the 'targets' namespace."""
+    new = flavour.new
+    return new('visualization_msgs/msg/MarkerArray', markers=[new(
+        'visualization_msgs/msg/Marker', header=header(flavour, stamp_ns, frame_id),
+        ns=TARGET_NAMESPACE, id=0, action=DELETEALL,
+        pose=new('geometry_msgs/msg/Pose',
+                 orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0)))])
+
+
+def target_positions(msg: Any) -> dict[int, np.ndarray | None]:
+    """id -> (3,) position of a targets MarkerArray's ADD markers, None for DELETE ones."""
+    return {int(marker.id): (np.array([marker.pose.position.x, marker.pose.position.y,
+                                       marker.pose.position.z], np.float64)
+                             if int(marker.action) == ADD else None)
+            for marker in msg.markers}

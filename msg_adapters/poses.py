@@ -15,20 +15,6 @@ def point_stamped_to_array(msg: Any) -> np.ndarray:
     return np.array([msg.point.x, msg.point.y, msg.point.z], np.float64)
 
 
-def positions_to_pose_array(positions: np.ndarray, *, stamp_ns: int, frame_id: str,
-                            flavour: Flavour = ROSBAGS) -> Any:
-    """A geometry_msgs/PoseArray with one pose per row of ``positions`` (M, 3), identity
-    orientation; NaN rows stay NaN."""
-    poses = [flavour.new('geometry_msgs/msg/Pose',
-                         position=flavour.new('geometry_msgs/msg/Point', x=float(x), y=float(y),
-                                              z=float(z)),
-                         orientation=flavour.new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0,
-                                                 z=0.0, w=1.0))
-             for x, y, z in np.asarray(positions, np.float64).reshape(-1, 3)]
-    return flavour.new('geometry_msgs/msg/PoseArray', header=header(flavour, stamp_ns, frame_id),
-                       poses=poses)
-
-
 def pose_stamped_to_matrix(msg: Any) -> np.ndarray:
     """(4, 4) float64 transform of a geometry_msgs/PoseStamped (its frame <- the posed frame);
     a quaternion of zero or non-finite length is refused."""
@@ -62,9 +48,3 @@ def matrix_to_pose_stamped(matrix: np.ndarray, *, stamp_ns: int, frame_id: str,
     return flavour.new('geometry_msgs/msg/PoseStamped', header=header(flavour, stamp_ns, frame_id),
                        pose=flavour.new('geometry_msgs/msg/Pose', position=position,
                                         orientation=orientation))
-
-
-def pose_array_to_positions(msg: Any) -> np.ndarray:
-    """(M, 3) float64 positions of a geometry_msgs/PoseArray."""
-    return np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses],
-                    np.float64).reshape(-1, 3)

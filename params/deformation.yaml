@@ -2,6 +2,13 @@
 /**:
   ros__parameters:
     points.stride_px: 8
+    estimator: fit
+    fit.node_spacing_px: 32.0
+    fit.track_px: 0.5
+    fit.depth_m: 0.0005
+    fit.smoothness_m: 0.0005
+    fit.temporal_m: 0.003
+    fit.iterations: 2
     direct.max_neighbour_difference_m: 0.003
     direct.depth_radius_px: 4
     mesh.stride_px: 4

@@ -65,7 +65,7 @@ def stream_topic(stream: str, transport: str = 'raw') -> tuple[str, str]:
     return topic + TRANSPORT_SUFFIXES[transport], COMPRESSED_IMAGE
 
 # deformation/points and tracking/keypoints: float32 fields in this order
-POINT_FIELDS = ('x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb')
+POINT_FIELDS = ('x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb', 'sigma')
 KEYPOINT_FIELDS = ('u0', 'v0', 'u', 'v', 'visibility', 'confidence')
 
 

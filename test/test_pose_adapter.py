@@ -6,14 +6,15 @@ from msg_adapters import (
     RCLPY,
     ROSBAGS,
     MessageConversionError,
+    clear_targets_markers,
     deserialize,
     matrix_to_pose_stamped,
     point_stamped_to_array,
-    pose_array_to_positions,
     pose_stamped_to_matrix,
-    positions_to_pose_array,
     serialize,
     stamp_ns,
+    target_markers,
+    target_positions,
 )
 
 
@@ -36,10 +37,19 @@ def test_bad_pose_is_refused_and_targets_convert():
     with pytest.raises(MessageConversionError, match='no valid orientation'):
         pose_stamped_to_matrix(message)
     positions = np.array([[0.01, 0.02, 0.08], [np.nan] * 3])
-    array = deserialize(serialize(positions_to_pose_array(positions, stamp_ns=3, frame_id='c')),
-                        'geometry_msgs/msg/PoseArray')
-    np.testing.assert_array_equal(pose_array_to_positions(array), positions)
-    assert [pose.orientation.w for pose in array.poses] == [1.0, 1.0]
-    point = ROSBAGS.new('geometry_msgs/msg/PointStamped', header=array.header,
+    array = deserialize(serialize(target_markers(positions, stamp_ns=3, frame_id='c')),
+                        'visualization_msgs/msg/MarkerArray')
+    found = target_positions(array)
+    np.testing.assert_array_equal(found[0], positions[0])
+    assert found[1] is None  # unknown: DELETE, not a NaN pose
+    for marker in array.markers:
+        values = [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z,
+                  marker.pose.orientation.w, marker.scale.x, marker.color.a]
+        assert np.isfinite(values).all() and marker.pose.orientation.w == 1.0
+        assert marker.ns == 'targets' and marker.header.frame_id == 'c'
+    cleared = deserialize(serialize(clear_targets_markers(stamp_ns=3, frame_id='c')),
+                          'visualization_msgs/msg/MarkerArray')
+    assert [m.action for m in cleared.markers] == [3]  # DELETEALL
+    point = ROSBAGS.new('geometry_msgs/msg/PointStamped', header=cleared.markers[0].header,
                         point=ROSBAGS.new('geometry_msgs/msg/Point', x=1.0, y=2.0, z=3.0))
     np.testing.assert_array_equal(point_stamped_to_array(point), [1, 2, 3])

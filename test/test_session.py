@@ -56,7 +56,7 @@ def test_the_gate_keeps_direct_while_the_model_disagrees(frames):
         session.stop_training()
     assert not errors
     assert estimates[0].new_reference and not any(e.new_reference for e in estimates[1:])
-    assert {e.source for e in estimates + later} == {'direct'}
+    assert {e.source for e in estimates + later} == {'fit'}
     difference = session.statistics().model_direct_difference_m
     assert np.isfinite(difference) and difference > 0.0
 
@@ -83,8 +83,8 @@ def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
     finally:
         session.stop_training()
     assert not errors
-    assert trusted.source == 'model' and handed_back.source == 'direct'
-    np.testing.assert_array_equal(handed_back.x_ref, session.reference.x_ref)
+    assert trusted.source == 'model' and handed_back.source == 'fit'
+    np.testing.assert_array_equal(handed_back.x_ref, session.reference.fitter.x_ref)
 
 
 def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_trusted(frames):
@@ -100,7 +100,7 @@ def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_truste
         finally:
             session.stop_training()
         assert not errors
-        assert {e.source for e in later} == {'model' if agreement_m else 'direct'}
+        assert {e.source for e in later} == {'model' if agreement_m else 'fit'}
         assert session.statistics().mesh_source == source
 
 
@@ -118,7 +118,7 @@ def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):
         assert 0 < session.statistics().model_track_difference_px < 1000
     first_model = sources[3].index('model')
     assert first_model <= 2 and set(sources[3][first_model:]) == {'model'}
-    assert set(sources[100]) == {'direct'}
+    assert set(sources[100]) == {'fit'}
 
 
 def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
@@ -134,11 +134,11 @@ def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
     finally:
         session.stop_training()
     assert not errors
-    assert trusted == 'model' and kept_off == ['direct'] * 4
+    assert trusted == 'model' and kept_off == ['fit'] * 4
 
 
 @pytest.mark.slow
-def test_the_trusted_model_estimates_points_without_depth(frames):
+def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
     hole = np.zeros(frames[0].shape, bool)
     hole[:, :frames[0].shape[1] // 4] = True
     instrument = np.zeros_like(hole)  # no depth there either: a tool in a stereo hole
@@ -146,7 +146,8 @@ def test_the_trusted_model_estimates_points_without_depth(frames):
     holed = [replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32),
                      excluded=f.excluded | instrument) for f in frames]
     for fill in (True, False):
-        session, errors = _session(agreement_m=1.0, fill_without_depth=fill)
+        session, errors = _session(agreement_m=1.0, fill_without_depth=fill,
+                                   estimator='direct')
         try:
             first = _feed_until_model_ready(session, holed)[0]
             deadline = time.monotonic() + 120
@@ -214,7 +215,7 @@ def test_one_training_process_trains_one_reference_after_another(frames):
     try:
         _feed_until_model_ready(session, frames)
         process = session.background._process
-        assert session.process(frames[5], new_reference=True).source == 'direct'
+        assert session.process(frames[5], new_reference=True).source == 'fit'
         assert session.background.query is None  # nothing of the old reference is used
         for frame in frames[6:9]:
             session.process(frame)
@@ -279,13 +280,13 @@ def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_s
             time.sleep(0.1)
         assert session.background.restarts >= 2
         assert isinstance(errors[0], TrainingError), errors  # the child's error, as raised
-        assert session.process(frames[4]).source == 'direct'
+        assert session.process(frames[4]).source == 'fit'
     finally:
         session.stop_training()
 
 
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):
-    session, _ = _session(agreement_m=1.0, model_enabled=False)
+    session, _ = _session(agreement_m=1.0, model_enabled=False, estimator='direct')
     estimates = [session.process(frame) for frame in frames]
     assert session.background is None and {e.source for e in estimates} == {'direct'}
     np.testing.assert_allclose(np.nan_to_num(estimates[0].delta), 0.0, atol=1e-9)

@@ -10,9 +10,9 @@ from msg_adapters import (
     header,
     intrinsics_to_camera_info,
     mesh_from_marker_cdr,
-    pose_array_to_positions,
     serialize,
     stamp_ns,
+    target_positions,
 )
 from msg_adapters.flavours import deserialize, rclpy_class
 from ros_helpers import DIAGNOSTICS, SMALL_GRID, Collector, node_args, spin_until, start, stop
@@ -75,7 +75,7 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
     truth = np.array([[x_ref[v, u] + gt['deformation'][t, v, u] for u, v in TARGET_PIXELS]
                       for t in range(len(frames))])
     assert np.isfinite(truth).all()
-    collector = Collector(node, {TARGETS: 'geometry_msgs/msg/PoseArray',
+    collector = Collector(node, {TARGETS: 'visualization_msgs/msg/MarkerArray',
                                  MESH: 'visualization_msgs/msg/Marker',
                                  DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
     publishers = {topic: node.create_publisher(rclpy_class(msgtype), f'/endoscope/{topic}',
@@ -126,14 +126,25 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
     finally:
         log = stop(deformation)
         stop(tracker)
-    arrays = [deserialize(d, 'geometry_msgs/msg/PoseArray') for d in collector.messages[TARGETS]]
-    assert [stamp_ns(a) for a in arrays] == stamps + [stamps[-1] + 10**8], log
-    assert {a.header.frame_id for a in arrays} == {FRAME}
-    positions = [pose_array_to_positions(a) for a in arrays]
-    assert [len(p) for p in positions[:ADDED_AT + 1]] == [0] * (ADDED_AT + 1)
-    assert all(len(p) == 3 for p in positions[ADDED_AT + 1:-1]) and len(positions[-1]) == 0
-    assert all(pose.orientation.w == 1.0 for pose in arrays[-2].poses)
-    followed = np.array(positions[ADDED_AT + 1:-1])
+    arrays = [deserialize(d, 'visualization_msgs/msg/MarkerArray')
+              for d in collector.messages[TARGETS]]
+    cleared = [a for a in arrays if [m.action for m in a.markers] == [3]]  # one DELETEALL
+    assert len(cleared) == 1, log
+    arrays = [a for a in arrays if a is not cleared[0]]
+    assert len(arrays) == len(stamps) + 1, log
+    markers = [m for a in arrays for m in a.markers]
+    assert {m.header.frame_id for m in markers} == {FRAME}
+    assert all(m.ns == 'targets' and m.pose.orientation.w == 1.0 for m in markers)
+    assert all(np.isfinite([m.pose.position.x, m.pose.position.y, m.pose.position.z]).all()
+               for m in markers)
+    assert [len(a.markers) for a in arrays[:ADDED_AT + 1]] == [0] * (ADDED_AT + 1)
+    assert all(len(a.markers) == 3 for a in arrays[ADDED_AT + 1:-1]) and not arrays[-1].markers
+    assert [stamp_ns(a.markers[0]) for a in arrays[ADDED_AT + 1:-1]] == stamps[ADDED_AT + 1:]
+    positions = [target_positions(a) for a in arrays[ADDED_AT + 1:-1]]
+    assert all(sorted(p) == [0, 1, 2] and all(v is not None for v in p.values())
+               for p in positions)
+    positions = [np.array([p[i] for i in range(3)]) for p in positions]
+    followed = np.array(positions)
     error = np.linalg.norm(followed - truth[ADDED_AT + 1:], axis=2)
     still = np.linalg.norm(truth[ADDED_AT] - truth[ADDED_AT + 1:], axis=2)
     # measured: mean error 0.55 mm (largest 2.1) while the targets move 2.1 mm on average

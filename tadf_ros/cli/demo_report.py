@@ -166,17 +166,16 @@ def _last_diagnostics(outputs: Path, node: str) -> dict:
 
 
 def _takeover_frame(outputs: Path, namespace: str, stamps: np.ndarray) -> int | None:
-    """The first frame published after the diagnostics first said 'model' (to within the
-    diagnostics period)."""
-    model_times = [t for t, source, _ in _sources(outputs, namespace) if source == 'model']
-    if not model_times:
+    """The first frame whose published estimate used the model in any part (its surface or its
+    deformation): the deformation node's diagnostics name the stamp since which it does."""
+    since = [float(values[key]) for _, _, values in _sources(outputs, namespace)
+             for key in ('model_surface_since_stamp', 'model_deformation_since_stamp')
+             if values.get(key)]
+    if not since:
         return None
-    topic = contract.in_namespace(namespace, contract.DEFORMATION_POINTS)
-    index_of = {int(s): i for i, s in enumerate(stamps)}
-    for timestamp, data, msgtype in topic_messages(outputs, topic):
-        if timestamp >= model_times[0]:
-            return index_of.get(stamp_ns(deserialize(data, msgtype)))
-    return None
+    first = round(min(since) * 1e9)
+    later = np.flatnonzero(stamps >= first - 1000)  # the stamp was printed to the nanosecond
+    return int(later[0]) if len(later) else None
 
 
 def _offline_quality(checkpoint: Path, outputs: Path, namespace: str, export: DeformationExport,

@@ -49,7 +49,7 @@ class FitConfig:
     #: expected change of a node's displacement from one frame to the next (m)
     temporal_m: float = 0.003
     #: reweighting passes per frame
-    iterations: int = 3
+    iterations: int = 2
     #: depth samples: robust mean within this radius of the tracked pixel (px)
     depth_radius_px: int = 4
 

@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from msg_adapters import point_stamped_to_array, positions_to_pose_array, serialize
+from msg_adapters import clear_targets_markers, point_stamped_to_array, serialize, target_markers
 from msg_adapters import stamp_ns as stamp_of
 from tadf_ros import contract
 from tadf_ros.errors import CheckpointError, ConfigError, ExportError, InputError, TadfError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
+from tadf_ros.geometry.frame_fit import FitConfig
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
 from tadf_ros.model.background import BackgroundSchedule
@@ -41,17 +42,32 @@ from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.worker import BLAS_THREADS
 
+FIT = FitConfig()
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
+    ParameterSpec('estimator', 'fit', 'the live estimate: each frame fitted to its tracks and '
+                  'depth (fit), or tracked pixels back-projected with their depth (direct)',
+                  choices=('fit', 'direct')),
+    ParameterSpec('fit.node_spacing_px', FIT.node_spacing_px, 'spacing of the fit\'s '
+                  'control-grid nodes (px)', 8.0, 256.0),
+    ParameterSpec('fit.track_px', FIT.track_px, 'expected error of a good track (px): tracks '
+                  'far beyond it lose their weight', 0.01, 100.0),
+    ParameterSpec('fit.depth_m', FIT.depth_m, 'expected error of a good depth sample (m)',
+                  1e-6, 0.1),
+    ParameterSpec('fit.smoothness_m', FIT.smoothness_m, 'expected displacement difference '
+                  'between neighbouring nodes (m)', 1e-6, 0.1),
+    ParameterSpec('fit.temporal_m', FIT.temporal_m, 'expected change of a node\'s '
+                  'displacement between frames (m)', 1e-6, 1.0),
+    ParameterSpec('fit.iterations', FIT.iterations, 'reweighting passes of the fit per frame',
+                  1, 20),
     ParameterSpec('direct.max_neighbour_difference_m', 0.003, 'the direct estimate of a point '
                   'is refused (NaN) where it differs from the median of its 8 nearest '
                   "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
                   'across an edge jumps alone', 0.0, 1.0),
-    ParameterSpec('direct.depth_radius_px', DEFAULT_DEPTH_RADIUS_PX, 'the direct estimate and '
-                  'the reference points '
-                  'take the robust mean of the depths within this of their pixel (depth in '
-                  'whole millimetres is terraced, stereo depth noisy; px; 0: the pixel\'s own)',
-                  0, MAX_DEPTH_RADIUS_PX),
+    ParameterSpec('direct.depth_radius_px', DEFAULT_DEPTH_RADIUS_PX, 'the reference points, '
+                  'the direct estimate and the fit\'s depth samples take the robust mean of the '
+                  'depths within this of their pixel (px; 0: the pixel\'s own)', 0,
+                  MAX_DEPTH_RADIUS_PX),
     ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
     ParameterSpec('mesh.publish_rate_hz', 2.0, 'largest rate of deformation/mesh (Hz; 0: every '
                   'frame); deformation/points and deformation/targets come every frame', 0.0,
@@ -178,8 +194,14 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
                                   nice=values['model.training_nice'],
                                   idle_policy=values['model.training_idle_policy'],
                                   torch_threads=values['model.torch_threads'])
+    fit = FitConfig(node_spacing_px=values['fit.node_spacing_px'],
+                    track_px=values['fit.track_px'], depth_m=values['fit.depth_m'],
+                    smoothness_m=values['fit.smoothness_m'],
+                    temporal_m=values['fit.temporal_m'], iterations=values['fit.iterations'],
+                    depth_radius_px=values['direct.depth_radius_px'])
     return SessionConfig(
-        points_stride_px=values['points.stride_px'], mesh_stride_px=values['mesh.stride_px'],
+        points_stride_px=values['points.stride_px'], estimator=values['estimator'], fit=fit,
+        mesh_stride_px=values['mesh.stride_px'],
         mesh_max_triangles=values['mesh.max_triangles'],
         depth_source=values['depth_source'],
         stereo=StereoConfig(values['stereo.num_disparities'], values['stereo.block_size']),
@@ -215,7 +237,7 @@ class DeformationNode(StreamNode):
         self.export_failures = 0
         self.targets = Targets()
         self._targets_publisher = self.create_publisher(
-            rclpy_class('geometry_msgs/msg/PoseArray'), contract.DEFORMATION_TARGETS,
+            rclpy_class('visualization_msgs/msg/MarkerArray'), contract.DEFORMATION_TARGETS,
             output_qos())
         self.create_subscription(rclpy_class('geometry_msgs/msg/PointStamped'),
                                  contract.DEFORMATION_TARGETS_ADD, self._add_target,
@@ -331,6 +353,10 @@ class DeformationNode(StreamNode):
 
     def _clear_targets(self, request: Any, response: Any) -> Any:
         response.success, response.message = True, f'{self.targets.clear()} target(s) removed'
+        reference = self.session.reference
+        self._targets_publisher.publish(serialize(clear_targets_markers(
+            stamp_ns=self.get_clock().now().nanoseconds,
+            frame_id=reference.frame_id if reference is not None else '')))
         return response
 
     def _tracker_reference(self, header: Any) -> None:
@@ -426,11 +452,11 @@ class DeformationNode(StreamNode):
             known = int(np.isfinite(reference.x_ref).all(axis=1).sum())
             self.get_logger().info(f'new reference at {stamp_ns / 1e9:.3f} s: {known} of '
                                    f'{len(reference.uv)} points have depth')
-        self._points_publisher.publish(points_cdr(reference.uv, estimate.x_ref,
-                                                  estimate.delta, stamp_ns, frame.frame_id))
+        self._points_publisher.publish(points_cdr(reference.uv, estimate.x_ref, estimate.delta,
+                                                  estimate.sigma, stamp_ns, frame.frame_id))
         positions = self.targets.observe(stamp_ns, estimate.x_ref + estimate.delta,
                                          estimate.new_reference)
-        self._targets_publisher.publish(serialize(positions_to_pose_array(
+        self._targets_publisher.publish(serialize(target_markers(
             positions, stamp_ns=stamp_ns, frame_id=frame.frame_id)))
         self._export_mesh(estimate)
         rate = float(self.get_parameter('mesh.publish_rate_hz').value)
@@ -460,6 +486,10 @@ class DeformationNode(StreamNode):
                                     f'{alert * 1e3:.1f} mm')
         self._publish_status('deformation', level, message, {
             'estimate_source': statistics.source,
+            'model_parts': statistics.model_parts,
+            'model_surface_since_stamp': _stamp_text(statistics.model_surface_since_ns),
+            'model_deformation_since_stamp': _stamp_text(statistics.model_deformation_since_ns),
+            'frames_without_depth': self.session.frames_without_depth,
             'max_displacement_mm': f'{maximum * 1e3:.2f}',
             'model_direct_difference_mm': f'{statistics.model_direct_difference_m * 1e3:.2f}',
             'model_track_difference_px': f'{statistics.model_track_difference_px:.2f}',
@@ -485,6 +515,10 @@ class DeformationNode(StreamNode):
             except TadfError as error:
                 self.get_logger().error(f'checkpoint not saved: {error}')
         self.session.stop_training()
+
+
+def _stamp_text(stamp_ns: int | None) -> str:
+    return '' if stamp_ns is None else f'{stamp_ns / 1e9:.9f}'
 
 
 def main() -> None:

@@ -21,6 +21,7 @@ from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
+from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
@@ -29,12 +30,17 @@ from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
 from tadf_ros.model.training_process import CheckpointSource, ReferenceSource, TrainingProcess
 from tadf_ros.pipeline.input_frame import InputFrame
 
-EstimateSource = Literal['direct', 'model']
+EstimateSource = Literal['fit', 'direct', 'model']
+Estimator = Literal['fit', 'direct']
+# points checked against the measured reference depth before the model's surface is used
+SURFACE_CHECK_POINTS = 256
 
 
 @dataclass(frozen=True)
 class SessionConfig:
     points_stride_px: int = 8  # spacing of the sampled reference points
+    estimator: Estimator = 'fit'  # the live estimate: the per-frame fit, or direct
+    fit: FitConfig = field(default_factory=FitConfig)
     mesh_stride_px: int = 4  # spacing of the depth-map mesh vertices
     mesh_max_triangles: int = 20000  # of the published mesh (the PLY export keeps them all)
     depth_source: Literal['topic', 'stereo'] = 'topic'
@@ -77,6 +83,7 @@ class Reference:
     depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
     excluded_points: np.ndarray  # (N,) on an excluded pixel (an instrument) of the reference
     neighbourhood: NeighbourhoodCheck  # of the direct estimate, over ``uv``
+    fitter: FrameFitter | None = None  # the live fit (estimator 'fit')
     mesh: MeshColouring | None = None
     published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
     mesh_source: Literal['depth', 'sdf'] = 'depth'
@@ -99,6 +106,8 @@ class Estimate:
     frame_id: str
     delta: np.ndarray  # (N, 3) metres, NaN where unknown
     source: EstimateSource
+    sigma: np.ndarray  # (N,) expected position error (metres), NaN where unknown
+    model_parts: tuple[str, ...]  # what of the model is in it: 'surface', 'deformation'
     new_reference: bool
     x_ref: np.ndarray  # (N, 3) the reference positions ``delta`` starts from
     # (4, 4) current camera <- reference camera when poses are known: x_ref is then in the
@@ -122,6 +131,9 @@ class SessionStatistics:
     loss: float = float('nan')
     buffer_fill: str = '0'
     mesh_source: str = ''
+    model_parts: str = 'none'  # what of the model the estimate uses ('surface+deformation')
+    model_surface_since_ns: int | None = None
+    model_deformation_since_ns: int | None = None
 
 
 class DeformationSession:
@@ -138,9 +150,13 @@ class DeformationSession:
         self._model_trusted = False
         self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
         self._last_source = 'none'
+        self._last_parts = 'none'
         self._last_max_m = 0.0
         self._last_difference_m = float('nan')
         self._image_differences: deque[float] = deque(maxlen=config.takeover_window_frames)
+        self._surface_since_ns: int | None = None  # stamps since which the model is in use
+        self.frames_without_depth = 0
+        self._deformation_since_ns: int | None = None
 
     # frames ------------------------------------------------------------------------------
     def with_depth(self, frame: InputFrame) -> InputFrame:
@@ -172,16 +188,21 @@ class DeformationSession:
         if frame.shape != reference.shape:
             raise InputError('size_mismatch', f'frame is {frame.shape[1]} x {frame.shape[0]}, '
                              f'the reference {reference.shape[1]} x {reference.shape[0]}')
-        delta, x_ref, source = self._estimate(frame)
+        if not np.isfinite(frame.depth_m[~frame.excluded]).any():
+            if reference.fitter is None:
+                raise InputError('depth_invalid', 'depth holds no valid value on tissue')
+            self.frames_without_depth += 1  # the fit goes on from the tracks alone
+        delta, x_ref, source, sigma, model_parts = self._estimate(frame)
         camera_motion = None
         if reference.camera_pose is not None and frame.camera_pose is not None:
             camera_motion = np.linalg.inv(frame.camera_pose) @ reference.camera_pose
             moved = x_ref @ camera_motion[:3, :3].T + camera_motion[:3, 3]
             delta, x_ref = x_ref + delta - moved, moved
         self._refresh_mesh()
-        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, started, x_ref,
-                            camera_motion)
+        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, sigma, model_parts,
+                            started, x_ref, camera_motion)
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
+        self._last_parts = '+'.join(model_parts) or 'none'
         if self.background is not None:
             self.background.add_frame(frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded,
                                       frame.displacement)
@@ -216,14 +237,17 @@ class DeformationSession:
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
         column, row = nearest_pixel(uv, width, height)
+        excluded_points = frame.excluded[row, column]
         self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
-                                   depth, frame.excluded[row, column], self._neighbourhood(uv))
+                                   depth, excluded_points, self._neighbourhood(uv),
+                                   self._fitter(uv, x_ref, depth, excluded_points, intrinsics))
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
         self._model_trusted = False
         self._image_differences.clear()
         self._surface = None
+        self._surface_since_ns = self._deformation_since_ns = None
         if config.model_enabled:
             model_config, stamp_ns = config.model, frame.stamp_ns
             depth_m, excluded = frame.depth_m, frame.excluded
@@ -245,37 +269,89 @@ class DeformationSession:
             self.background = TrainingProcess(self.config.schedule, self._on_training_error)
         self.background.new_reference(source, model_config, intrinsics, x_ref)
 
+    def _fitter(self, uv: np.ndarray, x_ref: np.ndarray, depth_m: np.ndarray,
+                excluded_points: np.ndarray, intrinsics: CameraIntrinsics
+                ) -> FrameFitter | None:
+        if self.config.estimator != 'fit':
+            return None
+        return FrameFitter(uv, x_ref, depth_m, excluded_points, intrinsics, self.config.fit)
+
     def _neighbourhood(self, uv: np.ndarray) -> NeighbourhoodCheck:
         return NeighbourhoodCheck(uv, self.config.direct_max_neighbour_difference_m)
 
     # the estimate and its takeover gate --------------------------------------------------
-    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource]:
-        """(Δx, x_ref, source): the direct estimate, until the model has trained enough and
-        agrees with it (and while it keeps agreeing)."""
+    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource,
+                                                    np.ndarray, tuple[str, ...]]:
+        """(Δx, x_ref, source, sigma, model parts): the live estimate (the fit, or direct),
+        the model's surface in the fit once it agrees with the measured reference depth, and
+        the model's deformation once it has trained enough and agrees with the live estimate
+        (and while it keeps agreeing)."""
         reference = self.reference
-        direct = reference.neighbourhood(direct_deformation(
-            reference.uv, reference.x_ref, frame.displacement, frame.depth_m, frame.intrinsics,
-            frame.excluded, depth_radius_px=self.config.direct_depth_radius_px))
         query = self.background.query if self.background is not None else None
+        fitter = reference.fitter
+        if fitter is not None:
+            if query is not None:
+                self._adopt_surface(query, frame.stamp_ns)
+            fitted = fitter.fit(frame.displacement, frame.depth_m, frame.excluded)
+            live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
+        else:
+            live = reference.neighbourhood(direct_deformation(
+                reference.uv, reference.x_ref, frame.displacement, frame.depth_m,
+                frame.intrinsics, frame.excluded,
+                depth_radius_px=self.config.direct_depth_radius_px))
+            sigma, x_live, source = np.full(len(live), np.nan), reference.x_ref, 'direct'
+        parts = ('surface',) if self._surface_since_ns is not None else ()
         if query is None:
-            return direct, reference.x_ref, 'direct'
-        x_ref = self._model_reference(query)
-        model = query.deformation(x_ref, frame.stamp_ns, frame.displacement)
-        both = np.isfinite(direct).all(axis=1) & np.isfinite(model).all(axis=1)
+            return live, x_live, source, sigma, parts
+        x_model = x_live if fitter is not None else self._model_reference(query)
+        model = query.deformation(x_model, frame.stamp_ns, frame.displacement)
+        both = np.isfinite(live).all(axis=1) & np.isfinite(model).all(axis=1)
         if both.any():
             self._last_difference_m = float(np.median(
-                np.linalg.norm(model[both] - direct[both], axis=1)))
-            # direct's points project onto the tracked pixels
+                np.linalg.norm(model[both] - live[both], axis=1)))
+            # the live estimate's points project onto the tracked pixels
             off_track = np.linalg.norm(
-                project(x_ref[both] + model[both], frame.intrinsics)
-                - project(reference.x_ref[both] + direct[both], frame.intrinsics), axis=1)
+                project(x_model[both] + model[both], frame.intrinsics)
+                - project(x_live[both] + live[both], frame.intrinsics), axis=1)
             self._image_differences.append(float(np.nanmedian(off_track)))
         else:
             self._last_difference_m = float('inf')
         self._model_trusted = self._gate(self._model_trusted)
-        if self._model_trusted:
-            return model, x_ref, 'model'
-        return direct, reference.x_ref, 'direct'
+        if not self._model_trusted:
+            return live, x_live, source, sigma, parts
+        if self._deformation_since_ns is None:
+            self._deformation_since_ns = frame.stamp_ns
+        sigma = np.sqrt(sigma ** 2 + np.sum((model - live) ** 2, axis=1))
+        return model, x_model, 'model', sigma, (*parts, 'deformation')
+
+    def _adopt_surface(self, query: object, stamp_ns: int) -> None:
+        """Once per model snapshot: where the model's reference surface agrees with the
+        measured reference depth (median difference at most takeover_agreement_m on up to
+        SURFACE_CHECK_POINTS measured points), the fit's points without measured depth start
+        on it."""
+        reference = self.reference
+        if self._surface is not None and self._surface[0] is query:
+            return
+        self._surface = (query, reference.x_ref)
+        measured = np.flatnonzero(np.isfinite(reference.x_ref).all(axis=1))
+        missing = ~np.isfinite(reference.x_ref).all(axis=1) & ~reference.excluded_points
+        if not missing.any() or not len(measured):
+            return
+        checked = measured[np.linspace(0, len(measured) - 1,
+                                       min(SURFACE_CHECK_POINTS, len(measured))).astype(int)]
+        depths = reference.x_ref[measured, 2]
+        surface = query.reference_surface(reference.uv[checked], 0.6 * float(depths.min()),
+                                          1.4 * float(depths.max()))
+        difference = np.abs(surface[:, 2] - reference.x_ref[checked, 2])
+        if not (np.nanmedian(difference) <= self.config.takeover_agreement_m
+                if np.isfinite(difference).any() else False):
+            return
+        filled = query.with_surface_points(reference.uv, reference.x_ref,
+                                           reference.excluded_points)
+        self._surface = (query, filled)
+        reference.fitter.use_surface(filled)
+        if self._surface_since_ns is None and np.isfinite(filled[missing]).all(axis=1).any():
+            self._surface_since_ns = stamp_ns
 
     def _gate(self, trusted: bool) -> bool:
         """Whether the model is trusted for this frame. It takes over once it agrees with the
@@ -354,10 +430,11 @@ class DeformationSession:
         uv = np.asarray(extras['uv'])
         # checkpoints written before instruments were kept out of the fill have no such rows
         excluded = np.asarray(extras.get('excluded_points', np.zeros(len(uv), bool)), bool)
+        depth_m = np.asarray(extras['depth_m'])
         self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
-                                   tuple(extras['shape']), uv, x_ref,
-                                   np.asarray(extras['depth_m']), excluded,
-                                   self._neighbourhood(uv))
+                                   tuple(extras['shape']), uv, x_ref, depth_m, excluded,
+                                   self._neighbourhood(uv),
+                                   self._fitter(uv, x_ref, depth_m, excluded, trainer.intrinsics))
         self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
                                 str(extras['mesh_source']))
         if 'camera_pose' in extras:
@@ -380,7 +457,9 @@ class DeformationSession:
             source=self._last_source, max_displacement_m=self._last_max_m,
             model_direct_difference_m=self._last_difference_m,
             model_track_difference_px=self.image_difference_px,
-            mesh_source=self.reference.mesh_source if self.reference else '')
+            mesh_source=self.reference.mesh_source if self.reference else '',
+            model_parts=self._last_parts, model_surface_since_ns=self._surface_since_ns,
+            model_deformation_since_ns=self._deformation_since_ns)
         if background is not None:
             progress = background.progress
             statistics.iterations_per_second = background.iterations_per_second

@@ -12,8 +12,10 @@ from tadf_ros.geometry.mesh import MeshColouring
 POINT_DTYPE = np.dtype([(name, '<f4') for name in POINT_FIELDS])
 
 
-def points_array(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """One point per query point, NaN where unknown; rgb is viridis of |Δx| per frame."""
+def points_array(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray,
+                 sigma: np.ndarray) -> np.ndarray:
+    """One point per query point, NaN where unknown; rgb is viridis of |Δx| per frame, sigma
+    each point's expected position error (m)."""
     points = np.zeros(len(uv), POINT_DTYPE)
     deformed = x_ref + delta
     magnitude = np.linalg.norm(delta, axis=1)
@@ -23,12 +25,14 @@ def points_array(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray) -> np.nda
     points['magnitude'] = magnitude
     points['u0'], points['v0'] = uv[:, 0], uv[:, 1]
     points['rgb'] = pack_rgb(viridis(magnitude))
+    points['sigma'] = np.where(np.isfinite(magnitude), sigma, np.nan)
     return points
 
 
-def points_cdr(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray, stamp_ns: int,
-               frame_id: str) -> bytes:
-    return serialize(array_to_pointcloud(points_array(uv, x_ref, delta), stamp_ns=stamp_ns,
+def points_cdr(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray, sigma: np.ndarray,
+               stamp_ns: int, frame_id: str) -> bytes:
+    return serialize(array_to_pointcloud(points_array(uv, x_ref, delta, sigma),
+                                         stamp_ns=stamp_ns,
                                          frame_id=frame_id, is_dense=False))
 
 

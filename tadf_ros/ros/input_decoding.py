@@ -75,8 +75,6 @@ def decode(messages: dict[str, Any]) -> InputFrame:
                 messages['depth']) else image_to_depth_m)(messages['depth']), shape)
         except MessageConversionError as error:
             raise InputError('depth_encoding', f'depth: {error}') from None
-        if not np.isfinite(depth[~excluded]).any():
-            raise InputError('depth_invalid', 'depth holds no valid value on tissue')
         fields['depth_m'] = depth
     if 'right_image' in messages:
         try:
