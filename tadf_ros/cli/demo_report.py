@@ -132,15 +132,18 @@ def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> Def
     # a point without depth gets its x_ref (from the model's surface) once the model is used
     x_ref = np.full((len(uv), 3), np.nan, np.float32)
     delta = np.full((len(stamps), len(uv), 3), np.nan, np.float32)
+    sigma = np.full((len(stamps), len(uv)), np.nan, np.float32)
     for index, stamp in enumerate(stamps):
         cloud = clouds.get(int(stamp))
         if cloud is not None and len(cloud) == len(uv):
             delta[index] = np.stack([cloud['dx'], cloud['dy'], cloud['dz']], -1)
+            sigma[index] = cloud['sigma']
             start = np.stack([cloud[n] - cloud['d' + n] for n in 'xyz'], -1)
             unset = ~np.isfinite(x_ref).all(axis=1)
             x_ref[unset] = start[unset]
     return DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(stamps)),
-                             stamp_ns=stamps, delta=delta, method='tadf', causal=True)
+                             stamp_ns=stamps, delta=delta, method='tadf', causal=True,
+                             sigma=sigma)
 
 
 def _sources(outputs: Path, namespace: str) -> list[tuple[int, str, dict]]:

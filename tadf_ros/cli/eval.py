@@ -1,4 +1,4 @@
-"""`tadf-eval DATA_DIR --method tadf|endosurf|direct ... --out DIR`: offline evaluation."""
+"""`tadf-eval DATA_DIR --method fit|tadf|endosurf|direct ... --out DIR`: offline evaluation."""
 
 from __future__ import annotations
 

@@ -19,12 +19,15 @@ class DeformationExport:
     delta: np.ndarray  # float32 (T, N, 3) metres, NaN where not estimated
     method: str
     causal: bool
+    sigma: np.ndarray | None = None  # float32 (T, N) expected position error (m), NaN unknown
 
     def __post_init__(self) -> None:
         count, frames = len(self.uv), len(self.frame_index)
         shapes = {'uv': (self.uv.shape, (count, 2)), 'x_ref': (self.x_ref.shape, (count, 3)),
                   'stamp_ns': (self.stamp_ns.shape, (frames,)),
                   'delta': (self.delta.shape, (frames, count, 3))}
+        if self.sigma is not None:
+            shapes['sigma'] = (self.sigma.shape, (frames, count))
         for name, (actual, expected) in shapes.items():
             if tuple(actual) != expected:
                 raise SequenceError(f'deformation export: {name} is {tuple(actual)}, expected '
@@ -36,7 +39,8 @@ class DeformationExport:
         np.savez(path, uv=self.uv.astype(np.float32), x_ref=self.x_ref.astype(np.float32),
                  frame_index=self.frame_index.astype(np.int32),
                  stamp_ns=self.stamp_ns.astype(np.int64), delta=self.delta.astype(np.float32),
-                 method=np.array(self.method), causal=np.array(bool(self.causal)))
+                 method=np.array(self.method), causal=np.array(bool(self.causal)),
+                 **({} if self.sigma is None else {'sigma': self.sigma.astype(np.float32)}))
         return path
 
     @classmethod
@@ -44,4 +48,5 @@ class DeformationExport:
         with np.load(path, allow_pickle=False) as data:
             return cls(uv=data['uv'], x_ref=data['x_ref'], frame_index=data['frame_index'],
                        stamp_ns=data['stamp_ns'], delta=data['delta'],
-                       method=str(data['method']), causal=bool(data['causal']))
+                       method=str(data['method']), causal=bool(data['causal']),
+                       sigma=data['sigma'] if 'sigma' in data.files else None)

@@ -29,6 +29,7 @@ from tadf_ros.evaluation.track_metrics import (
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
+from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.pinhole import depth_to_points, nearest_pixel, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
@@ -36,7 +37,7 @@ from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
-METHODS = ('tadf', 'endosurf', 'direct')
+METHODS = ('fit', 'tadf', 'endosurf', 'direct')
 DEPTH_SOURCES = ('files', 'stereo')  # depth/ images, or matched from right/
 Progress = Callable[[int, int, str], None]
 FPS = 15.0
@@ -65,6 +66,8 @@ class EvalOptions:
     # direct and the reference points: depth as the robust mean within this of the pixel (px;
     # 0: the pixel's own)
     depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
+    # fit: the per-frame fit's weights (the deformation node's fit.* parameters)
+    fit: FitConfig = field(default_factory=FitConfig)
     # tadf / endosurf: the reference points without depth placed on the trained model's surface,
     # as the deformation node's model.fill_without_depth does once it trusts the model
     fill_without_depth: bool = True
@@ -244,7 +247,20 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
                     'frames': len(frames), 'points': len(uv),
                     'tracks_forward_backward': data.tracks_forward_backward.as_dict()}
     started = time.monotonic()
-    if options.method == 'direct':
+    sigma = None
+    if options.method == 'fit':
+        column, row = nearest_pixel(uv, sequence.width, sequence.height)
+        fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column],
+                             intrinsics, replace(options.fit,
+                                                 depth_radius_px=options.depth_radius_px))
+        fitted = [fitter.fit(data.fields[i], frames[i].depth_m, frames[i].tool_mask)
+                  for i in range(len(frames))]
+        x_ref = fitter.x_ref
+        delta = np.stack([result.delta for result in fitted])
+        sigma = np.stack([result.sigma for result in fitted])
+        delta[_noise_mask(options, len(frames), len(uv))] = np.nan
+        causal = True
+    elif options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
         check = NeighbourhoodCheck(uv, options.max_neighbour_difference_m)
         delta = np.stack([check(direct_deformation(
@@ -278,7 +294,7 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     result['seconds'] = time.monotonic() - started
     export = DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(frames)),
                                stamp_ns=data.stamps, delta=delta, method=options.method,
-                               causal=causal)
+                               causal=causal, sigma=sigma)
     export.save(out / 'deformation.npz')
     result.update(_deformation_metrics(data, export))
     (out / 'metrics.json').write_text(json.dumps(result, indent=2))

@@ -33,6 +33,11 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
+# sigma's terms (see FrameFitter._sigma)
+SIGMA_RESIDUAL_SHARE = 0.13
+SIGMA_FLOOR_M = 3e-5
+SIGMA_UNOBSERVED_M2 = 1e-8
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -89,7 +94,6 @@ class ControlGrid:
         self.u_axis, self.v_axis = _axis(width, spacing_px), _axis(height, spacing_px)
         self.shape = (len(self.v_axis), len(self.u_axis))
         self.size = self.shape[0] * self.shape[1]
-        rows, cols = self.shape
         index = np.arange(self.size).reshape(self.shape)
         pairs = np.concatenate([np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], 1),
                                 np.stack([index[:-1].ravel(), index[1:].ravel()], 1)])
@@ -97,7 +101,6 @@ class ControlGrid:
             (np.tile([1.0, -1.0], len(pairs)),
              (np.repeat(np.arange(len(pairs)), 2), pairs.ravel())), shape=(len(pairs), self.size))
         self.membrane = (difference.T @ difference).toarray()
-        del rows, cols
 
     def interpolation(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The four nodes around each pixel (N, 4) and their bilinear weights (N, 4)."""
@@ -284,31 +287,29 @@ class FrameFitter:
             nodes = self._banded.solve(blocks, rhs)
         self.nodes = nodes
         delta = basis @ nodes
-        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth,
-                            track_weight, depth_weight)
+        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth)
         delta[self.not_tissue] = np.nan
         sigma[self.not_tissue] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
 
     def _sigma(self, position: np.ndarray, moved: np.ndarray, observed_depth: np.ndarray,
-               tracked: np.ndarray, has_depth: np.ndarray, track_weight: np.ndarray,
-               depth_weight: np.ndarray) -> np.ndarray:
-        """Expected 3D error per point (m) from the residuals around it."""
-        config, intrinsics = self.config, self.intrinsics
+               tracked: np.ndarray, has_depth: np.ndarray) -> np.ndarray:
+        """Expected 3D error per point (m): a share of the mean squared residual of the
+        observed points its nodes carry, a floor, and a term for points (and nodes) with few
+        observations of their own. The constants are calibrated on the phantoms
+        (bench/bench_fit.py prints the calibration table)."""
+        intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = np.stack([intrinsics.fx * position[:, 0] / z + intrinsics.cx,
                               intrinsics.fy * position[:, 1] / z + intrinsics.cy], 1)
         lateral = np.where(tracked, np.linalg.norm(projected - moved, axis=1) * z
-                           / intrinsics.fx, np.nan)
-        along = np.where(has_depth, np.abs(position[:, 2] - observed_depth), np.nan)
-        squared = (np.nan_to_num(lateral) ** 2 + np.nan_to_num(along) ** 2)
-        count = tracked.astype(np.float64)
+                           / intrinsics.fx, 0.0)
+        along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
+        observed = (tracked & has_depth).astype(np.float64)
         basis = self.basis
-        # the nodes' mean squared residual of the points they carry, back to the points
-        node_sum = basis.T @ squared
-        node_count = basis.T @ count
-        node_mean = node_sum / np.maximum(node_count, 1e-9)
-        local = (basis @ node_mean) / np.maximum(basis @ (node_count > 0), 1e-9)
-        floor = (config.track_px * z / intrinsics.fx) ** 2 + config.depth_m ** 2 / 4
-        unobserved = (~tracked).astype(np.float64) + (~has_depth) * 0.5
-        return np.sqrt(local + floor) * (1.0 + unobserved)
+        node_count = basis.T @ observed
+        node_mean = (basis.T @ ((lateral ** 2 + along ** 2) * observed)) / np.maximum(
+            node_count, 1e-9)
+        variance = (SIGMA_RESIDUAL_SHARE * (basis @ node_mean) + SIGMA_FLOOR_M ** 2
+                    + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked))
+        return np.sqrt(variance)

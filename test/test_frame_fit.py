@@ -1,0 +1,204 @@
+"""The live fit against analytic scenes: each failure class of the observations (a bad track, a
+dragged patch beside an instrument, a moving depth hole, a highlight, a frame without depth)
+leaves the estimate near the truth where `direct` is thrown off or has nothing."""
+
+import numpy as np
+import pytest
+from scipy.interpolate import griddata
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.geometry.direct import direct_deformation, reference_points
+from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
+from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
+from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+
+WIDTH, HEIGHT = 160, 128
+INTRINSICS = CameraIntrinsics.pinhole(WIDTH, HEIGHT, 140.0, 140.0, 79.5, 63.5)
+STRIDE = 8
+
+
+def _reference_depth() -> np.ndarray:
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
+    return (0.075 + 0.01 * (u - 80) / 160 + 0.002 * np.sin(u / 25) * np.cos(v / 20)
+            ).astype(np.float32)
+
+
+def _motion(points: np.ndarray, amount: float) -> np.ndarray:
+    """A smooth 3D displacement (m) of reference points: a lateral shift, a bulge in depth."""
+    x, y = points[:, 0], points[:, 1]
+    bulge = np.exp(-((x - 0.005) ** 2 + y ** 2) / (2 * 0.015 ** 2))
+    return amount * np.stack([0.4 + 0.1 * bulge, -0.2 + 0 * x, -0.6 * bulge], 1)
+
+
+def _frame(amount: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P̂_t (H, W, 2), depth of frame t (H, W), true Δx of the query points (N, 3))."""
+    depth = _reference_depth().astype(np.float64)
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
+    pixels = np.stack([u.ravel(), v.ravel()], 1)
+    x_ref = reference_points(pixels, depth.astype(np.float32), INTRINSICS)
+    moved = x_ref + _motion(x_ref, amount)
+    tracked = project(moved, INTRINSICS)
+    field = (tracked - pixels).reshape(HEIGHT, WIDTH, 2).astype(np.float32)
+    depth_t = griddata(tracked, moved[:, 2], (u, v), method='linear').astype(np.float32)
+    uv = regular_query_grid(WIDTH, HEIGHT, STRIDE)
+    x_query = reference_points(uv, depth.astype(np.float32), INTRINSICS)
+    return field, depth_t, _motion(x_query, amount)
+
+
+@pytest.fixture(scope='module')
+def scene():
+    uv = regular_query_grid(WIDTH, HEIGHT, STRIDE)
+    depth = _reference_depth()
+    x_ref = reference_points(uv, depth, INTRINSICS)
+    frames = [_frame(amount) for amount in (0.0, 0.001, 0.002, 0.003)]
+    return uv, depth, x_ref, frames
+
+
+def _fitter(scene, x_ref=None) -> FrameFitter:
+    uv, depth, reference, _ = scene
+    return FrameFitter(uv, reference if x_ref is None else x_ref, depth,
+                       np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_spacing_px=16.0))
+
+
+def _errors(delta: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(delta - truth, axis=1)
+
+
+def _warm(fitter: FrameFitter, frames, upto: int) -> None:
+    for field, depth, _ in frames[:upto]:
+        fitter.fit(field, depth)
+
+
+def _inside(uv: np.ndarray) -> np.ndarray:
+    """Points away from the border (the motion moves those on it out of the image)."""
+    return ((uv[:, 0] > 8) & (uv[:, 0] < WIDTH - 8) & (uv[:, 1] > 8)
+            & (uv[:, 1] < HEIGHT - 8))
+
+
+def _near(uv: np.ndarray, centre: tuple[float, float], radius: float) -> np.ndarray:
+    return np.linalg.norm(uv - np.array(centre), axis=1) <= radius
+
+
+def test_clean_observations_give_the_motion_everywhere(scene):
+    uv, _, _, frames = scene
+    fitter = _fitter(scene)
+    _warm(fitter, frames, 3)
+    field, depth, truth = frames[3]
+    result = fitter.fit(field, depth)
+    inside = _inside(uv)
+    # measured: median 0.05 mm, 95th percentile 0.26 mm (the membrane flattens the bulge's
+    # peak) of a motion of 1.3-3 mm
+    assert np.isfinite(result.delta).all()
+    assert np.median(_errors(result.delta, truth)[inside]) < 0.1e-3
+    assert np.percentile(_errors(result.delta, truth)[inside], 95) < 0.4e-3
+
+
+def test_a_bad_track_does_not_move_its_neighbours(scene):
+    uv, _, x_ref, frames = scene
+    field, depth, truth = frames[3]
+    bad = field.copy()
+    centre = (uv[40, 0], uv[40, 1])
+    u0, v0 = int(centre[0]), int(centre[1])
+    bad[v0 - 2:v0 + 3, u0 - 2:u0 + 3] += np.float32([12.0, -9.0])
+    fitter = _fitter(scene)
+    _warm(fitter, frames, 3)
+    result = fitter.fit(bad, depth)
+    direct = direct_deformation(uv, x_ref, bad, depth, INTRINSICS)
+    assert _errors(direct, truth)[40] > 2e-3  # the bad track throws direct off
+    assert _errors(result.delta, truth)[40] < 0.3e-3
+    around = _near(uv, centre, 3 * STRIDE)
+    assert _errors(result.delta, truth)[around].max() < 0.3e-3
+    assert not result.observed[40] and result.observed[around & ~_near(uv, centre, 1)].all()
+
+
+def test_tracks_dragged_beside_an_instrument_are_outvoted(scene):
+    uv, _, x_ref, frames = scene
+    field, depth, truth = frames[3]
+    excluded = np.zeros((HEIGHT, WIDTH), bool)
+    excluded[100:, 40:100] = True  # the instrument, at the lower border
+    dragged = field.copy()
+    dragged[84:100, 40:100] += np.float32([6.0, 0.0])  # the tissue beside it "moves with it"
+    fitter = _fitter(scene)
+    _warm(fitter, frames, 3)
+    result = fitter.fit(dragged, depth, excluded)
+    beside = (uv[:, 1] >= 84) & (uv[:, 1] < 100) & (uv[:, 0] >= 40) & (uv[:, 0] < 100)
+    direct = direct_deformation(uv, x_ref, dragged, depth, INTRINSICS, excluded)
+    assert np.nanmedian(_errors(direct, truth)[beside]) > 2e-3
+    assert np.percentile(_errors(result.delta, truth)[beside], 95) < 0.5e-3
+
+
+@pytest.mark.parametrize('hole', ['moving_depth_hole', 'highlight'])
+def test_points_without_depth_or_with_wrong_depth_follow_their_neighbours(scene, hole):
+    uv, _, x_ref, frames = scene
+    fitter = _fitter(scene)
+    for index, (field, depth, _) in enumerate(frames):
+        damaged = depth.copy()
+        u0 = 30 + 25 * index  # the hole moves across the image
+        region = (slice(40, 72), slice(u0, u0 + 32))
+        if hole == 'moving_depth_hole':
+            damaged[region] = np.nan
+        else:  # a specular highlight: depth 4 mm short, tracks lost there
+            damaged[region] -= 0.004
+            field = field.copy()
+            field[region] = np.nan
+        result = fitter.fit(field, damaged)
+    truth = frames[-1][2]
+    inside = ((uv[:, 0] >= u0) & (uv[:, 0] < u0 + 32)
+              & (uv[:, 1] >= 40) & (uv[:, 1] < 72))
+    assert inside.sum() >= 12 and np.isfinite(result.delta[inside]).all()
+    assert np.percentile(_errors(result.delta, truth)[inside], 95) < 0.4e-3
+    if hole == 'moving_depth_hole':
+        direct = direct_deformation(uv, x_ref, field, damaged, INTRINSICS)
+        assert not np.isfinite(direct[inside]).any()
+    # the points without their own observation are trusted less than those with
+    outside = ~_near(uv, (u0 + 16, 56), 40)
+    assert np.median(result.sigma[inside]) > 1.5 * np.median(result.sigma[outside])
+
+
+def test_a_frame_without_depth_is_estimated_from_its_tracks(scene):
+    uv, _, _, frames = scene
+    fitter = _fitter(scene)
+    _warm(fitter, frames, 3)
+    field, depth, truth = frames[3]
+    result = fitter.fit(field, np.full_like(depth, np.nan))
+    assert np.isfinite(result.delta).all()
+    previous = frames[2][2]
+    depth_step = np.abs(truth[:, 2] - previous[:, 2]).max()  # what only depth could tell
+    inside = _inside(uv)
+    assert np.median(_errors(result.delta, truth)[inside]) < depth_step + 0.05e-3
+
+
+def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
+    uv, depth, x_ref, frames = scene
+    holed = x_ref.copy()
+    missing = _near(uv, (80, 64), 20)
+    holed[missing] = np.nan
+    fitter = _fitter(scene, holed)
+    # a 40 px hole in a surface with 2 mm bumps
+    assert np.abs(fitter.x_ref[missing, 2] - x_ref[missing, 2]).max() < 1e-3
+    _warm(fitter, frames, 3)
+    field, depth_t, truth = frames[3]
+    result = fitter.fit(field, depth_t)
+    assert np.percentile(_errors(result.delta, truth)[missing], 95) < 0.8e-3  # measured 0.47
+
+
+def test_the_session_goes_on_through_a_frame_without_depth(scene):
+    uv, depth, _, frames = scene
+    session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE),
+                                 print)
+    rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    estimates = []
+    for index, (field, depth_t, _) in enumerate(frames):
+        if index == 2:
+            depth_t = np.full_like(depth_t, np.nan)
+        estimates.append(session.process(InputFrame(
+            stamp_ns=10**9 * (index + 1), frame_id='camera', rgb=rgb,
+            excluded=np.zeros((HEIGHT, WIDTH), bool), intrinsics=INTRINSICS,
+            depth_m=depth if index == 0 else depth_t, displacement=field)))
+    assert session.frames_without_depth == 1
+    assert [e.source for e in estimates] == ['fit'] * 4
+    assert np.isfinite(estimates[2].delta).all() and np.isfinite(estimates[2].sigma).all()
+    assert estimates[3].model_parts == ()
+    column, row = nearest_pixel(session.reference.uv, WIDTH, HEIGHT)
+    np.testing.assert_allclose(session.reference.x_ref[:, 2], depth[row, column], atol=1e-3)
