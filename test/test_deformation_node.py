@@ -85,8 +85,8 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     assert [m.stamp_ns for m in meshes] == STAMPS
     assert {c.header.frame_id for c in clouds} == {'endoscope_left_optical_frame'}
     assert [f.name for f in clouds[0].fields] == ['x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude',
-                                                  'u0', 'v0', 'rgb']
-    assert clouds[0].point_step == 40 and not clouds[0].is_dense
+                                                  'u0', 'v0', 'rgb', 'sigma']
+    assert clouds[0].point_step == 44 and not clouds[0].is_dense
     points = [pointcloud_to_array(c) for c in clouds]
     for cloud in points[1:]:
         np.testing.assert_array_equal(cloud['u0'], points[0]['u0'])
@@ -98,6 +98,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     magnitude = points[6]['magnitude']
     colours = unpack_rgb(points[6]['rgb'])
     known = np.isfinite(magnitude)
+    assert (points[6]['sigma'][known] > 0).all() and np.isnan(points[6]['sigma'][~known]).all()
     assert colours[known][np.argmax(magnitude[known])].tolist() == [253, 231, 37]  # viridis top
     gt = load_ground_truth(small_phantom)
     column = np.rint(points[0]['u0']).astype(int)
@@ -188,19 +189,20 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     finally:
         log = stop(deformation)
     clouds = [deserialize(d, OUTPUTS[POINTS]) for d in collector.messages[POINTS]]
-    assert [stamp_ns(c) for c in clouds] == [10**9, 5 * 10**9], log
-    moved = pointcloud_to_array(clouds[1])
+    # frame 2 has no valid depth: estimated from its tracks and counted
+    assert [stamp_ns(c) for c in clouds] == [10**9, 2 * 10**9, 5 * 10**9], log
+    moved = pointcloud_to_array(clouds[2])
     assert np.nanmedian(moved['dx']) == pytest.approx(0.08 / 140.0, rel=0.05)
     final = collector.last_status('tadf_deformation')
-    assert final['skipped.depth_invalid'] == '1'
+    assert final['frames_without_depth'] == '1'
     assert final['skipped.size_mismatch'] == '1'
     assert int(final['sync_dropped_unmatched']) >= 1
-    assert final['estimate_source'] == 'direct'
+    assert final['estimate_source'] == 'fit' and final['model_parts'] == 'none'
     assert deformation.returncode == 0
     import trimesh
 
     plies = sorted((tmp_path / 'ply').glob('*.ply'))
-    assert [p.name for p in plies] == [f'mesh_{10**9}.ply', f'mesh_{5 * 10**9}.ply']
+    assert [p.name for p in plies] == [f'mesh_{s * 10**9}.ply' for s in (1, 2, 5)]
     mesh = trimesh.load(plies[1], process=False)
     assert len(mesh.faces) > 0 and mesh.visual.vertex_colors.dtype == np.uint8
 

@@ -64,12 +64,13 @@ def _bad_kinds(sequence, frame, stamp, previous_stamp):
             'image_encoding'),
         'data shorter than step x height': (variant(image=short), 'image_encoding'),
         'zero-size image': (variant(image=empty), 'image_encoding'),
+        # a frame without valid depth is estimated from its tracks, and counted
         'depth all NaN': (variant(depth=array_to_image(np.full_like(depth, np.nan), '32FC1',
                                                        stamp_ns=stamp, frame_id=FRAME)),
-                          'depth_invalid'),
+                          WITHOUT_DEPTH),
         'depth inf and negative': (variant(depth=array_to_image(
             np.where(np.arange(depth.size).reshape(depth.shape) % 2, np.inf, -1.0).astype(
-                np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)), 'depth_invalid'),
+                np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)), WITHOUT_DEPTH),
         'depth of another size': (variant(depth=array_to_image(depth[:-8], '32FC1',
                                                                stamp_ns=stamp, frame_id=FRAME)),
                                   'size_mismatch'),
@@ -88,6 +89,9 @@ def _bad_kinds(sequence, frame, stamp, previous_stamp):
     }
 
 
+WITHOUT_DEPTH = 'frames_without_depth'
+
+
 def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_phantom,
                                                                        ros_node):
     from rclpy.qos import QoSProfile
@@ -104,6 +108,7 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     tracker = start('tadf-tracker', *TRACKER)
     deformation = start('tadf-deformation', *DEFORMATION)
     expected = {}
+    published = list(good_stamps)  # and the frames without depth
     try:
         assert spin_until(executor, lambda: publishers['image'].get_subscription_count() >= 2
                           and publishers['depth'].get_subscription_count() >= 1
@@ -125,27 +130,31 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
                 kind, (messages, cause) = kinds[index]
                 send(messages)
                 expected[kind] = cause
+                if cause == WITHOUT_DEPTH:
+                    published.append(stamp + SECOND // 30)
             if index == 5:
                 publishers['image'].publish(b'\x00\x01 not CDR')
                 expected['undecodable CDR'] = 'undecodable'
         for extra in range(8):  # a burst at 100 Hz after the last frame and its bad kind
             good_stamps.append(good_stamps[-1] + (10 if extra else 100) * SECOND // 1000)
+            published.append(good_stamps[-1])
             send(_good(sequence, frames[-1], good_stamps[-1]), pause_s=0.01)
-        assert spin_until(executor, lambda: collector.count(POINTS) >= len(good_stamps), 30)
+        assert spin_until(executor, lambda: collector.count(POINTS) >= len(published), 30)
         spin_until(executor, lambda: False, 1.0)
     finally:
         logs = [stop(deformation), stop(tracker)]
     assert len(expected) >= 12
     assert expected_warning in logs[0]  # the gap was noticed, and nothing else happened
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
-    assert [stamp_ns(c) for c in clouds] == good_stamps, logs
+    assert [stamp_ns(c) for c in clouds] == sorted(published), logs
     references = [stamp_ns(deserialize(d, 'std_msgs/msg/Header'))
                   for d in collector.messages[REFERENCE]]
     assert references == [good_stamps[0]], logs  # no glitching stamp reset it
     values = {name: collector.last_status(name) for name in ('tadf_tracker', 'tadf_deformation')}
     # a set the tracker skips never reaches the deformation node (it lacks a displacement)
     for kind, cause in expected.items():
-        key = 'sync_dropped_stale' if cause == 'stale' else f'skipped.{cause}'
+        key = {'stale': 'sync_dropped_stale', WITHOUT_DEPTH: WITHOUT_DEPTH}.get(
+            cause, f'skipped.{cause}')
         assert any(int(node_values.get(key, 0)) >= 1 for node_values in values.values()), (
             kind, key, values)
     for node_values in values.values():
