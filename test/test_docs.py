@@ -43,3 +43,18 @@ def test_visualiser_configs_show_the_contract_topics():
     assert set(layout['configById']['3D!tadf']['topics']) == expected - {
         contract.in_namespace(contract.DEFAULT_NAMESPACE, t) for t in (
             contract.LEFT_IMAGE, contract.TRACKING_HEATMAP)}
+
+
+def test_visualisers_show_tissue_at_endoscope_distances_and_publish_targets():
+    import json
+
+    layout = json.loads((ROOT / 'foxglove' / 'tadf.json').read_text())['configById']
+    camera = layout['3D!tadf']['cameraState']
+    # Foxglove's default near plane is 0.5 m: tissue 5-20 cm away would be clipped
+    assert 0 < camera['near'] <= 0.01 and camera['far'] >= 1.0
+    assert layout['3D!tadf']['publish'] == {'type': 'point',
+                                            'pointTopic': '/endoscope/deformation/targets/add'}
+    assert all('title' not in config for config in layout.values())
+    rviz = yaml.safe_load((ROOT / 'rviz' / 'tadf.rviz').read_text())['Visualization Manager']
+    classes = {display['Topic']['Value']: display['Class'] for display in rviz['Displays']}
+    assert classes['/endoscope/deformation/targets'] == 'rviz_default_plugins/MarkerArray'
