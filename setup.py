@@ -34,7 +34,6 @@ setup(
         'matplotlib>=3.7',
         'trimesh>=4.0',
         'scikit-image>=0.21',
-        'threadpoolctl>=3.1',
         'torch>=2.1',
     ],
     zip_safe=True,

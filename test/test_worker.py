@@ -1,6 +1,6 @@
 import threading
 
-from threadpoolctl import threadpool_info, threadpool_limits
+import pytest
 
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
 
@@ -32,12 +32,14 @@ def test_worker_drops_the_oldest_when_full_and_survives_a_failing_item():
 
 
 def test_blas_pools_take_the_configured_size_and_zero_leaves_them():
-    with threadpool_limits(None):  # restored afterwards
+    threadpoolctl = pytest.importorskip('threadpoolctl')  # an independent reading of the pools
+    threadpool_info = threadpoolctl.threadpool_info
+    with threadpoolctl.threadpool_limits(None):  # restored afterwards
         before = [pool['num_threads'] for pool in threadpool_info()
                   if pool['user_api'] == 'blas']
         limit_blas_threads(0)
         assert [pool['num_threads'] for pool in threadpool_info()
                 if pool['user_api'] == 'blas'] == before
-        limit_blas_threads(1)
+        assert limit_blas_threads(1) >= 1
         assert {pool['num_threads'] for pool in threadpool_info()
                 if pool['user_api'] == 'blas'} == {1}

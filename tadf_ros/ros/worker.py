@@ -19,12 +19,39 @@ BLAS_THREADS = ParameterSpec(
     'the other processes of a pipeline)', 0, 256)
 
 
-def limit_blas_threads(threads: int) -> None:
-    """Size the BLAS thread pools of this process (0: leave them as they are)."""
-    if threads > 0:
-        from threadpoolctl import threadpool_limits
+# the thread-count setters of the OpenBLAS builds numpy, scipy and OpenCV wheels bundle
+OPENBLAS_SETTERS = ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads',
+                    'openblas_set_num_threads64_', 'openblas_set_num_threads')
 
-        threadpool_limits(threads, user_api='blas')
+
+def limit_blas_threads(threads: int) -> int:
+    """Size the thread pools of every OpenBLAS loaded in this process (0: leave them as they
+    are); returns how many libraries took the setting (the libraries are found in
+    /proc/self/maps, so 0 off Linux)."""
+    if threads <= 0:
+        return 0
+    import ctypes
+
+    try:
+        with open('/proc/self/maps') as maps:
+            mapped = {line.split()[-1] for line in maps if line.rstrip().endswith('.so')
+                      or '.so.' in line}
+        paths = {path for path in mapped if 'openblas' in path.rsplit('/', 1)[-1].lower()}
+    except OSError:
+        return 0
+    limited = 0
+    for path in sorted(paths):
+        try:
+            library = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in OPENBLAS_SETTERS:
+            setter = getattr(library, name, None)
+            if setter is not None:
+                setter(ctypes.c_int(threads))
+                limited += 1
+                break
+    return limited
 
 
 class LatestWorker:
