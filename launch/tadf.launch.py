@@ -1,13 +1,14 @@
 """Both tadf_ros nodes with the installed parameter files (ROS installations), optionally RViz2.
 
 ros2 launch tadf_ros tadf.launch.py [namespace:=/endoscope] [params_file:=FILE]
-    [use_sim_time:=false] [rviz:=false]
+    [use_sim_time:=false] [rviz:=false] [autostart:=true]
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -26,16 +27,28 @@ def _nodes(context):
     namespace = LaunchConfiguration('namespace').perform(context)
     extra = LaunchConfiguration('params_file').perform(context)
     sim_time = _true(LaunchConfiguration('use_sim_time').perform(context))
+    autostart = _true(LaunchConfiguration('autostart').perform(context))
     actions = [Node(package='tadf_ros', executable=executable, name=name, namespace=namespace,
                     parameters=[os.path.join(share, 'params', defaults),
-                                {'use_sim_time': sim_time}, *([extra] if extra else [])],
+                                {'use_sim_time': sim_time, 'lifecycle.autostart': autostart},
+                                *([extra] if extra else [])],
                     output='screen')
                for executable, name, defaults in NODES]
+    # one node ending with an error ends the pair (a tracker without its deformation node, or
+    # the reverse, is no use to anyone)
+    actions += [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_stop_on_error))
+                for node in list(actions)]
     if _true(LaunchConfiguration('rviz').perform(context)):
         actions.append(Node(package='rviz2', executable='rviz2', name='rviz2',
                             arguments=['-d', os.path.join(share, 'rviz', 'tadf.rviz')],
                             parameters=[{'use_sim_time': sim_time}], output='screen'))
     return actions
+
+
+def _stop_on_error(event, context):
+    if event.returncode not in (0, None):
+        return [Shutdown(reason=f'{event.action.name} exited with status {event.returncode}')]
+    return []
 
 
 def generate_launch_description():
@@ -48,6 +61,9 @@ def generate_launch_description():
                               'installed defaults (keys under /** or the node names)'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='use /clock (tadf-play --clock) instead of wall time'),
+        DeclareLaunchArgument('autostart', default_value='true',
+                              description='the nodes configure and activate themselves (false: '
+                              'they wait unconfigured for a lifecycle manager)'),
         DeclareLaunchArgument('rviz', default_value='false',
                               description='also start RViz2 with the installed rviz/tadf.rviz'),
         OpaqueFunction(function=_nodes),

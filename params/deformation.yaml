@@ -64,3 +64,4 @@
     sync.queue_size: 10
     sync.slop_s: 0.01
     sync.warn_after_s: 3.0
+    lifecycle.autostart: true

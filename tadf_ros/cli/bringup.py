@@ -19,8 +19,8 @@ from tadf_ros.ros.dds import use_project_profile
 NODES = (('tadf-tracker', 'tracker.yaml'), ('tadf-deformation', 'deformation.yaml'))
 
 
-def node_commands(namespace: str, params_dir: Path, overrides: dict[str, list[str]]
-                  ) -> list[list[str]]:
+def node_commands(namespace: str, params_dir: Path, overrides: dict[str, list[str]],
+                  autostart: bool = True) -> list[list[str]]:
     commands = []
     for executable, params_file in NODES:
         path = params_dir / params_file
@@ -28,6 +28,8 @@ def node_commands(namespace: str, params_dir: Path, overrides: dict[str, list[st
             raise CommandError(f'missing parameters file {path}')
         command = child_command(executable, '--ros-args', '-r', f'__ns:={namespace}',
                                 '--params-file', str(path))
+        if not autostart:
+            command += ['-p', 'lifecycle.autostart:=false']
         for assignment in overrides.get(executable, []):
             command += ['-p', assignment]
         commands.append(command)
@@ -46,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='override a tracker parameter (repeatable)')
     parser.add_argument('--deformation-param', action='append', default=[],
                         metavar='NAME:=VALUE', help='override a deformation parameter')
+    parser.add_argument('--unconfigured', action='store_true',
+                        help='leave both nodes unconfigured for a lifecycle manager (default: '
+                        'they configure and activate themselves)')
     return parser
 
 
@@ -54,7 +59,8 @@ def _main(argv: list[str] | None = None) -> int:
     params_dir = args.params or params_directory()
     commands = node_commands(args.namespace, params_dir,
                              {'tadf-tracker': args.tracker_param,
-                              'tadf-deformation': args.deformation_param})
+                              'tadf-deformation': args.deformation_param},
+                             autostart=not args.unconfigured)
     use_project_profile()
     processes = [subprocess.Popen(command) for command in commands]
     stopping = []

@@ -37,9 +37,9 @@ from tadf_ros.ros.inputs import (
     SYNC_PARAMETERS,
 )
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.parameters import ParameterSpec, declare
+from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
-from tadf_ros.ros.stream_node import StreamNode
+from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
 from tadf_ros.ros.worker import BLAS_THREADS
 
 FIT = FitConfig()
@@ -166,6 +166,7 @@ PARAMETERS = [
     *DEPTH_TRANSPORT_PARAMETERS,
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,
+    AUTOSTART,
 ]
 
 
@@ -218,25 +219,31 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
 
 
 class DeformationNode(StreamNode):
+    PARAMETERS = PARAMETERS
+    JOB = 'deformation'
+
     def __init__(self, **kwargs: Any) -> None:
+        self.session: DeformationSession | None = None
         super().__init__('tadf_deformation', **kwargs)
-        self.values = values = declare(self, PARAMETERS)
+
+    def _configure(self) -> None:
+        values = self.values
         self._training_error: tuple[float, str] = (-float('inf'), '')
         self.session = DeformationSession(session_config(values), self._training_failed)
         from std_srvs.srv import Trigger
 
         from msg_adapters.flavours import rclpy_class
 
-        self._points_publisher = self.create_publisher(
+        self._points_publisher = self.create_lifecycle_publisher(
             rclpy_class('sensor_msgs/msg/PointCloud2'), contract.DEFORMATION_POINTS,
             output_qos())
-        self._mesh_publisher = self.create_publisher(
+        self._mesh_publisher = self.create_lifecycle_publisher(
             rclpy_class('visualization_msgs/msg/Marker'), contract.DEFORMATION_MESH,
             output_qos())
         self._mesh_published_at = -float('inf')
         self.export_failures = 0
         self.targets = Targets()
-        self._targets_publisher = self.create_publisher(
+        self._targets_publisher = self.create_lifecycle_publisher(
             rclpy_class('visualization_msgs/msg/MarkerArray'), contract.DEFORMATION_TARGETS,
             output_qos())
         self.create_subscription(rclpy_class('geometry_msgs/msg/PointStamped'),
@@ -507,6 +514,10 @@ class DeformationNode(StreamNode):
                                         if self._tracker_references else '')})
 
     def close(self) -> None:
+        """Stop the worker and the trainer; the checkpoint is written first where one is
+        configured."""
+        if self.session is None:
+            return super().close()
         self._stop_autosave.set()
         super().close()
         if self.values['checkpoint.save_path'] and self.session.can_save:
@@ -515,6 +526,7 @@ class DeformationNode(StreamNode):
             except TadfError as error:
                 self.get_logger().error(f'checkpoint not saved: {error}')
         self.session.stop_training()
+        self.session = None
 
 
 def _stamp_text(stamp_ns: int | None) -> str:

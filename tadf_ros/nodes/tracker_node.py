@@ -11,9 +11,9 @@ from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.ros.health import OK, WARN, RateMeter
 from tadf_ros.ros.inputs import IMAGE_TRANSPORT_PARAMETERS, MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.parameters import ParameterSpec, declare
+from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
-from tadf_ros.ros.stream_node import StreamNode
+from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
 from tadf_ros.ros.worker import BLAS_THREADS
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
@@ -55,13 +55,19 @@ PARAMETERS = [
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,
+    AUTOSTART,
 ]
 
 
 class TrackerNode(StreamNode):
+    PARAMETERS = PARAMETERS
+    JOB = 'tracking'
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('tadf_tracker', **kwargs)
-        values = declare(self, PARAMETERS)
+
+    def _configure(self) -> None:
+        values = self.values
         spec = GridSpec(values['grid.rows'], values['grid.cols'], values['grid.margin_px'])
         config = LucasKanadeConfig(
             window_px=values['lk.window_px'], pyramid_levels=values['lk.pyramid_levels'],
@@ -75,13 +81,13 @@ class TrackerNode(StreamNode):
         from msg_adapters.flavours import rclpy_class
 
         self._outputs = {
-            name: self.create_publisher(rclpy_class(msgtype), name, output_qos())
+            name: self.create_lifecycle_publisher(rclpy_class(msgtype), name, output_qos())
             for name, msgtype in ((contract.TRACKING_DISPLACEMENT, image_msg),
                                   (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
                                   (contract.TRACKING_HEATMAP, image_msg),
                                   (contract.TRACKING_HEATMAP_COMPRESSED,
                                    'sensor_msgs/msg/CompressedImage'))}
-        self._reference_publisher = self.create_publisher(
+        self._reference_publisher = self.create_lifecycle_publisher(
             rclpy_class('std_msgs/msg/Header'), contract.TRACKING_REFERENCE, latched_qos())
         streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
             ['mask'] if values['inputs.use_mask'] else [])
@@ -151,10 +157,14 @@ class TrackerNode(StreamNode):
             displacement_cdr(result, stamp_ns, frame_id))
         self._outputs[contract.TRACKING_KEYPOINTS].publish(
             keypoints_cdr(result, stamp_ns, frame_id))
-        if self.get_parameter('publish_heatmap').value:
-            raw, jpeg = heatmap_cdrs(result, rgb, stamp_ns, frame_id)
-            self._outputs[contract.TRACKING_HEATMAP].publish(raw)
-            self._outputs[contract.TRACKING_HEATMAP_COMPRESSED].publish(jpeg)
+        heatmaps = [self._outputs[topic] for topic in (contract.TRACKING_HEATMAP,
+                                                       contract.TRACKING_HEATMAP_COMPRESSED)]
+        # drawn only while someone subscribes (12 ms of a 640 x 512 frame), as image_transport
+        if self.get_parameter('publish_heatmap').value and any(
+                publisher.get_subscription_count() for publisher in heatmaps):
+            for publisher, data in zip(heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id),
+                                       strict=True):
+                publisher.publish(data)
         self._last_visible_fraction = result.visible_fraction
         self.output_rate.record(time.monotonic() - arrival)
 

@@ -36,7 +36,7 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
         return 2
     finally:
         if node is not None:
-            node.close()
+            node.finish()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -1,5 +1,12 @@
-"""What both nodes share: synchronised inputs into a worker that never blocks, counted drops,
-the reset service, stamps that jump back, and /diagnostics."""
+"""What both nodes share: the lifecycle (managed node), synchronised inputs into a worker that
+never blocks, counted drops, the reset service, stamps that jump back, and /diagnostics.
+
+Lifecycle: parameters are declared when the node is created (unconfigured); configure builds
+the node's work (its model, publishers, subscriptions) and warms it up; activate starts taking
+frames and publishing; deactivate stops both and keeps what was built (the model trains on);
+cleanup tears it down. With ``lifecycle.autostart`` (default) the node configures and
+activates itself at start.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +15,35 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from tadf_ros import contract
 from tadf_ros.errors import InputError, TadfError
 from tadf_ros.pipeline.input_frame import InputFrame
-from tadf_ros.ros.health import DropCounter, RateMeter, diagnostic_array
+from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import SynchronisedInputs
+from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
+AUTOSTART = ParameterSpec('lifecycle.autostart', True, 'configure and activate the node at '
+                          'start (false: it waits unconfigured for a lifecycle manager)')
+ENTITY_KINDS = ('subscriptions', 'publishers', 'services', 'clients', 'timers')
 
-class StreamNode(Node):
+
+class StreamNode(LifecycleNode):
+    """A managed node; subclasses give ``PARAMETERS`` and build their work in ``_configure``."""
+
+    PARAMETERS: list[ParameterSpec] = []
+    JOB = ''  # the diagnostics status is named '<node name>: <JOB>'
+
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         from diagnostic_msgs.msg import DiagnosticArray
 
+        self.values = declare(self, self.PARAMETERS)
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self._reset_requested = False
@@ -34,6 +52,95 @@ class StreamNode(Node):
         # where they are used)
         self.runtime_handlers: dict[str, Callable[[Any], None]] = {}
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
+        self.create_timer(self.values['diagnostics_period_s'], self._diagnose_safely)
+        self.add_on_set_parameters_callback(self._parameters_set)
+        self.worker: LatestWorker | None = None
+        self.inputs: SynchronisedInputs | None = None
+        self._active = False
+        self.frames_while_inactive = 0
+        self._configured: dict[str, list] | None = None  # entities configure created
+        self._configure_error: TadfError | None = None
+        self._autostarting = bool(self.values['lifecycle.autostart'])
+        if self._autostarting:
+            # a failure here ends the process with its one-line reason (spin_node)
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise self._configure_error or TadfError('configure failed')
+            self.trigger_activate()
+            self._autostarting = False
+
+    # lifecycle ---------------------------------------------------------------------------
+    @property
+    def lifecycle_state(self) -> str:
+        """'unconfigured', 'inactive', 'active', 'finalized' or a transition's name."""
+        return self._state_machine.current_state[1]
+
+    def _entities(self) -> dict[str, list]:
+        return {kind: list(getattr(self, kind)) for kind in ENTITY_KINDS}
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        before = self._entities()
+        try:
+            self._configure()
+        except TadfError as error:
+            self._configure_error = error
+            if not self._autostarting:
+                self.get_logger().error(f'configure failed: {error}')
+            self._destroy_since(before)
+            return TransitionCallbackReturn.FAILURE
+        self._configured = {kind: [entity for entity in entities if all(
+            entity is not old for old in before[kind])]
+            for kind, entities in self._entities().items()}
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = True
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._tear_down()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._tear_down()
+        return super().on_shutdown(state)
+
+    def finish(self) -> None:
+        """What configure built, torn down (the end of the process, in any state)."""
+        self._active = False
+        self._tear_down()
+
+    def _tear_down(self) -> None:
+        if self._configured is None:
+            return
+        self.close()
+        configured, self._configured = self._configured, None
+        self._destroy(configured)
+        self.worker = self.inputs = None
+
+    def _destroy_since(self, before: dict[str, list]) -> None:
+        self._destroy({kind: [entity for entity in entities if all(
+            entity is not old for old in before[kind])]
+            for kind, entities in self._entities().items()})
+
+    def _destroy(self, entities: dict[str, list]) -> None:
+        for subscription in entities['subscriptions']:
+            self.destroy_subscription(subscription)
+        for publisher in entities['publishers']:
+            self.destroy_lifecycle_publisher(publisher)
+        for service in entities['services']:
+            self.destroy_service(service)
+        for client in entities['clients']:
+            self.destroy_client(client)
+        for timer in entities['timers']:
+            self.destroy_timer(timer)
+
+    def _configure(self) -> None:
+        raise NotImplementedError
 
     def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
         """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""
@@ -47,9 +154,7 @@ class StreamNode(Node):
         self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
                                          self.drops, self._time_jumped)
         self.create_service(Trigger, '~/reset_reference', self._reset)
-        self.create_timer(values['diagnostics_period_s'], self._diagnose_safely)
         self.runtime_handlers['instruments.max_saturation'] = self._set_max_saturation
-        self.add_on_set_parameters_callback(self._parameters_set)
 
     def _set_max_saturation(self, value: float) -> None:
         if self._instruments is not None:
@@ -101,13 +206,27 @@ class StreamNode(Node):
         raise NotImplementedError
 
     def _diagnose_safely(self) -> None:
-        """A failing diagnostics report is counted (internal_error), not the node's end."""
+        """A failing diagnostics report is counted (internal_error), not the node's end; an
+        unconfigured node reports only its state; nothing is sent once the context is shut
+        down (SIGINT)."""
+        if not self.context.ok():
+            return
         try:
-            self._diagnose()
+            if self.inputs is None:
+                self._diagnostics.publish(diagnostic_array(
+                    self, f'{self.get_name()}: {self.JOB}', OK,
+                    f'{self.lifecycle_state}: not configured',
+                    {'lifecycle_state': self.lifecycle_state}))
+            else:
+                self._diagnose()
         except Exception as error:  # noqa: BLE001 - a bug in a report must not stop the node
-            self._failed(error)
+            if self.context.ok():
+                self._failed(error)
 
     def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
+        if not self._active:
+            self.frames_while_inactive += 1
+            return
         self.worker.put((stamp_ns, messages, arrival))
 
     def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
@@ -130,12 +249,16 @@ class StreamNode(Node):
     def _publish_status(self, job: str, level: int, message: str,
                         values: dict[str, Any]) -> None:
         """One DiagnosticStatus with ``values`` and the stream counters every node has."""
-        self.inputs.check_stalled()
+        if self._active:
+            self.inputs.check_stalled()
+        else:
+            message = f'{self.lifecycle_state}: {message}'
         rate, latency, latency_p95 = self.output_rate.summary()
         _, work, work_p95 = self.worker.work.summary()
         counters = self.inputs.sync.counters
         values = {
-            **values,
+            **values, 'lifecycle_state': self.lifecycle_state,
+            'frames_while_inactive': self.frames_while_inactive,
             'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
             'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
             'work_median_ms': f'{work * 1e3:.1f}', 'work_p95_ms': f'{work_p95 * 1e3:.1f}',
@@ -154,4 +277,6 @@ class StreamNode(Node):
                                                    message, values))
 
     def close(self) -> None:
-        self.worker.stop(drain=False)
+        """Stop the worker (what configure started); safe in any state."""
+        if self.worker is not None:
+            self.worker.stop(drain=False)

@@ -1,0 +1,135 @@
+"""Both nodes are managed nodes: a supervisor drives their transitions over DDS (lifecycle_msgs
+services), frames come out only while active, deactivate keeps the deformation node's
+reference, cleanup tears down, and SIGINT ends either with exit status 0."""
+
+import numpy as np
+import pytest
+
+from msg_adapters import array_to_image, intrinsics_to_camera_info, serialize
+from msg_adapters.flavours import rclpy_class
+from ros_helpers import DIAGNOSTICS, PARAMS, Collector, spin_until, start, stop
+from tadf_ros.camera import CameraIntrinsics
+
+pytestmark = pytest.mark.ros
+
+KEYPOINTS = '/endoscope/tracking/keypoints'
+POINTS = '/endoscope/deformation/points'
+SIZE = (48, 64)
+INTRINSICS = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+
+
+def _args(params_file: str, *overrides: str) -> list[str]:
+    return ['--ros-args', '--params-file', str(PARAMS / params_file), '-r', '__ns:=/endoscope',
+            '-p', 'lifecycle.autostart:=false', '-p', 'qos.reliability:=reliable',
+            '-p', 'inputs.use_mask:=false', '-p', 'grid.rows:=4', '-p', 'grid.cols:=4',
+            *overrides]
+
+
+def _transition(node, executor, name: str, transition: str) -> bool:
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    client = node.create_client(ChangeState, f'/endoscope/{name}/change_state')
+    assert client.wait_for_service(timeout_sec=20), f'{name} has no change_state service'
+    request = ChangeState.Request()
+    request.transition.id = getattr(Transition, f'TRANSITION_{transition.upper()}')
+    future = client.call_async(request)
+    assert spin_until(executor, future.done, 30), f'{transition} of {name} timed out'
+    node.destroy_client(client)
+    return bool(future.result().success)
+
+
+def _state(node, executor, name: str) -> str:
+    from lifecycle_msgs.srv import GetState
+
+    client = node.create_client(GetState, f'/endoscope/{name}/get_state')
+    assert client.wait_for_service(timeout_sec=20)
+    future = client.call_async(GetState.Request())
+    assert spin_until(executor, future.done, 10)
+    node.destroy_client(client)
+    return future.result().current_state.label
+
+
+def test_a_supervisor_drives_the_tracker_through_its_states(ros_node):
+    from rclpy.qos import QoSProfile
+
+    node, executor = ros_node
+    collector = Collector(node, {KEYPOINTS: 'sensor_msgs/msg/PointCloud2',
+                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    image = node.create_publisher(rclpy_class('sensor_msgs/msg/Image'),
+                                  '/endoscope/left/image_rect', QoSProfile(depth=10))
+    info = node.create_publisher(rclpy_class('sensor_msgs/msg/CameraInfo'),
+                                 '/endoscope/left/camera_info', QoSProfile(depth=10))
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8)
+    stamp = [10**9]
+
+    def send(frames: int) -> None:
+        for _ in range(frames):
+            stamp[0] += 10**8
+            info.publish(serialize(intrinsics_to_camera_info(INTRINSICS, stamp_ns=stamp[0],
+                                                             frame_id='camera')))
+            image.publish(serialize(array_to_image(rgb, 'rgb8', stamp_ns=stamp[0],
+                                                   frame_id='camera')))
+            spin_until(executor, lambda: False, 0.1)
+
+    tracker = start('tadf-tracker', *_args('tracker.yaml'))
+    try:
+        assert _state(node, executor, 'tadf_tracker') == 'unconfigured'
+        assert spin_until(executor, lambda: collector.last_status('tadf_tracker').get(
+            'lifecycle_state') == 'unconfigured', 10)
+        send(3)
+        assert collector.count(KEYPOINTS) == 0
+        assert _transition(node, executor, 'tadf_tracker', 'configure')
+        assert _state(node, executor, 'tadf_tracker') == 'inactive'
+        assert spin_until(executor, lambda: image.get_subscription_count() >= 1, 10)
+        send(3)
+        assert collector.count(KEYPOINTS) == 0  # configured, not publishing
+        assert _transition(node, executor, 'tadf_tracker', 'activate')
+        send(4)
+        assert spin_until(executor, lambda: collector.count(KEYPOINTS) >= 3, 10), (
+            str(collector.last_status('tadf_tracker')))
+        assert _transition(node, executor, 'tadf_tracker', 'deactivate')
+        spin_until(executor, lambda: False, 0.5)
+        published = collector.count(KEYPOINTS)
+        send(3)
+        spin_until(executor, lambda: False, 0.5)
+        assert collector.count(KEYPOINTS) == published
+        assert spin_until(executor, lambda: int(collector.last_status('tadf_tracker').get(
+            'frames_while_inactive', 0)) >= 3, 10)
+        assert _transition(node, executor, 'tadf_tracker', 'cleanup')
+        assert _state(node, executor, 'tadf_tracker') == 'unconfigured'
+        assert spin_until(executor, lambda: image.get_subscription_count() == 0, 10)
+        assert _transition(node, executor, 'tadf_tracker', 'configure')
+        assert _transition(node, executor, 'tadf_tracker', 'activate')
+        send(3)
+        assert spin_until(executor, lambda: collector.count(KEYPOINTS) > published, 10)
+    finally:
+        log = stop(tracker)
+    assert tracker.returncode == 0, log
+    assert 'Traceback' not in log, log
+
+
+def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigured(ros_node,
+                                                                                 tmp_path):
+    node, executor = ros_node
+    missing = tmp_path / 'missing.pt'
+    deformation = start('tadf-deformation', *_args(
+        'deformation.yaml', '-p', 'model.enabled:=false',
+        '-p', f'checkpoint.resume_path:={missing}'))
+    try:
+        assert not _transition(node, executor, 'tadf_deformation', 'configure')
+        assert _state(node, executor, 'tadf_deformation') == 'unconfigured'
+    finally:
+        log = stop(deformation)
+    assert 'configure failed' in log and str(missing) in log, log
+    assert deformation.returncode == 0 and 'Traceback' not in log, log
+
+
+def test_autostart_off_and_a_failed_configure_at_start_exit_cleanly():
+    from ros_helpers import run
+
+    result = run('tadf-deformation', '--ros-args', '-p', 'model.enabled:=false',
+                 '-p', 'checkpoint.resume_path:=/nonexistent/checkpoint.pt', timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().count('\n') == 0 and 'error:' in result.stderr, result.stderr
