@@ -37,20 +37,23 @@ def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
         assert '/endoscope/mask/image' not in {c.topic for c in reader.connections}
     export = DeformationExport.load(out / 'deformation.npz')
     assert export.delta.shape[0] == FRAMES
-    with_depth = np.isfinite(export.x_ref).all(axis=1)
+    # the stereo depth covers about half of the reference points; the fit places the others
+    # on its fit of the reference depth (measured: 0.87 with a reference position; the rest
+    # are on what the colour detector takes for instruments)
+    with_reference = np.isfinite(export.x_ref).all(axis=1)
     estimated = np.isfinite(export.delta).all(axis=2)
-    assert 0.4 < with_depth.mean() < 0.7
-    assert not estimated[:, ~with_depth].any()
-    # measured on this clip: 0.84 .. 1.0 of the points with depth estimated in every frame
-    assert (estimated[:, with_depth].mean(axis=1) > 0.7).all()
+    assert with_reference.mean() > 0.8
+    assert not estimated[:, ~with_reference].any()
+    assert (estimated[:, with_reference].mean(axis=1) > 0.95).all()  # measured 1.0
+    assert np.isfinite(export.sigma[estimated]).all()
     summary = json.loads((out / 'report.json').read_text())['summary']
     tracks = summary['tracks_forward_backward']
     # measured: 0.50 px median, 0.89 within 3 px, 468 points visible at both ends
     assert tracks['median_px'] < 1.0 and tracks['within_3px'] > 0.75 and tracks['points'] > 300
     scores = summary['consistency']
-    # measured: 0.23 against zero motion's 0.75 on the estimated points, 0.56 against 0.72 on all
-    assert scores['photometric_error_estimated'] < 0.5 * scores['zero_motion_error_estimated']
-    assert scores['photometric_error'] < 0.9 * scores['zero_motion_error']
+    # measured: 0.34 against zero motion's 0.72, every textured point estimated
+    assert scores['coverage'] > 0.9
+    assert scores['photometric_error'] < 0.6 * scores['zero_motion_error']
     assert scores['points'] > 500
 
 
