@@ -39,7 +39,7 @@ def _nodes(context):
     actions += [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_stop_on_error))
                 for node in list(actions)]
     if _true(LaunchConfiguration('rviz').perform(context)):
-        actions.append(Node(package='rviz2', executable='rviz2', name='rviz2',
+        actions.append(Node(package='rviz2', executable='rviz2', name='rviz2', namespace=namespace,
                             arguments=['-d', os.path.join(share, 'rviz', 'tadf.rviz')],
                             parameters=[{'use_sim_time': sim_time}], output='screen'))
     return actions

@@ -28,14 +28,13 @@ def test_visualiser_configs_show_the_contract_topics():
 
     rviz = yaml.safe_load((ROOT / 'rviz' / 'tadf.rviz').read_text())['Visualization Manager']
     shown = {display['Topic']['Value'] for display in rviz['Displays']}
-    expected = {contract.in_namespace(contract.DEFAULT_NAMESPACE, topic) for topic in (
-        contract.LEFT_IMAGE, contract.TRACKING_HEATMAP, contract.DEFORMATION_POINTS,
-        contract.DEFORMATION_MESH, contract.DEFORMATION_TARGETS)}
-    assert shown == expected
+    # relative: RViz2 started in the nodes' namespace shows that endoscope's topics
+    assert shown == {contract.LEFT_IMAGE, contract.TRACKING_HEATMAP, contract.DEFORMATION_POINTS,
+                     contract.DEFORMATION_MESH, contract.DEFORMATION_TARGETS}
+    expected = {contract.in_namespace(contract.DEFAULT_NAMESPACE, topic) for topic in shown}
     assert rviz['Global Options']['Fixed Frame'] == contract.LEFT_FRAME_ID
     publish_point = [tool for tool in rviz['Tools'] if tool['Class'].endswith('PublishPoint')]
-    assert publish_point[0]['Topic']['Value'] == contract.in_namespace(
-        contract.DEFAULT_NAMESPACE, contract.DEFORMATION_TARGETS_ADD)
+    assert publish_point[0]['Topic']['Value'] == contract.DEFORMATION_TARGETS_ADD
     layout = json.loads((ROOT / 'foxglove' / 'tadf.json').read_text())
     panels = set(layout['configById'])
     text = json.dumps(layout['layout'])
@@ -55,6 +54,20 @@ def test_visualisers_show_tissue_at_endoscope_distances_and_publish_targets():
     assert layout['3D!tadf']['publish'] == {'type': 'point',
                                             'pointTopic': '/endoscope/deformation/targets/add'}
     assert all('title' not in config for config in layout.values())
+    from tadf_ros import contract
+
     rviz = yaml.safe_load((ROOT / 'rviz' / 'tadf.rviz').read_text())['Visualization Manager']
     classes = {display['Topic']['Value']: display['Class'] for display in rviz['Displays']}
-    assert classes['/endoscope/deformation/targets'] == 'rviz_default_plugins/MarkerArray'
+    assert classes[contract.DEFORMATION_TARGETS] == 'rviz_default_plugins/MarkerArray'
+
+
+def test_the_diagnostics_analyzers_group_both_nodes_status():
+    from tadf_ros.nodes.deformation_node import DeformationNode
+    from tadf_ros.nodes.tracker_node import TrackerNode
+
+    analyzers = yaml.safe_load((ROOT / 'params' / 'diagnostics_analyzers.yaml').read_text())[
+        'analyzers']['ros__parameters']
+    contains = {name: group['contains'] for name, group in analyzers.items()
+                if isinstance(group, dict)}
+    assert contains == {'tadf_tracker': [f'tadf_tracker: {TrackerNode.JOB}'],
+                        'tadf_deformation': [f'tadf_deformation: {DeformationNode.JOB}']}

@@ -491,7 +491,7 @@ class DeformationNode(StreamNode):
         elif alert > 0 and maximum > alert:
             level, message = WARN, (f'displacement {maximum * 1e3:.1f} mm above the alert of '
                                     f'{alert * 1e3:.1f} mm')
-        self._publish_status('deformation', level, message, {
+        self._publish_status(level, message, {
             'estimate_source': statistics.source,
             'model_parts': statistics.model_parts,
             'model_surface_since_stamp': _stamp_text(statistics.model_surface_since_ns),

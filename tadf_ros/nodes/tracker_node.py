@@ -175,7 +175,7 @@ class TrackerNode(StreamNode):
             level, message = WARN, 'waiting for synchronised input'
         elif self._last_visible_fraction < 0.2:
             level, message = WARN, 'fewer than 20 % of the key points are visible'
-        self._publish_status('tracking', level, message, {
+        self._publish_status(level, message, {
             'processing_median_ms': f'{processing * 1e3:.1f}',
             'visible_fraction': f'{self._last_visible_fraction:.3f}'})
 

@@ -23,7 +23,7 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
     """Declare every parameter on ``node`` (values from --params-file or overrides win) and
     return name -> value; raises ValueError naming the parameter for an invalid value."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-    from rclpy.exceptions import InvalidParameterValueException
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
     values = {}
     for spec in specs:
@@ -41,10 +41,23 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
             value = node.declare_parameter(spec.name, spec.default, descriptor).value
         except InvalidParameterValueException as error:
             raise ConfigError(f'parameter {spec.name}: {error}') from None
+        except InvalidParameterTypeException:
+            given = node._parameter_overrides.get(spec.name)  # what --ros-args or a file gave
+            raise ConfigError(f'parameter {spec.name} must be of type '
+                              f'{type(spec.default).__name__} (e.g. {spec.default!r}), got '
+                              f'{given.value!r} ({type(given.value).__name__})'
+                              if given is not None else f'parameter {spec.name} has the '
+                              f'wrong type; it takes a {type(spec.default).__name__}') from None
         if spec.choices and value not in spec.choices:
             raise ConfigError(f'parameter {spec.name} must be one of {", ".join(spec.choices)}, '
                              f'got {value!r}')
         values[spec.name] = value
+    unknown = sorted(set(node._parameter_overrides) - {spec.name for spec in specs}
+                     - {'use_sim_time'} - {name for name in node._parameter_overrides
+                                           if name.startswith('qos_overrides.')})
+    if unknown:
+        node.get_logger().warning(f'unknown parameter(s) ignored: {", ".join(unknown)} (a '
+                                  'misspelt key in a params file?)')
     return values
 
 

@@ -70,6 +70,11 @@ class StreamNode(LifecycleNode):
 
     # lifecycle ---------------------------------------------------------------------------
     @property
+    def status_name(self) -> str:
+        """'/endoscope/tadf_tracker: tracking': unique per namespace (two endoscopes)."""
+        return f'{self.get_fully_qualified_name()}: {self.JOB}'
+
+    @property
     def lifecycle_state(self) -> str:
         """'unconfigured', 'inactive', 'active', 'finalized' or a transition's name."""
         return self._state_machine.current_state[1]
@@ -214,7 +219,7 @@ class StreamNode(LifecycleNode):
         try:
             if self.inputs is None:
                 self._diagnostics.publish(diagnostic_array(
-                    self, f'{self.get_name()}: {self.JOB}', OK,
+                    self, self.status_name, OK,
                     f'{self.lifecycle_state}: not configured',
                     {'lifecycle_state': self.lifecycle_state}))
             else:
@@ -246,8 +251,7 @@ class StreamNode(LifecycleNode):
     def _failed(self, error: Exception) -> None:
         self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
 
-    def _publish_status(self, job: str, level: int, message: str,
-                        values: dict[str, Any]) -> None:
+    def _publish_status(self, level: int, message: str, values: dict[str, Any]) -> None:
         """One DiagnosticStatus with ``values`` and the stream counters every node has."""
         if self._active:
             self.inputs.check_stalled()
@@ -273,8 +277,8 @@ class StreamNode(LifecycleNode):
             **{f'publishers.{stream}': count
                for stream, count in self.inputs.publishers().items()},
         }
-        self._diagnostics.publish(diagnostic_array(self, f'{self.get_name()}: {job}', level,
-                                                   message, values))
+        self._diagnostics.publish(diagnostic_array(self, self.status_name, level, message,
+                                                   values))
 
     def close(self) -> None:
         """Stop the worker (what configure started); safe in any state."""
