@@ -3,7 +3,7 @@
   ros__parameters:
     points.stride_px: 8
     estimator: fit
-    fit.node_spacing_px: 32.0
+    fit.node_columns: 21
     fit.track_px: 0.5
     fit.depth_m: 0.0005
     fit.smoothness_m: 0.0005

@@ -58,7 +58,7 @@ def scene():
 def _fitter(scene, x_ref=None) -> FrameFitter:
     uv, depth, reference, _ = scene
     return FrameFitter(uv, reference if x_ref is None else x_ref, depth,
-                       np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_spacing_px=16.0))
+                       np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11))
 
 
 def _errors(delta: np.ndarray, truth: np.ndarray) -> np.ndarray:

@@ -43,8 +43,9 @@ SIGMA_UNOBSERVED_M2 = 1e-8
 class FitConfig:
     """Weights of the per-frame fit; residuals are divided by these scales."""
 
-    #: spacing of the control-grid nodes in the reference image (px)
-    node_spacing_px: float = 32.0
+    #: control-grid nodes across the image width (their spacing, the same down the image,
+    #: follows: 32 px at 640 x 512)
+    node_columns: int = 21
     #: expected error of a good track (px), the Cauchy scale of the image residual
     track_px: float = 0.5
     #: expected error of a good depth sample (m), the Cauchy scale of the depth residual
@@ -59,7 +60,9 @@ class FitConfig:
     depth_radius_px: int = 4
 
     def __post_init__(self) -> None:
-        for name in ('node_spacing_px', 'track_px', 'depth_m', 'smoothness_m', 'temporal_m'):
+        if self.node_columns < 2:
+            raise ConfigError(f'fit node_columns must be at least 2, got {self.node_columns}')
+        for name in ('track_px', 'depth_m', 'smoothness_m', 'temporal_m'):
             if not getattr(self, name) > 0:
                 raise ConfigError(f'fit {name} must be positive, got {getattr(self, name)}')
         if self.iterations < 1:
@@ -197,7 +200,8 @@ class FrameFitter:
         self.uv = np.asarray(uv, np.float64)
         self.intrinsics = intrinsics
         self.not_tissue = np.asarray(not_tissue, bool)
-        self.grid = ControlGrid(intrinsics.width, intrinsics.height, config.node_spacing_px)
+        self.grid = ControlGrid(intrinsics.width, intrinsics.height,
+                                (intrinsics.width - 1) / (config.node_columns - 1))
         self.basis = self.grid.basis(self.uv)
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))

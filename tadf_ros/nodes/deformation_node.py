@@ -48,8 +48,8 @@ PARAMETERS = [
     ParameterSpec('estimator', 'fit', 'the live estimate: each frame fitted to its tracks and '
                   'depth (fit), or tracked pixels back-projected with their depth (direct)',
                   choices=('fit', 'direct')),
-    ParameterSpec('fit.node_spacing_px', FIT.node_spacing_px, 'spacing of the fit\'s '
-                  'control-grid nodes (px)', 8.0, 256.0),
+    ParameterSpec('fit.node_columns', FIT.node_columns, 'control-grid nodes of the fit across '
+                  'the image width (the rows follow at the same spacing)', 2, 200),
     ParameterSpec('fit.track_px', FIT.track_px, 'expected error of a good track (px): tracks '
                   'far beyond it lose their weight', 0.01, 100.0),
     ParameterSpec('fit.depth_m', FIT.depth_m, 'expected error of a good depth sample (m)',
@@ -195,7 +195,7 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
                                   nice=values['model.training_nice'],
                                   idle_policy=values['model.training_idle_policy'],
                                   torch_threads=values['model.torch_threads'])
-    fit = FitConfig(node_spacing_px=values['fit.node_spacing_px'],
+    fit = FitConfig(node_columns=values['fit.node_columns'],
                     track_px=values['fit.track_px'], depth_m=values['fit.depth_m'],
                     smoothness_m=values['fit.smoothness_m'],
                     temporal_m=values['fit.temporal_m'], iterations=values['fit.iterations'],
