@@ -40,3 +40,19 @@ def test_rectified_intrinsics_come_from_p_not_k():
 def test_uncalibrated_camera_info_is_rejected():
     with pytest.raises(MessageConversionError, match='uncalibrated'):
         camera_info_to_intrinsics(ROSBAGS.new('sensor_msgs/msg/CameraInfo', width=4, height=4))
+
+
+def test_binning_and_a_region_of_interest_give_the_sent_image_s_intrinsics():
+    full = CameraIntrinsics.pinhole(1280, 1024, 1000.0, 1000.0, 639.5, 511.5, baseline_m=0.005)
+    message = intrinsics_to_camera_info(full, stamp_ns=0, frame_id='c')
+    message.binning_x = message.binning_y = 2
+    binned = camera_info_to_intrinsics(message)
+    assert (binned.width, binned.height) == (640, 512)
+    assert binned.fx == binned.fy == 500.0 and (binned.cx, binned.cy) == (319.75, 255.75)
+    assert binned.baseline_m == pytest.approx(0.005)
+    message.binning_x = message.binning_y = 0  # 0 means 1, as in sensor_msgs
+    message.roi.x_offset, message.roi.y_offset = 100, 50
+    message.roi.width, message.roi.height = 640, 480
+    cropped = camera_info_to_intrinsics(message)
+    assert (cropped.width, cropped.height) == (640, 480)
+    assert cropped.fx == 1000.0 and (cropped.cx, cropped.cy) == (539.5, 461.5)
