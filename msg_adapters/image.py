@@ -44,14 +44,16 @@ def image_to_array(msg: Any) -> np.ndarray:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     row_bytes = width * channels * dtype.itemsize
     if height == 0 or width == 0:
-        raise MessageConversionError(f'empty image ({width} x {height})')
+        raise MessageConversionError(f'empty image ({width} x {height})', 'empty')
     if step < row_bytes:
         raise MessageConversionError(
-            f'step {step} is less than width * pixel size = {row_bytes} for {msg.encoding}')
+            f'step {step} is less than width * pixel size = {row_bytes} for {msg.encoding}',
+            'layout')
     buffer = np.frombuffer(msg.data, dtype=np.uint8)
     if buffer.size != step * height:
         raise MessageConversionError(
-            f'data holds {buffer.size} bytes, step * height = {step * height}')
+            f'data holds {buffer.size} bytes, step * height = {step * height}',
+            'short' if buffer.size < step * height else 'layout')
     rows = buffer.reshape(height, step)[:, :row_bytes]
     order = '>' if msg.is_bigendian else '<'
     pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order))

@@ -62,8 +62,8 @@ def _bad_kinds(sequence, frame, stamp, previous_stamp):
         'wrong encoding': (variant(image=array_to_image(
             frame.rgb[..., 0].astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)),
             'image_encoding'),
-        'data shorter than step x height': (variant(image=short), 'image_encoding'),
-        'zero-size image': (variant(image=empty), 'image_encoding'),
+        'data shorter than step x height': (variant(image=short), 'image_short'),
+        'zero-size image': (variant(image=empty), 'image_empty'),
         # a frame without valid depth is estimated from its tracks, and counted
         'depth all NaN': (variant(depth=array_to_image(np.full_like(depth, np.nan), '32FC1',
                                                        stamp_ns=stamp, frame_id=FRAME)),

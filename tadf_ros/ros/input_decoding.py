@@ -47,7 +47,7 @@ def decode(messages: dict[str, Any]) -> InputFrame:
     try:
         rgb = _rgb(image)
     except MessageConversionError as error:
-        raise InputError('image_encoding', f'left image: {error}') from None
+        raise InputError(f'image_{error.cause}', f'left image: {error}') from None
     shape = rgb.shape[:2]
     fields: dict[str, Any] = {}
     if 'camera_info' in messages:
@@ -64,7 +64,7 @@ def decode(messages: dict[str, Any]) -> InputFrame:
             excluded = _same_size('mask', (compressed_image_to_mask if _compressed(
                 messages['mask']) else image_to_mask)(messages['mask']), shape)
         except MessageConversionError as error:
-            raise InputError('mask_encoding', f'mask: {error}') from None
+            raise InputError(f'mask_{error.cause}', f'mask: {error}') from None
     else:
         excluded = np.zeros(shape, bool)
     if excluded.all():
@@ -74,14 +74,14 @@ def decode(messages: dict[str, Any]) -> InputFrame:
             depth = _same_size('depth', (compressed_depth_to_depth_m if _compressed(
                 messages['depth']) else image_to_depth_m)(messages['depth']), shape)
         except MessageConversionError as error:
-            raise InputError('depth_encoding', f'depth: {error}') from None
+            raise InputError(f'depth_{error.cause}', f'depth: {error}') from None
         fields['depth_m'] = depth
     if 'right_image' in messages:
         try:
             fields['right_rgb'] = _same_size('right image', _rgb(messages['right_image']),
                                              shape)
         except MessageConversionError as error:
-            raise InputError('image_encoding', f'right image: {error}') from None
+            raise InputError(f'image_{error.cause}', f'right image: {error}') from None
     if 'right_camera_info' in messages:
         try:
             fields['right_intrinsics'] = camera_info_to_intrinsics(messages['right_camera_info'])
