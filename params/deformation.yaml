@@ -1,4 +1,4 @@
-# Parameters of tadf-deformation (tadf_deformation node); the README documents each one.
+# Parameters of tadf-deformation (tadf_deformation node); docs/interfaces.md documents each one.
 /**:
   ros__parameters:
     points.stride_px: 8

@@ -1,4 +1,4 @@
-# Parameters of tadf-tracker (tadf_tracker node); the README documents each one.
+# Parameters of tadf-tracker (tadf_tracker node); docs/interfaces.md documents each one.
 /**:
   ros__parameters:
     grid.rows: 32

@@ -1,4 +1,5 @@
-"""The README and the params files document every declared parameter with its default."""
+"""docs/interfaces.md and the params files document every declared parameter with its default,
+and the interfaces page names every topic and point field of tadf_ros/contract.py."""
 
 from pathlib import Path
 
@@ -15,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize('specs, params_file', [(TRACKER, 'tracker.yaml'),
                                                  (DEFORMATION, 'deformation.yaml')])
 def test_parameters_are_documented_and_in_the_params_file(specs, params_file):
-    assert markdown_table(specs) in (ROOT / 'README.md').read_text()
+    assert markdown_table(specs) in (ROOT / 'docs' / 'interfaces.md').read_text()
     values = yaml.safe_load((ROOT / 'params' / params_file).read_text())['/**'][
         'ros__parameters']
     assert values == {spec.name: spec.default for spec in specs}
@@ -71,3 +72,19 @@ def test_the_diagnostics_analyzers_group_both_nodes_status():
                 if isinstance(group, dict)}
     assert contains == {'tadf_tracker': [f'tadf_tracker: {TrackerNode.JOB}'],
                         'tadf_deformation': [f'tadf_deformation: {DeformationNode.JOB}']}
+
+
+def test_the_interfaces_page_names_every_topic_and_field_of_the_contract():
+    from tadf_ros import contract
+
+    text = (ROOT / 'docs' / 'interfaces.md').read_text()
+    topics = [value for name, value in vars(contract).items()
+              if name.isupper() and isinstance(value, str) and '/' in value
+              and not value.startswith(('sensor_msgs', 'geometry_msgs', 'std_msgs'))]
+    assert len(topics) >= 15
+    missing = [topic for topic in topics if f'`{topic.lstrip("/")}' not in text
+               and f'`{topic}' not in text]
+    assert not missing, missing
+    assert ' '.join(contract.POINT_FIELDS) in text
+    assert ' '.join(contract.KEYPOINT_FIELDS) in text
+    assert len((ROOT / 'README.md').read_text().splitlines()) <= 250

@@ -1,7 +1,7 @@
-"""Rewrite the README's parameter tables and params/*.yaml from the nodes' declared parameters.
+"""Rewrite docs/interfaces.md's parameter tables and params/*.yaml from the nodes' parameters.
 
 Run after changing a ParameterSpec: .venv/bin/python tools/update_parameter_docs.py
-(test/test_docs.py fails while the README, the params files and the specs disagree).
+(test/test_docs.py fails while docs/interfaces.md, the params files and the specs disagree).
 """
 
 import json
@@ -25,14 +25,14 @@ def _yaml_value(value: object) -> str:
 
 
 def params_file(command: str, node: str, specs: list[ParameterSpec]) -> str:
-    lines = [f'# Parameters of {command} ({node} node); the README documents each one.',
+    lines = [f'# Parameters of {command} ({node} node); docs/interfaces.md documents each one.',
              '/**:', '  ros__parameters:']
     lines += [f'    {spec.name}: {_yaml_value(spec.default)}' for spec in specs]
     return '\n'.join(lines) + '\n'
 
 
 def main() -> None:
-    readme = ROOT / 'README.md'
+    readme = ROOT / 'docs' / 'interfaces.md'
     text = readme.read_text()
     start = text.index('## Parameters\n')
     end = text.index('\n## ', start + 1)

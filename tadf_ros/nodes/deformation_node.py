@@ -92,7 +92,7 @@ PARAMETERS = [
     ParameterSpec('camera_pose.enabled', False, 'synchronise with camera/pose (the left camera '
                   'optical frame in a fixed frame) and leave the camera\'s own motion out of the '
                   'deformation (outputs stay in the current camera frame)'),
-    ParameterSpec('model.enabled', True, 'train the TADF model (false: direct estimate only)'),
+    ParameterSpec('model.enabled', True, 'train the TADF model (false: the live estimate only)'),
     ParameterSpec('model.use_tracks', True, 'feed P̂_t to the deformation field (false: the '
                   'EndoSurf baseline)'),
     ParameterSpec('model.device', 'auto', 'torch device', choices=('auto', 'cpu', 'cuda')),
@@ -110,17 +110,15 @@ PARAMETERS = [
                   'frame (0: train continuously)', 0, 100000),
     ParameterSpec('model.buffer_frames', 200, 'frames kept for training (reference always '
                   'kept; older frames replaced at random)', 2, 100000),
-    ParameterSpec('model.takeover_iterations', 100, 'iterations after which the model replaces '
-                  'the direct estimate', 1, 10000000),
-    ParameterSpec('model.takeover_agreement_m', 0.001, 'besides the iterations, the model takes '
-                  'over only once its median difference from the direct estimate (on points '
-                  'both know) is below this (m), and hands back while it exceeds twice this',
-                  0.0, 1.0, read_only=False),
-    ParameterSpec('model.takeover_image_agreement_px', 0.6, 'and only once the median distance '
-                  'in the image between the model\'s points and the tracked pixels (points both '
-                  'estimate; median over model.takeover_window_frames frames, and in the '
-                  'frame) is below this (px; 0: not checked); it hands back at a frame whose '
-                  'own distance exceeds 1.5 x this', 0.0, 1000.0, read_only=False),
+    ParameterSpec('model.takeover_iterations', 100, 'iterations after which the model may '
+                  'replace the live estimate', 1, 10000000),
+    ParameterSpec('model.takeover_agreement_m', 0.001, 'the model takes over only while its '
+                  'median difference from the live estimate is below this (m; it hands back '
+                  'above twice this)', 0.0, 1.0, read_only=False),
+    ParameterSpec('model.takeover_image_agreement_px', 0.6, 'and only while its points lie '
+                  'within this of the tracked pixels, median over the window and in the frame '
+                  '(px; 0: not checked; it hands back above 1.5 x this)', 0.0, 1000.0,
+                  read_only=False),
     ParameterSpec('model.takeover_window_frames', 15, 'frames over which the image distance of '
                   'model.takeover_image_agreement_px is taken', 1, 10000),
     ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '

@@ -62,7 +62,7 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
 
 
 def markdown_table(specs: list[ParameterSpec]) -> str:
-    """The README table of a node's parameters."""
+    """The docs/interfaces.md table of a node's parameters."""
     lines = ['| parameter | default | range | description |', '|---|---|---|---|']
     for spec in specs:
         if spec.choices:
