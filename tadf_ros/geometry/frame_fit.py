@@ -33,9 +33,10 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
-# sigma's terms (see FrameFitter._sigma)
-SIGMA_RESIDUAL_SHARE = 0.13
-SIGMA_FLOOR_M = 3e-5
+# sigma's terms (see FrameFitter._sigma), calibrated on four phantoms (bench/bench_fit.py)
+SIGMA_LOCAL_SHARE = 0.02
+SIGMA_OWN_SHARE = 0.02
+SIGMA_FLOOR_M = 6e-5
 SIGMA_UNOBSERVED_M2 = 1e-8
 
 
@@ -200,8 +201,11 @@ class FrameFitter:
         self.uv = np.asarray(uv, np.float64)
         self.intrinsics = intrinsics
         self.not_tissue = np.asarray(not_tissue, bool)
+        # no finer than every other point column: a node without points of its own would be
+        # held by the priors alone
+        columns = min(config.node_columns, max(2, len(np.unique(self.uv[:, 0])) // 2 + 1))
         self.grid = ControlGrid(intrinsics.width, intrinsics.height,
-                                (intrinsics.width - 1) / (config.node_columns - 1))
+                                (intrinsics.width - 1) / (columns - 1))
         self.basis = self.grid.basis(self.uv)
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
@@ -298,10 +302,9 @@ class FrameFitter:
 
     def _sigma(self, position: np.ndarray, moved: np.ndarray, observed_depth: np.ndarray,
                tracked: np.ndarray, has_depth: np.ndarray) -> np.ndarray:
-        """Expected 3D error per point (m): a share of the mean squared residual of the
-        observed points its nodes carry, a floor, and a term for points (and nodes) with few
-        observations of their own. The constants are calibrated on the phantoms
-        (bench/bench_fit.py prints the calibration table)."""
+        """Expected 3D error per point (m): shares of the mean squared residual of the
+        observed points its nodes carry and of its own, a floor, and a term for points without
+        a track or a depth of their own and for nodes with few observations."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = np.stack([intrinsics.fx * position[:, 0] / z + intrinsics.cx,
@@ -314,6 +317,8 @@ class FrameFitter:
         node_count = basis.T @ observed
         node_mean = (basis.T @ ((lateral ** 2 + along ** 2) * observed)) / np.maximum(
             node_count, 1e-9)
-        variance = (SIGMA_RESIDUAL_SHARE * (basis @ node_mean) + SIGMA_FLOOR_M ** 2
-                    + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked))
+        variance = (SIGMA_LOCAL_SHARE * (basis @ node_mean)
+                    + SIGMA_OWN_SHARE * (lateral ** 2 + along ** 2) + SIGMA_FLOOR_M ** 2
+                    + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked
+                                             + ~has_depth))
         return np.sqrt(variance)

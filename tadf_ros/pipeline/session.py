@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,6 +28,7 @@ from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
 from tadf_ros.model.training_process import CheckpointSource, ReferenceSource, TrainingProcess
 from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.pipeline.takeover import TakeoverGate
 
 EstimateSource = Literal['fit', 'direct', 'model']
 Estimator = Literal['fit', 'direct']
@@ -147,13 +147,11 @@ class DeformationSession:
             # started now, so that its start is over before the first frame
             self.background = TrainingProcess(config.schedule, on_training_error)
         self._mesh_in_use: tuple | None = None
-        self._model_trusted = False
+        self._gate = TakeoverGate(config.takeover_window_frames)
         self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
         self._last_source = 'none'
         self._last_parts = 'none'
         self._last_max_m = 0.0
-        self._last_difference_m = float('nan')
-        self._image_differences: deque[float] = deque(maxlen=config.takeover_window_frames)
         self._surface_since_ns: int | None = None  # stamps since which the model is in use
         self.frames_without_depth = 0
         self._deformation_since_ns: int | None = None
@@ -244,8 +242,7 @@ class DeformationSession:
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
-        self._model_trusted = False
-        self._image_differences.clear()
+        self._gate.reset()
         self._surface = None
         self._surface_since_ns = self._deformation_since_ns = None
         if config.model_enabled:
@@ -306,18 +303,17 @@ class DeformationSession:
         x_model = x_live if fitter is not None else self._model_reference(query)
         model = query.deformation(x_model, frame.stamp_ns, frame.displacement)
         both = np.isfinite(live).all(axis=1) & np.isfinite(model).all(axis=1)
+        difference_m, off_track_px = float('inf'), None
         if both.any():
-            self._last_difference_m = float(np.median(
-                np.linalg.norm(model[both] - live[both], axis=1)))
+            difference_m = float(np.median(np.linalg.norm(model[both] - live[both], axis=1)))
             # the live estimate's points project onto the tracked pixels
-            off_track = np.linalg.norm(
+            off_track_px = float(np.nanmedian(np.linalg.norm(
                 project(x_model[both] + model[both], frame.intrinsics)
-                - project(x_live[both] + live[both], frame.intrinsics), axis=1)
-            self._image_differences.append(float(np.nanmedian(off_track)))
-        else:
-            self._last_difference_m = float('inf')
-        self._model_trusted = self._gate(self._model_trusted)
-        if not self._model_trusted:
+                - project(x_live[both] + live[both], frame.intrinsics), axis=1)))
+        config = self.config
+        trusted = self._gate.observe(difference_m, off_track_px, config.takeover_agreement_m,
+                                     config.takeover_image_agreement_px)
+        if not trusted:
             return live, x_live, source, sigma, parts
         if self._deformation_since_ns is None:
             self._deformation_since_ns = frame.stamp_ns
@@ -353,27 +349,11 @@ class DeformationSession:
         if self._surface_since_ns is None and np.isfinite(filled[missing]).all(axis=1).any():
             self._surface_since_ns = stamp_ns
 
-    def _gate(self, trusted: bool) -> bool:
-        """Whether the model is trusted for this frame. It takes over once it agrees with the
-        direct estimate in 3D (median) and with the tracks in the image (median over a full
-        window of frames, and in this frame), and hands back at the first frame whose 3D
-        difference exceeds twice its limit or whose own image distance 1.5 x its limit (a
-        snapshot of the model grows worse with every frame it has not been trained on)."""
-        config = self.config
-        in_3d, limit_m = self._last_difference_m, config.takeover_agreement_m
-        limit_px, window = config.takeover_image_agreement_px, self._image_differences
-        if trusted:
-            return in_3d <= 2 * limit_m and (limit_px <= 0 or window[-1] <= 1.5 * limit_px)
-        return in_3d <= limit_m and (limit_px <= 0 or (
-            len(window) == config.takeover_window_frames
-            and self.image_difference_px <= limit_px and window[-1] <= limit_px))
-
     @property
     def image_difference_px(self) -> float:
-        """The median over the window of the frames' median distance between the model's points
-        and the tracks in the image (px; NaN before a model)."""
-        values = self._image_differences
-        return float(np.median(values)) if values else float('nan')
+        """The gate's windowed median distance between the model's points and the tracks in
+        the image (px; NaN before a model)."""
+        return self._gate.image_difference_px
 
     def _model_reference(self, query: object) -> np.ndarray:
         """The reference points, those without depth placed on the model's surface (once per
@@ -391,7 +371,7 @@ class DeformationSession:
         untrusted model's surface can be in pieces: on a real clip 38 triangles after 200
         iterations); the last one adopted stays after a hand-back."""
         mesh = self.background.mesh if self.background is not None else None
-        if mesh is not None and self._model_trusted and mesh is not self._mesh_in_use:
+        if mesh is not None and self._gate.trusted and mesh is not self._mesh_in_use:
             self._mesh_in_use = mesh
             self.reference.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
 
@@ -455,7 +435,7 @@ class DeformationSession:
         background = self.background
         statistics = SessionStatistics(
             source=self._last_source, max_displacement_m=self._last_max_m,
-            model_direct_difference_m=self._last_difference_m,
+            model_direct_difference_m=self._gate.difference_m,
             model_track_difference_px=self.image_difference_px,
             mesh_source=self.reference.mesh_source if self.reference else '',
             model_parts=self._last_parts, model_surface_since_ns=self._surface_since_ns,
