@@ -33,10 +33,9 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
-# sigma's terms (see FrameFitter._sigma), calibrated on four phantoms (bench/bench_fit.py)
-SIGMA_LOCAL_SHARE = 0.02
-SIGMA_OWN_SHARE = 0.02
-SIGMA_FLOOR_M = 6e-5
+# sigma's terms (see FrameFitter._sigma), calibrated on the phantoms (bench/bench_fit.py)
+SIGMA_LOCAL_SHARE = 0.13
+SIGMA_FLOOR_M = 3e-5
 SIGMA_UNOBSERVED_M2 = 1e-8
 
 
@@ -302,9 +301,9 @@ class FrameFitter:
 
     def _sigma(self, position: np.ndarray, moved: np.ndarray, observed_depth: np.ndarray,
                tracked: np.ndarray, has_depth: np.ndarray) -> np.ndarray:
-        """Expected 3D error per point (m): shares of the mean squared residual of the
-        observed points its nodes carry and of its own, a floor, and a term for points without
-        a track or a depth of their own and for nodes with few observations."""
+        """Expected 3D error per point (m): a share of the mean squared residual of the
+        observed points its nodes carry, a floor, and a term for points without a track or a
+        depth of their own and for nodes with few observations."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = np.stack([intrinsics.fx * position[:, 0] / z + intrinsics.cx,
@@ -317,8 +316,7 @@ class FrameFitter:
         node_count = basis.T @ observed
         node_mean = (basis.T @ ((lateral ** 2 + along ** 2) * observed)) / np.maximum(
             node_count, 1e-9)
-        variance = (SIGMA_LOCAL_SHARE * (basis @ node_mean)
-                    + SIGMA_OWN_SHARE * (lateral ** 2 + along ** 2) + SIGMA_FLOOR_M ** 2
+        variance = (SIGMA_LOCAL_SHARE * (basis @ node_mean) + SIGMA_FLOOR_M ** 2
                     + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked
                                              + ~has_depth))
         return np.sqrt(variance)
