@@ -50,7 +50,7 @@ def _state(node, executor, name: str) -> str:
     return future.result().current_state.label
 
 
-def test_a_supervisor_drives_the_tracker_through_its_states(ros_node):
+def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
     from rclpy.qos import QoSProfile
 
     node, executor = ros_node
@@ -108,6 +108,8 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node):
         log = stop(tracker)
     assert tracker.returncode == 0, log
     assert 'Traceback' not in log, log
+    # this test's camera_info publisher is volatile, as most drivers': no warning in its log
+    assert 'incompatible QoS' not in capfd.readouterr().err
 
 
 def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigured(ros_node,

@@ -60,6 +60,7 @@ def input_topic(stream: str, values: dict[str, Any]) -> tuple[str, str]:
 # Streams used as last received rather than matched by stamp: drivers latch camera_info or
 # stamp it their own way (contract, input rules).
 LATEST_STREAMS = ('camera_info', 'right_camera_info')
+TWIN_CHECK_PERIOD_S = 0.2  # how often the publishers of a latest-received stream are looked at
 
 
 class SynchronisedInputs:
@@ -92,17 +93,31 @@ class SynchronisedInputs:
                                             lambda data, n=name: self._receive(n, data), qos,
                                             raw=True)]
             for name, (topic, msgtype) in self._topics.items()}
-        # the latched twin: a volatile publisher (the usual driver) is incompatible with it,
-        # which is expected and not worth rclpy's warning
-        from rclpy.event_handler import SubscriptionEventCallbacks
+        # a latched twin of each latest-received stream, made only once a publisher that
+        # latches (transient local) shows up: made at once, it would put an incompatible-QoS
+        # warning in every volatile publisher's log (the usual driver's)
+        self._twins_pending = set(self._latest_streams)
+        self._twin_timer = (node.create_timer(TWIN_CHECK_PERIOD_S, self._add_latched_twins)
+                            if self._twins_pending else None)
 
-        quiet = SubscriptionEventCallbacks(incompatible_qos=lambda _: None,
-                                           use_default_callbacks=False)
-        for name in self._latest_streams:
-            self._subscriptions[name].append(node.create_subscription(
-                rclpy_class(self._topics[name][1]), self._topics[name][0],
-                lambda data, n=name: self._receive(n, data), latched_qos(), raw=True,
-                event_callbacks=quiet))
+    def _add_latched_twins(self) -> None:
+        from rclpy.qos import DurabilityPolicy
+
+        for name in sorted(self._twins_pending):
+            if name in self._latest:  # the volatile subscription gets it: no twin needed
+                self._twins_pending.discard(name)
+                continue
+            topic, msgtype = self._topics[name]
+            latching = [info for info in self.node.get_publishers_info_by_topic(
+                self.topic(name)) if info.qos_profile.durability
+                == DurabilityPolicy.TRANSIENT_LOCAL]
+            if latching:
+                self._subscriptions[name].append(self.node.create_subscription(
+                    rclpy_class(msgtype), topic, lambda data, n=name: self._receive(n, data),
+                    latched_qos(), raw=True))
+                self._twins_pending.discard(name)
+        if not self._twins_pending and self._twin_timer is not None:
+            self._twin_timer.cancel()
 
     def topic(self, stream: str) -> str:
         return self.node.resolve_topic_name(self._topics[stream][0])
