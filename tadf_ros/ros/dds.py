@@ -20,6 +20,14 @@ def project_profile_environment(environment: Mapping[str, str]) -> dict[str, str
     return {name: str(PROFILE) for name in VARIABLES}
 
 
-def use_project_profile() -> None:
-    """Set the project's profile in this process's environment, before rclpy starts."""
+def use_project_profile() -> str:
+    """Set the project's profile in this process's environment, before rclpy starts; returns
+    one line saying which profile the process uses and how to change that."""
+    if os.environ.get('TADF_DDS_PROFILE') == '0':
+        return 'DDS profile: the middleware default (TADF_DDS_PROFILE=0)'
+    given = next((os.environ[name] for name in VARIABLES if os.environ.get(name)), None)
+    if given is not None and Path(given) != PROFILE:
+        return f'DDS profile: yours, {given} (FASTDDS_DEFAULT_PROFILES_FILE)'
     os.environ.update(project_profile_environment(os.environ))
+    return (f'DDS profile: the project\'s, {PROFILE} (large shared-memory segments; '
+            'TADF_DDS_PROFILE=0 turns it off, FASTDDS_DEFAULT_PROFILES_FILE sets your own)')

@@ -21,11 +21,12 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
               '[--params-file FILE] ...]\n\nA tadf_ros node; its parameters and topics are '
               'documented in docs/interfaces.md.')
         return 0
-    use_project_profile()
+    profile = use_project_profile()
     rclpy.init(args=argv)
     node = None
     try:
         node = factory()
+        node.get_logger().info(profile)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
