@@ -135,3 +135,27 @@ def test_autostart_off_and_a_failed_configure_at_start_exit_cleanly():
                  '-p', 'checkpoint.resume_path:=/nonexistent/checkpoint.pt', timeout=60)
     assert result.returncode == 2, result.stderr
     assert result.stderr.strip().count('\n') == 0 and 'error:' in result.stderr, result.stderr
+
+
+def test_qos_is_overridden_per_topic_the_ros_way(ros_node):
+    from rclpy.qos import ReliabilityPolicy
+
+    node, executor = ros_node
+    tracker = start('tadf-tracker', '--ros-args', '-r', '__ns:=/endoscope', '-p',
+                    'qos_overrides./endoscope/left/image_rect.subscription.reliability:=reliable',
+                    '-p', 'qos_overrides./endoscope/tracking/keypoints.publisher.depth:=3')
+    try:
+        def infos(topic: str, kind: str) -> list:
+            getter = getattr(node, f'get_{kind}_info_by_topic')
+            return [i for i in getter(topic) if i.node_name == 'tadf_tracker']
+
+        assert spin_until(executor, lambda: infos('/endoscope/left/image_rect', 'subscriptions')
+                          and infos('/endoscope/mask/image', 'subscriptions')
+                          and infos(KEYPOINTS, 'publishers'), 20)
+        image = infos('/endoscope/left/image_rect', 'subscriptions')[0].qos_profile
+        mask = infos('/endoscope/mask/image', 'subscriptions')[0].qos_profile
+        assert image.reliability == ReliabilityPolicy.RELIABLE
+        assert mask.reliability == ReliabilityPolicy.BEST_EFFORT  # qos.reliability's default
+    finally:
+        log = stop(tracker)
+    assert tracker.returncode == 0 and 'unknown parameter' not in log, log

@@ -27,7 +27,7 @@ from tadf_ros.ros.autosave import Autosave
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import ERROR, ERROR_HOLD_S, OK, WARN
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.qos import latched_qos, output_qos
+from tadf_ros.ros.qos import latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
 
 
@@ -49,19 +49,19 @@ class DeformationNode(StreamNode):
 
         self._points_publisher = self.create_lifecycle_publisher(
             rclpy_class('sensor_msgs/msg/PointCloud2'), contract.DEFORMATION_POINTS,
-            output_qos())
+            output_qos(), qos_overriding_options=overridable())
         self._mesh_publisher = self.create_lifecycle_publisher(
             rclpy_class('visualization_msgs/msg/Marker'), contract.DEFORMATION_MESH,
-            output_qos())
+            output_qos(), qos_overriding_options=overridable())
         self._mesh_published_at = -float('inf')
         self.export_failures = 0
         self.targets = Targets()
         self._targets_publisher = self.create_lifecycle_publisher(
             rclpy_class('visualization_msgs/msg/MarkerArray'), contract.DEFORMATION_TARGETS,
-            output_qos())
+            output_qos(), qos_overriding_options=overridable())
         self.create_subscription(rclpy_class('geometry_msgs/msg/PointStamped'),
                                  contract.DEFORMATION_TARGETS_ADD, self._add_target,
-                                 output_qos())
+                                 output_qos(), qos_overriding_options=overridable())
         self.create_service(Trigger, '~/clear_targets', self._clear_targets)
         streams = ['image', 'camera_info', 'displacement'] + (
             ['mask'] if values['inputs.use_mask'] else [])

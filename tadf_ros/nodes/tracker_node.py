@@ -12,7 +12,7 @@ from tadf_ros.ros.health import OK, WARN, RateMeter
 from tadf_ros.ros.inputs import IMAGE_TRANSPORT_PARAMETERS, MASK_PARAMETERS, SYNC_PARAMETERS
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec
-from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos
+from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
 from tadf_ros.ros.worker import BLAS_THREADS
@@ -81,7 +81,8 @@ class TrackerNode(StreamNode):
         from msg_adapters.flavours import rclpy_class
 
         self._outputs = {
-            name: self.create_lifecycle_publisher(rclpy_class(msgtype), name, output_qos())
+            name: self.create_lifecycle_publisher(rclpy_class(msgtype), name, output_qos(),
+                                                  qos_overriding_options=overridable())
             for name, msgtype in ((contract.TRACKING_DISPLACEMENT, image_msg),
                                   (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
                                   (contract.TRACKING_HEATMAP, image_msg),

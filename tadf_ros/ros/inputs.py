@@ -13,7 +13,7 @@ from tadf_ros.contract import TRANSPORT_PARAMETER, TRANSPORTS, stream_topic
 from tadf_ros.pipeline.sync import ApproximateTimeSync
 from tadf_ros.ros.health import DropCounter
 from tadf_ros.ros.parameters import ParameterSpec
-from tadf_ros.ros.qos import latched_qos
+from tadf_ros.ros.qos import latched_qos, overridable
 from tadf_ros.tracking.instruments import DETECTION_MODES
 
 SYNC_PARAMETERS = [
@@ -63,6 +63,13 @@ LATEST_STREAMS = ('camera_info', 'right_camera_info')
 TWIN_CHECK_PERIOD_S = 0.2  # how often the publishers of a latest-received stream are looked at
 
 
+def _copy(qos: Any) -> Any:
+    from rclpy.qos import QoSProfile
+
+    return QoSProfile(history=qos.history, depth=qos.depth, reliability=qos.reliability,
+                      durability=qos.durability)
+
+
 class SynchronisedInputs:
     """Raw (CDR) subscriptions to ``streams``; each set matched by stamp, with the latest
     message of each LATEST_STREAMS stream added, goes to ``on_set``."""
@@ -88,10 +95,14 @@ class SynchronisedInputs:
             queue_size=int(values['sync.queue_size']),
             slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
         self._topics = {name: input_topic(name, values) for name in streams}
+        # qos_overrides.<topic>.subscription.{reliability,depth,history} parameters override
+        # the qos.* defaults per topic, the ROS way (rclpy writes them into the profile it is
+        # given: one copy each)
         self._subscriptions = {
             name: [node.create_subscription(rclpy_class(msgtype), topic,
-                                            lambda data, n=name: self._receive(n, data), qos,
-                                            raw=True)]
+                                            lambda data, n=name: self._receive(n, data),
+                                            _copy(qos), raw=True,
+                                            qos_overriding_options=overridable())]
             for name, (topic, msgtype) in self._topics.items()}
         # a latched twin of each latest-received stream, made only once a publisher that
         # latches (transient local) shows up: made at once, it would put an incompatible-QoS

@@ -37,3 +37,11 @@ def output_qos(depth: int = 10) -> Any:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def overridable() -> Any:
+    """QoS overriding options of a subscription or publisher: its reliability, depth and
+    history can be set per topic by parameters (qos_overrides.<topic>.<kind>.<policy>)."""
+    from rclpy.qos_overriding_options import QoSOverridingOptions
+
+    return QoSOverridingOptions.with_default_policies()

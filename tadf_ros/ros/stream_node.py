@@ -86,7 +86,9 @@ class StreamNode(LifecycleNode):
         before = self._entities()
         try:
             self._configure()
-        except TadfError as error:
+        except Exception as error:  # noqa: BLE001 - a failed configure leaves it unconfigured
+            if not isinstance(error, TadfError):
+                error = TadfError(f'{type(error).__name__}: {error}')
             self._configure_error = error
             if not self._autostarting:
                 self.get_logger().error(f'configure failed: {error}')
