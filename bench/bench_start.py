@@ -1,10 +1,10 @@
 """The first seconds of a stream: both nodes started with their defaults (`tadf-bringup`, the
-compressed transports set), a driver-like stream (jpeg images, png mask, compressedDepth,
-15 Hz) played 1 s after both report
+compressed transports set unless --raw), a driver-like stream (jpeg images, png mask,
+compressedDepth, 15 Hz; or raw) played 1 s after both report
 `lifecycle_state: active` on /diagnostics; prints which of the first frames come out on
 deformation/points and the drops in the first 5 s.
 
-Run: .venv/bin/python bench/bench_start.py SEQUENCE_DIR [--runs 3]
+Run: .venv/bin/python bench/bench_start.py SEQUENCE_DIR [--runs 3] [--raw]
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ def _bag_messages(bag: Path) -> list[tuple[int, bytes, str, str]]:
         reader.close()
 
 
-def _run(messages: list[tuple[int, bytes, str, str]], frames: int) -> tuple[list[int], dict]:
+def _run(messages: list[tuple[int, bytes, str, str]], frames: int,
+         compressed: bool) -> tuple[list[int], dict]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile
@@ -43,9 +44,13 @@ def _run(messages: list[tuple[int, bytes, str, str]], frames: int) -> tuple[list
     from msg_adapters.flavours import rclpy_class
     from tadf_ros import contract
 
-    image = contract.in_namespace(contract.DEFAULT_NAMESPACE, contract.LEFT_IMAGE) + '/compressed'
+    image = contract.in_namespace(contract.DEFAULT_NAMESPACE, contract.LEFT_IMAGE) + (
+        '/compressed' if compressed else '')
     stamps = sorted(stamp_ns(deserialize(data, msgtype))
                     for _, data, msgtype, topic in messages if topic == image)[:frames]
+    from tadf_ros.ros.dds import use_project_profile
+
+    use_project_profile()  # as a driver run with the project's profile (large messages)
     context = rclpy.context.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_start', context=context)
@@ -75,10 +80,12 @@ def _run(messages: list[tuple[int, bytes, str, str]], frames: int) -> tuple[list
     publishers = {topic: node.create_publisher(rclpy_class(msgtype), topic,
                                                QoSProfile(depth=10))
                   for _, _, msgtype, topic in messages}
-    compressed = ['transport.image:=compressed', 'transport.mask:=compressed']
-    arguments = [f'--tracker-param={value}' for value in compressed] + [
-        f'--deformation-param={value}' for value in (*compressed,
+    transports = ['transport.image:=compressed', 'transport.mask:=compressed']
+    arguments = [f'--tracker-param={value}' for value in transports] + [
+        f'--deformation-param={value}' for value in (*transports,
                                                      'transport.depth:=compressedDepth')]
+    if not compressed:
+        arguments = []
     started = time.monotonic()
     bringup = subprocess.Popen([str(BIN / 'tadf-bringup'), *arguments],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -119,15 +126,16 @@ def main() -> None:
     parser.add_argument('sequence', type=Path)
     parser.add_argument('--runs', type=int, default=3)
     parser.add_argument('--frames', type=int, default=75, help='frames played (default 75: 5 s)')
+    parser.add_argument('--raw', action='store_true', help='raw images and depth instead')
     args = parser.parse_args()
     from bags.from_endonerf import convert
 
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'bag'
-        convert(args.sequence, bag, fps=15.0, start_stamp_s=1000.0, compressed=True)
+        convert(args.sequence, bag, fps=15.0, start_stamp_s=1000.0, compressed=not args.raw)
         messages = _bag_messages(bag)
         for run in range(args.runs):
-            out, summary = _run(messages, args.frames)
+            out, summary = _run(messages, args.frames, not args.raw)
             lost = sorted(set(range(args.frames)) - set(out))
             print(f'run {run + 1}: frame 0 out: {0 in out}; {len(out)} of {args.frames} out; '
                   f'lost {lost[:12]}{" ..." if len(lost) > 12 else ""}; {summary}', flush=True)

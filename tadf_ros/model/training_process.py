@@ -106,6 +106,7 @@ def _train(job: TrainingJob | None, schedule: BackgroundSchedule,
     """The trainer process: waits for a first job (None: none yet), then trains one job after
     another, until told to stop."""
     generation = job.generation if job is not None else -1
+    results.put((generation, 'started'))  # its interpreter is up: torch is imported
     lower_thread_priority(schedule.nice, schedule.idle_policy)
     try:
         if schedule.torch_threads > 0:
@@ -258,6 +259,7 @@ class TrainingProcess:
         self._new_child(None)
         # the child starts in the reader thread: handing it the reference takes until its
         # interpreter is up, and the caller (a node's worker) must not wait for that
+        self.started = threading.Event()  # set once a child's interpreter is up
         self._reader = threading.Thread(target=self._read, daemon=True, name='tadf-training')
         self._reader.start()
 
@@ -367,7 +369,9 @@ class TrainingProcess:
 
     def _handle(self, message: tuple) -> None:
         generation, kind = message[:2]
-        if kind == 'saved':
+        if kind == 'started':
+            self.started.set()
+        elif kind == 'saved':
             done, answer, _ = self._saves.pop(message[2])
             answer.append(message[3])
             done.set()

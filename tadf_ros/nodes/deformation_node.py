@@ -30,6 +30,8 @@ from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.qos import latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
 
+TRAINER_START_TIMEOUT_S = 60.0
+
 
 class DeformationNode(StreamNode):
     PARAMETERS = PARAMETERS
@@ -43,6 +45,10 @@ class DeformationNode(StreamNode):
         values = self.values
         self._training_error: tuple[float, str] = (-float('inf'), '')
         self.session = DeformationSession(session_config(values), self._training_failed)
+        if not self.session.wait_for_trainer(TRAINER_START_TIMEOUT_S):
+            self.get_logger().warning(f'the trainer process was not up after '
+                                      f'{TRAINER_START_TIMEOUT_S:.0f} s; going on without '
+                                      'waiting for it')
         from std_srvs.srv import Trigger
 
         from msg_adapters.flavours import rclpy_class

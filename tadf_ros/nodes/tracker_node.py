@@ -74,6 +74,7 @@ class TrackerNode(StreamNode):
             iterations=values['lk.iterations'], fb_threshold_px=values['lk.fb_threshold_px'],
             mask_dilation_px=values['lk.mask_dilation_px'])
         self.tracker = GridTracker(spec, self._backend(values, config, spec))
+        self._warm_up(config)
         self._pending: dict[int, tuple] = {}
         self.processing_time = RateMeter()
         self._last_visible_fraction = 0.0
@@ -96,6 +97,25 @@ class TrackerNode(StreamNode):
         self.get_logger().info(
             f'tracking a {spec.rows} x {spec.cols} grid on {self.inputs.topic("image")} '
             f'(synchronised with {", ".join(streams[1:]) or "nothing"})')
+
+    @staticmethod
+    def _warm_up(config: LucasKanadeConfig) -> None:
+        """Small synthetic frames through the same decoding, tracking and output code, so that
+        the first real frame does not pay first-call costs."""
+        import numpy as np
+
+        from msg_adapters import array_to_compressed_image, compressed_image_to_rgb8
+
+        rng = np.random.default_rng(0)
+        rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+        rgb = compressed_image_to_rgb8(array_to_compressed_image(rgb, 'jpeg', stamp_ns=0,
+                                                                 frame_id=''))
+        tracker = GridTracker(GridSpec(4, 4, 6.0), LucasKanadeTracker(config, (4, 4)))
+        tracker.process(rgb)
+        result = tracker.process(np.roll(rgb, 1, axis=1))
+        displacement_cdr(result, 0, '')
+        keypoints_cdr(result, 0, '')
+        heatmap_cdrs(result, rgb, 0, '')
 
     @staticmethod
     def _backend(values: dict, config: LucasKanadeConfig, spec: GridSpec) -> object:

@@ -156,6 +156,14 @@ class DeformationSession:
         self.frames_without_depth = 0
         self._deformation_since_ns: int | None = None
 
+    def wait_for_trainer(self, timeout_s: float) -> bool:
+        """Wait until the trainer process is up (its start takes a core for a second or two
+        on a CPU: better before the first frame than during it); True when it is, or there
+        is none."""
+        if isinstance(self.background, TrainingProcess):
+            return self.background.started.wait(timeout_s)
+        return True
+
     # frames ------------------------------------------------------------------------------
     def with_depth(self, frame: InputFrame) -> InputFrame:
         """The frame with the depth the configuration asks for (stereo matching or as given),
