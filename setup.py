@@ -6,14 +6,16 @@ from setuptools import find_packages, setup
 
 PACKAGE = 'tadf_ros'
 # one table of console scripts, read without importing the package (its dependencies)
-CONSOLE_SCRIPTS = run_path(str(Path(__file__).resolve().parent / 'tadf_ros' / 'cli' /
-                               'commands.py'))['CONSOLE_SCRIPTS']
+CONSOLE_SCRIPTS = run_path(
+    str(Path(__file__).resolve().parent / 'tadf_ros' / 'cli' / 'commands.py')
+)['CONSOLE_SCRIPTS']
 
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(include=['tadf_ros', 'tadf_ros.*', 'msg_adapters', 'msg_adapters.*',
-                                    'bags', 'bags.*']),
+    packages=find_packages(
+        include=['tadf_ros', 'tadf_ros.*', 'msg_adapters', 'msg_adapters.*', 'bags', 'bags.*']
+    ),
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
@@ -42,7 +44,6 @@ setup(
     description='Tracking-Aware Deformation Field: live 3D soft-tissue deformation as ROS 2 nodes',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [f'{name} = {module}:main'
-                            for name, module in CONSOLE_SCRIPTS.items()],
+        'console_scripts': [f'{name} = {module}:main' for name, module in CONSOLE_SCRIPTS.items()],
     },
 )

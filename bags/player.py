@@ -70,16 +70,18 @@ class BagPlayer:
             name = options.remap.get(connection.topic, connection.topic)
             if name not in by_topic:
                 qos_profiles = getattr(connection.ext, 'offered_qos_profiles', None) or [None]
-                by_topic[name] = node.create_publisher(rclpy_class(connection.msgtype), name,
-                                                       to_rclpy(qos_profiles[0]))
+                by_topic[name] = node.create_publisher(
+                    rclpy_class(connection.msgtype), name, to_rclpy(qos_profiles[0])
+                )
             self.publishers[connection.id] = by_topic[name]
         self._by_topic = by_topic
         self.clock_publisher = None
         if options.clock_hz:
             from rclpy.qos import QoSProfile
 
-            self.clock_publisher = node.create_publisher(rclpy_class('rosgraph_msgs/msg/Clock'),
-                                                         '/clock', QoSProfile(depth=1))
+            self.clock_publisher = node.create_publisher(
+                rclpy_class('rosgraph_msgs/msg/Clock'), '/clock', QoSProfile(depth=1)
+            )
 
     def close(self) -> None:
         self.reader.close()
@@ -89,13 +91,17 @@ class BagPlayer:
         when the process exits right after the last message)."""
         from rclpy.duration import Duration
 
-        return all(publisher.wait_for_all_acked(Duration(seconds=timeout_s))
-                   for publisher in set(self.publishers.values()))
+        return all(
+            publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+            for publisher in set(self.publishers.values())
+        )
 
     def _wait_for_subscribers(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
-        wanted = [(publisher, self.options.subscribers.get(topic, 1))
-                  for topic, publisher in self._by_topic.items()]
+        wanted = [
+            (publisher, self.options.subscribers.get(topic, 1))
+            for topic, publisher in self._by_topic.items()
+        ]
         if self.clock_publisher:
             wanted.append((self.clock_publisher, 1))
         while time.monotonic() < deadline and not stop.is_set():
@@ -110,8 +116,9 @@ class BagPlayer:
         message.clock = Time(nanoseconds=bag_time_ns).to_msg()
         self.clock_publisher.publish(message)
 
-    def _sleep_until(self, wall_target: float, bag_target_ns: int, bag_of_wall,
-                     stop: threading.Event) -> None:
+    def _sleep_until(
+        self, wall_target: float, bag_target_ns: int, bag_of_wall, stop: threading.Event
+    ) -> None:
         period = 1.0 / self.options.clock_hz if self.clock_publisher else None
         while not stop.is_set():
             remaining = wall_target - time.monotonic()
@@ -135,8 +142,9 @@ class BagPlayer:
             return start_ns + round((wall - wall_start) * rate * 1e9)
 
         count = 0
-        for connection, timestamp, data in self.reader.messages(connections=self.connections,
-                                                                 start=start_ns, stop=stop_ns):
+        for connection, timestamp, data in self.reader.messages(
+            connections=self.connections, start=start_ns, stop=stop_ns
+        ):
             target = wall_start + (timestamp - start_ns) / 1e9 / rate
             self._sleep_until(target, timestamp, bag_of_wall, stop)
             if stop.is_set():
@@ -161,8 +169,9 @@ class BagPlayer:
             except TadfError:
                 raise
             except Exception as error:  # rosbags raises several types for damaged bags
-                raise BagError(f'bag ends early or is damaged after {self.published} '
-                               f'messages: {error}') from None
+                raise BagError(
+                    f'bag ends early or is damaged after {self.published} messages: {error}'
+                ) from None
             if not self.options.loop or played == 0:
                 break
         return self.published
@@ -182,8 +191,10 @@ def play(bag: Path, options: PlayOptions, stop: threading.Event | None = None) -
         player = BagPlayer(node, bag, options)
         count = player.play(stop)
         if not player.wait_for_delivery():
-            print('some reliable subscribers did not acknowledge the last messages within 5 s',
-                  file=sys.stderr)
+            print(
+                'some reliable subscribers did not acknowledge the last messages within 5 s',
+                file=sys.stderr,
+            )
         return count
     finally:
         if player is not None:

@@ -24,8 +24,9 @@ def open_bag(path: Path) -> Reader | RecoveredBag:
     except Exception as error:  # rosbags raises several types for damaged bags
         files = sorted(path.glob('*.mcap')) if path.is_dir() else [path]
         if len(files) != 1 or files[0].suffix != '.mcap':
-            raise BagError(f'cannot open bag {path}: {error} (truncated or not a rosbag2?)'
-                           ) from None
+            raise BagError(
+                f'cannot open bag {path}: {error} (truncated or not a rosbag2?)'
+            ) from None
         try:
             return recover_mcap(files[0])
         except BagError as recovery_error:
@@ -37,9 +38,11 @@ def recovery_note(bag: Reader | RecoveredBag) -> str | None:
     """A line saying what was recovered from a truncated bag (None for a whole one)."""
     if not isinstance(bag, RecoveredBag):
         return None
-    return (f'{bag.path} has no footer (a recorder killed while writing?): recovered '
-            f'{len(bag.messages_read)} message(s) from {bag.complete_chunks} whole chunk(s) and '
-            f'{bag.cut_chunk_messages} from the chunk it ends in')
+    return (
+        f'{bag.path} has no footer (a recorder killed while writing?): recovered '
+        f'{len(bag.messages_read)} message(s) from {bag.complete_chunks} whole chunk(s) and '
+        f'{bag.cut_chunk_messages} from the chunk it ends in'
+    )
 
 
 def topic_messages(bag: Path, topic: str) -> list[tuple[int, bytes, str]]:
@@ -49,8 +52,10 @@ def topic_messages(bag: Path, topic: str) -> list[tuple[int, bytes, str]]:
         connections = [c for c in reader.connections if c.topic == topic]
         if not connections:  # rosbags reads every topic when given none
             return []
-        return [(timestamp, bytes(data), connection.msgtype)
-                for connection, timestamp, data in reader.messages(connections=connections)]
+        return [
+            (timestamp, bytes(data), connection.msgtype)
+            for connection, timestamp, data in reader.messages(connections=connections)
+        ]
     finally:
         reader.close()
 

@@ -62,8 +62,9 @@ class BagRecorder:
             msgtype = types[topic][0]
             if msgtype not in TYPESTORE.types:
                 if topic not in self._warned:
-                    self.node.get_logger().warning(f'{topic}: type {msgtype} is not a standard '
-                                                   'message; not recorded')
+                    self.node.get_logger().warning(
+                        f'{topic}: type {msgtype} is not a standard message; not recorded'
+                    )
                     self._warned.add(topic)
                 continue
             self._subscribe(topic, msgtype)
@@ -77,26 +78,37 @@ class BagRecorder:
         offered = [info.qos_profile for info in infos]
         best_effort = any(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered)
         transient = bool(offered) and all(
-            p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+            p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered
+        )
         qos = QoSProfile(
             depth=RECORD_DEPTH,
-            reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
+            reliability=ReliabilityPolicy.BEST_EFFORT
+            if best_effort
             else ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
-            else DurabilityPolicy.VOLATILE)
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+        )
         with self._lock:
             if self._closed:
                 return
             try:
                 self._connections[topic] = self._writer.add_connection(
-                    topic, msgtype, typestore=TYPESTORE,
-                    offered_qos_profiles=[from_rclpy(p) for p in offered[:1]])
+                    topic,
+                    msgtype,
+                    typestore=TYPESTORE,
+                    offered_qos_profiles=[from_rclpy(p) for p in offered[:1]],
+                )
             except OSError as error:
                 self.failure, self._closed = error, True
                 return
-        self._subscriptions.append(self.node.create_subscription(
-            rclpy_class(msgtype), topic, lambda data, t=topic: self._write(t, data), qos,
-            raw=True))
+        self._subscriptions.append(
+            self.node.create_subscription(
+                rclpy_class(msgtype),
+                topic,
+                lambda data, t=topic: self._write(t, data),
+                qos,
+                raw=True,
+            )
+        )
 
     def _write(self, topic: str, data: bytes) -> None:
         stamp = self.node.get_clock().now().nanoseconds
@@ -125,8 +137,13 @@ class BagRecorder:
             self.node.destroy_subscription(subscription)
 
 
-def record(out: Path, topics: list[str], storage: str, stop: threading.Event,
-           on_start: Callable[[BagRecorder], None] | None = None) -> dict[str, int]:
+def record(
+    out: Path,
+    topics: list[str],
+    storage: str,
+    stop: threading.Event,
+    on_start: Callable[[BagRecorder], None] | None = None,
+) -> dict[str, int]:
     """Record ``topics`` into ``out`` until ``stop`` is set; returns messages per topic."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -150,7 +167,9 @@ def record(out: Path, topics: list[str], storage: str, stop: threading.Event,
         node.destroy_node()
         rclpy.try_shutdown()
     if recorder.failure is not None:
-        raise BagError(f'cannot write {out}: {recorder.failure.strerror or recorder.failure}; '
-                       f'recording stopped after {sum(recorder.counts.values())} message(s); '
-                       'tadf-play and bags.reading recover those that reached the disk')
+        raise BagError(
+            f'cannot write {out}: {recorder.failure.strerror or recorder.failure}; '
+            f'recording stopped after {sum(recorder.counts.values())} message(s); '
+            'tadf-play and bags.reading recover those that reached the disk'
+        )
     return dict(recorder.counts)

@@ -42,13 +42,17 @@ class RecoveredBag:
     def start_time(self) -> int:
         return min((time for _, time, _ in self.messages_read), default=0)
 
-    def messages(self, connections=None, start: int | None = None,
-                 stop: int | None = None) -> Iterator[tuple[RecoveredConnection, int, bytes]]:
+    def messages(
+        self, connections=None, start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[RecoveredConnection, int, bytes]]:
         """Like rosbags' Reader.messages: in log-time order, ``start`` <= time < ``stop``."""
         wanted = {c.id: c for c in (connections or self.connections)}
         for channel, time, data in sorted(self.messages_read, key=lambda m: m[1]):
-            if channel in wanted and (start is None or time >= start) and (
-                    stop is None or time < stop):
+            if (
+                channel in wanted
+                and (start is None or time >= start)
+                and (stop is None or time < stop)
+            ):
                 yield wanted[channel], time, data
 
     def close(self) -> None:
@@ -60,7 +64,7 @@ def _string(data: memoryview, offset: int) -> tuple[str, int]:
     end = offset + 4 + length
     if end > len(data):
         raise struct.error('string beyond the record')
-    return bytes(data[offset + 4:end]).decode(), end
+    return bytes(data[offset + 4 : end]).decode(), end
 
 
 class _Records:
@@ -86,7 +90,7 @@ class _Records:
         offset = 0
         while offset + 9 <= len(data):
             opcode, length = struct.unpack_from('<BQ', data, offset)
-            body = data[offset + 9:offset + 9 + length]
+            body = data[offset + 9 : offset + 9 + length]
             if len(body) < length:
                 return False
             self.record(opcode, body)
@@ -99,9 +103,14 @@ class _Records:
         start, end, size, crc = struct.unpack_from('<QQQI', body, 0)
         compression, offset = _string(body, 28)
         if complete and compression:
-            chunk = Chunk(compression=compression, data=bytes(body[offset + 8:]),
-                          message_start_time=start, message_end_time=end,
-                          uncompressed_crc=crc, uncompressed_size=size)
+            chunk = Chunk(
+                compression=compression,
+                data=bytes(body[offset + 8 :]),
+                message_start_time=start,
+                message_end_time=end,
+                uncompressed_crc=crc,
+                uncompressed_size=size,
+            )
             for record in breakup_chunk(chunk):
                 if isinstance(record, Channel):
                     self.channels[record.id] = (record.topic, record.schema_id)
@@ -110,7 +119,7 @@ class _Records:
                 elif isinstance(record, Message):
                     self.messages.append((record.channel_id, record.log_time, record.data))
         elif not compression:
-            self.records(body[offset + 8:])
+            self.records(body[offset + 8 :])
         return len(self.messages) - before
 
 
@@ -127,7 +136,7 @@ def recover_mcap(path: Path) -> RecoveredBag:
     try:
         while offset + 9 <= len(data):
             opcode, length = struct.unpack_from('<BQ', data, offset)
-            body = data[offset + 9:offset + 9 + length]
+            body = data[offset + 9 : offset + 9 + length]
             complete = len(body) == length
             if opcode == CHUNK:
                 read = records.chunk(body, complete)
@@ -143,9 +152,11 @@ def recover_mcap(path: Path) -> RecoveredBag:
     connections = []
     for channel_id, (topic, schema_id) in sorted(records.channels.items()):
         count = sum(1 for channel, _, _ in records.messages if channel == channel_id)
-        connections.append(RecoveredConnection(channel_id, topic,
-                                               records.schemas.get(schema_id, ''),
-                                               msgcount=count))
+        connections.append(
+            RecoveredConnection(
+                channel_id, topic, records.schemas.get(schema_id, ''), msgcount=count
+            )
+        )
     if not records.messages:
         raise BagError(f'{path} holds no readable message (cut before its first chunk ended?)')
     return RecoveredBag(path, connections, records.messages, complete_chunks, cut)

@@ -39,17 +39,24 @@ def main() -> None:
     depth = rng.uniform(0.04, 0.12, (512, 640)).astype(np.float32)
     field = rng.normal(size=(512, 640, 2)).astype(np.float32)
     print('| conversion | ms |\n|---|---|')
-    for name, array, encoding in (('rgb8', rgb, 'rgb8'), ('32FC1', depth, '32FC1'),
-                                  ('32FC2', field, '32FC2')):
+    for name, array, encoding in (
+        ('rgb8', rgb, 'rgb8'),
+        ('32FC1', depth, '32FC1'),
+        ('32FC2', field, '32FC2'),
+    ):
         for flavour in (ROSBAGS, RCLPY):
             message = array_to_image(array, encoding, stamp_ns=1, frame_id='c', flavour=flavour)
-            print(f'| 640x512 {name} -> Image ({flavour.name}) | '
-                  f'{best_ms(lambda: array_to_image(array, encoding, stamp_ns=1, frame_id="c", flavour=flavour)):.2f} |')  # noqa: E501,B023
-            print(f'| Image ({flavour.name}) -> 640x512 {name} | '
-                  f'{best_ms(lambda: image_to_array(message)):.3f} |')  # noqa: B023
+            to_image = best_ms(
+                lambda a=array, e=encoding, f=flavour: array_to_image(
+                    a, e, stamp_ns=1, frame_id='c', flavour=f
+                )
+            )
+            to_array = best_ms(lambda m=message: image_to_array(m))
+            print(f'| 640x512 {name} -> Image ({flavour.name}) | {to_image:.2f} |')
+            print(f'| Image ({flavour.name}) -> 640x512 {name} | {to_array:.3f} |')
         data = serialize(array_to_image(array, encoding, stamp_ns=1, frame_id='c'))
-        print(f'| 640x512 {name} CDR -> array | '
-              f'{best_ms(lambda: image_to_array(deserialize(data, "sensor_msgs/msg/Image"))):.3f} |')  # noqa: E501,B023
+        from_cdr = best_ms(lambda d=data: image_to_array(deserialize(d, 'sensor_msgs/msg/Image')))
+        print(f'| 640x512 {name} CDR -> array | {from_cdr:.3f} |')
 
     count = 330_000
     names = ['x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb']
@@ -59,26 +66,41 @@ def main() -> None:
     points['rgb'] = pack_rgb(rng.integers(0, 256, (count, 3), dtype=np.uint8))
     cloud = array_to_pointcloud(points, stamp_ns=1, frame_id='c')
     cloud_cdr = serialize(cloud)
-    print(f'| 330k points -> PointCloud2 | '
-          f'{best_ms(lambda: array_to_pointcloud(points, stamp_ns=1, frame_id="c")):.2f} |')
-    print(f'| 330k points -> PointCloud2 CDR bytes | '
-          f'{best_ms(lambda: serialize(array_to_pointcloud(points, stamp_ns=1, frame_id="c"))):.2f} |')  # noqa: E501
+    print(
+        f'| 330k points -> PointCloud2 | '
+        f'{best_ms(lambda: array_to_pointcloud(points, stamp_ns=1, frame_id="c")):.2f} |'
+    )
+    to_cdr = best_ms(lambda: serialize(array_to_pointcloud(points, stamp_ns=1, frame_id='c')))
+    print(f'| 330k points -> PointCloud2 CDR bytes | {to_cdr:.2f} |')
     print(f'| PointCloud2 -> 330k points | {best_ms(lambda: pointcloud_to_array(cloud)):.2f} |')
-    print(f'| PointCloud2 CDR -> 330k points | '
-          f'{best_ms(lambda: pointcloud_to_array(deserialize(cloud_cdr, "sensor_msgs/msg/PointCloud2"))):.2f} |')  # noqa: E501
+    from_cdr = best_ms(
+        lambda: pointcloud_to_array(deserialize(cloud_cdr, 'sensor_msgs/msg/PointCloud2'))
+    )
+    print(f'| PointCloud2 CDR -> 330k points | {from_cdr:.2f} |')
 
     side = 317
     u, v = np.meshgrid(np.arange(side), np.arange(side))
     vertices = np.stack([u, v, np.zeros_like(u)], -1).reshape(-1, 3).astype(np.float64) * 1e-4
     index = (v[:-1, :-1] * side + u[:-1, :-1]).reshape(-1)
-    faces = np.concatenate([np.stack([index, index + 1, index + side], 1),
-                            np.stack([index + 1, index + side + 1, index + side], 1)])
+    faces = np.concatenate(
+        [
+            np.stack([index, index + 1, index + side], 1),
+            np.stack([index + 1, index + side + 1, index + side], 1),
+        ]
+    )
     colors = rng.integers(0, 256, (len(vertices), 3), dtype=np.uint8)
     marker = mesh_marker_cdr(vertices, faces, colors, stamp_ns=1, frame_id='c')
-    print(f'| {len(vertices) // 1000}k-vertex mesh ({len(faces) // 1000}k triangles) -> Marker '
-          f'CDR | {best_ms(lambda: mesh_marker_cdr(vertices, faces, colors, stamp_ns=1, frame_id="c"), 5):.1f} |')  # noqa: E501
-    print(f'| Marker CDR -> mesh points/colours | '
-          f'{best_ms(lambda: mesh_from_marker_cdr(marker)):.2f} |')
+    to_marker = best_ms(
+        lambda: mesh_marker_cdr(vertices, faces, colors, stamp_ns=1, frame_id='c'), 5
+    )
+    print(
+        f'| {len(vertices) // 1000}k-vertex mesh ({len(faces) // 1000}k triangles) -> Marker '
+        f'CDR | {to_marker:.1f} |'
+    )
+    print(
+        f'| Marker CDR -> mesh points/colours | '
+        f'{best_ms(lambda: mesh_from_marker_cdr(marker)):.2f} |'
+    )
     print(f'| (Marker CDR size: {len(marker) / 1e6:.1f} MB) | |')
 
 

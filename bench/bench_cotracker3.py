@@ -31,8 +31,10 @@ def main() -> None:
     video = rng.integers(0, 256, (args.frames, 512, 640, 3), dtype=np.uint8)
     mask = np.zeros((512, 640), bool)
     print(f'device {args.device}, torch threads {torch.get_num_threads()}')
-    print('| grid | ms per window (8 new frames) | ms per frame | latency (frames) |\n'
-          '|---|---|---|---|')
+    print(
+        '| grid | ms per window (8 new frames) | ms per frame | latency (frames) |\n'
+        '|---|---|---|---|'
+    )
     for grid in args.grids:
         backend = CoTracker3Backend(model)
         backend.start(video[0], grid_points(640, 512, GridSpec(grid, grid)), mask)
@@ -45,8 +47,10 @@ def main() -> None:
             if ready:
                 windows.append(time.perf_counter() - start)
         per_window = 1000 * float(np.median(windows))
-        print(f'| {grid} x {grid} | {per_window:.0f} | {per_window / backend.step:.0f} | '
-              f'{backend.latency_frames} |')
+        print(
+            f'| {grid} x {grid} | {per_window:.0f} | {per_window / backend.step:.0f} | '
+            f'{backend.latency_frames} |'
+        )
 
 
 if __name__ == '__main__':

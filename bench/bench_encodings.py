@@ -37,8 +37,9 @@ def run(encoding: str, iterations: int) -> tuple[float, float, float]:
     uv = regular_query_grid(64, 48, 8)
     x_ref = depth_to_points(depth, intrinsics)[uv[:, 1].astype(int), uv[:, 0].astype(int)]
     truth = np.array([3 * 3.0 * 0.08 / 60.0, 0.0, 0.0])
-    error = np.median(np.linalg.norm(trainer.deformation(x_ref, 3 * 10**8, fields[3]) - truth,
-                                     axis=1))
+    error = np.median(
+        np.linalg.norm(trainer.deformation(x_ref, 3 * 10**8, fields[3]) - truth, axis=1)
+    )
     return seconds, error * 1000, losses['color']
 
 
@@ -47,8 +48,10 @@ def main() -> None:
     parser.add_argument('--iterations', type=int, default=300)
     args = parser.parse_args()
     print(f'rigid shift of 12 mm, {args.iterations} iterations\n')
-    print('| radiance position encoding | s / iteration | median error (mm) | colour L1 |\n'
-          '|---|---|---|---|')
+    print(
+        '| radiance position encoding | s / iteration | median error (mm) | colour L1 |\n'
+        '|---|---|---|---|'
+    )
     for encoding in ('planes', 'frequency'):
         seconds, error, color = run(encoding, args.iterations)
         print(f'| {encoding} | {seconds:.3f} | {error:.2f} | {color:.4f} |')

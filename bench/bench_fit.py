@@ -26,7 +26,7 @@ from tadf_ros.tracking import GridSpec
 
 
 def _rmse_mm(errors: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(errors ** 2)) * 1e3) if errors.size else float('nan')
+    return float(np.sqrt(np.mean(errors**2)) * 1e3) if errors.size else float('nan')
 
 
 def run(root: Path) -> None:
@@ -36,15 +36,25 @@ def run(root: Path) -> None:
     uv = regular_query_grid(width, height, 8)
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
-    fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column],
-                         intrinsics)
+    fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column], intrinsics)
     check = NeighbourhoodCheck(uv, 0.003)
     truth_at = ground_truth_at_pixels(data.gt, uv)
     truth = truth_at.deformation
     direct, fit, sigma, seconds = [], [], [], []
     for index, frame in enumerate(frames):
-        direct.append(check(direct_deformation(uv, x_ref, data.fields[index], frame.depth_m,
-                                               intrinsics, frame.tool_mask, depth_radius_px=4)))
+        direct.append(
+            check(
+                direct_deformation(
+                    uv,
+                    x_ref,
+                    data.fields[index],
+                    frame.depth_m,
+                    intrinsics,
+                    frame.tool_mask,
+                    depth_radius_px=4,
+                )
+            )
+        )
         started = time.perf_counter()
         result = fitter.fit(data.fields[index], frame.depth_m, frame.tool_mask)
         seconds.append(time.perf_counter() - started)
@@ -62,32 +72,41 @@ def run(root: Path) -> None:
             away = distance[pixel[:, 1], pixel[:, 0]]
             near[t - start] = (away > 0) & (away <= 20) & truth_at.visible[t]
     estimates = {'direct': np.stack(direct)[start:], 'fit': np.stack(fit)[start:]}
-    both = tissue & np.isfinite(estimates['direct']).all(-1) & np.isfinite(
-        estimates['fit']).all(-1)
+    both = tissue & np.isfinite(estimates['direct']).all(-1) & np.isfinite(estimates['fit']).all(-1)
     print(f'\n{root.name}: {len(frames)} frames, {len(uv)} points, frames {start}- scored')
-    print('| estimate | RMSE on both (mm) | RMSE all tissue (mm) | coverage | within 20 px of '
-          'the instrument: share within 0.5 mm |')
+    print(
+        '| estimate | RMSE on both (mm) | RMSE all tissue (mm) | coverage | within 20 px of '
+        'the instrument: share within 0.5 mm |'
+    )
     print('|---|---|---|---|---|')
     for name, delta in estimates.items():
         error = np.linalg.norm(delta - truth[start:], axis=-1)
         known = np.isfinite(error)
         everywhere = np.where(known, error, motion)[tissue]
         near_ok = np.where(known, error, np.inf)[near & tissue] <= 0.5e-3
-        print(f'| {name} | {_rmse_mm(error[both]):.3f} | {_rmse_mm(everywhere):.3f} | '
-              f'{known[tissue].mean():.3f} | '
-              f'{near_ok.mean() if near_ok.size else float("nan"):.3f} ({near_ok.size}) |')
+        print(
+            f'| {name} | {_rmse_mm(error[both]):.3f} | {_rmse_mm(everywhere):.3f} | '
+            f'{known[tissue].mean():.3f} | '
+            f'{near_ok.mean() if near_ok.size else float("nan"):.3f} ({near_ok.size}) |'
+        )
     times = np.array(seconds[1:]) * 1e3
-    print(f'fit: {np.median(times):.1f} ms median, {np.percentile(times, 95):.1f} ms p95 per '
-          'frame')
+    print(f'fit: {np.median(times):.1f} ms median, {np.percentile(times, 95):.1f} ms p95 per frame')
     error = np.linalg.norm(estimates['fit'] - truth[start:], axis=-1)[tissue]
     predicted = np.stack(sigma)[start:][tissue]
     order = np.argsort(predicted)
-    tenths = [(_rmse_mm(error[part]), float(predicted[part].mean() * 1e3))
-              for part in np.array_split(order, 10)]
-    print('sigma tenths, measured RMSE / mean sigma (mm): ' + ' '.join(
-        f'{measured:.3f}/{mean:.3f}' for measured, mean in tenths))
-    print('ratios: ' + ' '.join(f'{measured / mean:.2f}' for measured, mean in tenths)
-          + f'; highest / lowest tenth RMSE {tenths[-1][0] / tenths[0][0]:.1f}')
+    tenths = [
+        (_rmse_mm(error[part]), float(predicted[part].mean() * 1e3))
+        for part in np.array_split(order, 10)
+    ]
+    print(
+        'sigma tenths, measured RMSE / mean sigma (mm): '
+        + ' '.join(f'{measured:.3f}/{mean:.3f}' for measured, mean in tenths)
+    )
+    print(
+        'ratios: '
+        + ' '.join(f'{measured / mean:.2f}' for measured, mean in tenths)
+        + f'; highest / lowest tenth RMSE {tenths[-1][0] / tenths[0][0]:.1f}'
+    )
 
 
 def main() -> None:

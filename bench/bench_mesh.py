@@ -26,32 +26,41 @@ INPUT_HZ = 15.0
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
-        sequence = EndoNerfSequence(write_phantom(Path(folder) / 'seq', PhantomConfig(
-            frames=2, width=640, height=512, seed=0)), clean=False)
+        sequence = EndoNerfSequence(
+            write_phantom(
+                Path(folder) / 'seq', PhantomConfig(frames=2, width=640, height=512, seed=0)
+            ),
+            clean=False,
+        )
         frame = sequence.frame(0)
     depth = frame.depth_m.astype(np.float64)
     depth[frame.tool_mask] = np.nan
     vertices, faces = depth_mesh(depth, sequence.intrinsics, DEFAULTS['mesh.stride_px'])
     uv = regular_query_grid(640, 512, DEFAULTS['points.stride_px'])
-    x_ref = vertices[:: max(len(vertices) // len(uv), 1)][:len(uv)]
+    x_ref = vertices[:: max(len(vertices) // len(uv), 1)][: len(uv)]
     delta = np.full((len(x_ref), 3), 1e-3)
     rate = DEFAULTS['mesh.publish_rate_hz']
-    print(f'640 x 512, mesh.stride_px {DEFAULTS["mesh.stride_px"]}, inputs at {INPUT_HZ:.0f} Hz, '
-          f'mesh.publish_rate_hz {rate}')
+    print(
+        f'640 x 512, mesh.stride_px {DEFAULTS["mesh.stride_px"]}, inputs at {INPUT_HZ:.0f} Hz, '
+        f'mesh.publish_rate_hz {rate}'
+    )
     print('| mesh | triangles | Marker | decimation | at 15 Hz | at the publish rate |')
     print('|---|---|---|---|---|---|')
     for limit in (None, DEFAULTS['mesh.max_triangles'], 5000):
         started = time.perf_counter()
-        small_vertices, small_faces = (vertices, faces) if limit is None else decimated(
-            vertices, faces, limit)
+        small_vertices, small_faces = (
+            (vertices, faces) if limit is None else decimated(vertices, faces, limit)
+        )
         seconds = time.perf_counter() - started
         mesh = MeshColouring(small_vertices, small_faces, x_ref)
         deformed, colours = mesh.deformed(delta)
         size = len(mesh_marker_cdr(deformed, small_faces, colours, stamp_ns=1, frame_id='c'))
         name = 'full' if limit is None else f'max_triangles {limit}'
-        print(f'| {name} | {len(small_faces)} | {size / 1e6:.2f} MB | '
-              f'{"-" if limit is None else f"{seconds * 1e3:.0f} ms"} | '
-              f'{size * INPUT_HZ / 1e6:.1f} MB/s | {size * min(rate, INPUT_HZ) / 1e6:.1f} MB/s |')
+        print(
+            f'| {name} | {len(small_faces)} | {size / 1e6:.2f} MB | '
+            f'{"-" if limit is None else f"{seconds * 1e3:.0f} ms"} | '
+            f'{size * INPUT_HZ / 1e6:.1f} MB/s | {size * min(rate, INPUT_HZ) / 1e6:.1f} MB/s |'
+        )
 
 
 if __name__ == '__main__':

@@ -20,9 +20,11 @@ import numpy as np
 
 from node_processes import BIN, node_pids, rss_mb
 
-TOPICS = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-          '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
-          '/endoscope/deformation/points': 'sensor_msgs/msg/PointCloud2'}
+TOPICS = {
+    '/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+    '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
+    '/endoscope/deformation/points': 'sensor_msgs/msg/PointCloud2',
+}
 
 
 def main() -> None:
@@ -57,11 +59,16 @@ def main() -> None:
         arrivals[topic][stamp_ns(deserialize(data, TOPICS[topic]))] = time.monotonic()
 
     for topic, msgtype in TOPICS.items():
-        node.create_subscription(rclpy_class(msgtype), topic,
-                                 lambda data, t=topic: receive(t, data), QoSProfile(depth=100),
-                                 raw=True)
-    bringup = subprocess.Popen([str(BIN / 'tadf-bringup')], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+        node.create_subscription(
+            rclpy_class(msgtype),
+            topic,
+            lambda data, t=topic: receive(t, data),
+            QoSProfile(depth=100),
+            raw=True,
+        )
+    bringup = subprocess.Popen(
+        [str(BIN / 'tadf-bringup')], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.monotonic() + 60
         while node.count_publishers('/endoscope/deformation/points') == 0:
@@ -69,8 +76,10 @@ def main() -> None:
             if time.monotonic() > deadline:
                 raise SystemExit('the nodes did not come up')
         time.sleep(3)
-        player = subprocess.Popen([str(BIN / 'tadf-play'), str(bag), '--wait-for-subscribers',
-                                   '30', '--delay', '1'], stdout=subprocess.DEVNULL)
+        player = subprocess.Popen(
+            [str(BIN / 'tadf-play'), str(bag), '--wait-for-subscribers', '30', '--delay', '1'],
+            stdout=subprocess.DEVNULL,
+        )
         while player.poll() is None:
             executor.spin_once(timeout_sec=0.05)
         end = time.monotonic() + 10
@@ -78,17 +87,23 @@ def main() -> None:
             executor.spin_once(timeout_sec=0.05)
         images = arrivals['/endoscope/left/image_rect']
         print(f'{len(images)} input frames at 15 Hz (640 x 512)\n')
-        print('| output | frames out | dropped | median latency (ms) | p95 latency (ms) |\n'
-              '|---|---|---|---|---|')
+        print(
+            '| output | frames out | dropped | median latency (ms) | p95 latency (ms) |\n'
+            '|---|---|---|---|---|'
+        )
         for topic in list(TOPICS)[1:]:
-            latency = [1000 * (arrivals[topic][s] - images[s]) for s in images
-                       if s in arrivals[topic]]
-            print(f'| {topic} | {len(latency)} | {len(images) - len(latency)} | '
-                  f'{np.median(latency):.0f} | {np.percentile(latency, 95):.0f} |')
+            latency = [
+                1000 * (arrivals[topic][s] - images[s]) for s in images if s in arrivals[topic]
+            ]
+            print(
+                f'| {topic} | {len(latency)} | {len(images) - len(latency)} | '
+                f'{np.median(latency):.0f} | {np.percentile(latency, 95):.0f} |'
+            )
         if args.loop_seconds > 0:
             pids = node_pids(bringup.pid)
-            looping = subprocess.Popen([str(BIN / 'tadf-play'), str(bag), '--loop'],
-                                       stdout=subprocess.DEVNULL)
+            looping = subprocess.Popen(
+                [str(BIN / 'tadf-play'), str(bag), '--loop'], stdout=subprocess.DEVNULL
+            )
             samples = []
             start = time.monotonic()
             while time.monotonic() - start < args.loop_seconds:
@@ -101,8 +116,10 @@ def main() -> None:
             print('| node | at start | after 1/2 | at the end | max |\n|---|---|---|---|---|')
             for name in pids:
                 values = [s[1][name] for s in samples]
-                print(f'| {name} | {values[0]:.0f} | {values[len(values) // 2]:.0f} | '
-                      f'{values[-1]:.0f} | {max(values):.0f} |')
+                print(
+                    f'| {name} | {values[0]:.0f} | {values[len(values) // 2]:.0f} | '
+                    f'{values[-1]:.0f} | {max(values):.0f} |'
+                )
     finally:
         bringup.send_signal(signal.SIGINT)
         bringup.wait(timeout=120)

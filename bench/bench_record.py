@@ -26,8 +26,12 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument('--seconds', type=float, default=600.0)
     parser.add_argument('--frames', type=int, default=60)
-    parser.add_argument('--out', type=Path, default=None,
-                        help='folder of the recorded bag (default: a temporary one)')
+    parser.add_argument(
+        '--out',
+        type=Path,
+        default=None,
+        help='folder of the recorded bag (default: a temporary one)',
+    )
     parser.add_argument('--keep', action='store_true', help='keep the recorded bag')
     args = parser.parse_args()
     from bags.from_endonerf import convert
@@ -38,11 +42,27 @@ def main() -> None:
     source = folder / 'source'
     convert(write_phantom(folder / 'seq', PhantomConfig(frames=args.frames)), source)
     recorded = (args.out or folder) / 'recorded'
-    recorder = subprocess.Popen([str(BIN / 'tadf-record'), str(recorded), *INPUTS],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    player = subprocess.Popen([str(BIN / 'tadf-play'), str(source), '--loop', '--topics', *INPUTS,
-                               '--wait-for-subscribers', '60', '--delay', '1'],
-                              stdout=subprocess.PIPE, text=True)
+    recorder = subprocess.Popen(
+        [str(BIN / 'tadf-record'), str(recorded), *INPUTS],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    player = subprocess.Popen(
+        [
+            str(BIN / 'tadf-play'),
+            str(source),
+            '--loop',
+            '--topics',
+            *INPUTS,
+            '--wait-for-subscribers',
+            '60',
+            '--delay',
+            '1',
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     peak_rss = 0.0
     try:
         started = time.monotonic()
@@ -65,12 +85,15 @@ def main() -> None:
             shutil.rmtree(folder, ignore_errors=True)
             shutil.rmtree(recorded, ignore_errors=True)
     total = sum(counts.values())
-    print(f'{args.seconds / 60:.0f} min of 640 x 512 at 15 Hz, four topics '
-          f'({", ".join(INPUTS)})\n')
-    print('| published | recorded | lost | bag size | write rate | recorder peak RSS |\n'
-          '|---|---|---|---|---|---|')
-    print(f'| {published} | {total} | {published - total} | {size / 1e9:.1f} GB | '
-          f'{size / 1e6 / args.seconds:.0f} MB/s | {peak_rss:.0f} MB |')
+    print(f'{args.seconds / 60:.0f} min of 640 x 512 at 15 Hz, four topics ({", ".join(INPUTS)})\n')
+    print(
+        '| published | recorded | lost | bag size | write rate | recorder peak RSS |\n'
+        '|---|---|---|---|---|---|'
+    )
+    print(
+        f'| {published} | {total} | {published - total} | {size / 1e9:.1f} GB | '
+        f'{size / 1e6 / args.seconds:.0f} MB/s | {peak_rss:.0f} MB |'
+    )
     print('\nper topic in the bag: ' + ', '.join(f'{t} {c}' for t, c in counts.items()))
     print(f'tadf-record says: {" / ".join(recorder_output.strip().splitlines()[1:])}')
 

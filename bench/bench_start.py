@@ -27,15 +27,20 @@ def _bag_messages(bag: Path) -> list[tuple[int, bytes, str, str]]:
 
     reader = open_bag(bag)
     try:
-        return sorted(((timestamp, bytes(data), connection.msgtype, connection.topic)
-                       for connection, timestamp, data in reader.messages()),
-                      key=lambda entry: entry[0])
+        return sorted(
+            (
+                (timestamp, bytes(data), connection.msgtype, connection.topic)
+                for connection, timestamp, data in reader.messages()
+            ),
+            key=lambda entry: entry[0],
+        )
     finally:
         reader.close()
 
 
-def _run(messages: list[tuple[int, bytes, str, str]], frames: int,
-         compressed: bool) -> tuple[list[int], dict]:
+def _run(
+    messages: list[tuple[int, bytes, str, str]], frames: int, compressed: bool
+) -> tuple[list[int], dict]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile
@@ -45,9 +50,13 @@ def _run(messages: list[tuple[int, bytes, str, str]], frames: int,
     from tadf_ros import contract
 
     image = contract.in_namespace(contract.DEFAULT_NAMESPACE, contract.LEFT_IMAGE) + (
-        '/compressed' if compressed else '')
-    stamps = sorted(stamp_ns(deserialize(data, msgtype))
-                    for _, data, msgtype, topic in messages if topic == image)[:frames]
+        '/compressed' if compressed else ''
+    )
+    stamps = sorted(
+        stamp_ns(deserialize(data, msgtype))
+        for _, data, msgtype, topic in messages
+        if topic == image
+    )[:frames]
     from tadf_ros.ros.dds import use_project_profile
 
     use_project_profile()  # as a driver run with the project's profile (large messages)
@@ -70,25 +79,39 @@ def _run(messages: list[tuple[int, bytes, str, str]], frames: int,
             if values.get('lifecycle_state') == 'active':
                 active.add(entry.name)
 
-    node.create_subscription(rclpy_class('sensor_msgs/msg/PointCloud2'), POINTS, on_points,
-                             QoSProfile(depth=200), raw=True)
-    node.create_subscription(rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
-                             contract.DIAGNOSTICS, on_diagnostics, QoSProfile(depth=50),
-                             raw=True)
+    node.create_subscription(
+        rclpy_class('sensor_msgs/msg/PointCloud2'),
+        POINTS,
+        on_points,
+        QoSProfile(depth=200),
+        raw=True,
+    )
+    node.create_subscription(
+        rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
+        contract.DIAGNOSTICS,
+        on_diagnostics,
+        QoSProfile(depth=50),
+        raw=True,
+    )
     # the driver's publishers exist before the nodes start (as a running robot's do); it
     # streams from 1 s after both nodes report active, at the bag's 15 Hz
-    publishers = {topic: node.create_publisher(rclpy_class(msgtype), topic,
-                                               QoSProfile(depth=10))
-                  for _, _, msgtype, topic in messages}
+    publishers = {
+        topic: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=10))
+        for _, _, msgtype, topic in messages
+    }
     transports = ['transport.image:=compressed', 'transport.mask:=compressed']
     arguments = [f'--tracker-param={value}' for value in transports] + [
-        f'--deformation-param={value}' for value in (*transports,
-                                                     'transport.depth:=compressedDepth')]
+        f'--deformation-param={value}'
+        for value in (*transports, 'transport.depth:=compressedDepth')
+    ]
     if not compressed:
         arguments = []
     started = time.monotonic()
-    bringup = subprocess.Popen([str(BIN / 'tadf-bringup'), *arguments],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bringup = subprocess.Popen(
+        [str(BIN / 'tadf-bringup'), *arguments],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         while len(active) < 2 and time.monotonic() - started < 120:
             executor.spin_once(timeout_sec=0.05)
@@ -115,9 +138,12 @@ def _run(messages: list[tuple[int, bytes, str, str]], frames: int,
     summary = {'ready_s': round(ready, 1)}
     for name, values in status.items():
         short = name.split('/')[-1].split(':')[0]
-        summary[short] = {key: value for key, value in values.items() if key in (
-            'work_median_ms', 'work_p95_ms', 'latency_p95_ms') or (key.startswith(
-                ('skipped.', 'sync_dropped', 'worker_dropped')) and value != '0')}
+        summary[short] = {
+            key: value
+            for key, value in values.items()
+            if key in ('work_median_ms', 'work_p95_ms', 'latency_p95_ms')
+            or (key.startswith(('skipped.', 'sync_dropped', 'worker_dropped')) and value != '0')
+        }
     return out, summary
 
 
@@ -137,8 +163,11 @@ def main() -> None:
         for run in range(args.runs):
             out, summary = _run(messages, args.frames, not args.raw)
             lost = sorted(set(range(args.frames)) - set(out))
-            print(f'run {run + 1}: frame 0 out: {0 in out}; {len(out)} of {args.frames} out; '
-                  f'lost {lost[:12]}{" ..." if len(lost) > 12 else ""}; {summary}', flush=True)
+            print(
+                f'run {run + 1}: frame 0 out: {0 in out}; {len(out)} of {args.frames} out; '
+                f'lost {lost[:12]}{" ..." if len(lost) > 12 else ""}; {summary}',
+                flush=True,
+            )
 
 
 if __name__ == '__main__':

@@ -17,77 +17,106 @@ from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
 from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
 
-SCARED_CONFIGS = [StereoConfig(32, 5, 10), StereoConfig(64, 5, 10), StereoConfig(128, 5, 10),
-                  StereoConfig(64, 7, 10), StereoConfig(64, 9, 10),
-                  StereoConfig(64, 5, 5), StereoConfig(64, 9, 5), StereoConfig(64, 11, 5)]
+SCARED_CONFIGS = [
+    StereoConfig(32, 5, 10),
+    StereoConfig(64, 5, 10),
+    StereoConfig(128, 5, 10),
+    StereoConfig(64, 7, 10),
+    StereoConfig(64, 9, 10),
+    StereoConfig(64, 5, 5),
+    StereoConfig(64, 9, 5),
+    StereoConfig(64, 11, 5),
+]
 
 
 def scared(folder: Path) -> None:
     """End-point error and bad-pixel shares on the non-occluded ground-truth pixels."""
-    left, right = (cv2.cvtColor(cv2.imread(str(folder / name)), cv2.COLOR_BGR2RGB)
-                   for name in ('left.png', 'right.png'))
+    left, right = (
+        cv2.cvtColor(cv2.imread(str(folder / name)), cv2.COLOR_BGR2RGB)
+        for name in ('left.png', 'right.png')
+    )
     truth = cv2.imread(str(folder / 'disparity.tiff'), cv2.IMREAD_UNCHANGED)
     scored = cv2.imread(str(folder / 'occlusion.png'), cv2.IMREAD_GRAYSCALE) == 255
-    print(f'\nSCARED {folder.name} ({left.shape[1]} x {left.shape[0]}, {scored.sum()} '
-          'non-occluded ground-truth pixels)\n\n'
-          '| disparities | block | uniqueness | valid share | EPE (px) | > 1 px | > 3 px | ms |\n'
-          '|---|---|---|---|---|---|---|---|')
+    print(
+        f'\nSCARED {folder.name} ({left.shape[1]} x {left.shape[0]}, {scored.sum()} '
+        'non-occluded ground-truth pixels)\n\n'
+        '| disparities | block | uniqueness | valid share | EPE (px) | > 1 px | > 3 px | ms |\n'
+        '|---|---|---|---|---|---|---|---|'
+    )
     for config in SCARED_CONFIGS:
         start = time.perf_counter()
         disparity = stereo_disparity(left, right, config)
         elapsed = 1000 * (time.perf_counter() - start)
         found = np.isfinite(disparity[scored])
         error = np.abs(disparity[scored] - truth[scored])[found]
-        print(f'| {config.num_disparities} | {config.block_size} | {config.uniqueness_ratio} | '
-              f'{found.mean():.3f} | {error.mean():.3f} | {(error > 1).mean():.3f} | '
-              f'{(error > 3).mean():.3f} | {elapsed:.0f} |')
-    print('\nEPE and bad-pixel shares are over the pixels SGBM matched (valid share of the '
-          'scored ones).')
+        print(
+            f'| {config.num_disparities} | {config.block_size} | {config.uniqueness_ratio} | '
+            f'{found.mean():.3f} | {error.mean():.3f} | {(error > 1).mean():.3f} | '
+            f'{(error > 3).mean():.3f} | {elapsed:.0f} |'
+        )
+    print(
+        '\nEPE and bad-pixel shares are over the pixels SGBM matched (valid share of the '
+        'scored ones).'
+    )
     depth_radius(left, right, truth, scored)
 
 
-def depth_radius(left: np.ndarray, right: np.ndarray, truth: np.ndarray,
-                 scored: np.ndarray, samples: int = 20000) -> None:
+def depth_radius(
+    left: np.ndarray, right: np.ndarray, truth: np.ndarray, scored: np.ndarray, samples: int = 20000
+) -> None:
     """The robust local mean that `direct.depth_radius_px` takes of the depth, here of the
     disparity (locally the same within its 5 % band), against the ground truth."""
     disparity = stereo_disparity(left, right, StereoConfig())
     rows, columns = np.nonzero(scored & np.isfinite(disparity))
     chosen = np.random.default_rng(0).choice(len(rows), min(samples, len(rows)), replace=False)
     rows, columns = rows[chosen], columns[chosen]
-    print(f'\nRobust local mean of the disparity (direct.depth_radius_px), {len(rows)} matched '
-          'non-occluded pixels\n\n| radius (px) | EPE (px) | median (px) | > 1 px |\n'
-          '|---|---|---|---|')
+    print(
+        f'\nRobust local mean of the disparity (direct.depth_radius_px), {len(rows)} matched '
+        'non-occluded pixels\n\n| radius (px) | EPE (px) | median (px) | > 1 px |\n'
+        '|---|---|---|---|'
+    )
     for radius in (0, 2, 4, 7):
-        estimate = (disparity[rows, columns] if radius == 0
-                    else robust_local_depth(disparity, rows, columns, radius))
+        estimate = (
+            disparity[rows, columns]
+            if radius == 0
+            else robust_local_depth(disparity, rows, columns, radius)
+        )
         error = np.abs(estimate - truth[rows, columns])[np.isfinite(estimate)]
-        print(f'| {radius} | {error.mean():.3f} | {np.median(error):.3f} | '
-              f'{(error > 1).mean():.3f} |')
+        print(
+            f'| {radius} | {error.mean():.3f} | {np.median(error):.3f} | {(error > 1).mean():.3f} |'
+        )
 
 
 def phantom() -> None:
     config = PhantomConfig(frames=60)
     scene = PhantomScene(config)
-    print('| frame | valid share | median error (mm) | p95 error (mm) | ms |\n'
-          '|---|---|---|---|---|')
+    print(
+        '| frame | valid share | median error (mm) | p95 error (mm) | ms |\n|---|---|---|---|---|'
+    )
     for frame in (0, 20, 40):
         left = render(scene, frame)
         right = render(scene, frame, camera_x=config.baseline_m)
         start = time.perf_counter()
-        depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
-                             StereoConfig())
+        depth = stereo_depth(
+            left.rgb, right.rgb, config.intrinsics, config.baseline_m, StereoConfig()
+        )
         elapsed = 1000 * (time.perf_counter() - start)
         valid = np.isfinite(depth) & ~left.tool_mask
         error = np.abs(depth - left.depth_m)[valid] * 1000
-        print(f'| {frame} | {valid.mean():.3f} | {np.median(error):.3f} | '
-              f'{np.percentile(error, 95):.3f} | {elapsed:.0f} |')
+        print(
+            f'| {frame} | {valid.mean():.3f} | {np.median(error):.3f} | '
+            f'{np.percentile(error, 95):.3f} | {elapsed:.0f} |'
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--shared', type=Path,
-                        default=Path(__file__).resolve().parents[1] / '..' / 'shared',
-                        help='the project\'s shared folder (default ../shared)')
+    parser.add_argument(
+        '--shared',
+        type=Path,
+        default=Path(__file__).resolve().parents[1] / '..' / 'shared',
+        help="the project's shared folder (default ../shared)",
+    )
     args = parser.parse_args()
     phantom()
     scared(args.shared / 'real' / 'scared_d1k2')

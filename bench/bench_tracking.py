@@ -59,17 +59,26 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         clean = args.clean or write_phantom(Path(folder) / 'clean', PhantomConfig(seed=0))
-        noisy = args.noisy or write_phantom(Path(folder) / 'noisy', PhantomConfig(
-            seed=1, depth_noise_m=0.0005, depth_dropout=0.02, highlights=True,
-            texture_poor=True))
-        print('| phantom | tracker | δ_avg | <1 px | median EPE (px) | p95 EPE (px) | '
-              'occlusion accuracy |\n|---|---|---|---|---|---|---|')
-        for name, root in (('tool, clean', clean), ('tool, depth noise + highlights + '
-                                                     'texture-poor', noisy)):
+        noisy = args.noisy or write_phantom(
+            Path(folder) / 'noisy',
+            PhantomConfig(
+                seed=1, depth_noise_m=0.0005, depth_dropout=0.02, highlights=True, texture_poor=True
+            ),
+        )
+        print(
+            '| phantom | tracker | δ_avg | <1 px | median EPE (px) | p95 EPE (px) | '
+            'occlusion accuracy |\n|---|---|---|---|---|---|---|'
+        )
+        for name, root in (
+            ('tool, clean', clean),
+            ('tool, depth noise + highlights + texture-poor', noisy),
+        ):
             for label, result in accuracy(root).items():
-                print(f'| {name} | {label} | {result.delta_avg:.3f} | {result.within[1]:.3f} | '
-                      f'{result.median_epe_px:.3f} | {result.p95_epe_px:.3f} | '
-                      f'{result.occlusion_accuracy:.3f} |')
+                print(
+                    f'| {name} | {label} | {result.delta_avg:.3f} | {result.within[1]:.3f} | '
+                    f'{result.median_epe_px:.3f} | {result.p95_epe_px:.3f} | '
+                    f'{result.occlusion_accuracy:.3f} |'
+                )
         print('\n| grid | median ms per 640 x 512 frame (tracking + interpolation) |\n|---|---|')
         for grid, ms in speed(clean).items():
             print(f'| {grid} x {grid} | {ms:.1f} |')

@@ -42,8 +42,10 @@ LOSS_COUNTERS = ('received.', 'sync_dropped_', 'worker_dropped_frames', 'skipped
 
 
 def _arrivals(bag: Path, topic: str) -> dict[int, int]:
-    return {stamp_ns(deserialize(data, msgtype)): received
-            for received, data, msgtype in topic_messages(bag, topic)}
+    return {
+        stamp_ns(deserialize(data, msgtype)): received
+        for received, data, msgtype in topic_messages(bag, topic)
+    }
 
 
 def _losses(bag: Path) -> str:
@@ -53,32 +55,62 @@ def _losses(bag: Path) -> str:
         for status in deserialize(data, msgtype).status:
             last[status.name.split(':')[0]] = {v.key: v.value for v in status.values}
     return '; '.join(
-        f'{name}: ' + ', '.join(f'{key} {value}' for key, value in values.items()
-                                if key.startswith(LOSS_COUNTERS) and value != '0')
-        for name, values in sorted(last.items()))
+        f'{name}: '
+        + ', '.join(
+            f'{key} {value}'
+            for key, value in values.items()
+            if key.startswith(LOSS_COUNTERS) and value != '0'
+        )
+        for name, values in sorted(last.items())
+    )
 
 
 def _replay(hosts: TwoHosts, bag: Path, out: Path, deformation_host: str) -> dict[str, float]:
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     processes = [
         hosts.start(deformation_host, [BIN / 'tadf-deformation', *NODE_ARGS], env),
-        hosts.start(deformation_host, [BIN / 'tadf-record', out, IMAGE, POINTS, DIAGNOSTICS],
-                    env),
-        hosts.start('a', [BIN / 'tadf-tracker', *NODE_ARGS], env)]
+        hosts.start(deformation_host, [BIN / 'tadf-record', out, IMAGE, POINTS, DIAGNOSTICS], env),
+        hosts.start('a', [BIN / 'tadf-tracker', *NODE_ARGS], env),
+    ]
     sent_before = hosts.bytes_sent('a')
     try:
         # as in test_two_hosts: the deformation node must have found the tracker's displacement
         # publisher before the reference frame, or it asks for a new reference and loses frames
-        waiter = hosts.start(deformation_host, [sys.executable, AWAIT_STATUS, 'tadf_deformation',
-                                                'publishers.displacement', '1', '60'], env)
+        waiter = hosts.start(
+            deformation_host,
+            [
+                sys.executable,
+                AWAIT_STATUS,
+                'tadf_deformation',
+                'publishers.displacement',
+                '1',
+                '60',
+            ],
+            env,
+        )
         if waiter.wait(timeout=90) != 0:
-            raise SystemExit('the deformation node did not find the tracker: '
-                             + ''.join(waiter.communicate()))
-        player = hosts.start('a', [BIN / 'tadf-play', bag, '--topics', *INPUTS,
-                                   '--wait-for-subscribers', '60', '--subscribers',
-                                   f'{IMAGE}:=3', '/endoscope/depth/image:=1',
-                                   '/endoscope/mask/image:=2', '/endoscope/left/camera_info:=2',
-                                   '--delay', '3'], env)
+            raise SystemExit(
+                'the deformation node did not find the tracker: ' + ''.join(waiter.communicate())
+            )
+        player = hosts.start(
+            'a',
+            [
+                BIN / 'tadf-play',
+                bag,
+                '--topics',
+                *INPUTS,
+                '--wait-for-subscribers',
+                '60',
+                '--subscribers',
+                f'{IMAGE}:=3',
+                '/endoscope/depth/image:=1',
+                '/endoscope/mask/image:=2',
+                '/endoscope/left/camera_info:=2',
+                '--delay',
+                '3',
+            ],
+            env,
+        )
         player.communicate(timeout=600)
         time.sleep(5)
         sent = hosts.bytes_sent('a') - sent_before
@@ -91,8 +123,14 @@ def _replay(hosts: TwoHosts, bag: Path, out: Path, deformation_host: str) -> dic
     if not points:
         raise SystemExit('no deformation/points reached the recorder:\n' + '\n'.join(logs))
     latency = [(points[s] - images[s]) / 1e6 for s in images if s in points]
-    return {'images': len(images), 'points': len(points), 'median': np.median(latency),
-            'p95': np.percentile(latency, 95), 'sent_mb': sent / 1e6, 'losses': _losses(out)}
+    return {
+        'images': len(images),
+        'points': len(points),
+        'median': np.median(latency),
+        'p95': np.percentile(latency, 95),
+        'sent_mb': sent / 1e6,
+        'losses': _losses(out),
+    }
 
 
 def main() -> None:
@@ -109,14 +147,18 @@ def main() -> None:
         for label, host in (('one host', 'a'), ('two hosts (UDP over veth)', 'b')):
             rows.append((label, _replay(hosts, bag, folder / f'out_{host}', host)))
     print(f'{args.frames} frames of 640 x 512 at 15 Hz, default parameters\n')
-    print('| nodes on | images at the deformation host | points out | median latency (ms) | '
-          'p95 latency (ms) | sent over veth (MB) |\n|---|---|---|---|---|---|')
+    print(
+        '| nodes on | images at the deformation host | points out | median latency (ms) | '
+        'p95 latency (ms) | sent over veth (MB) |\n|---|---|---|---|---|---|'
+    )
     for label, row in rows:
-        print(f"| {label} | {row['images']} | {row['points']} | {row['median']:.0f} | "
-              f"{row['p95']:.0f} | {row['sent_mb']:.0f} |")
+        print(
+            f'| {label} | {row["images"]} | {row["points"]} | {row["median"]:.0f} | '
+            f'{row["p95"]:.0f} | {row["sent_mb"]:.0f} |'
+        )
     print()
     for label, row in rows:
-        print(f"{label}: {row['losses']}")
+        print(f'{label}: {row["losses"]}')
 
 
 if __name__ == '__main__':

@@ -13,8 +13,10 @@ from tadf_ros.cli.commands import CONSOLE_SCRIPTS
 
 BIN = Path(sys.executable).parent
 NODES = ('tadf-tracker', 'tadf-deformation')
-INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                              'depth/image', 'mask/image')]
+INPUTS = [
+    f'/endoscope/{topic}'
+    for topic in ('left/image_rect', 'left/camera_info', 'depth/image', 'mask/image')
+]
 
 
 def rss_mb(pid: int, children: bool = True) -> float:

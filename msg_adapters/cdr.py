@@ -67,7 +67,7 @@ class CdrReader:
     def _take(self, size: int) -> memoryview:
         if self._position + size > len(self._body):
             raise MessageConversionError('CDR data ends early')
-        chunk = self._body[self._position:self._position + size]
+        chunk = self._body[self._position : self._position + size]
         self._position += size
         return chunk
 

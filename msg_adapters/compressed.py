@@ -37,29 +37,41 @@ def _decode(data: Any, flags: int, what: str) -> np.ndarray:
         raise MessageConversionError(f'{what}: no data')
     pixels = cv2.imdecode(buffer, flags)
     if pixels is None:
-        raise MessageConversionError(f'{what}: the data ({buffer.size} bytes) is not an image '
-                                     'cv2 can decode')
+        raise MessageConversionError(
+            f'{what}: the data ({buffer.size} bytes) is not an image cv2 can decode'
+        )
     return pixels
 
 
-def array_to_compressed_image(array: np.ndarray, fmt: str = 'jpeg', *, stamp_ns: int,
-                              frame_id: str, jpeg_quality: int = 90,
-                              flavour: Flavour = ROSBAGS) -> Any:
+def array_to_compressed_image(
+    array: np.ndarray,
+    fmt: str = 'jpeg',
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    jpeg_quality: int = 90,
+    flavour: Flavour = ROSBAGS,
+) -> Any:
     """A CompressedImage (``fmt`` jpeg or png) of an (H, W, 3) uint8 RGB or (H, W) uint8
     array."""
     import cv2
 
     if fmt not in COMPRESSED_FORMATS:
         raise MessageConversionError(f'format must be one of {COMPRESSED_FORMATS}, got {fmt!r}')
-    if array.dtype != np.uint8 or not (array.ndim == 2 or (array.ndim == 3
-                                                             and array.shape[2] == 3)):
-        raise MessageConversionError(f'{fmt} needs an (H, W, 3) or (H, W) uint8 array, got '
-                                     f'{array.shape} {array.dtype}')
+    if array.dtype != np.uint8 or not (
+        array.ndim == 2 or (array.ndim == 3 and array.shape[2] == 3)
+    ):
+        raise MessageConversionError(
+            f'{fmt} needs an (H, W, 3) or (H, W) uint8 array, got {array.shape} {array.dtype}'
+        )
     pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array
     options = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt == 'jpeg' else []
-    return flavour.new('sensor_msgs/msg/CompressedImage',
-                       header=header(flavour, stamp_ns, frame_id), format=fmt,
-                       data=_encode(pixels, '.jpg' if fmt == 'jpeg' else '.png', options))
+    return flavour.new(
+        'sensor_msgs/msg/CompressedImage',
+        header=header(flavour, stamp_ns, frame_id),
+        format=fmt,
+        data=_encode(pixels, '.jpg' if fmt == 'jpeg' else '.png', options),
+    )
 
 
 def compressed_image_to_rgb8(msg: Any) -> np.ndarray:
@@ -81,20 +93,29 @@ def _depth_encoding(fmt: str) -> str:
     encoding, _, transport = fmt.partition(';')
     encoding = encoding.strip()
     if 'compresseddepth' not in transport.lower() or encoding not in DEPTH_ENCODINGS:
-        raise MessageConversionError(f'compressedDepth format must be "16UC1; compressedDepth '
-                                     f'png" or "32FC1; compressedDepth png", got {fmt!r}')
+        raise MessageConversionError(
+            f'compressedDepth format must be "16UC1; compressedDepth '
+            f'png" or "32FC1; compressedDepth png", got {fmt!r}'
+        )
     if 'rvl' in transport.lower():
         raise MessageConversionError(f'compressedDepth rvl is not supported (png only): {fmt!r}')
     return encoding
 
 
-def depth_to_compressed_depth(depth_m: np.ndarray, encoding: str = '16UC1', *, stamp_ns: int,
-                              frame_id: str, flavour: Flavour = ROSBAGS) -> Any:
+def depth_to_compressed_depth(
+    depth_m: np.ndarray,
+    encoding: str = '16UC1',
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    flavour: Flavour = ROSBAGS,
+) -> Any:
     """A compressedDepth CompressedImage of float depth in metres (NaN or <= 0 = invalid):
     16UC1 holds whole millimetres, 32FC1 the quantised inverse depth (valid up to 10 m)."""
     if encoding not in DEPTH_ENCODINGS:
-        raise MessageConversionError(f'depth encoding must be one of {DEPTH_ENCODINGS}, got '
-                                     f'{encoding!r}')
+        raise MessageConversionError(
+            f'depth encoding must be one of {DEPTH_ENCODINGS}, got {encoding!r}'
+        )
     depth = np.asarray(depth_m, np.float64)
     if depth.ndim != 2:
         raise MessageConversionError(f'depth must be (H, W), got {depth.shape}')
@@ -110,9 +131,12 @@ def depth_to_compressed_depth(depth_m: np.ndarray, encoding: str = '16UC1', *, s
         values = np.where(valid, quant_a / np.where(valid, depth, 1.0) + quant_b, 0)
     png = _encode(values.astype(np.uint16), '.png', [])
     data = np.concatenate([np.frombuffer(DEPTH_HEADER.pack(0, *params), np.uint8), png])
-    return flavour.new('sensor_msgs/msg/CompressedImage',
-                       header=header(flavour, stamp_ns, frame_id),
-                       format=f'{encoding}; compressedDepth png', data=data)
+    return flavour.new(
+        'sensor_msgs/msg/CompressedImage',
+        header=header(flavour, stamp_ns, frame_id),
+        format=f'{encoding}; compressedDepth png',
+        data=data,
+    )
 
 
 def compressed_depth_to_depth_m(msg: Any) -> np.ndarray:
@@ -122,13 +146,16 @@ def compressed_depth_to_depth_m(msg: Any) -> np.ndarray:
     encoding = _depth_encoding(msg.format)
     data = np.frombuffer(bytes(msg.data) if isinstance(msg.data, list) else msg.data, np.uint8)
     if data.size <= DEPTH_HEADER.size:
-        raise MessageConversionError(f'compressedDepth holds {data.size} bytes, less than its '
-                                     f'{DEPTH_HEADER.size}-byte header and a PNG')
-    _, quant_a, quant_b = DEPTH_HEADER.unpack(data[:DEPTH_HEADER.size].tobytes())
-    values = _decode(data[DEPTH_HEADER.size:], cv2.IMREAD_UNCHANGED, 'compressedDepth')
+        raise MessageConversionError(
+            f'compressedDepth holds {data.size} bytes, less than its '
+            f'{DEPTH_HEADER.size}-byte header and a PNG'
+        )
+    _, quant_a, quant_b = DEPTH_HEADER.unpack(data[: DEPTH_HEADER.size].tobytes())
+    values = _decode(data[DEPTH_HEADER.size :], cv2.IMREAD_UNCHANGED, 'compressedDepth')
     if values.dtype != np.uint16 or values.ndim != 2:
-        raise MessageConversionError(f'compressedDepth PNG must be 16-bit grey, got '
-                                     f'{values.dtype} with shape {values.shape}')
+        raise MessageConversionError(
+            f'compressedDepth PNG must be 16-bit grey, got {values.dtype} with shape {values.shape}'
+        )
     invalid = values == 0
     if encoding == '16UC1':
         depth = values.astype(np.float32) / 1000.0

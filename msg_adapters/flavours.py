@@ -22,9 +22,19 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 _BASE_DEFAULTS = {'string': '', 'bool': False, 'float32': 0.0, 'float64': 0.0}
 _BASE_NUMPY = {
-    'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'int8': np.int8, 'uint8': np.uint8,
-    'int16': np.int16, 'uint16': np.uint16, 'int32': np.int32, 'uint32': np.uint32,
-    'int64': np.int64, 'uint64': np.uint64, 'float32': np.float32, 'float64': np.float64,
+    'bool': np.bool_,
+    'byte': np.uint8,
+    'char': np.uint8,
+    'int8': np.int8,
+    'uint8': np.uint8,
+    'int16': np.int16,
+    'uint16': np.uint16,
+    'int32': np.int32,
+    'uint32': np.uint32,
+    'int64': np.int64,
+    'uint64': np.uint64,
+    'float32': np.float32,
+    'float64': np.float64,
 }
 
 
@@ -66,8 +76,9 @@ def _rosbags_default(msgtype: str, **fields: Any) -> Any:
     unknown = set(fields) - {name for name, _ in fielddefs}
     if unknown:
         raise MessageConversionError(f'{msgtype} has no field(s) {sorted(unknown)}')
-    values = {name: fields[name] if name in fields else _field_default(node)
-              for name, node in fielddefs}
+    values = {
+        name: fields[name] if name in fields else _field_default(node) for name, node in fielddefs
+    }
     return TYPESTORE.types[msgtype](**values)
 
 

@@ -48,12 +48,14 @@ def image_to_array(msg: Any) -> np.ndarray:
     if step < row_bytes:
         raise MessageConversionError(
             f'step {step} is less than width * pixel size = {row_bytes} for {msg.encoding}',
-            'layout')
+            'layout',
+        )
     buffer = np.frombuffer(msg.data, dtype=np.uint8)
     if buffer.size != step * height:
         raise MessageConversionError(
             f'data holds {buffer.size} bytes, step * height = {step * height}',
-            'short' if buffer.size < step * height else 'layout')
+            'short' if buffer.size < step * height else 'layout',
+        )
     rows = buffer.reshape(height, step)[:, :row_bytes]
     order = '>' if msg.is_bigendian else '<'
     pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order))
@@ -63,8 +65,9 @@ def image_to_array(msg: Any) -> np.ndarray:
     return pixels.reshape(shape)
 
 
-def array_to_image(array: np.ndarray, encoding: str, *, stamp_ns: int, frame_id: str,
-                   flavour: Flavour = ROSBAGS) -> Any:
+def array_to_image(
+    array: np.ndarray, encoding: str, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
+) -> Any:
     """An Image of ``encoding`` holding ``array`` (dtype and channels must match it)."""
     dtype, channels = _layout(encoding)
     array = np.asarray(array)
@@ -74,15 +77,22 @@ def array_to_image(array: np.ndarray, encoding: str, *, stamp_ns: int, frame_id:
     if array.ndim != expected_ndim or (channels > 1 and array.shape[2] != channels):
         raise MessageConversionError(
             f'{encoding} needs an array of shape (H, W{"" if channels == 1 else f", {channels}"})'
-            f', got {array.shape}')
+            f', got {array.shape}'
+        )
     if array.dtype != dtype:
         raise MessageConversionError(f'{encoding} needs dtype {dtype}, got {array.dtype}')
     height, width = array.shape[:2]
     data = np.ascontiguousarray(array, dtype=dtype.newbyteorder('<')).reshape(-1).view(np.uint8)
     return flavour.new(
-        'sensor_msgs/msg/Image', header=header(flavour, stamp_ns, frame_id), height=height,
-        width=width, encoding=encoding, is_bigendian=0,
-        step=width * channels * dtype.itemsize, data=data)
+        'sensor_msgs/msg/Image',
+        header=header(flavour, stamp_ns, frame_id),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=width * channels * dtype.itemsize,
+        data=data,
+    )
 
 
 COLOUR_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8', '8UC1', 'mono16')
@@ -93,7 +103,8 @@ def image_to_rgb8(msg: Any) -> np.ndarray:
     (H, W, 3) uint8 RGB array."""
     if msg.encoding not in COLOUR_ENCODINGS:
         raise MessageConversionError(
-            f'colour image must be one of {", ".join(COLOUR_ENCODINGS)}, got {msg.encoding!r}')
+            f'colour image must be one of {", ".join(COLOUR_ENCODINGS)}, got {msg.encoding!r}'
+        )
     pixels = image_to_array(msg)
     if msg.encoding == 'mono16':
         pixels = (pixels >> 8).astype(np.uint8)
@@ -116,7 +127,8 @@ def image_to_depth_m(msg: Any) -> np.ndarray:
         depth[millimetres == 0] = np.nan
         return depth
     raise MessageConversionError(
-        f'depth image must be 32FC1 (metres) or 16UC1 (millimetres), got {msg.encoding!r}')
+        f'depth image must be 32FC1 (metres) or 16UC1 (millimetres), got {msg.encoding!r}'
+    )
 
 
 def image_to_mask(msg: Any) -> np.ndarray:

@@ -38,8 +38,9 @@ class MarkerMesh:
     colors: np.ndarray
 
 
-def triangle_list(vertices: np.ndarray, faces: np.ndarray,
-                  vertex_colors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def triangle_list(
+    vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Flatten an indexed mesh into TRIANGLE_LIST points and per-point RGBA floats.
 
     ``vertex_colors`` are (V, 3) or (V, 4), uint8 (0..255) or float (0..1); alpha is set to 1.
@@ -53,7 +54,8 @@ def triangle_list(vertices: np.ndarray, faces: np.ndarray,
         raise MessageConversionError(f'faces must be (F, 3), got {faces.shape}')
     if vertex_colors.shape[0] != vertices.shape[0] or vertex_colors.shape[1] not in (3, 4):
         raise MessageConversionError(
-            f'vertex_colors must be (V, 3|4) with V = {len(vertices)}, got {vertex_colors.shape}')
+            f'vertex_colors must be (V, 3|4) with V = {len(vertices)}, got {vertex_colors.shape}'
+        )
     if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise MessageConversionError('faces index vertices that do not exist')
     rgb = vertex_colors[:, :3].astype(np.float32)
@@ -68,27 +70,50 @@ def _color(flavour: Flavour, rgba: tuple[float, float, float, float]) -> Any:
     return flavour.new('std_msgs/msg/ColorRGBA', r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
-def mesh_marker(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray, *,
-                stamp_ns: int, frame_id: str, ns: str = 'deformation', marker_id: int = 0,
-                flavour: Flavour = ROSBAGS) -> Any:
+def mesh_marker(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    vertex_colors: np.ndarray,
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    ns: str = 'deformation',
+    marker_id: int = 0,
+    flavour: Flavour = ROSBAGS,
+) -> Any:
     """A Marker message object (slow for large meshes: prefer mesh_marker_cdr)."""
     points, colors = triangle_list(vertices, faces, vertex_colors)
     new = flavour.new
     return new(
-        'visualization_msgs/msg/Marker', header=header(flavour, stamp_ns, frame_id), ns=ns,
-        id=marker_id, type=TRIANGLE_LIST, action=ADD,
-        pose=new('geometry_msgs/msg/Pose',
-                 orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0)),
+        'visualization_msgs/msg/Marker',
+        header=header(flavour, stamp_ns, frame_id),
+        ns=ns,
+        id=marker_id,
+        type=TRIANGLE_LIST,
+        action=ADD,
+        pose=new(
+            'geometry_msgs/msg/Pose',
+            orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
         scale=new('geometry_msgs/msg/Vector3', x=1.0, y=1.0, z=1.0),
         color=_color(flavour, (1.0, 1.0, 1.0, 1.0)),
-        points=[new('geometry_msgs/msg/Point', x=float(x), y=float(y), z=float(z))
-                for x, y, z in points],
-        colors=[_color(flavour, tuple(float(c) for c in rgba)) for rgba in colors])
+        points=[
+            new('geometry_msgs/msg/Point', x=float(x), y=float(y), z=float(z)) for x, y, z in points
+        ],
+        colors=[_color(flavour, tuple(float(c) for c in rgba)) for rgba in colors],
+    )
 
 
-def mesh_marker_cdr(vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray, *,
-                    stamp_ns: int, frame_id: str, ns: str = 'deformation',
-                    marker_id: int = 0) -> bytes:
+def mesh_marker_cdr(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    vertex_colors: np.ndarray,
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    ns: str = 'deformation',
+    marker_id: int = 0,
+) -> bytes:
     """The CDR bytes of the same Marker as mesh_marker, built from numpy buffers."""
     points, colors = triangle_list(vertices, faces, vertex_colors)
     if stamp_ns < 0:
@@ -141,8 +166,14 @@ def mesh_from_marker_cdr(data: bytes | memoryview) -> MarkerMesh:
     reader.scalar('?')
     points = reader.sequence(np.float64, 3)
     colors = reader.sequence(np.float32, 4)
-    return MarkerMesh(stamp_ns=int(sec) * 1_000_000_000 + int(nanosec), frame_id=frame_id,
-                      ns=ns, marker_id=int(marker_id), points=points, colors=colors)
+    return MarkerMesh(
+        stamp_ns=int(sec) * 1_000_000_000 + int(nanosec),
+        frame_id=frame_id,
+        ns=ns,
+        marker_id=int(marker_id),
+        points=points,
+        colors=colors,
+    )
 
 
 def marker_to_mesh(msg: Any) -> MarkerMesh:
@@ -152,13 +183,19 @@ def marker_to_mesh(msg: Any) -> MarkerMesh:
     points = np.array([(p.x, p.y, p.z) for p in msg.points], dtype=np.float64).reshape(-1, 3)
     colors = np.array([(c.r, c.g, c.b, c.a) for c in msg.colors], dtype=np.float32).reshape(-1, 4)
     stamp = msg.header.stamp
-    return MarkerMesh(stamp_ns=int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
-                      frame_id=msg.header.frame_id, ns=msg.ns, marker_id=int(msg.id),
-                      points=points, colors=colors)
+    return MarkerMesh(
+        stamp_ns=int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
+        frame_id=msg.header.frame_id,
+        ns=msg.ns,
+        marker_id=int(msg.id),
+        points=points,
+        colors=colors,
+    )
 
 
-def target_markers(positions: np.ndarray, *, stamp_ns: int, frame_id: str,
-                   flavour: Flavour = ROSBAGS) -> Any:
+def target_markers(
+    positions: np.ndarray, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
+) -> Any:
     """A visualization_msgs/MarkerArray with one SPHERE per row of ``positions`` (M, 3): id =
     the row, ns 'targets'; a row that is not finite is sent as DELETE with a zero pose (no NaN
     or inf in any field)."""
@@ -167,32 +204,61 @@ def target_markers(positions: np.ndarray, *, stamp_ns: int, frame_id: str,
     for index, position in enumerate(np.asarray(positions, np.float64).reshape(-1, 3)):
         known = bool(np.isfinite(position).all())
         x, y, z = (float(value) for value in position) if known else (0.0, 0.0, 0.0)
-        markers.append(new(
-            'visualization_msgs/msg/Marker', header=header(flavour, stamp_ns, frame_id),
-            ns=TARGET_NAMESPACE, id=index, type=SPHERE, action=ADD if known else DELETE,
-            pose=new('geometry_msgs/msg/Pose',
-                     position=new('geometry_msgs/msg/Point', x=x, y=y, z=z),
-                     orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0,
-                                     w=1.0)),
-            scale=new('geometry_msgs/msg/Vector3', x=TARGET_DIAMETER_M, y=TARGET_DIAMETER_M,
-                      z=TARGET_DIAMETER_M),
-            color=_color(flavour, TARGET_RGBA)))
+        markers.append(
+            new(
+                'visualization_msgs/msg/Marker',
+                header=header(flavour, stamp_ns, frame_id),
+                ns=TARGET_NAMESPACE,
+                id=index,
+                type=SPHERE,
+                action=ADD if known else DELETE,
+                pose=new(
+                    'geometry_msgs/msg/Pose',
+                    position=new('geometry_msgs/msg/Point', x=x, y=y, z=z),
+                    orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+                scale=new(
+                    'geometry_msgs/msg/Vector3',
+                    x=TARGET_DIAMETER_M,
+                    y=TARGET_DIAMETER_M,
+                    z=TARGET_DIAMETER_M,
+                ),
+                color=_color(flavour, TARGET_RGBA),
+            )
+        )
     return new('visualization_msgs/msg/MarkerArray', markers=markers)
 
 
 def clear_targets_markers(*, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS) -> Any:
     """A MarkerArray with one DELETEALL marker of the 'targets' namespace."""
     new = flavour.new
-    return new('visualization_msgs/msg/MarkerArray', markers=[new(
-        'visualization_msgs/msg/Marker', header=header(flavour, stamp_ns, frame_id),
-        ns=TARGET_NAMESPACE, id=0, action=DELETEALL,
-        pose=new('geometry_msgs/msg/Pose',
-                 orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0)))])
+    return new(
+        'visualization_msgs/msg/MarkerArray',
+        markers=[
+            new(
+                'visualization_msgs/msg/Marker',
+                header=header(flavour, stamp_ns, frame_id),
+                ns=TARGET_NAMESPACE,
+                id=0,
+                action=DELETEALL,
+                pose=new(
+                    'geometry_msgs/msg/Pose',
+                    orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+            )
+        ],
+    )
 
 
 def target_positions(msg: Any) -> dict[int, np.ndarray | None]:
     """id -> (3,) position of a targets MarkerArray's ADD markers, None for DELETE ones."""
-    return {int(marker.id): (np.array([marker.pose.position.x, marker.pose.position.y,
-                                       marker.pose.position.z], np.float64)
-                             if int(marker.action) == ADD else None)
-            for marker in msg.markers}
+    return {
+        int(marker.id): (
+            np.array(
+                [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z], np.float64
+            )
+            if int(marker.action) == ADD
+            else None
+        )
+        for marker in msg.markers
+    }

@@ -23,9 +23,11 @@ def pose_stamped_to_matrix(msg: Any) -> np.ndarray:
     translation = np.array([p.x, p.y, p.z], np.float64)
     norm = float(np.linalg.norm(quaternion))
     if not (np.isfinite(norm) and norm > 1e-6 and np.isfinite(translation).all()):
-        raise MessageConversionError(f'pose has no valid orientation or position '
-                                     f'(quaternion {quaternion.tolist()}, position '
-                                     f'{translation.tolist()})')
+        raise MessageConversionError(
+            f'pose has no valid orientation or position '
+            f'(quaternion {quaternion.tolist()}, position '
+            f'{translation.tolist()})'
+        )
     from scipy.spatial.transform import Rotation
 
     matrix = np.eye(4)
@@ -34,17 +36,25 @@ def pose_stamped_to_matrix(msg: Any) -> np.ndarray:
     return matrix
 
 
-def matrix_to_pose_stamped(matrix: np.ndarray, *, stamp_ns: int, frame_id: str,
-                           flavour: Flavour = ROSBAGS) -> Any:
+def matrix_to_pose_stamped(
+    matrix: np.ndarray, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
+) -> Any:
     """A geometry_msgs/PoseStamped of a (4, 4) rigid transform (rotation part orthonormal)."""
     rotation, translation = np.asarray(matrix, np.float64)[:3, :3], np.asarray(matrix)[:3, 3]
     from scipy.spatial.transform import Rotation
 
     x, y, z, w = Rotation.from_matrix(rotation).as_quat()
-    position = flavour.new('geometry_msgs/msg/Point', x=float(translation[0]),
-                           y=float(translation[1]), z=float(translation[2]))
-    orientation = flavour.new('geometry_msgs/msg/Quaternion', x=float(x), y=float(y),
-                              z=float(z), w=float(w))
-    return flavour.new('geometry_msgs/msg/PoseStamped', header=header(flavour, stamp_ns, frame_id),
-                       pose=flavour.new('geometry_msgs/msg/Pose', position=position,
-                                        orientation=orientation))
+    position = flavour.new(
+        'geometry_msgs/msg/Point',
+        x=float(translation[0]),
+        y=float(translation[1]),
+        z=float(translation[2]),
+    )
+    orientation = flavour.new(
+        'geometry_msgs/msg/Quaternion', x=float(x), y=float(y), z=float(z), w=float(w)
+    )
+    return flavour.new(
+        'geometry_msgs/msg/PoseStamped',
+        header=header(flavour, stamp_ns, frame_id),
+        pose=flavour.new('geometry_msgs/msg/Pose', position=position, orientation=orientation),
+    )

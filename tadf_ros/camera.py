@@ -19,8 +19,16 @@ class CameraIntrinsics:
     distortion_model: str = 'plumb_bob'
 
     @classmethod
-    def pinhole(cls, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
-                baseline_m: float = 0.0) -> CameraIntrinsics:
+    def pinhole(
+        cls,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        baseline_m: float = 0.0,
+    ) -> CameraIntrinsics:
         k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         p = np.hstack([k, np.array([[-fx * baseline_m], [0.0], [0.0]])])
         return cls(width=int(width), height=int(height), k=k, p=p)
@@ -52,6 +60,11 @@ def scaled_intrinsics(intrinsics: CameraIntrinsics, scale: float) -> CameraIntri
     width = max(1, round(intrinsics.width * scale))
     height = max(1, round(intrinsics.height * scale))
     sx, sy = width / intrinsics.width, height / intrinsics.height
-    return CameraIntrinsics.pinhole(width, height, intrinsics.fx * sx, intrinsics.fy * sy,
-                                    (intrinsics.cx + 0.5) * sx - 0.5,
-                                    (intrinsics.cy + 0.5) * sy - 0.5)
+    return CameraIntrinsics.pinhole(
+        width,
+        height,
+        intrinsics.fx * sx,
+        intrinsics.fy * sy,
+        (intrinsics.cx + 0.5) * sx - 0.5,
+        (intrinsics.cy + 0.5) * sy - 0.5,
+    )

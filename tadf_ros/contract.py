@@ -50,10 +50,17 @@ STREAMS = {
 TRANSPORT_SUFFIXES = {'raw': '', 'compressed': '/compressed', 'compressedDepth': '/compressedDepth'}
 COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
 # stream -> the transport parameter that picks its topic, and the transports it may take
-TRANSPORT_PARAMETER = {'image': 'transport.image', 'right_image': 'transport.image',
-                       'mask': 'transport.mask', 'depth': 'transport.depth'}
-TRANSPORTS = {'transport.image': ('raw', 'compressed'), 'transport.mask': ('raw', 'compressed'),
-              'transport.depth': ('raw', 'compressedDepth')}
+TRANSPORT_PARAMETER = {
+    'image': 'transport.image',
+    'right_image': 'transport.image',
+    'mask': 'transport.mask',
+    'depth': 'transport.depth',
+}
+TRANSPORTS = {
+    'transport.image': ('raw', 'compressed'),
+    'transport.mask': ('raw', 'compressed'),
+    'transport.depth': ('raw', 'compressedDepth'),
+}
 
 
 def stream_topic(stream: str, transport: str = 'raw') -> tuple[str, str]:
@@ -63,6 +70,7 @@ def stream_topic(stream: str, transport: str = 'raw') -> tuple[str, str]:
     if transport == 'raw':
         return topic, msgtype
     return topic + TRANSPORT_SUFFIXES[transport], COMPRESSED_IMAGE
+
 
 # deformation/points and tracking/keypoints: float32 fields in this order
 POINT_FIELDS = ('x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude', 'u0', 'v0', 'rgb', 'sigma')

@@ -25,8 +25,11 @@ def _ament_share() -> Path | None:
 def share_candidates() -> list[Path]:
     """Where share/tadf_ros may be, in the order they are tried: the source checkout, the
     interpreter's prefix (pip and venv installs), the user base, the ament index (colcon)."""
-    candidates = [_SOURCE_ROOT, Path(sys.prefix) / 'share' / PACKAGE,
-                  Path(site.getuserbase()) / 'share' / PACKAGE]
+    candidates = [
+        _SOURCE_ROOT,
+        Path(sys.prefix) / 'share' / PACKAGE,
+        Path(site.getuserbase()) / 'share' / PACKAGE,
+    ]
     ament = _ament_share()
     if ament is not None:
         candidates.append(ament)
@@ -39,8 +42,10 @@ def share_directory() -> Path:
     for candidate in candidates:
         if (candidate / 'params').is_dir() and (candidate / 'package.xml').is_file():
             return candidate
-    raise ConfigError('cannot find the installed tadf_ros share folder (params/, package.xml); '
-                      f'looked in {", ".join(str(c) for c in candidates)}')
+    raise ConfigError(
+        'cannot find the installed tadf_ros share folder (params/, package.xml); '
+        f'looked in {", ".join(str(c) for c in candidates)}'
+    )
 
 
 def params_directory() -> Path:

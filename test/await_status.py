@@ -29,8 +29,10 @@ def main(argv: list[str]) -> int:
     try:
         if spin_until(executor, reached, timeout):
             return 0
-        print(f'{name} {key} stayed under {minimum} for {timeout} s: '
-              f'{collector.last_status(name)}', file=sys.stderr)
+        print(
+            f'{name} {key} stayed under {minimum} for {timeout} s: {collector.last_status(name)}',
+            file=sys.stderr,
+        )
         return 1
     finally:
         node.destroy_node()

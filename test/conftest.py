@@ -26,8 +26,9 @@ def isolated_dds():
 
 def shared_dir() -> Path:
     """The project's shared folder: $TADF_SHARED, else ../shared beside the project root."""
-    return Path(os.environ.get('TADF_SHARED', Path(__file__).resolve().parents[1] / '..' /
-                               'shared')).resolve()
+    return Path(
+        os.environ.get('TADF_SHARED', Path(__file__).resolve().parents[1] / '..' / 'shared')
+    ).resolve()
 
 
 @pytest.fixture(scope='session')
@@ -35,7 +36,7 @@ def hamlyn_invivo() -> Path:
     """The real in-vivo clip of the shared folder (read there, never copied into the repo)."""
     path = shared_dir() / 'real' / 'hamlyn_invivo'
     if not (path / 'images').is_dir():
-        pytest.fail(f'{path} is missing: set TADF_SHARED to the project\'s shared folder')
+        pytest.fail(f"{path} is missing: set TADF_SHARED to the project's shared folder")
     return path
 
 
@@ -69,8 +70,10 @@ def ros_node(ros_context, request):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    node = rclpy.create_node(f'test_{request.node.name}'[:60].replace('[', '_').replace(
-        ']', '_').replace('-', '_'), context=ros_context)
+    node = rclpy.create_node(
+        f'test_{request.node.name}'[:60].replace('[', '_').replace(']', '_').replace('-', '_'),
+        context=ros_context,
+    )
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     yield node, executor

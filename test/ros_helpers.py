@@ -17,8 +17,9 @@ def command(name: str, *args: str) -> list[str]:
 
 
 def start(name: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(command(name, *args), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        command(name, *args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def run(name: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -47,10 +48,15 @@ class Collector:
 
         self.messages: dict[str, list[bytes]] = {topic: [] for topic in topics}
         self._subscriptions = [
-            node.create_subscription(rclpy_class(msgtype), topic,
-                                     lambda data, t=topic: self.messages[t].append(data),
-                                     QoSProfile(depth=200), raw=True)
-            for topic, msgtype in topics.items()]
+            node.create_subscription(
+                rclpy_class(msgtype),
+                topic,
+                lambda data, t=topic: self.messages[t].append(data),
+                QoSProfile(depth=200),
+                raw=True,
+            )
+            for topic, msgtype in topics.items()
+        ]
 
     def count(self, topic: str) -> int:
         return len(self.messages[topic])
@@ -89,8 +95,10 @@ def stop(process: subprocess.Popen, timeout: float = 15) -> str:
 
 
 # the phantom bag's topics that both nodes subscribe to, with how many of the two nodes do
-NODE_INPUTS = [f'/endoscope/{topic}' for topic in ('left/image_rect', 'left/camera_info',
-                                                   'depth/image', 'mask/image')]
+NODE_INPUTS = [
+    f'/endoscope/{topic}'
+    for topic in ('left/image_rect', 'left/camera_info', 'depth/image', 'mask/image')
+]
 NODE_SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in NODE_INPUTS]
 SMALL_GRID = ['-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
 
@@ -98,6 +106,17 @@ SMALL_GRID = ['-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_p
 def node_args(params_file: str, *overrides: str) -> list[str]:
     """--ros-args of a node in /endoscope: the project's params file first (what comes after it
     on the command line wins), reliable inputs with deep queues, then ``overrides``."""
-    return ['--ros-args', '--params-file', str(PARAMS / params_file), '-r', '__ns:=/endoscope',
-            '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-            '-p', 'worker.queue_size:=50', *overrides]
+    return [
+        '--ros-args',
+        '--params-file',
+        str(PARAMS / params_file),
+        '-r',
+        '__ns:=/endoscope',
+        '-p',
+        'qos.reliability:=reliable',
+        '-p',
+        'qos.depth:=50',
+        '-p',
+        'worker.queue_size:=50',
+        *overrides,
+    ]

@@ -30,8 +30,15 @@ def phantom_input_frames(root) -> list[InputFrame]:
     frames = []
     for index, frame in enumerate(sequence):
         field = tracker.process(frame.rgb, frame.tool_mask).dense_displacement
-        frames.append(InputFrame(stamp_ns=10**12 + index * FRAME_PERIOD_NS,
-                                 frame_id=LEFT_FRAME_ID, rgb=frame.rgb,
-                                 excluded=frame.tool_mask, intrinsics=sequence.intrinsics,
-                                 depth_m=frame.depth_m, displacement=field))
+        frames.append(
+            InputFrame(
+                stamp_ns=10**12 + index * FRAME_PERIOD_NS,
+                frame_id=LEFT_FRAME_ID,
+                rgb=frame.rgb,
+                excluded=frame.tool_mask,
+                intrinsics=sequence.intrinsics,
+                depth_m=frame.depth_m,
+                displacement=field,
+            )
+        )
     return frames

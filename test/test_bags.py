@@ -28,16 +28,22 @@ from tadf_ros.data.endonerf import EndoNerfSequence
 
 pytestmark = pytest.mark.ros
 
-TOPICS = ['/endoscope/left/image_rect', '/endoscope/left/camera_info',
-          '/endoscope/depth/image', '/endoscope/mask/image', '/endoscope/right/image_rect',
-          '/endoscope/right/camera_info']
+TOPICS = [
+    '/endoscope/left/image_rect',
+    '/endoscope/left/camera_info',
+    '/endoscope/depth/image',
+    '/endoscope/mask/image',
+    '/endoscope/right/image_rect',
+    '/endoscope/right/camera_info',
+]
 
 
 def _same_payloads(received: list[bytes], expected: list[bytes]) -> bool:
     """CDR payloads equal up to the encapsulation options and the final alignment padding."""
     return len(received) == len(expected) and all(
-        a[4:len(b)] == b[4:] and 0 <= len(a) - len(b) < 4 and set(a[len(b):]) <= {0}
-        for a, b in zip(received, expected, strict=True))
+        a[4 : len(b)] == b[4:] and 0 <= len(a) - len(b) < 4 and set(a[len(b) :]) <= {0}
+        for a, b in zip(received, expected, strict=True)
+    )
 
 
 def _bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
@@ -93,7 +99,8 @@ def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
             '/endoscope/mask/image/compressed': 'sensor_msgs/msg/CompressedImage',
             '/endoscope/depth/image/compressedDepth': 'sensor_msgs/msg/CompressedImage',
             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-            '/endoscope/right/camera_info': 'sensor_msgs/msg/CameraInfo'}
+            '/endoscope/right/camera_info': 'sensor_msgs/msg/CameraInfo',
+        }
         for connection, timestamp, data in reader.messages():
             message = reader.deserialize(data, connection.msgtype)
             frame = sequence.frame(round((timestamp - 1000 * 10**9) * 15 / 1e9))
@@ -103,14 +110,16 @@ def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
                 assert error.mean() < 3
             elif connection.topic.endswith('compressedDepth'):
                 assert message.format == '16UC1; compressedDepth png'
-                np.testing.assert_allclose(compressed_depth_to_depth_m(message), frame.depth_m,
-                                           atol=1e-6)
+                np.testing.assert_allclose(
+                    compressed_depth_to_depth_m(message), frame.depth_m, atol=1e-6
+                )
             elif connection.topic.endswith('mask/image/compressed'):
-                np.testing.assert_array_equal(compressed_image_to_mask(message),
-                                              frame.tool_mask)
+                np.testing.assert_array_equal(compressed_image_to_mask(message), frame.tool_mask)
     assert _bag_transports(out, '/endoscope') == {
-        'transport.image': 'compressed', 'transport.mask': 'compressed',
-        'transport.depth': 'compressedDepth'}
+        'transport.image': 'compressed',
+        'transport.mask': 'compressed',
+        'transport.depth': 'compressedDepth',
+    }
 
 
 def test_sqlite3_storage_holds_the_same_payloads(small_phantom, phantom_bag, tmp_path):
@@ -131,13 +140,19 @@ def test_play_delivers_every_message_intact(phantom_bag, ros_context):
     expected = _bag_messages(phantom_bag)
     received: dict[str, list[bytes]] = {topic: [] for topic in TOPICS}
     for topic in TOPICS:
-        msgtype = 'sensor_msgs/msg/CameraInfo' if 'camera_info' in topic else \
-            'sensor_msgs/msg/Image'
-        node.create_subscription(rclpy_class(msgtype), topic,
-                                 lambda data, t=topic: received[t].append(data),
-                                 QoSProfile(depth=100), raw=True)
-    player = start('tadf-play', phantom_bag, '--rate', '2', '--wait-for-subscribers', '10',
-                   '--delay', '2')
+        msgtype = (
+            'sensor_msgs/msg/CameraInfo' if 'camera_info' in topic else 'sensor_msgs/msg/Image'
+        )
+        node.create_subscription(
+            rclpy_class(msgtype),
+            topic,
+            lambda data, t=topic: received[t].append(data),
+            QoSProfile(depth=100),
+            raw=True,
+        )
+    player = start(
+        'tadf-play', phantom_bag, '--rate', '2', '--wait-for-subscribers', '10', '--delay', '2'
+    )
     try:
         done = spin_until(executor, lambda: sum(map(len, received.values())) >= 72, 60)
         assert done, {t: len(v) for t, v in received.items()}
@@ -160,15 +175,34 @@ def test_play_options_select_topics_offset_and_remap(phantom_bag, ros_context):
     stamps: list[int] = []
     clock: list[int] = []
     node.create_subscription(
-        rclpy_class('sensor_msgs/msg/Image'), '/other/image',
+        rclpy_class('sensor_msgs/msg/Image'),
+        '/other/image',
         lambda data: stamps.append(stamp_ns(deserialize(data, 'sensor_msgs/msg/Image'))),
-        QoSProfile(depth=100), raw=True)
-    node.create_subscription(rclpy_class('rosgraph_msgs/msg/Clock'), '/clock',
-                             lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
-                             QoSProfile(depth=100))
-    player = start('tadf-play', phantom_bag, '--topics', '/endoscope/left/image_rect',
-                   '--remap', '/endoscope/left/image_rect:=/other/image', '--start-offset',
-                   '0.2', '--clock', '50', '--wait-for-subscribers', '10', '--delay', '2')
+        QoSProfile(depth=100),
+        raw=True,
+    )
+    node.create_subscription(
+        rclpy_class('rosgraph_msgs/msg/Clock'),
+        '/clock',
+        lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
+        QoSProfile(depth=100),
+    )
+    player = start(
+        'tadf-play',
+        phantom_bag,
+        '--topics',
+        '/endoscope/left/image_rect',
+        '--remap',
+        '/endoscope/left/image_rect:=/other/image',
+        '--start-offset',
+        '0.2',
+        '--clock',
+        '50',
+        '--wait-for-subscribers',
+        '10',
+        '--delay',
+        '2',
+    )
     try:
         spin_until(executor, lambda: player.poll() is not None, 30)
         spin_until(executor, lambda: len(stamps) >= 9, 2)
@@ -190,8 +224,9 @@ def test_record_keeps_every_published_image(tmp_path, ros_context):
     node = rclpy.create_node('record_talker', context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
-    publisher = node.create_publisher(rclpy_class('sensor_msgs/msg/Image'), '/rec/image',
-                                      QoSProfile(depth=10))
+    publisher = node.create_publisher(
+        rclpy_class('sensor_msgs/msg/Image'), '/rec/image', QoSProfile(depth=10)
+    )
     out = tmp_path / 'recorded'
     recorder = start('tadf-record', out, '/rec/image')
     rng = np.random.default_rng(0)
@@ -200,8 +235,7 @@ def test_record_keeps_every_published_image(tmp_path, ros_context):
         assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, 20)
         for i in range(30):
             pixels = rng.integers(0, 256, (512, 640, 3), dtype=np.uint8)
-            data = serialize(array_to_image(pixels, 'rgb8', stamp_ns=10**9 + i,
-                                            frame_id='cam'))
+            data = serialize(array_to_image(pixels, 'rgb8', stamp_ns=10**9 + i, frame_id='cam'))
             publisher.publish(data)
             sent.append(data)
             executor.spin_once(timeout_sec=1 / 15)
@@ -215,8 +249,11 @@ def test_record_keeps_every_published_image(tmp_path, ros_context):
     assert '/rec/image: 30 messages' in stdout
     recorded = _bag_messages(out)['/rec/image']
     assert _same_payloads([data for _, data in recorded], sent)
-    assert image_to_array(deserialize(recorded[-1][1], 'sensor_msgs/msg/Image')).shape == \
-        (512, 640, 3)
+    assert image_to_array(deserialize(recorded[-1][1], 'sensor_msgs/msg/Image')).shape == (
+        512,
+        640,
+        3,
+    )
 
 
 def test_a_truncated_bag_plays_what_can_be_read(phantom_bag, tmp_path):
@@ -235,7 +272,7 @@ def test_a_truncated_bag_plays_what_can_be_read(phantom_bag, tmp_path):
     for channel, _, data in recovered.messages_read:
         by_topic.setdefault(topics[channel], []).append(data)
     for topic, payloads in by_topic.items():  # each topic's first messages, intact
-        assert payloads == [data for _, data in original[topic][:len(payloads)]]
+        assert payloads == [data for _, data in original[topic][: len(payloads)]]
         assert message_count(broken, topic) == len(payloads)
     result = run('tadf-play', broken, '--rate', '20')
     assert result.returncode == 0, result.stderr
@@ -248,21 +285,35 @@ def test_a_truncated_bag_plays_what_can_be_read(phantom_bag, tmp_path):
     assert 'cannot open bag' in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize('args, reason', [
-    (['tadf-play', '/nonexistent/bag'], 'does not exist'),
-    (['tadf-play', '/nonexistent/bag', '--rate', '0'], '--rate must be positive'),
-    (['tadf-bag-from-endonerf', '/nonexistent/seq', '/tmp/never_written'], 'is not a folder'),
-    (['tadf-phantom', '/tmp/x', '--size', 'big'], 'size must look like'),
-])
+@pytest.mark.parametrize(
+    'args, reason',
+    [
+        (['tadf-play', '/nonexistent/bag'], 'does not exist'),
+        (['tadf-play', '/nonexistent/bag', '--rate', '0'], '--rate must be positive'),
+        (['tadf-bag-from-endonerf', '/nonexistent/seq', '/tmp/never_written'], 'is not a folder'),
+        (['tadf-phantom', '/tmp/x', '--size', 'big'], 'size must look like'),
+    ],
+)
 def test_commands_fail_with_one_line(args, reason):
     result = run(*args)
     assert result.returncode != 0
     assert reason in result.stderr
 
 
-@pytest.mark.parametrize('name', ['tadf-play', 'tadf-record', 'tadf-bag-from-endonerf',
-                                  'tadf-phantom', 'tadf-tracker', 'tadf-deformation',
-                                  'tadf-bringup', 'tadf-eval', 'tadf-demo'])
+@pytest.mark.parametrize(
+    'name',
+    [
+        'tadf-play',
+        'tadf-record',
+        'tadf-bag-from-endonerf',
+        'tadf-phantom',
+        'tadf-tracker',
+        'tadf-deformation',
+        'tadf-bringup',
+        'tadf-eval',
+        'tadf-demo',
+    ],
+)
 def test_commands_answer_help(name):
     result = run(name, '--help')
     assert result.returncode == 0 and 'usage' in result.stdout

@@ -17,8 +17,9 @@ from tadf_ros.camera import CameraIntrinsics
 def test_round_trip_keeps_k_p_and_baseline(flavour):
     right = CameraIntrinsics.pinhole(640, 512, 569.47, 570.0, 319.5, 255.5, baseline_m=0.005)
     message = intrinsics_to_camera_info(right, stamp_ns=5, frame_id='right', flavour=flavour)
-    decoded = camera_info_to_intrinsics(deserialize(serialize(message),
-                                                    'sensor_msgs/msg/CameraInfo'))
+    decoded = camera_info_to_intrinsics(
+        deserialize(serialize(message), 'sensor_msgs/msg/CameraInfo')
+    )
     np.testing.assert_allclose(decoded.k, right.k)
     assert decoded.p[0, 3] == pytest.approx(-569.47 * 0.005)
     assert decoded.baseline_m == pytest.approx(0.005)

@@ -15,28 +15,53 @@ SWEEP_M = 0.003
 
 
 def _demo(sequence, out, *parameters):
-    result = run('tadf-demo', '--input', sequence, '--out', out, '--train-after', '0',
-                 '--deformation-param', 'model.enabled:=false',
-                 *[item for p in parameters for item in ('--deformation-param', p)],
-                 timeout=300)
+    result = run(
+        'tadf-demo',
+        '--input',
+        sequence,
+        '--out',
+        out,
+        '--train-after',
+        '0',
+        '--deformation-param',
+        'model.enabled:=false',
+        *[item for p in parameters for item in ('--deformation-param', p)],
+        timeout=300,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     return json.loads((out / 'report.json').read_text())['summary']
 
 
 def test_camera_motion_is_left_out_with_the_pose(tmp_path):
-    still = write_phantom(tmp_path / 'still', PhantomConfig(frames=FRAMES, width=160,
-                                                             height=128, seed=3))
-    moving = write_phantom(tmp_path / 'moving', PhantomConfig(
-        frames=FRAMES, width=160, height=128, seed=3, camera_motion_m=SWEEP_M,
-        camera_motion_period_frames=24))
+    still = write_phantom(
+        tmp_path / 'still', PhantomConfig(frames=FRAMES, width=160, height=128, seed=3)
+    )
+    moving = write_phantom(
+        tmp_path / 'moving',
+        PhantomConfig(
+            frames=FRAMES,
+            width=160,
+            height=128,
+            seed=3,
+            camera_motion_m=SWEEP_M,
+            camera_motion_period_frames=24,
+        ),
+    )
     assert (moving / 'camera_poses.npy').exists()
     still_camera = _demo(still, tmp_path / 'still_demo')
     with_pose = _demo(moving, tmp_path / 'with_pose', 'camera_pose.enabled:=true')
     without_pose = _demo(moving, tmp_path / 'without_pose')
-    errors = {name: report['causal']['rmse_mm'] for name, report in (
-        ('still', still_camera), ('with_pose', with_pose), ('without_pose', without_pose))}
-    assert all(report['frames_with_points'] == FRAMES
-               for report in (still_camera, with_pose, without_pose)), errors
+    errors = {
+        name: report['causal']['rmse_mm']
+        for name, report in (
+            ('still', still_camera),
+            ('with_pose', with_pose),
+            ('without_pose', without_pose),
+        )
+    }
+    assert all(
+        report['frames_with_points'] == FRAMES for report in (still_camera, with_pose, without_pose)
+    ), errors
     # measured (RMSE, 3 mm sweep): still camera 0.59, moving with the pose 0.50, without 2.26 mm
     assert errors['with_pose'] < 1.5 * errors['still'] + 0.1, errors
     assert errors['without_pose'] > 2 * errors['with_pose'] + 0.5, errors

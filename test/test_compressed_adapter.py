@@ -26,13 +26,15 @@ def _through_cdr(message):
 
 @pytest.mark.parametrize('flavour', [ROSBAGS, RCLPY], ids=lambda f: f.name)
 def test_png_is_exact_and_jpeg_close(flavour):
-    png = _through_cdr(array_to_compressed_image(RGB, 'png', stamp_ns=7, frame_id='c',
-                                                 flavour=flavour))
+    png = _through_cdr(
+        array_to_compressed_image(RGB, 'png', stamp_ns=7, frame_id='c', flavour=flavour)
+    )
     assert png.format == 'png' and stamp_ns(png) == 7
     np.testing.assert_array_equal(compressed_image_to_rgb8(png), RGB)
     smooth = np.repeat(np.linspace(0, 255, 32, dtype=np.uint8)[None, :, None], 24, 0).repeat(3, 2)
-    jpeg = array_to_compressed_image(smooth, 'jpeg', stamp_ns=0, frame_id='c', jpeg_quality=95,
-                                     flavour=flavour)
+    jpeg = array_to_compressed_image(
+        smooth, 'jpeg', stamp_ns=0, frame_id='c', jpeg_quality=95, flavour=flavour
+    )
     assert np.abs(compressed_image_to_rgb8(jpeg).astype(int) - smooth).max() <= 4
 
 

@@ -18,8 +18,9 @@ DEPTH_M = 0.05
 def _texture(shift_px: float) -> np.ndarray:
     noise = np.random.default_rng(0).uniform(0, 255, (128, 200)).astype(np.float32)
     noise = cv2.GaussianBlur(noise, (0, 0), 1.5)
-    moved = cv2.warpAffine(noise, np.float32([[1, 0, shift_px], [0, 1, 0]]), (200, 128),
-                           flags=cv2.INTER_LINEAR)[:, :160]
+    moved = cv2.warpAffine(
+        noise, np.float32([[1, 0, shift_px], [0, 1, 0]]), (200, 128), flags=cv2.INTER_LINEAR
+    )[:, :160]
     grey = np.clip((moved - moved.mean()) * 4 + 128, 0, 255).astype(np.uint8)
     return np.repeat(grey[..., None], 3, axis=-1)
 
@@ -59,8 +60,9 @@ def test_the_depth_change_is_scored_against_the_other_source_not_the_absolute_de
     uv = regular_query_grid(160, 128, 16)
     # the other source sees the surface 2 mm deeper everywhere (a bias of its own) and it
     # comes 1 mm closer in frame 1, 3 mm in frame 2
-    other = [np.full((128, 160), DEPTH_M + 0.002, np.float32) - change
-             for change in (0.0, 0.001, 0.003)]
+    other = [
+        np.full((128, 160), DEPTH_M + 0.002, np.float32) - change for change in (0.0, 0.001, 0.003)
+    ]
     x_ref = backproject(uv, np.full(len(uv), DEPTH_M), INTRINSICS)
     true = np.zeros((3, len(uv), 3))
     true[1, :, 2], true[2, :, 2] = -0.001, -0.003

@@ -11,16 +11,21 @@ from tadf_ros.tracking.cotracker3 import fixture_state_dict, load_model, run_pro
 from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 
 FIXTURE = shared_dir() / 'cotracker3_fixture'
-needs_fixture = pytest.mark.skipif(not (FIXTURE / 'keys.json').exists(),
-                                   reason=f'no CoTracker3 fixture at {FIXTURE}')
+needs_fixture = pytest.mark.skipif(
+    not (FIXTURE / 'keys.json').exists(), reason=f'no CoTracker3 fixture at {FIXTURE}'
+)
 
 
 @pytest.fixture(scope='module')
 def fixture():
     keys = json.loads((FIXTURE / 'keys.json').read_text())
-    return {'keys': keys, 'state': fixture_state_dict(keys),
-            'video': np.load(FIXTURE / 'video.npy'), 'queries': np.load(FIXTURE / 'queries.npy'),
-            'reference': dict(np.load(FIXTURE / 'reference.npz'))}
+    return {
+        'keys': keys,
+        'state': fixture_state_dict(keys),
+        'video': np.load(FIXTURE / 'video.npy'),
+        'queries': np.load(FIXTURE / 'queries.npy'),
+        'reference': dict(np.load(FIXTURE / 'reference.npz')),
+    }
 
 
 @needs_fixture
@@ -118,22 +123,50 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
 
     checkpoint = tmp_path / 'weights.pth'
     torch.save({'model': fixture_state_dict(_own_keys(), seed=3)}, checkpoint)
-    sequence = write_phantom(tmp_path / 'seq', PhantomConfig(frames=18, width=64, height=48,
-                                                             seed=2))
+    sequence = write_phantom(
+        tmp_path / 'seq', PhantomConfig(frames=18, width=64, height=48, seed=2)
+    )
     convert(sequence, tmp_path / 'bag')
     node = rclpy.create_node('cotracker_test', context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     topic = '/endoscope/tracking/keypoints'
     collector = Collector(node, {topic: 'sensor_msgs/msg/PointCloud2'})
-    tracker = start('tadf-tracker', '--ros-args', '-r', '__ns:=/endoscope', '-p',
-                    'backend:=cotracker3', '-p', f'cotracker3.checkpoint:={checkpoint}', '-p',
-                    'cotracker3.height:=48', '-p', 'cotracker3.width:=64', '-p', 'grid.rows:=3',
-                    '-p', 'grid.cols:=4', '-p', 'qos.reliability:=reliable', '-p',
-                    'qos.depth:=50', '-p', 'worker.queue_size:=50')
+    tracker = start(
+        'tadf-tracker',
+        '--ros-args',
+        '-r',
+        '__ns:=/endoscope',
+        '-p',
+        'backend:=cotracker3',
+        '-p',
+        f'cotracker3.checkpoint:={checkpoint}',
+        '-p',
+        'cotracker3.height:=48',
+        '-p',
+        'cotracker3.width:=64',
+        '-p',
+        'grid.rows:=3',
+        '-p',
+        'grid.cols:=4',
+        '-p',
+        'qos.reliability:=reliable',
+        '-p',
+        'qos.depth:=50',
+        '-p',
+        'worker.queue_size:=50',
+    )
     try:
-        player = start('tadf-play', tmp_path / 'bag', '--rate', '0.5',
-                       '--wait-for-subscribers', '30', '--delay', '2')
+        player = start(
+            'tadf-play',
+            tmp_path / 'bag',
+            '--rate',
+            '0.5',
+            '--wait-for-subscribers',
+            '30',
+            '--delay',
+            '2',
+        )
         spin_until(executor, lambda: collector.count(topic) >= 8, 120)
         spin_until(executor, lambda: False, 2)
         assert player.wait(timeout=60) == 0
@@ -141,8 +174,9 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
         log = stop(tracker)
         node.destroy_node()
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[topic]]
-    assert [stamp_ns(c) for c in clouds] == [1000 * 10**9 + round(i * 1e9 / 15)
-                                             for i in range(8)], log
+    assert [stamp_ns(c) for c in clouds] == [
+        1000 * 10**9 + round(i * 1e9 / 15) for i in range(8)
+    ], log
     points = pointcloud_to_array(clouds[-1])
     assert len(points) == 12 and np.isfinite(points['u']).all()
     assert 'skipped' not in log

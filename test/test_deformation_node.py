@@ -24,21 +24,53 @@ pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
 MESH = '/endoscope/deformation/mesh'
-OUTPUTS = {POINTS: 'sensor_msgs/msg/PointCloud2', MESH: 'visualization_msgs/msg/Marker',
-           DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
+OUTPUTS = {
+    POINTS: 'sensor_msgs/msg/PointCloud2',
+    MESH: 'visualization_msgs/msg/Marker',
+    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+}
 # the params file first: what comes after it on the command line wins
 COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50']
-TRACKER = ['--ros-args', '--params-file', str(PARAMS / 'tracker.yaml'), *COMMON,
-           '-p', 'grid.rows:=12',
-           '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0', '-p', 'worker.queue_size:=50']
-DEFORMATION = ['--ros-args', '--params-file', str(PARAMS / 'deformation.yaml'), *COMMON,
-               '-p', 'model.width:=32',
-               '-p', 'model.rays_per_batch:=256', '-p', 'model.takeover_iterations:=3',
-               '-p', 'model.takeover_agreement_m:=1.0',
-               '-p', 'model.takeover_image_agreement_px:=0.0',
-               '-p', 'mesh.refresh_iterations:=5', '-p', 'mesh.sdf_resolution:=32',
-               '-p', 'mesh.publish_rate_hz:=0.0',  # every frame's mesh
-               '-p', 'worker.queue_size:=50', '-p', 'diagnostics_period_s:=0.3']
+TRACKER = [
+    '--ros-args',
+    '--params-file',
+    str(PARAMS / 'tracker.yaml'),
+    *COMMON,
+    '-p',
+    'grid.rows:=12',
+    '-p',
+    'grid.cols:=16',
+    '-p',
+    'grid.margin_px:=6.0',
+    '-p',
+    'worker.queue_size:=50',
+]
+DEFORMATION = [
+    '--ros-args',
+    '--params-file',
+    str(PARAMS / 'deformation.yaml'),
+    *COMMON,
+    '-p',
+    'model.width:=32',
+    '-p',
+    'model.rays_per_batch:=256',
+    '-p',
+    'model.takeover_iterations:=3',
+    '-p',
+    'model.takeover_agreement_m:=1.0',
+    '-p',
+    'model.takeover_image_agreement_px:=0.0',
+    '-p',
+    'mesh.refresh_iterations:=5',
+    '-p',
+    'mesh.sdf_resolution:=32',
+    '-p',
+    'mesh.publish_rate_hz:=0.0',  # every frame's mesh
+    '-p',
+    'worker.queue_size:=50',
+    '-p',
+    'diagnostics_period_s:=0.3',
+]
 STAMPS = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
 
 
@@ -48,8 +80,9 @@ def _wait_subscribed(node, executor, topic, process, count=1):
 
 
 @pytest.mark.slow
-def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_phantom,
-                                                             ros_node, tmp_path):
+def test_replay_restart_from_checkpoint_and_contract_layouts(
+    phantom_bag, small_phantom, ros_node, tmp_path
+):
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     checkpoint = tmp_path / 'deformation.pt'
@@ -60,19 +93,43 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     try:
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
         _wait_subscribed(node, executor, '/endoscope/left/image_rect', tracker, count=2)
-        first = start('tadf-play', phantom_bag, '--rate', '0.5', '--duration', '0.45',
-                      '--wait-for-subscribers', '10', '--delay', '2')
+        first = start(
+            'tadf-play',
+            phantom_bag,
+            '--rate',
+            '0.5',
+            '--duration',
+            '0.45',
+            '--wait-for-subscribers',
+            '10',
+            '--delay',
+            '2',
+        )
         assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
-        spin_until(executor, lambda: int(collector.last_status('tadf_deformation').get(
-            'model_iterations', 0)) >= 8, 60)
+        spin_until(
+            executor,
+            lambda: int(collector.last_status('tadf_deformation').get('model_iterations', 0)) >= 8,
+            60,
+        )
         assert first.wait(timeout=30) == 0
         logs.append(stop(deformation, timeout=60))
         assert checkpoint.exists(), logs[-1]
-        deformation = start('tadf-deformation', *DEFORMATION, *save, '-p',
-                            f'checkpoint.resume_path:={checkpoint}')
+        deformation = start(
+            'tadf-deformation', *DEFORMATION, *save, '-p', f'checkpoint.resume_path:={checkpoint}'
+        )
         _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
-        second = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset', '0.45',
-                       '--wait-for-subscribers', '10', '--delay', '2')
+        second = start(
+            'tadf-play',
+            phantom_bag,
+            '--rate',
+            '0.5',
+            '--start-offset',
+            '0.45',
+            '--wait-for-subscribers',
+            '10',
+            '--delay',
+            '2',
+        )
         assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 60), stop(deformation)
         spin_until(executor, lambda: collector.count(MESH) >= 12, 10)
         assert second.wait(timeout=30) == 0
@@ -84,8 +141,19 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     assert [stamp_ns(c) for c in clouds] == STAMPS, logs
     assert [m.stamp_ns for m in meshes] == STAMPS
     assert {c.header.frame_id for c in clouds} == {'endoscope_left_optical_frame'}
-    assert [f.name for f in clouds[0].fields] == ['x', 'y', 'z', 'dx', 'dy', 'dz', 'magnitude',
-                                                  'u0', 'v0', 'rgb', 'sigma']
+    assert [f.name for f in clouds[0].fields] == [
+        'x',
+        'y',
+        'z',
+        'dx',
+        'dy',
+        'dz',
+        'magnitude',
+        'u0',
+        'v0',
+        'rgb',
+        'sigma',
+    ]
     assert clouds[0].point_step == 44 and not clouds[0].is_dense
     points = [pointcloud_to_array(c) for c in clouds]
     for cloud in points[1:]:
@@ -111,10 +179,12 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
     # (measured: median 0.53 mm against zero motion's 1.09, max 11 mm)
     assert causal['median_mm'] < 0.8 * zero['median_mm'], (causal, zero)
     resumed = ground_truth_errors(estimated[7:], true[7:])
-    assert resumed['median_mm'] < ground_truth_errors(np.zeros_like(true[7:]), true[7:])[
-        'median_mm']
+    assert (
+        resumed['median_mm'] < ground_truth_errors(np.zeros_like(true[7:]), true[7:])['median_mm']
+    )
     assert np.nanmedian(np.linalg.norm(estimated[7], axis=1)) > 0.3 * np.nanmedian(
-        np.linalg.norm(true[7], axis=1))
+        np.linalg.norm(true[7], axis=1)
+    )
     final = collector.last_status('tadf_deformation')
     assert final['estimate_source'] == 'model' and int(final['model_iterations']) >= 8
     assert 'resumed from' in logs[-1]
@@ -122,21 +192,21 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(phantom_bag, small_
 
 def _frame(stamp, rgb, depth, mask, displacement):
     height, width = rgb.shape[:2]
-    intrinsics = CameraIntrinsics.pinhole(width, height, 140.0, 140.0, (width - 1) / 2,
-                                          (height - 1) / 2)
+    intrinsics = CameraIntrinsics.pinhole(
+        width, height, 140.0, 140.0, (width - 1) / 2, (height - 1) / 2
+    )
     messages = {
-        '/endoscope/left/image_rect': array_to_image(rgb, 'rgb8', stamp_ns=stamp,
-                                                     frame_id='cam'),
-        '/endoscope/left/camera_info': intrinsics_to_camera_info(intrinsics, stamp_ns=stamp,
-                                                                 frame_id='cam',
-                                                                 flavour=ROSBAGS),
-        '/endoscope/depth/image': array_to_image(depth, '32FC1', stamp_ns=stamp,
-                                                 frame_id='cam'),
+        '/endoscope/left/image_rect': array_to_image(rgb, 'rgb8', stamp_ns=stamp, frame_id='cam'),
+        '/endoscope/left/camera_info': intrinsics_to_camera_info(
+            intrinsics, stamp_ns=stamp, frame_id='cam', flavour=ROSBAGS
+        ),
+        '/endoscope/depth/image': array_to_image(depth, '32FC1', stamp_ns=stamp, frame_id='cam'),
         '/endoscope/mask/image': array_to_image(mask, 'mono8', stamp_ns=stamp, frame_id='cam'),
     }
     if displacement is not None:
         messages['/endoscope/tracking/displacement'] = array_to_image(
-            displacement, '32FC2', stamp_ns=stamp, frame_id='cam')
+            displacement, '32FC2', stamp_ns=stamp, frame_id='cam'
+        )
     return {topic: serialize(message) for topic, message in messages.items()}
 
 
@@ -145,15 +215,20 @@ def _input_publishers(node):
     tracking/reference that announces 1 s as the tracker's reference."""
     from rclpy.qos import QoSProfile
 
-    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-             '/endoscope/depth/image': 'sensor_msgs/msg/Image',
-             '/endoscope/mask/image': 'sensor_msgs/msg/Image',
-             '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image'}
-    publishers = {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
-                  for topic, t in types.items()}
-    reference = node.create_publisher(rclpy_class('std_msgs/msg/Header'),
-                                      '/endoscope/tracking/reference', latched_qos())
+    types = {
+        '/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+        '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+        '/endoscope/depth/image': 'sensor_msgs/msg/Image',
+        '/endoscope/mask/image': 'sensor_msgs/msg/Image',
+        '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
+    }
+    publishers = {
+        topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+        for topic, t in types.items()
+    }
+    reference = node.create_publisher(
+        rclpy_class('std_msgs/msg/Header'), '/endoscope/tracking/reference', latched_qos()
+    )
     reference.publish(serialize(header(ROSBAGS, 10**9, 'cam')))
     return publishers, reference
 
@@ -162,16 +237,25 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     publishers, reference = _input_publishers(node)
-    deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',
-                        '-p', f'export.ply_dir:={tmp_path / "ply"}')
+    deformation = start(
+        'tadf-deformation',
+        *DEFORMATION,
+        '-p',
+        'model.enabled:=false',
+        '-p',
+        f'export.ply_dir:={tmp_path / "ply"}',
+    )
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
     depth = np.full((48, 64), 0.08, np.float32)
     mask = np.zeros((48, 64), np.uint8)
     field = np.zeros((48, 64, 2), np.float32)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in [
-            *publishers.values(), reference]), 30), stop(deformation)
+        assert spin_until(
+            executor,
+            lambda: all(p.get_subscription_count() > 0 for p in [*publishers.values(), reference]),
+            30,
+        ), stop(deformation)
         executor.spin_once(timeout_sec=0.5)
         frames = [
             _frame(1 * 10**9, rgb, depth, mask, field),
@@ -213,14 +297,23 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
     publishers, reference = _input_publishers(node)
     blocked = tmp_path / 'a_file'
     blocked.write_text('not a folder')
-    deformation = start('tadf-deformation', *DEFORMATION, '-p', 'model.enabled:=false',
-                        '-p', f'export.ply_dir:={blocked / "ply"}')
+    deformation = start(
+        'tadf-deformation',
+        *DEFORMATION,
+        '-p',
+        'model.enabled:=false',
+        '-p',
+        f'export.ply_dir:={blocked / "ply"}',
+    )
     rgb = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
     depth = np.full((48, 64), 0.08, np.float32)
     mask = np.zeros((48, 64), np.uint8)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in [
-            *publishers.values(), reference]), 30)
+        assert spin_until(
+            executor,
+            lambda: all(p.get_subscription_count() > 0 for p in [*publishers.values(), reference]),
+            30,
+        )
         executor.spin_once(timeout_sec=0.5)
         for second in (1, 2, 3):
             field = np.full((48, 64, 2), 0.5 * (second - 1), np.float32)
@@ -228,12 +321,20 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
                 publishers[topic].publish(data)
             spin_until(executor, lambda: False, 0.2)
         spin_until(executor, lambda: collector.count(POINTS) >= 3, 10)
-        spin_until(executor, lambda: int(collector.last_status('tadf_deformation').get(
-            'ply_export_failures', 0)) >= 3, 5)
+        spin_until(
+            executor,
+            lambda: (
+                int(collector.last_status('tadf_deformation').get('ply_export_failures', 0)) >= 3
+            ),
+            5,
+        )
     finally:
         log = stop(deformation)
     assert [stamp_ns(deserialize(d, OUTPUTS[POINTS])) for d in collector.messages[POINTS]] == [
-        10**9, 2 * 10**9, 3 * 10**9], log
+        10**9,
+        2 * 10**9,
+        3 * 10**9,
+    ], log
     assert int(collector.last_status('tadf_deformation')['ply_export_failures']) == 3
     assert log.count('cannot write') == 1 and str(blocked) in log
     assert deformation.returncode == 0, log

@@ -13,17 +13,34 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 def test_demo_runs_the_main_job_end_to_end(tmp_path):
     out = tmp_path / 'demo'
-    result = run('tadf-demo', '--out', out, '--frames', '10', '--size', '160x128',
-                 '--train-after', '3', '--deformation-param', 'model.width:=32',
-                 '--deformation-param', 'model.rays_per_batch:=256', timeout=600)
+    result = run(
+        'tadf-demo',
+        '--out',
+        out,
+        '--frames',
+        '10',
+        '--size',
+        '160x128',
+        '--train-after',
+        '3',
+        '--deformation-param',
+        'model.width:=32',
+        '--deformation-param',
+        'model.rays_per_batch:=256',
+        timeout=600,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     export = DeformationExport.load(out / 'deformation.npz')
     assert export.causal and export.method == 'tadf' and export.delta.shape[0] == 10
     assert np.isfinite(export.delta).any(axis=(1, 2)).all()
     with AnyReader([out / 'outputs'], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    for topic in ('tracking/displacement', 'tracking/keypoints', 'tracking/heatmap',
-                  'deformation/points'):
+    for topic in (
+        'tracking/displacement',
+        'tracking/keypoints',
+        'tracking/heatmap',
+        'deformation/points',
+    ):
         assert counts[f'/endoscope/{topic}'] == 10, counts
     assert 1 <= counts['/endoscope/deformation/mesh'] <= 10  # at most mesh.publish_rate_hz
     assert counts['/diagnostics'] > 0 and counts['/endoscope/tracking/reference'] == 1

@@ -14,7 +14,7 @@ def test_small_holes_are_filled_from_their_rim_and_wide_regions_stay_invalid():
     truth = _sloped_plane()
     depth = truth.copy()
     rows, columns = np.mgrid[0:64, 0:96]
-    highlight = (rows - 30) ** 2 + (columns - 60) ** 2 <= 4 ** 2
+    highlight = (rows - 30) ** 2 + (columns - 60) ** 2 <= 4**2
     depth[highlight] = np.nan
     depth[10, 70] = 0.0  # 16UC1 style invalid pixel
     depth[:, :20] = np.nan  # a border that no measurement reaches

@@ -15,8 +15,11 @@ def test_direct_follows_the_tracks_and_refuses_depth_speckles():
     later = depth + 0.002
     later[15, 22] = 0.15  # a stereo speckle where the second point is tracked to
     delta = direct_deformation(uv, x_ref, field, later, INTRINSICS)
-    np.testing.assert_allclose(delta[0], [2.0 * 0.052 / 50 + (10 - 19.5) * 0.002 / 50,
-                                          (10 - 14.5) * 0.002 / 50, 0.002], atol=1e-7)
+    np.testing.assert_allclose(
+        delta[0],
+        [2.0 * 0.052 / 50 + (10 - 19.5) * 0.002 / 50, (10 - 14.5) * 0.002 / 50, 0.002],
+        atol=1e-7,
+    )
     assert np.isnan(delta[1]).all() and np.isfinite(delta[2]).all()
     speckled = depth.copy()
     speckled[20, 30] = 0.01

@@ -13,12 +13,12 @@ from tadf_ros.ros.parameters import markdown_table
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize('specs, params_file', [(TRACKER, 'tracker.yaml'),
-                                                 (DEFORMATION, 'deformation.yaml')])
+@pytest.mark.parametrize(
+    'specs, params_file', [(TRACKER, 'tracker.yaml'), (DEFORMATION, 'deformation.yaml')]
+)
 def test_parameters_are_documented_and_in_the_params_file(specs, params_file):
     assert markdown_table(specs) in (ROOT / 'docs' / 'interfaces.md').read_text()
-    values = yaml.safe_load((ROOT / 'params' / params_file).read_text())['/**'][
-        'ros__parameters']
+    values = yaml.safe_load((ROOT / 'params' / params_file).read_text())['/**']['ros__parameters']
     assert values == {spec.name: spec.default for spec in specs}
 
 
@@ -30,8 +30,13 @@ def test_visualiser_configs_show_the_contract_topics():
     rviz = yaml.safe_load((ROOT / 'rviz' / 'tadf.rviz').read_text())['Visualization Manager']
     shown = {display['Topic']['Value'] for display in rviz['Displays']}
     # relative: RViz2 started in the nodes' namespace shows that endoscope's topics
-    assert shown == {contract.LEFT_IMAGE, contract.TRACKING_HEATMAP, contract.DEFORMATION_POINTS,
-                     contract.DEFORMATION_MESH, contract.DEFORMATION_TARGETS}
+    assert shown == {
+        contract.LEFT_IMAGE,
+        contract.TRACKING_HEATMAP,
+        contract.DEFORMATION_POINTS,
+        contract.DEFORMATION_MESH,
+        contract.DEFORMATION_TARGETS,
+    }
     expected = {contract.in_namespace(contract.DEFAULT_NAMESPACE, topic) for topic in shown}
     assert rviz['Global Options']['Fixed Frame'] == contract.LEFT_FRAME_ID
     publish_point = [tool for tool in rviz['Tools'] if tool['Class'].endswith('PublishPoint')]
@@ -41,8 +46,9 @@ def test_visualiser_configs_show_the_contract_topics():
     text = json.dumps(layout['layout'])
     assert all(panel in text for panel in panels)
     assert set(layout['configById']['3D!tadf']['topics']) == expected - {
-        contract.in_namespace(contract.DEFAULT_NAMESPACE, t) for t in (
-            contract.LEFT_IMAGE, contract.TRACKING_HEATMAP)}
+        contract.in_namespace(contract.DEFAULT_NAMESPACE, t)
+        for t in (contract.LEFT_IMAGE, contract.TRACKING_HEATMAP)
+    }
 
 
 def test_visualisers_show_tissue_at_endoscope_distances_and_publish_targets():
@@ -52,8 +58,10 @@ def test_visualisers_show_tissue_at_endoscope_distances_and_publish_targets():
     camera = layout['3D!tadf']['cameraState']
     # Foxglove's default near plane is 0.5 m: tissue 5-20 cm away would be clipped
     assert 0 < camera['near'] <= 0.01 and camera['far'] >= 1.0
-    assert layout['3D!tadf']['publish'] == {'type': 'point',
-                                            'pointTopic': '/endoscope/deformation/targets/add'}
+    assert layout['3D!tadf']['publish'] == {
+        'type': 'point',
+        'pointTopic': '/endoscope/deformation/targets/add',
+    }
     assert all('title' not in config for config in layout.values())
     from tadf_ros import contract
 
@@ -67,23 +75,33 @@ def test_the_diagnostics_analyzers_group_both_nodes_status():
     from tadf_ros.nodes.tracker_node import TrackerNode
 
     analyzers = yaml.safe_load((ROOT / 'params' / 'diagnostics_analyzers.yaml').read_text())[
-        'analyzers']['ros__parameters']
-    contains = {name: group['contains'] for name, group in analyzers.items()
-                if isinstance(group, dict)}
-    assert contains == {'tadf_tracker': [f'tadf_tracker: {TrackerNode.JOB}'],
-                        'tadf_deformation': [f'tadf_deformation: {DeformationNode.JOB}']}
+        'analyzers'
+    ]['ros__parameters']
+    contains = {
+        name: group['contains'] for name, group in analyzers.items() if isinstance(group, dict)
+    }
+    assert contains == {
+        'tadf_tracker': [f'tadf_tracker: {TrackerNode.JOB}'],
+        'tadf_deformation': [f'tadf_deformation: {DeformationNode.JOB}'],
+    }
 
 
 def test_the_interfaces_page_names_every_topic_and_field_of_the_contract():
     from tadf_ros import contract
 
     text = (ROOT / 'docs' / 'interfaces.md').read_text()
-    topics = [value for name, value in vars(contract).items()
-              if name.isupper() and isinstance(value, str) and '/' in value
-              and not value.startswith(('sensor_msgs', 'geometry_msgs', 'std_msgs'))]
+    topics = [
+        value
+        for name, value in vars(contract).items()
+        if name.isupper()
+        and isinstance(value, str)
+        and '/' in value
+        and not value.startswith(('sensor_msgs', 'geometry_msgs', 'std_msgs'))
+    ]
     assert len(topics) >= 15
-    missing = [topic for topic in topics if f'`{topic.lstrip("/")}' not in text
-               and f'`{topic}' not in text]
+    missing = [
+        topic for topic in topics if f'`{topic.lstrip("/")}' not in text and f'`{topic}' not in text
+    ]
     assert not missing, missing
     assert ' '.join(contract.POINT_FIELDS) in text
     assert ' '.join(contract.KEYPOINT_FIELDS) in text

@@ -27,8 +27,14 @@ DEPTH = '/endoscope/depth/image/compressedDepth'
 CAMERA_INFO = '/endoscope/left/camera_info'
 COMMON = ['-p', 'inputs.use_mask:=false', '-p', 'transport.image:=compressed']
 TRACKER = node_args('tracker.yaml', *SMALL_GRID, *COMMON)
-DEFORMATION = node_args('deformation.yaml', *COMMON, '-p', 'model.enabled:=false',
-                        '-p', 'transport.depth:=compressedDepth')
+DEFORMATION = node_args(
+    'deformation.yaml',
+    *COMMON,
+    '-p',
+    'model.enabled:=false',
+    '-p',
+    'transport.depth:=compressedDepth',
+)
 LATE_BY = 2
 
 
@@ -40,9 +46,14 @@ def _latched_camera_info(node, sequence):
     message = intrinsics_to_camera_info(sequence.intrinsics, stamp_ns=1, frame_id='other')
     message.k[[0, 4]] *= 1.3
     publisher = node.create_publisher(
-        rclpy_class('sensor_msgs/msg/CameraInfo'), CAMERA_INFO,
-        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        rclpy_class('sensor_msgs/msg/CameraInfo'),
+        CAMERA_INFO,
+        QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        ),
+    )
     publisher.publish(serialize(message))
     return publisher
 
@@ -56,27 +67,51 @@ def test_compressed_inputs_latched_camera_info_and_late_depth(small_phantom, ros
     frames = list(sequence)
     stamps = [frame_stamp_ns(frame.index, 15.0, 1000.0) for frame in frames]
     camera_info = _latched_camera_info(node, sequence)
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    collector = Collector(
+        node,
+        {POINTS: 'sensor_msgs/msg/PointCloud2', DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'},
+    )
     image_publisher, depth_publisher = (
-        node.create_publisher(rclpy_class('sensor_msgs/msg/CompressedImage'), topic,
-                              QoSProfile(depth=50)) for topic in (IMAGE, DEPTH))
+        node.create_publisher(
+            rclpy_class('sensor_msgs/msg/CompressedImage'), topic, QoSProfile(depth=50)
+        )
+        for topic in (IMAGE, DEPTH)
+    )
     tracker = start('tadf-tracker', *TRACKER)
     deformation = start('tadf-deformation', *DEFORMATION)
     try:
-        ready = spin_until(executor, lambda: image_publisher.get_subscription_count() >= 2
-                           and depth_publisher.get_subscription_count() >= 1
-                           and camera_info.get_subscription_count() >= 4
-                           and collector.deformation_sees_tracker(), 30)
+        ready = spin_until(
+            executor,
+            lambda: (
+                image_publisher.get_subscription_count() >= 2
+                and depth_publisher.get_subscription_count() >= 1
+                and camera_info.get_subscription_count() >= 4
+                and collector.deformation_sees_tracker()
+            ),
+            30,
+        )
         assert ready, stop(deformation)
         spin_until(executor, lambda: False, 1.0)
-        depths = [serialize(depth_to_compressed_depth(frame.depth_m, '16UC1', stamp_ns=stamp,
-                                                      frame_id='endoscope_left_optical_frame'))
-                  for frame, stamp in zip(frames, stamps, strict=True)]
+        depths = [
+            serialize(
+                depth_to_compressed_depth(
+                    frame.depth_m, '16UC1', stamp_ns=stamp, frame_id='endoscope_left_optical_frame'
+                )
+            )
+            for frame, stamp in zip(frames, stamps, strict=True)
+        ]
         for index, (frame, stamp) in enumerate(zip(frames, stamps, strict=True)):
-            image_publisher.publish(serialize(array_to_compressed_image(
-                frame.rgb, 'jpeg', stamp_ns=stamp, frame_id='endoscope_left_optical_frame',
-                jpeg_quality=95)))
+            image_publisher.publish(
+                serialize(
+                    array_to_compressed_image(
+                        frame.rgb,
+                        'jpeg',
+                        stamp_ns=stamp,
+                        frame_id='endoscope_left_optical_frame',
+                        jpeg_quality=95,
+                    )
+                )
+            )
             if index >= LATE_BY:
                 depth_publisher.publish(depths[index - LATE_BY])
             spin_until(executor, lambda: False, 1 / 15)

@@ -15,16 +15,38 @@ def test_tadf_eval_writes_metrics_table_export_and_figures(small_phantom, tmp_pa
     uv = np.array([[40.0, 30.0], [80.0, 64.0], [120.0, 100.0]], np.float32)
     np.save(tmp_path / 'uv.npy', uv)
     out = tmp_path / 'eval'
-    result = run('tadf-eval', small_phantom, '--method', 'direct', 'tadf', '--iterations', '3',
-                 '--noise', '0', '0.2', '--query-uv', tmp_path / 'uv.npy', '--export',
-                 tmp_path / 'deformation.npz', '--out', out, timeout=600)
+    result = run(
+        'tadf-eval',
+        small_phantom,
+        '--method',
+        'direct',
+        'tadf',
+        '--iterations',
+        '3',
+        '--noise',
+        '0',
+        '0.2',
+        '--query-uv',
+        tmp_path / 'uv.npy',
+        '--export',
+        tmp_path / 'deformation.npz',
+        '--out',
+        out,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     results = json.loads((out / 'metrics.json').read_text())
     assert [(r['method'], r['noise']) for r in results] == [
-        ('direct', 0.0), ('direct', 0.2), ('tadf', 0.0), ('tadf', 0.2)]
+        ('direct', 0.0),
+        ('direct', 0.2),
+        ('tadf', 0.0),
+        ('tadf', 0.2),
+    ]
     direct = results[0]
-    assert direct['ground_truth']['all']['rmse_mm'] < direct['ground_truth']['zero_estimate'][
-        'rmse_mm']
+    assert (
+        direct['ground_truth']['all']['rmse_mm']
+        < direct['ground_truth']['zero_estimate']['rmse_mm']
+    )
     assert results[1]['coverage'] < direct['coverage']
     tadf = results[2]
     assert tadf['iterations'] == 3 and tadf['vision']['psnr'] > 5
@@ -53,8 +75,17 @@ def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp
     runs = {}
     for source in ('files', 'stereo'):
         out = tmp_path / source
-        result = run('tadf-eval', small_phantom, '--method', 'direct', '--depth-source', source,
-                     '--out', out, timeout=300)
+        result = run(
+            'tadf-eval',
+            small_phantom,
+            '--method',
+            'direct',
+            '--depth-source',
+            source,
+            '--out',
+            out,
+            timeout=300,
+        )
         assert result.returncode == 0, result.stderr
         runs[source] = json.loads((out / 'metrics.json').read_text())[0]
     stereo, files = runs['stereo'], runs['files']
@@ -63,7 +94,9 @@ def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp
     assert np.isfinite(stereo['ground_truth']['all']['rmse_mm'])
     # each is also scored against the depth source it did not use
     assert (files['independent_depth']['source'], stereo['independent_depth']['source']) == (
-        'stereo', 'files')
+        'stereo',
+        'files',
+    )
     assert files['independent_depth']['samples'] > 0 and stereo['independent_depth']['samples'] > 0
 
 
@@ -72,21 +105,39 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
     sequence.mkdir()
     for name in ('images', 'depth', 'masks', 'calibration.yaml'):
         (sequence / name).symlink_to(small_phantom / name)
-    result = run('tadf-eval', sequence, '--method', 'direct', '--depth-source', 'stereo',
-                 '--out', tmp_path / 'o')
+    result = run(
+        'tadf-eval',
+        sequence,
+        '--method',
+        'direct',
+        '--depth-source',
+        'stereo',
+        '--out',
+        tmp_path / 'o',
+    )
     assert result.returncode != 0 and 'needs right/ images' in result.stderr
     result = run('tadf-eval', sequence, '--method', 'direct', '--out', tmp_path / 'files')
     assert result.returncode == 0, result.stderr
-    assert 'independent_depth' not in json.loads((tmp_path / 'files' / 'metrics.json')
-                                                 .read_text())[0]
-    result = run('tadf-eval', small_phantom, '--depth-source', 'stereo',
-                 '--stereo-disparities', '50', '--out', tmp_path / 'o')
+    assert (
+        'independent_depth' not in json.loads((tmp_path / 'files' / 'metrics.json').read_text())[0]
+    )
+    result = run(
+        'tadf-eval',
+        small_phantom,
+        '--depth-source',
+        'stereo',
+        '--stereo-disparities',
+        '50',
+        '--out',
+        tmp_path / 'o',
+    )
     assert result.returncode != 0 and 'multiple of 16' in result.stderr
 
 
 @pytest.mark.slow
-def test_tadf_eval_places_points_without_reference_depth_on_the_model_surface(small_phantom,
-                                                                               tmp_path):
+def test_tadf_eval_places_points_without_reference_depth_on_the_model_surface(
+    small_phantom, tmp_path
+):
     sequence = tmp_path / 'holed'
     sequence.mkdir()
     for entry in small_phantom.iterdir():
@@ -99,8 +150,18 @@ def test_tadf_eval_places_points_without_reference_depth_on_the_model_surface(sm
             depth[:, :40] = 0  # the reference frame without depth in its left quarter
         cv2.imwrite(str(sequence / 'depth' / path.name), depth)
     out = tmp_path / 'eval'
-    result = run('tadf-eval', sequence, '--method', 'direct', 'tadf', '--iterations', '10',
-                 '--out', out, timeout=600)
+    result = run(
+        'tadf-eval',
+        sequence,
+        '--method',
+        'direct',
+        'tadf',
+        '--iterations',
+        '10',
+        '--out',
+        out,
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     direct = DeformationExport.load(out / 'direct_noise0' / 'deformation.npz')
     tadf = DeformationExport.load(out / 'tadf_noise0' / 'deformation.npz')

@@ -31,14 +31,27 @@ pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
 TRACKER = node_args('tracker.yaml', *SMALL_GRID)
-DEFORMATION = node_args('deformation.yaml', '-p', 'model.width:=32',
-                        '-p', 'model.rays_per_batch:=256')
+DEFORMATION = node_args(
+    'deformation.yaml', '-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256'
+)
 
 
 def _play(bag, *options):
-    return start('tadf-play', bag, '--rate', '0.5', '--topics', *NODE_INPUTS,
-                 '--wait-for-subscribers', '20', '--subscribers', *NODE_SUBSCRIBERS,
-                 '--delay', '2', *options)
+    return start(
+        'tadf-play',
+        bag,
+        '--rate',
+        '0.5',
+        '--topics',
+        *NODE_INPUTS,
+        '--wait-for-subscribers',
+        '20',
+        '--subscribers',
+        *NODE_SUBSCRIBERS,
+        '--delay',
+        '2',
+        *options,
+    )
 
 
 def _x_ref(data):
@@ -49,11 +62,17 @@ def _x_ref(data):
 @pytest.mark.slow
 def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path):
     node, executor = ros_node
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    collector = Collector(
+        node,
+        {POINTS: 'sensor_msgs/msg/PointCloud2', DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'},
+    )
     checkpoint = tmp_path / 'autosave.pt'
-    autosave = ['-p', f'checkpoint.save_path:={checkpoint}',
-                '-p', 'checkpoint.autosave_period_s:=1.0']
+    autosave = [
+        '-p',
+        f'checkpoint.save_path:={checkpoint}',
+        '-p',
+        'checkpoint.autosave_period_s:=1.0',
+    ]
     tracker = start('tadf-tracker', *TRACKER)
     deformation = start('tadf-deformation', *DEFORMATION, *autosave)
     logs = []
@@ -67,20 +86,29 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
         deformation.kill()
         deformation.wait(timeout=10)
         started = time.monotonic()
-        deformation = start('tadf-deformation', *DEFORMATION, *autosave,
-                            '-p', f'checkpoint.resume_path:={checkpoint}')
+        deformation = start(
+            'tadf-deformation',
+            *DEFORMATION,
+            *autosave,
+            '-p',
+            f'checkpoint.resume_path:={checkpoint}',
+        )
 
         def resumed_node_sees_tracker():  # the killed node's last reports had published frames
-            return (collector.last_status('tadf_deformation').get('frames_published') == '0'
-                    and collector.deformation_sees_tracker())
+            return (
+                collector.last_status('tadf_deformation').get('frames_published') == '0'
+                and collector.deformation_sees_tracker()
+            )
 
         assert spin_until(executor, resumed_node_sees_tracker, 30), stop(deformation)
         ready = time.monotonic() - started
         second = _play(phantom_bag, '--start-offset', '0.37')  # frames 6-11
         assert spin_until(executor, lambda: collector.count(POINTS) >= 7, 60), stop(deformation)
-        print(f'the resumed node reported the tracker matched {ready:.1f} s after its start and '
-              f'published {time.monotonic() - started:.1f} s after it (the player waits 2 s '
-              'before it plays)')
+        print(
+            f'the resumed node reported the tracker matched {ready:.1f} s after its start and '
+            f'published {time.monotonic() - started:.1f} s after it (the player waits 2 s '
+            'before it plays)'
+        )
         assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 30)
         assert second.wait(timeout=30) == 0
     finally:
@@ -95,21 +123,28 @@ def test_a_killed_node_resumes_from_its_autosave(phantom_bag, ros_node, tmp_path
         np.testing.assert_allclose(resumed[known], x_ref[0][known], atol=1e-6)
 
 
-def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_path,
-                                                                            ros_node):
+def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_path, ros_node):
     node, executor = ros_node
     broken = tmp_path / 'broken.pt'
     broken.write_bytes(b'PK\x03\x04 a truncated zip, not a checkpoint')
-    result = run('tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}',
-                 timeout=60)
+    result = run(
+        'tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}', timeout=60
+    )
     assert result.returncode == 2
     message = result.stderr.strip().splitlines()
     assert len(message) == 1 and str(broken) in message[0], result.stderr
-    fresh = start('tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}',
-                  '-p', 'checkpoint.start_fresh_if_unreadable:=true')
+    fresh = start(
+        'tadf-deformation',
+        *DEFORMATION,
+        '-p',
+        f'checkpoint.resume_path:={broken}',
+        '-p',
+        'checkpoint.start_fresh_if_unreadable:=true',
+    )
     try:
-        assert spin_until(executor, lambda: node.count_subscribers(
-            '/endoscope/tracking/displacement') >= 1, 30), stop(fresh)
+        assert spin_until(
+            executor, lambda: node.count_subscribers('/endoscope/tracking/displacement') >= 1, 30
+        ), stop(fresh)
     finally:
         log = stop(fresh)
     assert 'starting fresh' in log and str(broken) in log
@@ -122,7 +157,7 @@ def _inet_sockets(pid: int) -> list[tuple[str, int]]:
         with contextlib.suppress(OSError):
             target = os.readlink(fd)
             if target.startswith('socket:['):
-                inodes.add(target[len('socket:['):-1])
+                inodes.add(target[len('socket:[') : -1])
     found = []
     for protocol in ('tcp', 'tcp6', 'udp', 'udp6'):
         table = Path(f'/proc/{pid}/net/{protocol}')
@@ -133,20 +168,29 @@ def _inet_sockets(pid: int) -> list[tuple[str, int]]:
     return found
 
 
-PARTICIPANT = ('import rclpy, sys, time; rclpy.init(); node = rclpy.create_node("plain"); '
-               'print("up", flush=True); time.sleep(60)')
+PARTICIPANT = (
+    'import rclpy, sys, time; rclpy.init(); node = rclpy.create_node("plain"); '
+    'print("up", flush=True); time.sleep(60)'
+)
 
 
 def test_the_nodes_open_no_sockets_beyond_those_of_a_dds_participant(ros_node):
     node, executor = ros_node
-    plain = subprocess.Popen([sys.executable, '-c', PARTICIPANT], stdout=subprocess.PIPE,
-                             text=True)
-    nodes = {'tadf-tracker': start('tadf-tracker', *TRACKER),
-             'tadf-deformation': start('tadf-deformation', *DEFORMATION)}
+    plain = subprocess.Popen([sys.executable, '-c', PARTICIPANT], stdout=subprocess.PIPE, text=True)
+    nodes = {
+        'tadf-tracker': start('tadf-tracker', *TRACKER),
+        'tadf-deformation': start('tadf-deformation', *DEFORMATION),
+    }
     try:
         assert plain.stdout.readline().strip() == 'up'
-        assert spin_until(executor, lambda: node.count_publishers(POINTS) >= 1 and
-                          node.count_publishers('/endoscope/tracking/displacement') >= 1, 60)
+        assert spin_until(
+            executor,
+            lambda: (
+                node.count_publishers(POINTS) >= 1
+                and node.count_publishers('/endoscope/tracking/displacement') >= 1
+            ),
+            60,
+        )
         time.sleep(2)  # the participants' discovery is under way: all sockets are open
         participant = _inet_sockets(plain.pid)
         opened = {name: _inet_sockets(process.pid) for name, process in nodes.items()}

@@ -20,14 +20,15 @@ STRIDE = 8
 
 def _reference_depth() -> np.ndarray:
     v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
-    return (0.075 + 0.01 * (u - 80) / 160 + 0.002 * np.sin(u / 25) * np.cos(v / 20)
-            ).astype(np.float32)
+    return (0.075 + 0.01 * (u - 80) / 160 + 0.002 * np.sin(u / 25) * np.cos(v / 20)).astype(
+        np.float32
+    )
 
 
 def _motion(points: np.ndarray, amount: float) -> np.ndarray:
     """A smooth 3D displacement (m) of reference points: a lateral shift, a bulge in depth."""
     x, y = points[:, 0], points[:, 1]
-    bulge = np.exp(-((x - 0.005) ** 2 + y ** 2) / (2 * 0.015 ** 2))
+    bulge = np.exp(-((x - 0.005) ** 2 + y**2) / (2 * 0.015**2))
     return amount * np.stack([0.4 + 0.1 * bulge, -0.2 + 0 * x, -0.6 * bulge], 1)
 
 
@@ -57,8 +58,14 @@ def scene():
 
 def _fitter(scene, x_ref=None) -> FrameFitter:
     uv, depth, reference, _ = scene
-    return FrameFitter(uv, reference if x_ref is None else x_ref, depth,
-                       np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11))
+    return FrameFitter(
+        uv,
+        reference if x_ref is None else x_ref,
+        depth,
+        np.zeros(len(uv), bool),
+        INTRINSICS,
+        FitConfig(node_columns=11),
+    )
 
 
 def _errors(delta: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -72,8 +79,7 @@ def _warm(fitter: FrameFitter, frames, upto: int) -> None:
 
 def _inside(uv: np.ndarray) -> np.ndarray:
     """Points away from the border (the motion moves those on it out of the image)."""
-    return ((uv[:, 0] > 8) & (uv[:, 0] < WIDTH - 8) & (uv[:, 1] > 8)
-            & (uv[:, 1] < HEIGHT - 8))
+    return (uv[:, 0] > 8) & (uv[:, 0] < WIDTH - 8) & (uv[:, 1] > 8) & (uv[:, 1] < HEIGHT - 8)
 
 
 def _near(uv: np.ndarray, centre: tuple[float, float], radius: float) -> np.ndarray:
@@ -100,7 +106,7 @@ def test_a_bad_track_does_not_move_its_neighbours(scene):
     bad = field.copy()
     centre = (uv[40, 0], uv[40, 1])
     u0, v0 = int(centre[0]), int(centre[1])
-    bad[v0 - 2:v0 + 3, u0 - 2:u0 + 3] += np.float32([12.0, -9.0])
+    bad[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3] += np.float32([12.0, -9.0])
     fitter = _fitter(scene)
     _warm(fitter, frames, 3)
     result = fitter.fit(bad, depth)
@@ -144,8 +150,7 @@ def test_points_without_depth_or_with_wrong_depth_follow_their_neighbours(scene,
             field[region] = np.nan
         result = fitter.fit(field, damaged)
     truth = frames[-1][2]
-    inside = ((uv[:, 0] >= u0) & (uv[:, 0] < u0 + 32)
-              & (uv[:, 1] >= 40) & (uv[:, 1] < 72))
+    inside = (uv[:, 0] >= u0) & (uv[:, 0] < u0 + 32) & (uv[:, 1] >= 40) & (uv[:, 1] < 72)
     assert inside.sum() >= 12 and np.isfinite(result.delta[inside]).all()
     assert np.percentile(_errors(result.delta, truth)[inside], 95) < 0.4e-3
     if hole == 'moving_depth_hole':
@@ -185,17 +190,25 @@ def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
 
 def test_the_session_goes_on_through_a_frame_without_depth(scene):
     uv, depth, _, frames = scene
-    session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE),
-                                 print)
+    session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
     rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     estimates = []
     for index, (field, depth_t, _) in enumerate(frames):
         if index == 2:
             depth_t = np.full_like(depth_t, np.nan)
-        estimates.append(session.process(InputFrame(
-            stamp_ns=10**9 * (index + 1), frame_id='camera', rgb=rgb,
-            excluded=np.zeros((HEIGHT, WIDTH), bool), intrinsics=INTRINSICS,
-            depth_m=depth if index == 0 else depth_t, displacement=field)))
+        estimates.append(
+            session.process(
+                InputFrame(
+                    stamp_ns=10**9 * (index + 1),
+                    frame_id='camera',
+                    rgb=rgb,
+                    excluded=np.zeros((HEIGHT, WIDTH), bool),
+                    intrinsics=INTRINSICS,
+                    depth_m=depth if index == 0 else depth_t,
+                    displacement=field,
+                )
+            )
+        )
     assert session.frames_without_depth == 1
     assert [e.source for e in estimates] == ['fit'] * 4
     assert np.isfinite(estimates[2].delta).all() and np.isfinite(estimates[2].sigma).all()

@@ -23,8 +23,10 @@ from ros_helpers import (
     stop,
 )
 
-pytestmark = [pytest.mark.ros,
-              pytest.mark.skipif(os.geteuid() != 0, reason='mounting a small tmpfs needs root')]
+pytestmark = [
+    pytest.mark.ros,
+    pytest.mark.skipif(os.geteuid() != 0, reason='mounting a small tmpfs needs root'),
+]
 
 POINTS = '/endoscope/deformation/points'
 
@@ -33,8 +35,11 @@ POINTS = '/endoscope/deformation/points'
 def full_disk(path, size: str):
     """A tmpfs of ``size`` at ``path``, unmounted afterwards."""
     path.mkdir()
-    subprocess.run(['mount', '-t', 'tmpfs', '-o', f'size={size}', 'tmpfs', str(path)],
-                   check=True, capture_output=True)
+    subprocess.run(
+        ['mount', '-t', 'tmpfs', '-o', f'size={size}', 'tmpfs', str(path)],
+        check=True,
+        capture_output=True,
+    )
     try:
         yield path
     finally:
@@ -42,8 +47,18 @@ def full_disk(path, size: str):
 
 
 def _play(bag, *subscribers):
-    return start('tadf-play', bag, '--topics', *NODE_INPUTS, '--wait-for-subscribers', '30',
-                 '--subscribers', *subscribers, '--delay', '1')
+    return start(
+        'tadf-play',
+        bag,
+        '--topics',
+        *NODE_INPUTS,
+        '--wait-for-subscribers',
+        '30',
+        '--subscribers',
+        *subscribers,
+        '--delay',
+        '1',
+    )
 
 
 def test_the_recorder_stops_with_one_line_on_a_full_disk(phantom_bag, tmp_path):
@@ -56,8 +71,7 @@ def test_the_recorder_stops_with_one_line_on_a_full_disk(phantom_bag, tmp_path):
         finally:
             output = stop(recorder) + stop(player)
         assert recorder.returncode == 2, output
-        errors = [line for line in output.splitlines()
-                                          if line.startswith('tadf-record:')]
+        errors = [line for line in output.splitlines() if line.startswith('tadf-record:')]
         assert len(errors) == 1 and 'No space left on device' in errors[0], output
         bag = open_bag(disk / 'bag')
         try:
@@ -70,25 +84,43 @@ def test_the_recorder_stops_with_one_line_on_a_full_disk(phantom_bag, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(phantom_bag, tmp_path,
-                                                                      ros_node):
+def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(
+    phantom_bag, tmp_path, ros_node
+):
     node, executor = ros_node
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    collector = Collector(
+        node,
+        {POINTS: 'sensor_msgs/msg/PointCloud2', DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'},
+    )
     with full_disk(tmp_path / 'disk', '64k') as disk:
         tracker = start('tadf-tracker', *node_args('tracker.yaml', *SMALL_GRID))
-        deformation = start('tadf-deformation', *node_args(
-            'deformation.yaml', '-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256',
-            '-p', f'checkpoint.save_path:={disk / "model.pt"}',
-            '-p', 'checkpoint.autosave_period_s:=1.0', '-p', f'export.ply_dir:={disk}',
-            '-p', 'mesh.publish_rate_hz:=0.0', '-p', 'diagnostics_period_s:=0.3'))
+        deformation = start(
+            'tadf-deformation',
+            *node_args(
+                'deformation.yaml',
+                '-p',
+                'model.width:=32',
+                '-p',
+                'model.rays_per_batch:=256',
+                '-p',
+                f'checkpoint.save_path:={disk / "model.pt"}',
+                '-p',
+                'checkpoint.autosave_period_s:=1.0',
+                '-p',
+                f'export.ply_dir:={disk}',
+                '-p',
+                'mesh.publish_rate_hz:=0.0',
+                '-p',
+                'diagnostics_period_s:=0.3',
+            ),
+        )
         try:
             # a frame published before the node matched the tracker's publisher would be lost
-            assert spin_until(executor, collector.deformation_sees_tracker, 30), \
-                stop(deformation)
+            assert spin_until(executor, collector.deformation_sees_tracker, 30), stop(deformation)
             player = _play(phantom_bag, *NODE_SUBSCRIBERS)
-            assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 90), \
-                stop(deformation)
+            assert spin_until(executor, lambda: collector.count(POINTS) >= 12, 90), stop(
+                deformation
+            )
             assert player.wait(timeout=30) == 0
             spin_until(executor, lambda: False, 3.0)  # one more autosave period and report
         finally:

@@ -25,24 +25,31 @@ REFERENCE = '/endoscope/tracking/reference'
 COMMON = ['-p', 'diagnostics_period_s:=0.3', '-p', 'sync.slop_s:=0.004']
 TRACKER = node_args('tracker.yaml', *SMALL_GRID, *COMMON)
 DEFORMATION = node_args('deformation.yaml', *COMMON, '-p', 'model.enabled:=false')
-TOPICS = {'image': ('/endoscope/left/image_rect', 'sensor_msgs/msg/Image'),
-          'camera_info': ('/endoscope/left/camera_info', 'sensor_msgs/msg/CameraInfo'),
-          'depth': ('/endoscope/depth/image', 'sensor_msgs/msg/Image'),
-          'mask': ('/endoscope/mask/image', 'sensor_msgs/msg/Image')}
+TOPICS = {
+    'image': ('/endoscope/left/image_rect', 'sensor_msgs/msg/Image'),
+    'camera_info': ('/endoscope/left/camera_info', 'sensor_msgs/msg/CameraInfo'),
+    'depth': ('/endoscope/depth/image', 'sensor_msgs/msg/Image'),
+    'mask': ('/endoscope/mask/image', 'sensor_msgs/msg/Image'),
+}
 SECOND = 10**9
 
 
 def _good(sequence, frame, stamp):
-    return {'camera_info': intrinsics_to_camera_info(sequence.intrinsics, stamp_ns=stamp,
-                                                     frame_id=FRAME),
-            'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME),
-            'depth': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
-            'mask': array_to_image(frame.tool_mask.astype(np.uint8) * 255, 'mono8',
-                                   stamp_ns=stamp, frame_id=FRAME)}
+    return {
+        'camera_info': intrinsics_to_camera_info(
+            sequence.intrinsics, stamp_ns=stamp, frame_id=FRAME
+        ),
+        'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME),
+        'depth': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
+        'mask': array_to_image(
+            frame.tool_mask.astype(np.uint8) * 255, 'mono8', stamp_ns=stamp, frame_id=FRAME
+        ),
+    }
 
 
 def _bad_kinds(sequence, frame, stamp, previous_stamp):
     """kind -> (messages of one set, the cause the deformation node counts it under)."""
+
     def variant(**changes):
         messages = _good(sequence, frame, changes.pop('stamp', stamp))
         messages.update(changes)
@@ -59,60 +66,102 @@ def _bad_kinds(sequence, frame, stamp, previous_stamp):
     big = CameraIntrinsics.pinhole(4096, 4096, 3000, 3000, 2048, 2048)
     depth = frame.depth_m.copy()
     return {
-        'wrong encoding': (variant(image=array_to_image(
-            frame.rgb[..., 0].astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)),
-            'image_encoding'),
+        'wrong encoding': (
+            variant(
+                image=array_to_image(
+                    frame.rgb[..., 0].astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME
+                )
+            ),
+            'image_encoding',
+        ),
         'data shorter than step x height': (variant(image=short), 'image_short'),
         'zero-size image': (variant(image=empty), 'image_empty'),
         # a frame without valid depth is estimated from its tracks, and counted
-        'depth all NaN': (variant(depth=array_to_image(np.full_like(depth, np.nan), '32FC1',
-                                                       stamp_ns=stamp, frame_id=FRAME)),
-                          WITHOUT_DEPTH),
-        'depth inf and negative': (variant(depth=array_to_image(
-            np.where(np.arange(depth.size).reshape(depth.shape) % 2, np.inf, -1.0).astype(
-                np.float32), '32FC1', stamp_ns=stamp, frame_id=FRAME)), WITHOUT_DEPTH),
-        'depth of another size': (variant(depth=array_to_image(depth[:-8], '32FC1',
-                                                               stamp_ns=stamp, frame_id=FRAME)),
-                                  'size_mismatch'),
+        'depth all NaN': (
+            variant(
+                depth=array_to_image(
+                    np.full_like(depth, np.nan), '32FC1', stamp_ns=stamp, frame_id=FRAME
+                )
+            ),
+            WITHOUT_DEPTH,
+        ),
+        'depth inf and negative': (
+            variant(
+                depth=array_to_image(
+                    np.where(np.arange(depth.size).reshape(depth.shape) % 2, np.inf, -1.0).astype(
+                        np.float32
+                    ),
+                    '32FC1',
+                    stamp_ns=stamp,
+                    frame_id=FRAME,
+                )
+            ),
+            WITHOUT_DEPTH,
+        ),
+        'depth of another size': (
+            variant(depth=array_to_image(depth[:-8], '32FC1', stamp_ns=stamp, frame_id=FRAME)),
+            'size_mismatch',
+        ),
         'camera_info all zero': (variant(camera_info=uncalibrated), 'camera_info'),
-        'mask of another size': (variant(mask=array_to_image(
-            np.zeros((10, 10), np.uint8), 'mono8', stamp_ns=stamp, frame_id=FRAME)),
-            'size_mismatch'),
+        'mask of another size': (
+            variant(
+                mask=array_to_image(
+                    np.zeros((10, 10), np.uint8), 'mono8', stamp_ns=stamp, frame_id=FRAME
+                )
+            ),
+            'size_mismatch',
+        ),
         'stamp zero': (variant(stamp=0), 'stale'),
         'stamp an hour back': (variant(stamp=stamp - 3600 * SECOND), 'stale'),
         'duplicated stamp': (variant(stamp=previous_stamp), 'stale'),
-        '4096 x 4096 image': (variant(
-            image=array_to_image(np.zeros((4096, 4096), np.uint8), 'mono8', stamp_ns=stamp,
-                                 frame_id=FRAME),
-            camera_info=intrinsics_to_camera_info(big, stamp_ns=stamp, frame_id=FRAME)),
-            'size_mismatch'),
+        '4096 x 4096 image': (
+            variant(
+                image=array_to_image(
+                    np.zeros((4096, 4096), np.uint8), 'mono8', stamp_ns=stamp, frame_id=FRAME
+                ),
+                camera_info=intrinsics_to_camera_info(big, stamp_ns=stamp, frame_id=FRAME),
+            ),
+            'size_mismatch',
+        ),
     }
 
 
 WITHOUT_DEPTH = 'frames_without_depth'
 
 
-def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_phantom,
-                                                                       ros_node):
+def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_phantom, ros_node):
     from rclpy.qos import QoSProfile
 
     node, executor = ros_node
     sequence = EndoNerfSequence(small_phantom, clean=False)
     frames = list(sequence)
     good_stamps = [5000 * SECOND + i * SECOND // 15 for i in range(len(frames))]
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
-                                 REFERENCE: 'std_msgs/msg/Header',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
-    publishers = {name: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=50))
-                  for name, (topic, msgtype) in TOPICS.items()}
+    collector = Collector(
+        node,
+        {
+            POINTS: 'sensor_msgs/msg/PointCloud2',
+            REFERENCE: 'std_msgs/msg/Header',
+            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+        },
+    )
+    publishers = {
+        name: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=50))
+        for name, (topic, msgtype) in TOPICS.items()
+    }
     tracker = start('tadf-tracker', *TRACKER)
     deformation = start('tadf-deformation', *DEFORMATION)
     expected = {}
     published = list(good_stamps)  # and the frames without depth
     try:
-        assert spin_until(executor, lambda: publishers['image'].get_subscription_count() >= 2
-                          and publishers['depth'].get_subscription_count() >= 1
-                          and collector.deformation_sees_tracker(), 30), stop(deformation)
+        assert spin_until(
+            executor,
+            lambda: (
+                publishers['image'].get_subscription_count() >= 2
+                and publishers['depth'].get_subscription_count() >= 1
+                and collector.deformation_sees_tracker()
+            ),
+            30,
+        ), stop(deformation)
         spin_until(executor, lambda: False, 1.5)
 
         def send(messages, pause_s=0.12):
@@ -147,16 +196,21 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     assert expected_warning in logs[0]  # the gap was noticed, and nothing else happened
     clouds = [deserialize(d, 'sensor_msgs/msg/PointCloud2') for d in collector.messages[POINTS]]
     assert [stamp_ns(c) for c in clouds] == sorted(published), logs
-    references = [stamp_ns(deserialize(d, 'std_msgs/msg/Header'))
-                  for d in collector.messages[REFERENCE]]
+    references = [
+        stamp_ns(deserialize(d, 'std_msgs/msg/Header')) for d in collector.messages[REFERENCE]
+    ]
     assert references == [good_stamps[0]], logs  # no glitching stamp reset it
     values = {name: collector.last_status(name) for name in ('tadf_tracker', 'tadf_deformation')}
     # a set the tracker skips never reaches the deformation node (it lacks a displacement)
     for kind, cause in expected.items():
         key = {'stale': 'sync_dropped_stale', WITHOUT_DEPTH: WITHOUT_DEPTH}.get(
-            cause, f'skipped.{cause}')
+            cause, f'skipped.{cause}'
+        )
         assert any(int(node_values.get(key, 0)) >= 1 for node_values in values.values()), (
-            kind, key, values)
+            kind,
+            key,
+            values,
+        )
     for node_values in values.values():
         assert int(node_values['sync_dropped_stale']) >= 3
         assert int(node_values['time_jumps_back']) == 0

@@ -6,30 +6,70 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BASE = {'tadf_ros.errors', 'tadf_ros.contract', 'tadf_ros.camera', 'tadf_ros.torch_device',
-        'tadf_ros.resources'}
+BASE = {
+    'tadf_ros.errors',
+    'tadf_ros.contract',
+    'tadf_ros.camera',
+    'tadf_ros.torch_device',
+    'tadf_ros.resources',
+}
 # layer -> the layers it may import (besides BASE and itself)
 ALLOWED = {
     'tadf_ros.geometry': set(),
     'tadf_ros.tracking': {'tadf_ros.geometry'},
     'tadf_ros.model': {'tadf_ros.geometry'},
     'tadf_ros.data': {'tadf_ros.geometry'},
-    'tadf_ros.pipeline': {'tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model',
-                          'tadf_ros.data'},
-    'tadf_ros.evaluation': {'tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model',
-                            'tadf_ros.data'},
+    'tadf_ros.pipeline': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+    },
+    'tadf_ros.evaluation': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+    },
     'msg_adapters': set(),
     'bags': {'msg_adapters', 'tadf_ros.data', 'tadf_ros.ros.dds'},
-    'tadf_ros.ros': {'tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model',
-                     'tadf_ros.data', 'tadf_ros.pipeline', 'msg_adapters'},
-    'tadf_ros.nodes': {'tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model',
-                       'tadf_ros.data', 'tadf_ros.pipeline', 'tadf_ros.ros', 'msg_adapters'},
-    'tadf_ros.cli': {'tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model',
-                     'tadf_ros.data', 'tadf_ros.pipeline', 'tadf_ros.evaluation', 'tadf_ros.ros',
-                     'msg_adapters', 'bags'},
+    'tadf_ros.ros': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+        'tadf_ros.pipeline',
+        'msg_adapters',
+    },
+    'tadf_ros.nodes': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+        'tadf_ros.pipeline',
+        'tadf_ros.ros',
+        'msg_adapters',
+    },
+    'tadf_ros.cli': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+        'tadf_ros.pipeline',
+        'tadf_ros.evaluation',
+        'tadf_ros.ros',
+        'msg_adapters',
+        'bags',
+    },
 }
-ROS_FREE = ['tadf_ros.geometry', 'tadf_ros.tracking', 'tadf_ros.model', 'tadf_ros.data',
-            'tadf_ros.pipeline', 'tadf_ros.evaluation']
+ROS_FREE = [
+    'tadf_ros.geometry',
+    'tadf_ros.tracking',
+    'tadf_ros.model',
+    'tadf_ros.data',
+    'tadf_ros.pipeline',
+    'tadf_ros.evaluation',
+]
 
 
 def _modules() -> dict[str, Path]:
@@ -57,8 +97,11 @@ def _imports(path: Path) -> set[str]:
 def _layer(module: str) -> str | None:
     if module in BASE or module == 'tadf_ros':
         return None
-    return max((layer for layer in ALLOWED if module == layer or module.startswith(layer + '.')),
-               key=len, default=None)
+    return max(
+        (layer for layer in ALLOWED if module == layer or module.startswith(layer + '.')),
+        key=len,
+        default=None,
+    )
 
 
 def test_every_module_belongs_to_a_layer():
@@ -76,8 +119,9 @@ def test_imports_point_down_the_layers():
         else:
             allowed_prefixes = BASE | ALLOWED[layer] | {layer, 'tadf_ros'}
         for imported in _imports(path) & set(modules):
-            if imported in allowed_prefixes or any(imported.startswith(p + '.')
-                                                   for p in allowed_prefixes - {'tadf_ros'}):
+            if imported in allowed_prefixes or any(
+                imported.startswith(p + '.') for p in allowed_prefixes - {'tadf_ros'}
+            ):
                 continue
             wrong.append(f'{name} imports {imported}')
     assert not wrong, '\n'.join(wrong)
@@ -85,16 +129,22 @@ def test_imports_point_down_the_layers():
 
 def test_no_import_cycles_between_modules():
     modules = _modules()
-    graph = {name: {i for i in _imports(path) if i in modules and i != name
-                    and not name.startswith(i + '.')}
-             for name, path in modules.items()}
+    graph = {
+        name: {
+            i for i in _imports(path) if i in modules and i != name and not name.startswith(i + '.')
+        }
+        for name, path in modules.items()
+    }
     state: dict[str, int] = {}
 
     def visit(node: str, trail: list[str]) -> list[str] | None:
         state[node] = 1
         for successor in sorted(graph[node]):
-            if state.get(successor) == 1 and not successor.startswith(node + '.') \
-                    and modules[successor].name != '__init__.py':
+            if (
+                state.get(successor) == 1
+                and not successor.startswith(node + '.')
+                and modules[successor].name != '__init__.py'
+            ):
                 return [*trail, node, successor]
             if successor not in state:
                 cycle = visit(successor, [*trail, node])
@@ -110,13 +160,17 @@ def test_no_import_cycles_between_modules():
 
 
 def test_the_core_imports_neither_rclpy_nor_rosbags():
-    modules = [m for m in _modules() if any(m == layer or m.startswith(layer + '.')
-                                            for layer in ROS_FREE)]
-    code = ('import importlib, sys\n'
-            f'for name in {modules!r}:\n    importlib.import_module(name)\n'
-            'print(sorted({m.split(".")[0] for m in sys.modules} & {"rclpy", "rosbags", '
-            '"msg_adapters", "bags"}))')
-    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            timeout=120, cwd=ROOT)
+    modules = [
+        m for m in _modules() if any(m == layer or m.startswith(layer + '.') for layer in ROS_FREE)
+    ]
+    code = (
+        'import importlib, sys\n'
+        f'for name in {modules!r}:\n    importlib.import_module(name)\n'
+        'print(sorted({m.split(".")[0] for m in sys.modules} & {"rclpy", "rosbags", '
+        '"msg_adapters", "bags"}))'
+    )
+    result = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == '[]', result.stdout

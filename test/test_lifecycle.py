@@ -19,10 +19,24 @@ INTRINSICS = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
 
 
 def _args(params_file: str, *overrides: str) -> list[str]:
-    return ['--ros-args', '--params-file', str(PARAMS / params_file), '-r', '__ns:=/endoscope',
-            '-p', 'lifecycle.autostart:=false', '-p', 'qos.reliability:=reliable',
-            '-p', 'inputs.use_mask:=false', '-p', 'grid.rows:=4', '-p', 'grid.cols:=4',
-            *overrides]
+    return [
+        '--ros-args',
+        '--params-file',
+        str(PARAMS / params_file),
+        '-r',
+        '__ns:=/endoscope',
+        '-p',
+        'lifecycle.autostart:=false',
+        '-p',
+        'qos.reliability:=reliable',
+        '-p',
+        'inputs.use_mask:=false',
+        '-p',
+        'grid.rows:=4',
+        '-p',
+        'grid.cols:=4',
+        *overrides,
+    ]
 
 
 def _transition(node, executor, name: str, transition: str) -> bool:
@@ -54,12 +68,21 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
     from rclpy.qos import QoSProfile
 
     node, executor = ros_node
-    collector = Collector(node, {KEYPOINTS: 'sensor_msgs/msg/PointCloud2',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
-    image = node.create_publisher(rclpy_class('sensor_msgs/msg/Image'),
-                                  '/endoscope/left/image_rect', QoSProfile(depth=10))
-    info = node.create_publisher(rclpy_class('sensor_msgs/msg/CameraInfo'),
-                                 '/endoscope/left/camera_info', QoSProfile(depth=10))
+    collector = Collector(
+        node,
+        {
+            KEYPOINTS: 'sensor_msgs/msg/PointCloud2',
+            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+        },
+    )
+    image = node.create_publisher(
+        rclpy_class('sensor_msgs/msg/Image'), '/endoscope/left/image_rect', QoSProfile(depth=10)
+    )
+    info = node.create_publisher(
+        rclpy_class('sensor_msgs/msg/CameraInfo'),
+        '/endoscope/left/camera_info',
+        QoSProfile(depth=10),
+    )
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (*SIZE, 3), dtype=np.uint8)
     stamp = [10**9]
@@ -67,17 +90,24 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
     def send(frames: int) -> None:
         for _ in range(frames):
             stamp[0] += 10**8
-            info.publish(serialize(intrinsics_to_camera_info(INTRINSICS, stamp_ns=stamp[0],
-                                                             frame_id='camera')))
-            image.publish(serialize(array_to_image(rgb, 'rgb8', stamp_ns=stamp[0],
-                                                   frame_id='camera')))
+            info.publish(
+                serialize(
+                    intrinsics_to_camera_info(INTRINSICS, stamp_ns=stamp[0], frame_id='camera')
+                )
+            )
+            image.publish(
+                serialize(array_to_image(rgb, 'rgb8', stamp_ns=stamp[0], frame_id='camera'))
+            )
             spin_until(executor, lambda: False, 0.1)
 
     tracker = start('tadf-tracker', *_args('tracker.yaml'))
     try:
         assert _state(node, executor, 'tadf_tracker') == 'unconfigured'
-        assert spin_until(executor, lambda: collector.last_status('tadf_tracker').get(
-            'lifecycle_state') == 'unconfigured', 10)
+        assert spin_until(
+            executor,
+            lambda: collector.last_status('tadf_tracker').get('lifecycle_state') == 'unconfigured',
+            10,
+        )
         send(3)
         assert collector.count(KEYPOINTS) == 0
         assert _transition(node, executor, 'tadf_tracker', 'configure')
@@ -87,16 +117,20 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
         assert collector.count(KEYPOINTS) == 0  # configured, not publishing
         assert _transition(node, executor, 'tadf_tracker', 'activate')
         send(4)
-        assert spin_until(executor, lambda: collector.count(KEYPOINTS) >= 3, 10), (
-            str(collector.last_status('tadf_tracker')))
+        assert spin_until(executor, lambda: collector.count(KEYPOINTS) >= 3, 10), str(
+            collector.last_status('tadf_tracker')
+        )
         assert _transition(node, executor, 'tadf_tracker', 'deactivate')
         spin_until(executor, lambda: False, 0.5)
         published = collector.count(KEYPOINTS)
         send(3)
         spin_until(executor, lambda: False, 0.5)
         assert collector.count(KEYPOINTS) == published
-        assert spin_until(executor, lambda: int(collector.last_status('tadf_tracker').get(
-            'frames_while_inactive', 0)) >= 3, 10)
+        assert spin_until(
+            executor,
+            lambda: int(collector.last_status('tadf_tracker').get('frames_while_inactive', 0)) >= 3,
+            10,
+        )
         assert _transition(node, executor, 'tadf_tracker', 'cleanup')
         assert _state(node, executor, 'tadf_tracker') == 'unconfigured'
         assert spin_until(executor, lambda: image.get_subscription_count() == 0, 10)
@@ -112,13 +146,21 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
     assert 'incompatible QoS' not in capfd.readouterr().err
 
 
-def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigured(ros_node,
-                                                                                 tmp_path):
+def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigured(
+    ros_node, tmp_path
+):
     node, executor = ros_node
     missing = tmp_path / 'missing.pt'
-    deformation = start('tadf-deformation', *_args(
-        'deformation.yaml', '-p', 'model.enabled:=false',
-        '-p', f'checkpoint.resume_path:={missing}'))
+    deformation = start(
+        'tadf-deformation',
+        *_args(
+            'deformation.yaml',
+            '-p',
+            'model.enabled:=false',
+            '-p',
+            f'checkpoint.resume_path:={missing}',
+        ),
+    )
     try:
         assert not _transition(node, executor, 'tadf_deformation', 'configure')
         assert _state(node, executor, 'tadf_deformation') == 'unconfigured'
@@ -131,8 +173,15 @@ def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigure
 def test_autostart_off_and_a_failed_configure_at_start_exit_cleanly():
     from ros_helpers import run
 
-    result = run('tadf-deformation', '--ros-args', '-p', 'model.enabled:=false',
-                 '-p', 'checkpoint.resume_path:=/nonexistent/checkpoint.pt', timeout=60)
+    result = run(
+        'tadf-deformation',
+        '--ros-args',
+        '-p',
+        'model.enabled:=false',
+        '-p',
+        'checkpoint.resume_path:=/nonexistent/checkpoint.pt',
+        timeout=60,
+    )
     assert result.returncode == 2, result.stderr
     assert result.stderr.strip().count('\n') == 0 and 'error:' in result.stderr, result.stderr
 
@@ -141,17 +190,31 @@ def test_qos_is_overridden_per_topic_the_ros_way(ros_node):
     from rclpy.qos import ReliabilityPolicy
 
     node, executor = ros_node
-    tracker = start('tadf-tracker', '--ros-args', '-r', '__ns:=/endoscope', '-p',
-                    'qos_overrides./endoscope/left/image_rect.subscription.reliability:=reliable',
-                    '-p', 'qos_overrides./endoscope/tracking/keypoints.publisher.depth:=3')
+    tracker = start(
+        'tadf-tracker',
+        '--ros-args',
+        '-r',
+        '__ns:=/endoscope',
+        '-p',
+        'qos_overrides./endoscope/left/image_rect.subscription.reliability:=reliable',
+        '-p',
+        'qos_overrides./endoscope/tracking/keypoints.publisher.depth:=3',
+    )
     try:
+
         def infos(topic: str, kind: str) -> list:
             getter = getattr(node, f'get_{kind}_info_by_topic')
             return [i for i in getter(topic) if i.node_name == 'tadf_tracker']
 
-        assert spin_until(executor, lambda: infos('/endoscope/left/image_rect', 'subscriptions')
-                          and infos('/endoscope/mask/image', 'subscriptions')
-                          and infos(KEYPOINTS, 'publishers'), 20)
+        assert spin_until(
+            executor,
+            lambda: (
+                infos('/endoscope/left/image_rect', 'subscriptions')
+                and infos('/endoscope/mask/image', 'subscriptions')
+                and infos(KEYPOINTS, 'publishers')
+            ),
+            20,
+        )
         image = infos('/endoscope/left/image_rect', 'subscriptions')[0].qos_profile
         mask = infos('/endoscope/mask/image', 'subscriptions')[0].qos_profile
         assert image.reliability == ReliabilityPolicy.RELIABLE

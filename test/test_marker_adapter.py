@@ -20,16 +20,19 @@ COLORS = RNG.integers(0, 256, (9, 3), dtype=np.uint8)
 
 
 def test_numpy_cdr_is_byte_identical_to_rosbags_serialisation():
-    message = mesh_marker(VERTICES, FACES, COLORS, stamp_ns=3_000_000_007, frame_id='cam',
-                          ns='mesh', marker_id=4)
-    assert mesh_marker_cdr(VERTICES, FACES, COLORS, stamp_ns=3_000_000_007, frame_id='cam',
-                           ns='mesh', marker_id=4) == serialize(message)
+    message = mesh_marker(
+        VERTICES, FACES, COLORS, stamp_ns=3_000_000_007, frame_id='cam', ns='mesh', marker_id=4
+    )
+    assert mesh_marker_cdr(
+        VERTICES, FACES, COLORS, stamp_ns=3_000_000_007, frame_id='cam', ns='mesh', marker_id=4
+    ) == serialize(message)
 
 
 @pytest.mark.parametrize('flavour', [ROSBAGS, RCLPY], ids=lambda f: f.name)
 def test_marker_follows_the_contract(flavour):
-    data = serialize(mesh_marker(VERTICES, FACES, COLORS, stamp_ns=5, frame_id='cam',
-                                 flavour=flavour))
+    data = serialize(
+        mesh_marker(VERTICES, FACES, COLORS, stamp_ns=5, frame_id='cam', flavour=flavour)
+    )
     message = deserialize(data, 'visualization_msgs/msg/Marker')
     assert message.type == message.TRIANGLE_LIST
     assert len(message.points) == len(message.colors) == 3 * len(FACES)
@@ -44,10 +47,22 @@ def test_marker_follows_the_contract(flavour):
 
 
 def test_empty_mesh_round_trips():
-    data = mesh_marker_cdr(np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3), np.uint8),
-                           stamp_ns=1, frame_id='cam')
-    assert data == serialize(mesh_marker(np.zeros((0, 3)), np.zeros((0, 3), int),
-                                         np.zeros((0, 3), np.uint8), stamp_ns=1, frame_id='cam'))
+    data = mesh_marker_cdr(
+        np.zeros((0, 3)),
+        np.zeros((0, 3), int),
+        np.zeros((0, 3), np.uint8),
+        stamp_ns=1,
+        frame_id='cam',
+    )
+    assert data == serialize(
+        mesh_marker(
+            np.zeros((0, 3)),
+            np.zeros((0, 3), int),
+            np.zeros((0, 3), np.uint8),
+            stamp_ns=1,
+            frame_id='cam',
+        )
+    )
     assert len(mesh_from_marker_cdr(data).points) == 0
 
 
@@ -57,5 +72,6 @@ def test_bad_meshes_are_rejected():
     with pytest.raises(MessageConversionError, match='vertex_colors'):
         mesh_marker_cdr(VERTICES, FACES, COLORS[:3], stamp_ns=0, frame_id='c')
     with pytest.raises(MessageConversionError, match='ends early'):
-        mesh_from_marker_cdr(mesh_marker_cdr(VERTICES, FACES, COLORS, stamp_ns=0,
-                                             frame_id='c')[:100])
+        mesh_from_marker_cdr(
+            mesh_marker_cdr(VERTICES, FACES, COLORS, stamp_ns=0, frame_id='c')[:100]
+        )

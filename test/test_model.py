@@ -21,11 +21,18 @@ def phantom_frames(small_phantom):
 
 
 def _trainer(frames, config) -> Trainer:
-    trainer = Trainer.for_reference(config, frames[0].intrinsics, frames[0].depth_m, 0,
-                                    frames[0].excluded, recent_ray_fraction=0.0)
+    trainer = Trainer.for_reference(
+        config,
+        frames[0].intrinsics,
+        frames[0].depth_m,
+        0,
+        frames[0].excluded,
+        recent_ray_fraction=0.0,
+    )
     for index, frame in enumerate(frames):
-        trainer.add_frame(index * 66_666_667, frame.rgb, frame.depth_m, frame.excluded,
-                          frame.displacement)
+        trainer.add_frame(
+            index * 66_666_667, frame.rgb, frame.depth_m, frame.excluded, frame.displacement
+        )
     return trainer
 
 
@@ -62,14 +69,14 @@ def _rigid_scene(shift_px: float, frames: int = 4):
     rng = np.random.default_rng(0)
     width, height = 64, 48
     intrinsics = CameraIntrinsics.pinhole(width, height, 60.0, 60.0, 31.5, 23.5)
-    texture = cv2.GaussianBlur(rng.integers(0, 256, (height, 3 * width, 3)).astype(np.uint8),
-                               (0, 0), 1.5)
+    texture = cv2.GaussianBlur(
+        rng.integers(0, 256, (height, 3 * width, 3)).astype(np.uint8), (0, 0), 1.5
+    )
     depth = np.full((height, width), 0.08, np.float32)
     images, fields = [], []
     for t in range(frames):
         matrix = np.float32([[1, 0, -width + shift_px * t], [0, 1, 0]])
-        images.append(cv2.warpAffine(texture, matrix, (width, height),
-                                     flags=cv2.INTER_LINEAR))
+        images.append(cv2.warpAffine(texture, matrix, (width, height), flags=cv2.INTER_LINEAR))
         fields.append(np.full((height, width, 2), [shift_px * t, 0.0], np.float32))
     return intrinsics, depth, images, fields
 
@@ -82,8 +89,7 @@ def test_tadf_recovers_a_known_rigid_shift_better_than_zero():
     assert _rigid_shift_error(config, shift_px=1.5, iterations=200) < 0.25
 
 
-def _rigid_shift_error(config, shift_px: float, iterations: int,
-                       later_depth: bool = True) -> float:
+def _rigid_shift_error(config, shift_px: float, iterations: int, later_depth: bool = True) -> float:
     """Median error, as a share of the shift, of the deformation at the last frame; without
     ``later_depth`` only the reference frame has depth."""
     intrinsics, depth, images, fields = _rigid_scene(shift_px=shift_px)
@@ -91,8 +97,9 @@ def _rigid_shift_error(config, shift_px: float, iterations: int,
     excluded = np.zeros(depth.shape, bool)
     no_depth = np.full_like(depth, np.nan)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
-        trainer.add_frame(t * 10**8, image, depth if t == 0 or later_depth else no_depth,
-                          excluded, field)
+        trainer.add_frame(
+            t * 10**8, image, depth if t == 0 or later_depth else no_depth, excluded, field
+        )
     for _ in range(iterations):
         trainer.step()
     uv = regular_query_grid(64, 48, 8)
@@ -125,15 +132,15 @@ def test_track_supervision_starts_the_model_where_the_tracks_are(method):
     assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
 
 
-
 def test_track_pairs_take_reference_depths_where_the_reference_has_none():
     intrinsics, depth, images, fields = _rigid_scene(shift_px=1.0)
     left_unknown = depth.copy()
     left_unknown[:, :32] = np.nan
     trainer = Trainer.for_reference(small_model_config(train_scale=1.0), intrinsics, depth, 0)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
-        trainer.add_frame(t * 10**8, image, left_unknown if t == 0 else depth,
-                          np.zeros(depth.shape, bool), field)
+        trainer.add_frame(
+            t * 10**8, image, left_unknown if t == 0 else depth, np.zeros(depth.shape, bool), field
+        )
     buffer, generator = trainer.buffer, torch.Generator().manual_seed(0)
     pixels = buffer.reference_pixels_without_depth()
     assert len(pixels) == 32 * 48
@@ -144,12 +151,14 @@ def test_track_pairs_take_reference_depths_where_the_reference_has_none():
     both = buffer.sample_track_pairs(4096, generator, model_depth)
     left = (both.x_ref - buffer.origin)[:, 0] < 0
     assert 0.3 < left.float().mean() < 0.7
-    torch.testing.assert_close((both.x_ref - buffer.origin)[left, 2],
-                               torch.full((int(left.sum()),), 0.5))
+    torch.testing.assert_close(
+        (both.x_ref - buffer.origin)[left, 2], torch.full((int(left.sum()),), 0.5)
+    )
     trainer.config.loss.track, trainer.config.loss.track_model_depth_from = 1.0, 0
     trainer.config.loss.track_model_depth_every = 1
     for _ in range(3):  # each step places those pixels on the model's surface first
         assert np.isfinite(trainer.step()['track'])
+
 
 @pytest.mark.slow
 def test_track_pairs_without_depth_in_the_later_frames_take_the_model_s_depth():
@@ -157,11 +166,19 @@ def test_track_pairs_without_depth_in_the_later_frames_take_the_model_s_depth():
     values = small_model_config(train_scale=1.0, learning_rate=3e-3).to_dict()
     values['loss']['track'] = 1.0
     values['loss']['track_model_depth'] = False
-    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100,
-                              later_depth=False) > 0.5  # no pair has depth at both ends
+    assert (
+        _rigid_shift_error(
+            TADFConfig.from_dict(values), shift_px=3.0, iterations=100, later_depth=False
+        )
+        > 0.5
+    )  # no pair has depth at both ends
     values['loss']['track_model_depth'] = True
-    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100,
-                              later_depth=False) < 0.25
+    assert (
+        _rigid_shift_error(
+            TADFConfig.from_dict(values), shift_px=3.0, iterations=100, later_depth=False
+        )
+        < 0.25
+    )
 
 
 @pytest.mark.slow
@@ -174,13 +191,13 @@ def test_the_reference_surface_meets_the_measured_depth(phantom_frames):
     reference = phantom_frames[0]
     depth = np.where(reference.excluded, np.nan, reference.depth_m)
     uv = regular_query_grid(160, 128, 8)
-    x_ref = depth_to_points(depth, reference.intrinsics)[uv[:, 1].astype(int),
-                                                        uv[:, 0].astype(int)]
+    x_ref = depth_to_points(depth, reference.intrinsics)[uv[:, 1].astype(int), uv[:, 0].astype(int)]
     known = np.isfinite(x_ref).all(axis=1)
     hidden = known & (np.arange(len(uv)) % 2 == 0)
     on_instrument = hidden & (np.arange(len(uv)) % 4 == 0)
-    filled = trainer.query().with_surface_points(uv, np.where(hidden[:, None], np.nan, x_ref),
-                                                 on_instrument)
+    filled = trainer.query().with_surface_points(
+        uv, np.where(hidden[:, None], np.nan, x_ref), on_instrument
+    )
     shown = known & ~hidden
     np.testing.assert_array_equal(filled[shown], x_ref[shown])
     assert np.isnan(filled[on_instrument]).all()
@@ -201,12 +218,14 @@ def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_
     assert restored.extras == {'note': 'kept'} and restored.iteration == 3
     uv = regular_query_grid(160, 128, 16)
     x_ref = depth_to_points(frames[0].depth_m, frames[0].intrinsics)[
-        uv[:, 1].astype(int), uv[:, 0].astype(int)]
+        uv[:, 1].astype(int), uv[:, 0].astype(int)
+    ]
     field = frames[5].displacement
-    np.testing.assert_array_equal(trainer.deformation(x_ref, 5 * 66_666_667, field),
-                                  restored.deformation(x_ref, 5 * 66_666_667, field))
-    np.testing.assert_array_equal(trainer.render(0, None, 0.1)[0],
-                                  restored.render(0, None, 0.1)[0])
+    np.testing.assert_array_equal(
+        trainer.deformation(x_ref, 5 * 66_666_667, field),
+        restored.deformation(x_ref, 5 * 66_666_667, field),
+    )
+    np.testing.assert_array_equal(trainer.render(0, None, 0.1)[0], restored.render(0, None, 0.1)[0])
     assert trainer.step() == restored.step()
 
 
@@ -218,7 +237,8 @@ def test_endosurf_is_the_same_model_without_tracks(phantom_frames):
     assert np.isfinite(losses['total'])
     tadf = _trainer(phantom_frames, small_model_config())
     assert sum(p.numel() for p in tadf.model.deformation.parameters()) > sum(
-        p.numel() for p in trainer.model.deformation.parameters())
+        p.numel() for p in trainer.model.deformation.parameters()
+    )
 
 
 def test_config_yaml_round_trip_and_errors(tmp_path):
@@ -244,9 +264,15 @@ def test_the_frame_buffer_keeps_the_reference_and_the_newest_frames(phantom_fram
 
 
 def test_export_follows_the_contract(tmp_path):
-    export = DeformationExport(uv=np.zeros((5, 2)), x_ref=np.zeros((5, 3)),
-                               frame_index=np.arange(3), stamp_ns=np.arange(3) * 10,
-                               delta=np.full((3, 5, 3), np.nan), method='direct', causal=True)
+    export = DeformationExport(
+        uv=np.zeros((5, 2)),
+        x_ref=np.zeros((5, 3)),
+        frame_index=np.arange(3),
+        stamp_ns=np.arange(3) * 10,
+        delta=np.full((3, 5, 3), np.nan),
+        method='direct',
+        causal=True,
+    )
     loaded = DeformationExport.load(export.save(tmp_path / 'deformation.npz'))
     with np.load(tmp_path / 'deformation.npz') as data:
         assert data['uv'].dtype == np.float32 and data['delta'].dtype == np.float32
@@ -254,9 +280,15 @@ def test_export_follows_the_contract(tmp_path):
         assert str(data['method']) == 'direct' and bool(data['causal'])
     assert loaded.method == 'direct' and loaded.causal and loaded.delta.shape == (3, 5, 3)
     with pytest.raises(ValueError, match='delta'):
-        DeformationExport(uv=np.zeros((5, 2)), x_ref=np.zeros((5, 3)),
-                          frame_index=np.arange(3), stamp_ns=np.arange(3),
-                          delta=np.zeros((3, 4, 3)), method='tadf', causal=False)
+        DeformationExport(
+            uv=np.zeros((5, 2)),
+            x_ref=np.zeros((5, 3)),
+            frame_index=np.arange(3),
+            stamp_ns=np.arange(3),
+            delta=np.zeros((3, 4, 3)),
+            method='tadf',
+            causal=False,
+        )
 
 
 def test_metrics_on_hand_made_arrays():
@@ -269,8 +301,10 @@ def test_metrics_on_hand_made_arrays():
     other[0, 0] = 0.5
     assert psnr(np.full((4, 4, 3), 0.5), other, mask) == float('inf')
     assert ssim(image, image) == pytest.approx(1.0)
-    assert ssim(image, np.clip(image + 0.2 * np.random.default_rng(1).normal(
-        size=image.shape), 0, 1)) < 0.9
+    assert (
+        ssim(image, np.clip(image + 0.2 * np.random.default_rng(1).normal(size=image.shape), 0, 1))
+        < 0.9
+    )
     cloud = np.stack(np.meshgrid(np.arange(10.0), np.arange(10.0), [0.0]), -1).reshape(-1, 3)
     cloud *= 0.01
     mse, maxse = point_cloud_errors(cloud[:20] + [0, 0, 0.001], cloud)
@@ -303,7 +337,8 @@ def test_lpips_from_a_weights_file(tmp_path):
 
 
 def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_state(
-        phantom_frames, tmp_path):
+    phantom_frames, tmp_path
+):
     import time
 
     import torch
@@ -313,9 +348,12 @@ def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_st
 
     trainer = _trainer(phantom_frames[:3], small_model_config())
     errors = []
-    background = BackgroundTrainer(lambda: trainer, BackgroundSchedule(
-        takeover_iterations=2, snapshot_every=5, mesh_every=0, nice=0), np.zeros((1, 3)),
-        errors.append)
+    background = BackgroundTrainer(
+        lambda: trainer,
+        BackgroundSchedule(takeover_iterations=2, snapshot_every=5, mesh_every=0, nice=0),
+        np.zeros((1, 3)),
+        errors.append,
+    )
     try:
         deadline = time.monotonic() + 60
         while background.progress.iteration < 6 and time.monotonic() < deadline:
@@ -357,10 +395,15 @@ def test_the_track_lookup_reads_p_hat_at_the_reference_pixel_of_the_point():
     reference = np.array([10.0, 20.0, 40.0])
     now = 1.2 * reference
     depth = 0.08
-    x_o = np.stack([(now - intrinsics.cx) / intrinsics.fx * depth,
-                    np.zeros(3), np.full(3, depth)], -1) / normalisation.scale
-    p_hat = lookup(torch.as_tensor(x_o, dtype=torch.float32)[:, None], torch.zeros(3,
-                                                                                  dtype=torch.long))
+    x_o = (
+        np.stack(
+            [(now - intrinsics.cx) / intrinsics.fx * depth, np.zeros(3), np.full(3, depth)], -1
+        )
+        / normalisation.scale
+    )
+    p_hat = lookup(
+        torch.as_tensor(x_o, dtype=torch.float32)[:, None], torch.zeros(3, dtype=torch.long)
+    )
     np.testing.assert_allclose(p_hat[:, 0, 0].numpy(), 0.2 * reference, atol=0.02)
 
 

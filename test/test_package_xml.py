@@ -15,30 +15,42 @@ from conftest import shared_dir
 ROOT = Path(__file__).resolve().parents[1]
 # imported module -> the rosdep key that provides it
 MODULE_KEYS = {
-    'numpy': 'python3-numpy', 'cv2': 'python3-opencv', 'scipy': 'python3-scipy',
-    'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib', 'skimage': 'python3-skimage',
-    'torch': 'python3-torch', 'trimesh': 'python3-trimesh-pip',
-    'rosbags': 'python3-rosbags-pip', 'mcap': 'mcap-ros2-support', 'rclpy': 'rclpy',
-    'rcl_interfaces': 'rcl_interfaces', 'ament_index_python': 'ament_index_python',
-    'sensor_msgs': 'sensor_msgs', 'visualization_msgs': 'visualization_msgs',
-    'std_msgs': 'std_msgs', 'geometry_msgs': 'geometry_msgs',
-    'diagnostic_msgs': 'diagnostic_msgs', 'std_srvs': 'std_srvs',
-    'builtin_interfaces': 'builtin_interfaces', 'launch': 'launch', 'launch_ros': 'launch_ros',
+    'numpy': 'python3-numpy',
+    'cv2': 'python3-opencv',
+    'scipy': 'python3-scipy',
+    'yaml': 'python3-yaml',
+    'matplotlib': 'python3-matplotlib',
+    'skimage': 'python3-skimage',
+    'torch': 'python3-torch',
+    'trimesh': 'python3-trimesh-pip',
+    'rosbags': 'python3-rosbags-pip',
+    'mcap': 'mcap-ros2-support',
+    'rclpy': 'rclpy',
+    'rcl_interfaces': 'rcl_interfaces',
+    'ament_index_python': 'ament_index_python',
+    'sensor_msgs': 'sensor_msgs',
+    'visualization_msgs': 'visualization_msgs',
+    'std_msgs': 'std_msgs',
+    'geometry_msgs': 'geometry_msgs',
+    'diagnostic_msgs': 'diagnostic_msgs',
+    'std_srvs': 'std_srvs',
+    'builtin_interfaces': 'builtin_interfaces',
+    'launch': 'launch',
+    'launch_ros': 'launch_ros',
 }
 OWN = {'tadf_ros', 'msg_adapters', 'bags'}
 
 
 def _dependencies() -> dict[str, str]:
     root = ElementTree.parse(ROOT / 'package.xml').getroot()
-    return {element.text.strip(): element.tag for element in root
-            if element.tag.endswith('depend')}
+    return {element.text.strip(): element.tag for element in root if element.tag.endswith('depend')}
 
 
 @pytest.fixture(scope='module')
 def rosdep_keys() -> tuple[dict, set[str]]:
     folder = shared_dir() / 'rosdep'
     if not (folder / 'base.yaml').is_file():
-        pytest.skip(f'{folder} is missing: set TADF_SHARED to the project\'s shared folder')
+        pytest.skip(f"{folder} is missing: set TADF_SHARED to the project's shared folder")
     keys = {}
     for name in ('base.yaml', 'python.yaml'):
         keys.update(yaml.safe_load((folder / name).read_text()))

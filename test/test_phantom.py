@@ -37,13 +37,18 @@ def test_ground_truth_tracks_land_on_the_rendered_texture(exact_phantom):
 def test_ground_truth_agrees_with_depth_and_intrinsics(exact_phantom):
     _, sequence, gt = exact_phantom
     k = sequence.intrinsics
-    v, u = np.mgrid[0:EXACT.height, 0:EXACT.width]
+    v, u = np.mgrid[0 : EXACT.height, 0 : EXACT.width]
     depth0 = sequence.frame(0).depth_m
     reference = np.stack([(u - k.cx) / k.fx * depth0, (v - k.cy) / k.fy * depth0, depth0], -1)
     for t in (5, 9):
         moved = reference + gt['deformation'][t]
-        projected = np.stack([k.fx * moved[..., 0] / moved[..., 2] + k.cx,
-                              k.fy * moved[..., 1] / moved[..., 2] + k.cy], -1)
+        projected = np.stack(
+            [
+                k.fx * moved[..., 0] / moved[..., 2] + k.cx,
+                k.fy * moved[..., 1] / moved[..., 2] + k.cy,
+            ],
+            -1,
+        )
         visible = np.asarray(gt['visible'][t])
         # depth PNGs are rounded to 1 mm, which moves a back-projected point by < 0.01 px here
         assert np.abs(projected - gt['tracks'][t])[visible].max() < 0.05
@@ -74,10 +79,12 @@ def test_same_seed_same_scene_other_seed_other_scene():
 def test_noise_highlights_and_texture_poor_options_change_the_output():
     base = PhantomConfig(frames=2, width=64, height=48, seed=1)
     plain = render(PhantomScene(base), 1)
-    shiny = render(PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1,
-                                              highlights=True)), 1)
-    poor = render(PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1,
-                                             texture_poor=True)), 1)
+    shiny = render(
+        PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1, highlights=True)), 1
+    )
+    poor = render(
+        PhantomScene(PhantomConfig(frames=2, width=64, height=48, seed=1, texture_poor=True)), 1
+    )
     assert (shiny.rgb.astype(int) - plain.rgb >= 0).all()
     assert not np.array_equal(poor.rgb, plain.rgb)
 

@@ -13,9 +13,14 @@ from msg_adapters import (
     unpack_rgb,
 )
 
-PADDED = np.dtype({'names': ['x', 'y', 'z', 'rgb', 'label', 'normal'],
-                   'formats': ['<f4', '<f4', '<f4', '<f4', 'u1', ('<f4', (3,))],
-                   'offsets': [0, 4, 8, 16, 20, 24], 'itemsize': 40})
+PADDED = np.dtype(
+    {
+        'names': ['x', 'y', 'z', 'rgb', 'label', 'normal'],
+        'formats': ['<f4', '<f4', '<f4', '<f4', 'u1', ('<f4', (3,))],
+        'offsets': [0, 4, 8, 16, 20, 24],
+        'itemsize': 40,
+    }
+)
 
 
 def _points(count: int) -> np.ndarray:
@@ -36,8 +41,7 @@ def test_round_trip_keeps_offsets_padding_and_counts(flavour):
     assert message.point_step == 40 and message.row_step == 40 * 33
     assert [f.offset for f in message.fields] == [0, 4, 8, 16, 20, 24]
     assert message.fields[-1].count == 3 and message.is_dense
-    decoded = pointcloud_to_array(deserialize(serialize(message),
-                                              'sensor_msgs/msg/PointCloud2'))
+    decoded = pointcloud_to_array(deserialize(serialize(message), 'sensor_msgs/msg/PointCloud2'))
     for name in PADDED.names:
         np.testing.assert_array_equal(decoded[name], points[name])
 
@@ -53,11 +57,20 @@ def test_organised_cloud_and_nan_make_it_not_dense():
 def test_big_endian_cloud_is_read():
     dtype = np.dtype([('x', '>f4'), ('i', '>u4')])
     points = np.array([(1.5, 7), (-2.0, 70000)], dtype)
-    fields = [ROSBAGS.new('sensor_msgs/msg/PointField', name='x', offset=0, datatype=7, count=1),
-              ROSBAGS.new('sensor_msgs/msg/PointField', name='i', offset=4, datatype=6, count=1)]
-    message = ROSBAGS.new('sensor_msgs/msg/PointCloud2', height=1, width=2, fields=fields,
-                          is_bigendian=True, point_step=8, row_step=16,
-                          data=np.frombuffer(points.tobytes(), np.uint8))
+    fields = [
+        ROSBAGS.new('sensor_msgs/msg/PointField', name='x', offset=0, datatype=7, count=1),
+        ROSBAGS.new('sensor_msgs/msg/PointField', name='i', offset=4, datatype=6, count=1),
+    ]
+    message = ROSBAGS.new(
+        'sensor_msgs/msg/PointCloud2',
+        height=1,
+        width=2,
+        fields=fields,
+        is_bigendian=True,
+        point_step=8,
+        row_step=16,
+        data=np.frombuffer(points.tobytes(), np.uint8),
+    )
     decoded = pointcloud_to_array(message)
     assert decoded['x'].tolist() == [1.5, -2.0] and decoded['i'].tolist() == [7, 70000]
 

@@ -29,8 +29,18 @@ def _some_frames(clip: Path, out: Path, frames: slice) -> Path:
 def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
     clip = _some_frames(hamlyn_invivo, tmp_path / 'clip', slice(FRAMES))
     out = tmp_path / 'demo'
-    result = run('tadf-demo', '--input', clip, '--out', out, '--train-after', '0',
-                 '--deformation-param', 'model.enabled:=false', timeout=300)
+    result = run(
+        'tadf-demo',
+        '--input',
+        clip,
+        '--out',
+        out,
+        '--train-after',
+        '0',
+        '--deformation-param',
+        'model.enabled:=false',
+        timeout=300,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'no mask topic' in result.stdout
     with AnyReader([out / 'input_bag'], default_typestore=TYPESTORE) as reader:
@@ -62,8 +72,19 @@ def test_tadf_eval_scores_all_three_methods_on_real_frames(hamlyn_invivo, tmp_pa
     # last frame's point cloud recursed without end (a segmentation fault)
     clip = _some_frames(hamlyn_invivo, tmp_path / 'clip', slice(-FRAMES, None))
     out = tmp_path / 'eval'
-    result = run('tadf-eval', clip, '--method', 'direct', 'tadf', 'endosurf', '--iterations', '3',
-                 '--out', out, timeout=300)
+    result = run(
+        'tadf-eval',
+        clip,
+        '--method',
+        'direct',
+        'tadf',
+        'endosurf',
+        '--iterations',
+        '3',
+        '--out',
+        out,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
     assert [m['method'] for m in metrics] == ['direct', 'tadf', 'endosurf']

@@ -25,8 +25,9 @@ POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
 DIAGNOSTICS = '/diagnostics'
 TRACKER = node_args('tracker.yaml', *SMALL_GRID, '-p', 'diagnostics_period_s:=0.3')
-DEFORMATION = node_args('deformation.yaml', '-p', 'diagnostics_period_s:=0.3',
-                        '-p', 'model.enabled:=false')
+DEFORMATION = node_args(
+    'deformation.yaml', '-p', 'diagnostics_period_s:=0.3', '-p', 'model.enabled:=false'
+)
 FRAME_S = 1 / 15
 
 
@@ -43,34 +44,53 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
     from std_srvs.srv import Trigger
 
     node, executor = ros_node
-    collector = Collector(node, {POINTS: 'sensor_msgs/msg/PointCloud2',
-                                 REFERENCE: 'std_msgs/msg/Header',
-                                 DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'})
+    collector = Collector(
+        node,
+        {
+            POINTS: 'sensor_msgs/msg/PointCloud2',
+            REFERENCE: 'std_msgs/msg/Header',
+            DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+        },
+    )
     logs = []
     phases = []  # (references received, clouds received) after each replay
 
     def play(first_frame, frames):
         offset = max(first_frame - 0.5, 0) * FRAME_S
-        player = start('tadf-play', phantom_bag, '--rate', '0.5', '--start-offset',
-                       f'{offset:.4f}', '--duration',
-                       f'{(first_frame + frames - 0.5) * FRAME_S - offset:.4f}',
-                       '--topics', *NODE_INPUTS, '--wait-for-subscribers', '20', '--delay', '2',
-                       '--subscribers', *NODE_SUBSCRIBERS)
+        player = start(
+            'tadf-play',
+            phantom_bag,
+            '--rate',
+            '0.5',
+            '--start-offset',
+            f'{offset:.4f}',
+            '--duration',
+            f'{(first_frame + frames - 0.5) * FRAME_S - offset:.4f}',
+            '--topics',
+            *NODE_INPUTS,
+            '--wait-for-subscribers',
+            '20',
+            '--delay',
+            '2',
+            '--subscribers',
+            *NODE_SUBSCRIBERS,
+        )
         assert player.wait(timeout=60) == 0, stop(player)
         spin_until(executor, lambda: False, 1.0)
         phases.append((len(collector.messages[REFERENCE]), collector.count(POINTS)))
 
     def ready(count):
-        assert spin_until(executor, lambda: node.count_subscribers(
-            '/endoscope/left/image_rect') >= count, 30)
+        assert spin_until(
+            executor, lambda: node.count_subscribers('/endoscope/left/image_rect') >= count, 30
+        )
 
     tracker = start('tadf-tracker', *TRACKER)
     deformation = start('tadf-deformation', *DEFORMATION)
     try:
         ready(2)
-        play(0, 4)                                   # frames 0-3, reference 0
+        play(0, 4)  # frames 0-3, reference 0
         logs.append(stop(tracker))
-        tracker = start('tadf-tracker', *TRACKER)    # a restarted tracker: reference 5
+        tracker = start('tadf-tracker', *TRACKER)  # a restarted tracker: reference 5
         ready(2)
         play(5, 2)
         logs.append(stop(deformation))
@@ -81,9 +101,9 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         assert client.wait_for_service(timeout_sec=10)
         future = client.call_async(Trigger.Request())
         assert spin_until(executor, future.done, 10) and future.result().success
-        play(10, 2)                                  # reference 10
-        play(0, 4)                                   # the bag again: stamps jump back
-        play(0, 4)                                   # and again: the same reference stamp
+        play(10, 2)  # reference 10
+        play(0, 4)  # the bag again: stamps jump back
+        play(0, 4)  # and again: the same reference stamp
     finally:
         logs += [stop(deformation), stop(tracker)]
     references = _headers(collector.messages[REFERENCE])
@@ -106,27 +126,40 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
     assert by_phase[5].tolist() == stamps[:4], logs
     sequence = EndoNerfSequence(small_phantom, clean=False)
     p = sequence.intrinsics.p
-    phase_of = np.searchsorted([clouds_seen for _, clouds_seen in phases],
-                               np.arange(len(clouds)), side='right')
+    phase_of = np.searchsorted(
+        [clouds_seen for _, clouds_seen in phases], np.arange(len(clouds)), side='right'
+    )
     for stamp, cloud, phase in zip(published, clouds, phase_of, strict=True):
-        reference = stamps.index(_reference_of(stamp, references[:phases[phase][0]]))
+        reference = stamps.index(_reference_of(stamp, references[: phases[phase][0]]))
         points = pointcloud_to_array(cloud)
         x_ref = np.stack([points[n] - points['d' + n] for n in 'xyz'], -1)
         frame = sequence.frame(reference)
         depth = np.where(frame.tool_mask, np.nan, frame.depth_m)  # the node excludes the tool
         # the node's reference points take the robust mean of the depths around their pixel
-        z = robust_local_depth(depth, np.rint(points['v0']).astype(int),
-                               np.rint(points['u0']).astype(int), DEFAULT_DEPTH_RADIUS_PX)
+        z = robust_local_depth(
+            depth,
+            np.rint(points['v0']).astype(int),
+            np.rint(points['u0']).astype(int),
+            DEFAULT_DEPTH_RADIUS_PX,
+        )
         known = np.isfinite(x_ref).all(axis=1)
         assert known.mean() > 0.5
         np.testing.assert_allclose(x_ref[known, 2], z[known], atol=1e-6, err_msg=str(stamp))
-        np.testing.assert_allclose(x_ref[known, 0], (points['u0'][known] - p[0, 2]) / p[0, 0] *
-                                   z[known], atol=1e-6)
+        np.testing.assert_allclose(
+            x_ref[known, 0], (points['u0'][known] - p[0, 2]) / p[0, 0] * z[known], atol=1e-6
+        )
         if stamp == stamps[reference]:
             assert np.nanmax(np.abs([points['dx'], points['dy'], points['dz']])) < 1e-6
-    diagnostics = [deserialize(d, 'diagnostic_msgs/msg/DiagnosticArray')
-                   for d in collector.messages[DIAGNOSTICS]]
-    mismatched = [int(kv.value) for d in diagnostics for s in d.status
-                  if 'tadf_deformation' in s.name for kv in s.values
-                  if kv.key == 'skipped.reference_mismatch']
+    diagnostics = [
+        deserialize(d, 'diagnostic_msgs/msg/DiagnosticArray')
+        for d in collector.messages[DIAGNOSTICS]
+    ]
+    mismatched = [
+        int(kv.value)
+        for d in diagnostics
+        for s in d.status
+        if 'tadf_deformation' in s.name
+        for kv in s.values
+        if kv.key == 'skipped.reference_mismatch'
+    ]
     assert mismatched and max(mismatched) >= 1

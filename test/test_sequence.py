@@ -16,8 +16,7 @@ def test_reads_frames_in_numeric_order_with_metres_and_masks(small_phantom):
     valid = np.isfinite(frame.depth_m)
     assert np.nanmin(frame.depth_m) > 0.04 and np.nanmax(frame.depth_m) < 0.12
     assert not valid[frame.tool_mask].any()
-    raw = cv2.imread(str(small_phantom / 'depth' / 'frame-000005.depth.png'),
-                     cv2.IMREAD_UNCHANGED)
+    raw = cv2.imread(str(small_phantom / 'depth' / 'frame-000005.depth.png'), cv2.IMREAD_UNCHANGED)
     np.testing.assert_allclose(frame.depth_m[valid], raw[valid] / 1000.0, rtol=1e-6)
     assert sequence.intrinsics.fx == pytest.approx(569.47 / 4)
     assert sequence.baseline_m == pytest.approx(0.005)
@@ -34,8 +33,9 @@ def test_plain_numbered_names_and_intrinsics_from_poses_bounds(small_phantom, tm
     sequence = EndoNerfSequence(copy)
     assert sequence.keys == list(range(12)) and not sequence.has_right
     assert sequence.intrinsics.cx == pytest.approx((160 - 1) / 2)
-    np.testing.assert_array_equal(sequence.frame(10).rgb, EndoNerfSequence(small_phantom)
-                                  .frame(10).rgb)
+    np.testing.assert_array_equal(
+        sequence.frame(10).rgb, EndoNerfSequence(small_phantom).frame(10).rgb
+    )
 
 
 def test_a_sequence_without_masks_excludes_nothing(small_phantom, tmp_path):
@@ -79,8 +79,11 @@ def test_missing_folder_and_intrinsics_are_reported(small_phantom, tmp_path):
     with pytest.raises(SequenceError, match='is not a folder'):
         EndoNerfSequence(tmp_path / 'nothing')
     copy = tmp_path / 'nointrinsics'
-    shutil.copytree(small_phantom, copy, ignore=shutil.ignore_patterns(
-        'gt', 'poses_bounds.npy', 'calibration.yaml'))
+    shutil.copytree(
+        small_phantom,
+        copy,
+        ignore=shutil.ignore_patterns('gt', 'poses_bounds.npy', 'calibration.yaml'),
+    )
     with pytest.raises(SequenceError, match='poses_bounds.npy'):
         EndoNerfSequence(copy)
 

@@ -22,17 +22,26 @@ def frames(small_phantom):
     return phantom_input_frames(small_phantom)
 
 
-def _session(agreement_m: float, mesh_every: int = 0,
-             **changes) -> tuple[DeformationSession, list[Exception]]:
+def _session(
+    agreement_m: float, mesh_every: int = 0, **changes
+) -> tuple[DeformationSession, list[Exception]]:
     errors: list[Exception] = []
     changes.setdefault('training_process', False)
     changes.setdefault('takeover_image_agreement_px', 0.0)  # its own tests below
     changes.setdefault('model', small_model_config())
-    config = SessionConfig(points_stride_px=16, mesh_stride_px=8,
-                           schedule=BackgroundSchedule(takeover_iterations=2, snapshot_every=1,
-                                                       mesh_every=mesh_every,
-                                                       mesh_resolution=32, nice=0),
-                           takeover_agreement_m=agreement_m, **changes)
+    config = SessionConfig(
+        points_stride_px=16,
+        mesh_stride_px=8,
+        schedule=BackgroundSchedule(
+            takeover_iterations=2,
+            snapshot_every=1,
+            mesh_every=mesh_every,
+            mesh_resolution=32,
+            nice=0,
+        ),
+        takeover_agreement_m=agreement_m,
+        **changes,
+    )
     return DeformationSession(config, errors.append), errors
 
 
@@ -107,8 +116,9 @@ def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_truste
 def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):
     sources = {}
     for window in (3, 100):
-        session, errors = _session(agreement_m=1.0, takeover_image_agreement_px=1000.0,
-                                   takeover_window_frames=window)
+        session, errors = _session(
+            agreement_m=1.0, takeover_image_agreement_px=1000.0, takeover_window_frames=window
+        )
         try:
             _feed_until_model_ready(session, frames)
             sources[window] = [session.process(frame).source for frame in frames[4:12]]
@@ -122,8 +132,9 @@ def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):
 
 
 def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
-    session, errors = _session(agreement_m=1.0, takeover_image_agreement_px=1000.0,
-                               takeover_window_frames=2)
+    session, errors = _session(
+        agreement_m=1.0, takeover_image_agreement_px=1000.0, takeover_window_frames=2
+    )
     try:
         _feed_until_model_ready(session, frames)
         trusted = [session.process(frame).source for frame in frames[4:6]][-1]
@@ -140,14 +151,19 @@ def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
 @pytest.mark.slow
 def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
     hole = np.zeros(frames[0].shape, bool)
-    hole[:, :frames[0].shape[1] // 4] = True
+    hole[:, : frames[0].shape[1] // 4] = True
     instrument = np.zeros_like(hole)  # no depth there either: a tool in a stereo hole
-    instrument[:frames[0].shape[0] // 4, :frames[0].shape[1] // 8] = True
-    holed = [replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32),
-                     excluded=f.excluded | instrument) for f in frames]
+    instrument[: frames[0].shape[0] // 4, : frames[0].shape[1] // 8] = True
+    holed = [
+        replace(
+            f,
+            depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32),
+            excluded=f.excluded | instrument,
+        )
+        for f in frames
+    ]
     for fill in (True, False):
-        session, errors = _session(agreement_m=1.0, fill_without_depth=fill,
-                                   estimator='direct')
+        session, errors = _session(agreement_m=1.0, fill_without_depth=fill, estimator='direct')
         try:
             first = _feed_until_model_ready(session, holed)[0]
             deadline = time.monotonic() + 120
@@ -184,16 +200,16 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
         crashed.kill()
         crashed.join()
         deadline = time.monotonic() + 60
-        while (session.background._process is crashed or not errors) and \
-                time.monotonic() < deadline:
+        while (
+            session.background._process is crashed or not errors
+        ) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert errors and 'exited' in str(errors[0])
         restarted = session.background._process
         for frame in frames[6:9]:
             session.process(frame)
         iteration = session.statistics().model_iterations
-        while session.statistics().model_iterations <= iteration and \
-                time.monotonic() < deadline:
+        while session.statistics().model_iterations <= iteration and time.monotonic() < deadline:
             time.sleep(0.1)
         assert restarted.is_alive() and session.statistics().model_iterations > iteration
         assert session.process(frames[9]).source == 'model'
@@ -253,8 +269,9 @@ def _gone(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not Path('/proc').is_dir(), reason='reads /proc')
 def test_the_trainer_process_ends_when_its_node_is_killed():
-    node = subprocess.Popen([sys.executable, '-c', NODE_WITH_A_TRAINER], stdout=subprocess.PIPE,
-                            text=True)
+    node = subprocess.Popen(
+        [sys.executable, '-c', NODE_WITH_A_TRAINER], stdout=subprocess.PIPE, text=True
+    )
     try:
         trainer = int(node.stdout.readline())
         assert not _gone(trainer)
@@ -270,8 +287,9 @@ def test_the_trainer_process_ends_when_its_node_is_killed():
 @pytest.mark.slow
 def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_state(frames):
     # a learning rate that makes the second step's loss NaN, every time
-    session, errors = _session(agreement_m=1.0, training_process=True,
-                               model=small_model_config(learning_rate=1e8))
+    session, errors = _session(
+        agreement_m=1.0, training_process=True, model=small_model_config(learning_rate=1e8)
+    )
     try:
         for frame in frames[:4]:
             session.process(frame)

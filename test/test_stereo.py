@@ -12,8 +12,9 @@ def _phantom_stereo_depth():
     config = PhantomConfig(frames=3, width=320, height=256, seed=4)
     scene = PhantomScene(config)
     left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
-    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m,
-                         StereoConfig(num_disparities=48))
+    depth = stereo_depth(
+        left.rgb, right.rgb, config.intrinsics, config.baseline_m, StereoConfig(num_disparities=48)
+    )
     return config, left, depth
 
 
@@ -28,10 +29,10 @@ def test_stereo_depth_matches_the_phantom_depth():
 def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():
     config, left, depth = _phantom_stereo_depth()
     smallest = np.min(config.intrinsics.fx * config.baseline_m / left.depth_m)  # 16 px
-    seen = depth[:, int(smallest) + 10:48]  # within the disparity range, seen by both cameras
+    seen = depth[:, int(smallest) + 10 : 48]  # within the disparity range, seen by both cameras
     assert np.isfinite(seen).mean() > 0.9
-    assert np.nanmedian(np.abs(seen - left.depth_m[:, int(smallest) + 10:48])) < 0.001
-    assert np.isnan(depth[:, :int(smallest) - 2]).all()  # the right camera sees none of these
+    assert np.nanmedian(np.abs(seen - left.depth_m[:, int(smallest) + 10 : 48])) < 0.001
+    assert np.isnan(depth[:, : int(smallest) - 2]).all()  # the right camera sees none of these
 
 
 def test_stereo_needs_a_baseline_and_matching_sizes():

@@ -15,9 +15,21 @@ BENCH = Path(__file__).resolve().parents[1] / 'bench' / 'bench_start.py'
 
 @pytest.mark.parametrize('transport', ['raw', 'compressed'])
 def test_the_first_frames_of_a_stream_come_out(small_phantom, transport):
-    result = subprocess.run([sys.executable, str(BENCH), str(small_phantom), '--runs', '1',
-                             '--frames', '12', *(['--raw'] if transport == 'raw' else [])],
-                            capture_output=True, text=True, timeout=240)
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(BENCH),
+            str(small_phantom),
+            '--runs',
+            '1',
+            '--frames',
+            '12',
+            *(['--raw'] if transport == 'raw' else []),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     found = re.search(r'frame 0 out: (\w+); (\d+) of (\d+) out', result.stdout)
     assert found, result.stdout + result.stderr

@@ -8,8 +8,12 @@ MS = 1_000_000
 def _sync(streams=('image', 'depth', 'mask'), **kwargs):
     emitted = []
     jumps = []
-    sync = ApproximateTimeSync(streams, lambda stamp, msgs: emitted.append((stamp, msgs)),
-                               on_time_jump=lambda old, new: jumps.append((old, new)), **kwargs)
+    sync = ApproximateTimeSync(
+        streams,
+        lambda stamp, msgs: emitted.append((stamp, msgs)),
+        on_time_jump=lambda old, new: jumps.append((old, new)),
+        **kwargs,
+    )
     return sync, emitted, jumps
 
 
@@ -67,8 +71,9 @@ def test_a_loop_that_jumps_back_in_time_starts_over():
         assert not jumps
         sync.add('image', (1000 + i) * MS * 66, f'again {i}')
     assert jumps == [(1005 * MS * 66, 1000 * MS * 66)]
-    assert [m for _, m in emitted[6:]] == [{'image': f'again {i}', 'depth': f'again {i}'}
-                                          for i in range(3)]
+    assert [m for _, m in emitted[6:]] == [
+        {'image': f'again {i}', 'depth': f'again {i}'} for i in range(3)
+    ]
     assert sync.counters.time_jumps_back == 1 and sync.counters.dropped_stale == 0
 
 

@@ -20,37 +20,63 @@ from tadf_ros.evaluation.track_metrics import track_accuracy
 
 pytestmark = pytest.mark.ros
 
-NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope', '--params-file', str(PARAMS / 'tracker.yaml'),
-             '-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0',
-             '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50',
-             '-p', 'worker.queue_size:=50']
-OUTPUTS = {'/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
-           '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',
-           '/endoscope/tracking/heatmap': 'sensor_msgs/msg/Image',
-           '/endoscope/tracking/heatmap/compressed': 'sensor_msgs/msg/CompressedImage',
-           '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+NODE_ARGS = [
+    '--ros-args',
+    '-r',
+    '__ns:=/endoscope',
+    '--params-file',
+    str(PARAMS / 'tracker.yaml'),
+    '-p',
+    'grid.rows:=12',
+    '-p',
+    'grid.cols:=16',
+    '-p',
+    'grid.margin_px:=6.0',
+    '-p',
+    'qos.reliability:=reliable',
+    '-p',
+    'qos.depth:=50',
+    '-p',
+    'worker.queue_size:=50',
+]
+OUTPUTS = {
+    '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
+    '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',
+    '/endoscope/tracking/heatmap': 'sensor_msgs/msg/Image',
+    '/endoscope/tracking/heatmap/compressed': 'sensor_msgs/msg/CompressedImage',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
 
 
 def _wait_for_tracker(node, executor, collector, tracker):
-    probe = node.create_publisher(rclpy_class('sensor_msgs/msg/Image'),
-                                  '/endoscope/left/image_rect', 10)
-    ready = spin_until(executor, lambda: probe.get_subscription_count() > 0
-                       and node.count_publishers('/endoscope/tracking/keypoints') > 0, 30)
+    probe = node.create_publisher(
+        rclpy_class('sensor_msgs/msg/Image'), '/endoscope/left/image_rect', 10
+    )
+    ready = spin_until(
+        executor,
+        lambda: (
+            probe.get_subscription_count() > 0
+            and node.count_publishers('/endoscope/tracking/keypoints') > 0
+        ),
+        30,
+    )
     node.destroy_publisher(probe)
     assert ready, stop(tracker)
 
 
 @pytest.mark.slow
-def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag, small_phantom,
-                                                                     ros_node):
+def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(
+    phantom_bag, small_phantom, ros_node
+):
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     tracker = start('tadf-tracker', *NODE_ARGS)
     try:
         _wait_for_tracker(node, executor, collector, tracker)
         player = start('tadf-play', phantom_bag, '--wait-for-subscribers', '10', '--delay', '2')
-        done = spin_until(executor, lambda: collector.count(
-            '/endoscope/tracking/heatmap') >= 12, 60)
+        done = spin_until(
+            executor, lambda: collector.count('/endoscope/tracking/heatmap') >= 12, 60
+        )
         seen = collector.count('/diagnostics')
         spin_until(executor, lambda: collector.count('/diagnostics') >= seen + 2, 5)
         assert player.wait(timeout=30) == 0
@@ -59,8 +85,12 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
     assert done, log
     expected_stamps = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
     fields = []
-    for topic in ('/endoscope/tracking/displacement', '/endoscope/tracking/keypoints',
-                  '/endoscope/tracking/heatmap', '/endoscope/tracking/heatmap/compressed'):
+    for topic in (
+        '/endoscope/tracking/displacement',
+        '/endoscope/tracking/keypoints',
+        '/endoscope/tracking/heatmap',
+        '/endoscope/tracking/heatmap/compressed',
+    ):
         messages = [deserialize(data, OUTPUTS[topic]) for data in collector.messages[topic]]
         assert [stamp_ns(m) for m in messages] == expected_stamps, topic
         assert {m.header.frame_id for m in messages} == {'endoscope_left_optical_frame'}
@@ -89,8 +119,9 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
     field = image_to_array(displacement[8])
     column, row = np.rint(reference[:, 0]).astype(int), np.rint(reference[:, 1]).astype(int)
     np.testing.assert_allclose(field[row, column], tracked[8] - reference, atol=0.3)
-    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
-                   collector.messages['/diagnostics']]
+    diagnostics = [
+        deserialize(d, OUTPUTS['/diagnostics']) for d in collector.messages['/diagnostics']
+    ]
     tracker_status = [s for d in diagnostics for s in d.status if 'tadf_tracker' in s.name]
     assert tracker_status
     final = {kv.key: kv.value for kv in tracker_status[-1].values}
@@ -99,31 +130,46 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(phantom_bag,
 
 def _input_messages(stamp: int, image: np.ndarray, mask: np.ndarray, encoding='rgb8'):
     intrinsics = CameraIntrinsics.pinhole(image.shape[1], image.shape[0], 140, 140, 80, 64)
-    return {'/endoscope/left/image_rect': serialize(array_to_image(
-                image, encoding, stamp_ns=stamp, frame_id='cam')),
-            '/endoscope/left/camera_info': serialize(intrinsics_to_camera_info(
-                intrinsics, stamp_ns=stamp, frame_id='cam', flavour=ROSBAGS)),
-            '/endoscope/mask/image': serialize(array_to_image(mask, 'mono8', stamp_ns=stamp,
-                                                              frame_id='cam'))}
+    return {
+        '/endoscope/left/image_rect': serialize(
+            array_to_image(image, encoding, stamp_ns=stamp, frame_id='cam')
+        ),
+        '/endoscope/left/camera_info': serialize(
+            intrinsics_to_camera_info(intrinsics, stamp_ns=stamp, frame_id='cam', flavour=ROSBAGS)
+        ),
+        '/endoscope/mask/image': serialize(
+            array_to_image(mask, 'mono8', stamp_ns=stamp, frame_id='cam')
+        ),
+    }
 
 
 def _input_publishers(node) -> dict:
     """Reliable publishers of the tracker's inputs, by topic."""
     from rclpy.qos import QoSProfile
 
-    types = {'/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
-             '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
-             '/endoscope/mask/image': 'sensor_msgs/msg/Image'}
-    return {topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
-            for topic, t in types.items()}
+    types = {
+        '/endoscope/left/image_rect': 'sensor_msgs/msg/Image',
+        '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+        '/endoscope/mask/image': 'sensor_msgs/msg/Image',
+    }
+    return {
+        topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
+        for topic, t in types.items()
+    }
 
 
 def _final_tracker_values(collector) -> dict:
     """The tracker's diagnostics values, the latest of each key."""
-    diagnostics = [deserialize(d, OUTPUTS['/diagnostics']) for d in
-                   collector.messages['/diagnostics']]
-    return {kv.key: kv.value for d in diagnostics for s in d.status
-            if 'tadf_tracker' in s.name for kv in s.values}
+    diagnostics = [
+        deserialize(d, OUTPUTS['/diagnostics']) for d in collector.messages['/diagnostics']
+    ]
+    return {
+        kv.key: kv.value
+        for d in diagnostics
+        for s in d.status
+        if 'tadf_tracker' in s.name
+        for kv in s.values
+    }
 
 
 def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
@@ -138,8 +184,9 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     texture = cv2.GaussianBlur(rng.integers(0, 256, (128, 160, 3)).astype(np.uint8), (0, 0), 2)
     mask = np.zeros((128, 160), np.uint8)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
-                                                for p in publishers.values()), 30), stop(tracker)
+        assert spin_until(
+            executor, lambda: all(p.get_subscription_count() > 0 for p in publishers.values()), 30
+        ), stop(tracker)
         executor.spin_once(timeout_sec=0.5)
 
         def send(stamp, messages):
@@ -148,8 +195,12 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
             spin_until(executor, lambda: False, 0.15)
 
         send(1, _input_messages(10**9, texture, mask))
-        send(2, _input_messages(2 * 10**9, texture[:, :, 0].astype(np.float32) / 255,
-                                mask, encoding='32FC1'))
+        send(
+            2,
+            _input_messages(
+                2 * 10**9, texture[:, :, 0].astype(np.float32) / 255, mask, encoding='32FC1'
+            ),
+        )
         send(3, _input_messages(3 * 10**9, texture, np.zeros((10, 10), np.uint8)))
         send(4, _input_messages(4 * 10**9, texture, np.full((128, 160), 255, np.uint8)))
         send(5, _input_messages(5 * 10**9, np.roll(texture, 2, axis=1), mask))
@@ -163,8 +214,10 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
         spin_until(executor, lambda: False, 0.6)
     finally:
         log = stop(tracker)
-    clouds = [deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
-              for d in collector.messages['/endoscope/tracking/keypoints']]
+    clouds = [
+        deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
+        for d in collector.messages['/endoscope/tracking/keypoints']
+    ]
     assert [stamp_ns(c) for c in clouds] == [10**9, 5 * 10**9, 6 * 10**9, 7 * 10**9], log
     moved = pointcloud_to_array(clouds[1])
     assert np.median(moved['u'] - moved['u0']) == pytest.approx(2.0, abs=0.1)
@@ -182,13 +235,15 @@ def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):
     node, executor = ros_node
     collector = Collector(node, OUTPUTS)
     publishers = _input_publishers(node)
-    tracker = start('tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2', '-p',
-                    'sync.queue_size:=2')
+    tracker = start(
+        'tadf-tracker', *NODE_ARGS, '-p', 'diagnostics_period_s:=0.2', '-p', 'sync.queue_size:=2'
+    )
     texture = np.random.default_rng(1).integers(0, 256, (128, 160, 4)).astype(np.uint8)
     mask = np.zeros((128, 160), np.uint8)
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
-                                                for p in publishers.values()), 30), stop(tracker)
+        assert spin_until(
+            executor, lambda: all(p.get_subscription_count() > 0 for p in publishers.values()), 30
+        ), stop(tracker)
         executor.spin_once(timeout_sec=0.5)
 
         def send(stamp, with_camera_info):
@@ -200,14 +255,17 @@ def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):
         for second in (1, 2, 3):  # before any camera_info: two wait for it, the oldest is dropped
             send(second * 10**9, with_camera_info=False)
         publishers['/endoscope/left/camera_info'].publish(
-            _input_messages(12345, texture, mask, 'bgra8')['/endoscope/left/camera_info'])
+            _input_messages(12345, texture, mask, 'bgra8')['/endoscope/left/camera_info']
+        )
         send(4 * 10**9, with_camera_info=False)
         spin_until(executor, lambda: collector.count('/endoscope/tracking/keypoints') >= 3, 10)
         spin_until(executor, lambda: False, 0.6)
     finally:
         log = stop(tracker)
-    clouds = [deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
-              for d in collector.messages['/endoscope/tracking/keypoints']]
+    clouds = [
+        deserialize(d, OUTPUTS['/endoscope/tracking/keypoints'])
+        for d in collector.messages['/endoscope/tracking/keypoints']
+    ]
     assert [stamp_ns(c) for c in clouds] == [2 * 10**9, 3 * 10**9, 4 * 10**9], log
     final = _final_tracker_values(collector)
     assert final['skipped.camera_info_missing'] == '1'

@@ -38,8 +38,9 @@ def test_densify_reproduces_an_affine_motion_exactly_everywhere():
     expected = np.einsum('ij,hwj->hwi', a, np.stack([pu, pv], -1)) + b
     assert dense.shape == (70, 90, 2) and dense.dtype == np.float32
     np.testing.assert_allclose(dense, expected, atol=1e-4)
-    np.testing.assert_allclose(dense[np.rint(vv).astype(int), np.rint(uu).astype(int)],
-                               grid_values, atol=0.05)
+    np.testing.assert_allclose(
+        dense[np.rint(vv).astype(int), np.rint(uu).astype(int)], grid_values, atol=0.05
+    )
 
 
 def test_densify_matches_bilinear_sampling_between_key_points():
@@ -79,13 +80,18 @@ def test_lucas_kanade_follows_a_shift_and_hides_points_under_the_mask():
     result = tracker.process(_shifted(texture, 3, -2), mask)
     hidden = result.reference_points[:, 0] + 3 < 60 + 6
     assert not result.visible[hidden].any() and result.visible[~hidden].all()
-    np.testing.assert_allclose(result.points[~hidden] - result.reference_points[~hidden],
-                               np.tile([3.0, -2.0], ((~hidden).sum(), 1)), atol=0.05)
-    np.testing.assert_allclose(result.grid_displacement.reshape(-1, 2)[hidden], [[3, -2]] *
-                               int(hidden.sum()), atol=0.1)
+    np.testing.assert_allclose(
+        result.points[~hidden] - result.reference_points[~hidden],
+        np.tile([3.0, -2.0], ((~hidden).sum(), 1)),
+        atol=0.05,
+    )
+    np.testing.assert_allclose(
+        result.grid_displacement.reshape(-1, 2)[hidden], [[3, -2]] * int(hidden.sum()), atol=0.1
+    )
     assert (result.confidence[hidden] < result.confidence[~hidden].min()).all()
-    np.testing.assert_allclose(np.nanmedian(result.dense_displacement.reshape(-1, 2), axis=0),
-                               [3, -2], atol=0.05)
+    np.testing.assert_allclose(
+        np.nanmedian(result.dense_displacement.reshape(-1, 2), axis=0), [3, -2], atol=0.05
+    )
     mask[:] = False
     back = tracker.process(_shifted(texture, 3, -2), mask)
     assert back.visible.all(), 'points must be re-acquired once the mask is gone'
@@ -131,15 +137,14 @@ def test_forward_backward_round_trip_is_small_for_the_tracks_and_shows_a_wrong_e
     frames = list(EndoNerfSequence(small_phantom))
     tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
     results = [tracker.process(frame.rgb, frame.tool_mask) for frame in frames]
-    first, last = (TrackState(r.points, r.visible, r.confidence)
-                   for r in (results[0], results[-1]))
+    first, last = (TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1]))
     images, masks = [f.rgb for f in frames], [f.tool_mask for f in frames]
-    consistent = forward_backward(images, masks, first, last,
-                                  LucasKanadeTracker(grid_shape=(12, 16)))
+    consistent = forward_backward(
+        images, masks, first, last, LucasKanadeTracker(grid_shape=(12, 16))
+    )
     assert consistent.points > 0.5 * len(first.points) and consistent.frames == len(frames)
     assert consistent.median_px < 0.5 and consistent.within_1px > 0.8
     # the last frame's points 4 px off: tracked back, they land about that far from the start
     shifted = TrackState(last.points + np.float32([4.0, 0.0]), last.visible, last.confidence)
-    wrong = forward_backward(images, masks, first, shifted,
-                             LucasKanadeTracker(grid_shape=(12, 16)))
+    wrong = forward_backward(images, masks, first, shifted, LucasKanadeTracker(grid_shape=(12, 16)))
     assert wrong.median_px > 2.5 and wrong.within_1px < 0.2

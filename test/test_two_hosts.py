@@ -29,23 +29,53 @@ def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     recorded = tmp_path / 'outputs'
     with TwoHosts(f'tadf{os.getpid() % 10000}') as hosts:
-        deformation = hosts.start('b', command('tadf-deformation', *node_args(
-            'deformation.yaml', '-p', 'model.enabled:=false')), env)
+        deformation = hosts.start(
+            'b',
+            command(
+                'tadf-deformation', *node_args('deformation.yaml', '-p', 'model.enabled:=false')
+            ),
+            env,
+        )
         recorder = hosts.start('b', command('tadf-record', recorded, IMAGE, POINTS), env)
-        tracker = hosts.start('a', command('tadf-tracker', *node_args('tracker.yaml',
-                                                                      *SMALL_GRID)), env)
+        tracker = hosts.start(
+            'a', command('tadf-tracker', *node_args('tracker.yaml', *SMALL_GRID)), env
+        )
         try:
             # discovery across the link may take seconds: the deformation node must have found
             # the tracker's displacement publisher before the reference frame is tracked
-            waiter = hosts.start('b', [sys.executable, AWAIT_STATUS, 'tadf_deformation',
-                                       'publishers.displacement', '1', '60'], env)
+            waiter = hosts.start(
+                'b',
+                [
+                    sys.executable,
+                    AWAIT_STATUS,
+                    'tadf_deformation',
+                    'publishers.displacement',
+                    '1',
+                    '60',
+                ],
+                env,
+            )
             assert waiter.wait(timeout=90) == 0, stop(waiter)
             sent_before = hosts.bytes_sent('a')
-            player = hosts.start('a', command(
-                'tadf-play', phantom_bag, '--topics', *NODE_INPUTS, '--wait-for-subscribers',
-                '60', '--subscribers', f'{IMAGE}:=3', '/endoscope/depth/image:=1',
-                '/endoscope/mask/image:=2', '/endoscope/left/camera_info:=2', '--delay', '2'),
-                env)
+            player = hosts.start(
+                'a',
+                command(
+                    'tadf-play',
+                    phantom_bag,
+                    '--topics',
+                    *NODE_INPUTS,
+                    '--wait-for-subscribers',
+                    '60',
+                    '--subscribers',
+                    f'{IMAGE}:=3',
+                    '/endoscope/depth/image:=1',
+                    '/endoscope/mask/image:=2',
+                    '/endoscope/left/camera_info:=2',
+                    '--delay',
+                    '2',
+                ),
+                env,
+            )
             assert player.wait(timeout=120) == 0, stop(player)
             time.sleep(5)  # the outputs of the last frames are still on their way
             sent = hosts.bytes_sent('a') - sent_before
@@ -59,10 +89,13 @@ def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
         points = pointcloud_to_array(deserialize(data, msgtype))
         assert np.isfinite(points['dx']).mean() > 0.5
     # every input of the deformation node and every displacement field crossed the link
-    needed = sum(len(data) for topic in NODE_INPUTS for _, data, _ in
-                 topic_messages(phantom_bag, topic))
+    needed = sum(
+        len(data) for topic in NODE_INPUTS for _, data, _ in topic_messages(phantom_bag, topic)
+    )
     image = deserialize(images[0][1], images[0][2])
     needed += FRAMES * image.height * image.width * 2 * 4  # 32FC2
     assert sent > needed, (sent, needed, logs)
-    print(f'{sent / 1e6:.1f} MB crossed the veth link, {needed / 1e6:.1f} MB of them the '
-          f'deformation node\'s inputs and displacement fields ({FRAMES} frames)')
+    print(
+        f'{sent / 1e6:.1f} MB crossed the veth link, {needed / 1e6:.1f} MB of them the '
+        f"deformation node's inputs and displacement fields ({FRAMES} frames)"
+    )

@@ -35,11 +35,12 @@ def test_blas_pools_take_the_configured_size_and_zero_leaves_them():
     threadpoolctl = pytest.importorskip('threadpoolctl')  # an independent reading of the pools
     threadpool_info = threadpoolctl.threadpool_info
     with threadpoolctl.threadpool_limits(None):  # restored afterwards
-        before = [pool['num_threads'] for pool in threadpool_info()
-                  if pool['user_api'] == 'blas']
+        before = [pool['num_threads'] for pool in threadpool_info() if pool['user_api'] == 'blas']
         limit_blas_threads(0)
-        assert [pool['num_threads'] for pool in threadpool_info()
-                if pool['user_api'] == 'blas'] == before
+        assert [
+            pool['num_threads'] for pool in threadpool_info() if pool['user_api'] == 'blas'
+        ] == before
         assert limit_blas_threads(1) >= 1
-        assert {pool['num_threads'] for pool in threadpool_info()
-                if pool['user_api'] == 'blas'} == {1}
+        assert {
+            pool['num_threads'] for pool in threadpool_info() if pool['user_api'] == 'blas'
+        } == {1}

@@ -32,8 +32,9 @@ class TwoHosts:
     def __init__(self, prefix: str, subnet: int = 0) -> None:
         self.names = {host: f'{prefix}{host}' for host in 'ab'}
         self.links = {host: f'{prefix}v{host}' for host in 'ab'}
-        self.addresses = {host: SUBNET.format(subnet, i + 1).split('/')[0]
-                          for i, host in enumerate('ab')}
+        self.addresses = {
+            host: SUBNET.format(subnet, i + 1).split('/')[0] for i, host in enumerate('ab')
+        }
         self._subnet = subnet
 
     def __enter__(self) -> TwoHosts:
@@ -44,14 +45,14 @@ class TwoHosts:
             for i, host in enumerate('ab'):
                 namespace, link = self.names[host], self.links[host]
                 _ip('link', 'set', link, 'netns', namespace)
-                _ip('-n', namespace, 'addr', 'add', SUBNET.format(self._subnet, i + 1),
-                    'dev', link)
+                _ip('-n', namespace, 'addr', 'add', SUBNET.format(self._subnet, i + 1), 'dev', link)
                 _ip('-n', namespace, 'link', 'set', link, 'up')
                 _ip('-n', namespace, 'link', 'set', 'lo', 'up')
         except subprocess.CalledProcessError as error:
             self.__exit__()
-            raise RuntimeError(f'cannot create network namespaces: {error.stderr.strip()}'
-                               ) from None
+            raise RuntimeError(
+                f'cannot create network namespaces: {error.stderr.strip()}'
+            ) from None
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -63,11 +64,20 @@ class TwoHosts:
         return ['ip', 'netns', 'exec', self.names[host], *map(str, argv)]
 
     def start(self, host: str, argv: Sequence[str], env: dict[str, str]) -> subprocess.Popen:
-        return subprocess.Popen(self.command(host, argv), stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=env)
+        return subprocess.Popen(
+            self.command(host, argv),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
 
     def bytes_sent(self, host: str) -> int:
         """Bytes ``host`` has sent over its veth link to the other."""
-        shown = subprocess.run(['ip', '-n', self.names[host], '-s', '-j', 'link', 'show',
-                                self.links[host]], check=True, capture_output=True, text=True)
+        shown = subprocess.run(
+            ['ip', '-n', self.names[host], '-s', '-j', 'link', 'show', self.links[host]],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         return int(json.loads(shown.stdout)[0]['stats64']['tx']['bytes'])

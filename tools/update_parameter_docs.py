@@ -12,8 +12,10 @@ from tadf_ros.nodes.tracker_node import PARAMETERS as TRACKER
 from tadf_ros.ros.parameters import ParameterSpec, markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
-NODES = (('tadf-tracker', 'tadf_tracker', 'tracker.yaml', TRACKER),
-         ('tadf-deformation', 'tadf_deformation', 'deformation.yaml', DEFORMATION))
+NODES = (
+    ('tadf-tracker', 'tadf_tracker', 'tracker.yaml', TRACKER),
+    ('tadf-deformation', 'tadf_deformation', 'deformation.yaml', DEFORMATION),
+)
 
 
 def _yaml_value(value: object) -> str:
@@ -25,8 +27,11 @@ def _yaml_value(value: object) -> str:
 
 
 def params_file(command: str, node: str, specs: list[ParameterSpec]) -> str:
-    lines = [f'# Parameters of {command} ({node} node); docs/interfaces.md documents each one.',
-             '/**:', '  ros__parameters:']
+    lines = [
+        f'# Parameters of {command} ({node} node); docs/interfaces.md documents each one.',
+        '/**:',
+        '  ros__parameters:',
+    ]
     lines += [f'    {spec.name}: {_yaml_value(spec.default)}' for spec in specs]
     return '\n'.join(lines) + '\n'
 

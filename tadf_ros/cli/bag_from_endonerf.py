@@ -19,27 +19,45 @@ def build_parser() -> argparse.ArgumentParser:
         '(left/right image_rect and camera_info, depth/image as 32FC1 metres, and mask/image '
         'when the sequence has masks/); with --compressed as a recorded surgery usually '
         'holds them: <image>/compressed jpeg, mask/image/compressed png and '
-        'depth/image/compressedDepth (16UC1 png).')
+        'depth/image/compressedDepth (16UC1 png).',
+    )
     parser.add_argument('dir', type=Path, help='EndoNeRF-format sequence folder')
     parser.add_argument('out', type=Path, help='output bag folder (must not exist)')
     parser.add_argument('--fps', type=float, default=15.0, help='frame rate (default 15)')
-    parser.add_argument('--start-stamp', type=float, default=1000.0,
-                        help='stamp of frame 0 in seconds (default 1000.0)')
-    parser.add_argument('--storage', choices=sorted(STORAGES), default='mcap',
-                        help='storage plugin (default mcap)')
-    parser.add_argument('--namespace', default=contract.DEFAULT_NAMESPACE,
-                        help=f'topic namespace (default {contract.DEFAULT_NAMESPACE})')
-    parser.add_argument('--compressed', action='store_true',
-                        help='write the images, mask and depth compressed (image_transport '
-                        'topic names)')
+    parser.add_argument(
+        '--start-stamp',
+        type=float,
+        default=1000.0,
+        help='stamp of frame 0 in seconds (default 1000.0)',
+    )
+    parser.add_argument(
+        '--storage', choices=sorted(STORAGES), default='mcap', help='storage plugin (default mcap)'
+    )
+    parser.add_argument(
+        '--namespace',
+        default=contract.DEFAULT_NAMESPACE,
+        help=f'topic namespace (default {contract.DEFAULT_NAMESPACE})',
+    )
+    parser.add_argument(
+        '--compressed',
+        action='store_true',
+        help='write the images, mask and depth compressed (image_transport topic names)',
+    )
     return parser
 
 
 def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    count = convert(args.dir, args.out, fps=args.fps, start_stamp_s=args.start_stamp,
-                    storage=args.storage, namespace=args.namespace, compressed=args.compressed,
-                    progress=ProgressBar('bag'))
+    count = convert(
+        args.dir,
+        args.out,
+        fps=args.fps,
+        start_stamp_s=args.start_stamp,
+        storage=args.storage,
+        namespace=args.namespace,
+        compressed=args.compressed,
+        progress=ProgressBar('bag'),
+    )
     print(f'{args.out}: {count} frames')
     return 0
 

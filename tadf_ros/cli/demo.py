@@ -29,12 +29,21 @@ from tadf_ros.ros.dds import use_project_profile
 from tadf_ros.ros.output_watch import count_messages
 
 # A replay favours completeness over latency: reliable inputs and deeper queues.
-REPLAY_PARAMETERS = ['qos.reliability:=reliable', 'qos.depth:=30', 'worker.queue_size:=30',
-                     'sync.queue_size:=30']
-OUTPUT_TOPICS = [contract.TRACKING_DISPLACEMENT, contract.TRACKING_KEYPOINTS,
-                 contract.TRACKING_REFERENCE, contract.TRACKING_HEATMAP,
-                 contract.TRACKING_HEATMAP_COMPRESSED,
-                 contract.DEFORMATION_POINTS, contract.DEFORMATION_MESH]
+REPLAY_PARAMETERS = [
+    'qos.reliability:=reliable',
+    'qos.depth:=30',
+    'worker.queue_size:=30',
+    'sync.queue_size:=30',
+]
+OUTPUT_TOPICS = [
+    contract.TRACKING_DISPLACEMENT,
+    contract.TRACKING_KEYPOINTS,
+    contract.TRACKING_REFERENCE,
+    contract.TRACKING_HEATMAP,
+    contract.TRACKING_HEATMAP_COMPRESSED,
+    contract.DEFORMATION_POINTS,
+    contract.DEFORMATION_MESH,
+]
 
 
 def _input_bag(args: argparse.Namespace, out: Path) -> tuple[Path, Path | None]:
@@ -45,8 +54,9 @@ def _input_bag(args: argparse.Namespace, out: Path) -> tuple[Path, Path | None]:
     if source is None:
         source = out / 'sequence'
         if not (source / 'gt').is_dir():
-            config = PhantomConfig(frames=args.frames, width=args.size[0], height=args.size[1],
-                                   seed=args.seed)
+            config = PhantomConfig(
+                frames=args.frames, width=args.size[0], height=args.size[1], seed=args.seed
+            )
             write_phantom(source, config, progress=ProgressBar('phantom'))
     elif not source.is_dir():
         raise CommandError(f'--input {source} is neither an EndoNeRF folder nor a bag')
@@ -62,9 +72,14 @@ def _bag_transports(bag: Path, namespace: str) -> dict[str, str]:
     transports = {}
     for stream in ('image', 'mask', 'depth'):
         parameter = contract.TRANSPORT_PARAMETER[stream]
-        present = [transport for transport in contract.TRANSPORTS[parameter]
-                   if message_count(bag, contract.in_namespace(
-                       namespace, contract.stream_topic(stream, transport)[0])) is not None]
+        present = [
+            transport
+            for transport in contract.TRANSPORTS[parameter]
+            if message_count(
+                bag, contract.in_namespace(namespace, contract.stream_topic(stream, transport)[0])
+            )
+            is not None
+        ]
         transports[parameter] = present[0] if present else 'raw'
     return transports
 
@@ -82,8 +97,9 @@ def _bag_frame_count(bag: Path, namespace: str, transports: dict[str, str]) -> i
     return count
 
 
-def _node_inputs(bag: Path, namespace: str, transports: dict[str, str],
-                 deformation_parameters: list[str]) -> dict[str, int]:
+def _node_inputs(
+    bag: Path, namespace: str, transports: dict[str, str], deformation_parameters: list[str]
+) -> dict[str, int]:
     """The bag's topics the nodes subscribe to, with how many of the two nodes do (the player
     waits for that many subscribers on each)."""
     stereo = 'depth_source:=stereo' in deformation_parameters
@@ -91,10 +107,8 @@ def _node_inputs(bag: Path, namespace: str, transports: dict[str, str],
     streams.update({'right_image': 1, 'right_camera_info': 1} if stereo else {'depth': 1})
     if 'camera_pose.enabled:=true' in deformation_parameters:
         streams['camera_pose'] = 1
-    named = {_bag_topic(namespace, stream, transports): count
-             for stream, count in streams.items()}
-    return {topic: count for topic, count in named.items()
-            if message_count(bag, topic) is not None}
+    named = {_bag_topic(namespace, stream, transports): count for stream, count in streams.items()}
+    return {topic: count for topic, count in named.items() if message_count(bag, topic) is not None}
 
 
 def _wait_for_line(log: Path, text: str, process: subprocess.Popen, timeout_s: float) -> None:
@@ -102,8 +116,9 @@ def _wait_for_line(log: Path, text: str, process: subprocess.Popen, timeout_s: f
     deadline = time.monotonic() + timeout_s
     while text not in log.read_text(errors='replace'):
         if process.poll() is not None or time.monotonic() > deadline:
-            raise CommandError(f'{log.stem} did not report "{text}" within {timeout_s:.0f} s '
-                               f'(see logs/{log.name})')
+            raise CommandError(
+                f'{log.stem} did not report "{text}" within {timeout_s:.0f} s (see logs/{log.name})'
+            )
         time.sleep(0.1)
 
 
@@ -141,11 +156,16 @@ def run_demo(args: argparse.Namespace) -> Path:
     transports = _bag_transports(bag, args.namespace)
     frames = _bag_frame_count(bag, args.namespace, transports)
     node_parameters = list(REPLAY_PARAMETERS) + [
-        f'{parameter}:={transport}' for parameter, transport in transports.items()
-        if transport != 'raw']
+        f'{parameter}:={transport}'
+        for parameter, transport in transports.items()
+        if transport != 'raw'
+    ]
     if message_count(bag, _bag_topic(args.namespace, 'mask', transports)) is None:
-        print(f'{bag} has no mask topic: the nodes run with inputs.use_mask false and find '
-              'instruments by colour', flush=True)
+        print(
+            f'{bag} has no mask topic: the nodes run with inputs.use_mask false and find '
+            'instruments by colour',
+            flush=True,
+        )
         node_parameters.append('inputs.use_mask:=false')
     processes = _Processes(out / 'logs')
     outputs = out / 'outputs'
@@ -153,25 +173,60 @@ def run_demo(args: argparse.Namespace) -> Path:
         raise CommandError(f'{outputs} exists already: give a new --out')
     checkpoint = out / 'checkpoint.pt'
     try:
-        bringup = processes.start('bringup', [
-            *child_command('tadf-bringup'), '--namespace', args.namespace,
-            *[item for p in node_parameters for item in ('--tracker-param', p,
-                                                          '--deformation-param', p)],
-            '--deformation-param', f'checkpoint.save_path:={checkpoint}',
-            *[item for p in args.deformation_param for item in ('--deformation-param', p)]])
-        recorder = processes.start('record', [
-            *child_command('tadf-record'), str(outputs), *[
-                contract.in_namespace(args.namespace, t) for t in OUTPUT_TOPICS], '/diagnostics'])
+        bringup = processes.start(
+            'bringup',
+            [
+                *child_command('tadf-bringup'),
+                '--namespace',
+                args.namespace,
+                *[
+                    item
+                    for p in node_parameters
+                    for item in ('--tracker-param', p, '--deformation-param', p)
+                ],
+                '--deformation-param',
+                f'checkpoint.save_path:={checkpoint}',
+                *[item for p in args.deformation_param for item in ('--deformation-param', p)],
+            ],
+        )
+        recorder = processes.start(
+            'record',
+            [
+                *child_command('tadf-record'),
+                str(outputs),
+                *[contract.in_namespace(args.namespace, t) for t in OUTPUT_TOPICS],
+                '/diagnostics',
+            ],
+        )
         _wait_for_line(out / 'logs' / 'record.log', ALL_SUBSCRIBED, recorder, timeout_s=60)
         inputs = _node_inputs(bag, args.namespace, transports, args.deformation_param)
-        player = processes.start('play', [
-            *child_command('tadf-play'), str(bag), '--rate', str(args.rate),
-            '--topics', *inputs, '--wait-for-subscribers', '60', '--delay', '2',
-            '--subscribers', *[f'{topic}:={count}' for topic, count in inputs.items()]])
+        player = processes.start(
+            'play',
+            [
+                *child_command('tadf-play'),
+                str(bag),
+                '--rate',
+                str(args.rate),
+                '--topics',
+                *inputs,
+                '--wait-for-subscribers',
+                '60',
+                '--delay',
+                '2',
+                '--subscribers',
+                *[f'{topic}:={count}' for topic, count in inputs.items()],
+            ],
+        )
         topic = contract.in_namespace(args.namespace, contract.DEFORMATION_POINTS)
-        published = count_messages(topic, 'sensor_msgs/msg/PointCloud2', frames, 20.0,
-                                   [player], [(recorder, 'tadf-record stopped early (see '
-                                               'logs/record.log)')], ProgressBar('frames'))
+        published = count_messages(
+            topic,
+            'sensor_msgs/msg/PointCloud2',
+            frames,
+            20.0,
+            [player],
+            [(recorder, 'tadf-record stopped early (see logs/record.log)')],
+            ProgressBar('frames'),
+        )
         try:
             played = player.wait(timeout=60)
         except subprocess.TimeoutExpired:
@@ -179,8 +234,11 @@ def run_demo(args: argparse.Namespace) -> Path:
         if played != 0:
             raise CommandError(f'tadf-play failed with status {played} (see logs/play.log)')
         if args.train_after > 0:
-            print(f'{published}/{frames} frames published; training {args.train_after:g} s '
-                  'more before the checkpoint', flush=True)
+            print(
+                f'{published}/{frames} frames published; training {args.train_after:g} s '
+                'more before the checkpoint',
+                flush=True,
+            )
             time.sleep(args.train_after)
         processes.stop(bringup)
         time.sleep(1.0)
@@ -194,26 +252,43 @@ def run_demo(args: argparse.Namespace) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='tadf-demo', description='The main job: replay a surgery (by default a generated '
+        prog='tadf-demo',
+        description='The main job: replay a surgery (by default a generated '
         'phantom with ground truth) through the tracker and deformation nodes, record every '
-        'output, export deformation.npz and write report.md.')
-    parser.add_argument('--input', type=Path, help='EndoNeRF-format folder or rosbag2 '
-                        '(default: generate a phantom)')
-    parser.add_argument('--out', type=Path, default=Path('out/demo'),
-                        help='output folder (default out/demo)')
+        'output, export deformation.npz and write report.md.',
+    )
+    parser.add_argument(
+        '--input', type=Path, help='EndoNeRF-format folder or rosbag2 (default: generate a phantom)'
+    )
+    parser.add_argument(
+        '--out', type=Path, default=Path('out/demo'), help='output folder (default out/demo)'
+    )
     parser.add_argument('--frames', type=int, default=60, help='phantom frames (default 60)')
-    parser.add_argument('--size', type=parse_size, default=(640, 512),
-                        help='phantom size WxH (default 640x512)')
+    parser.add_argument(
+        '--size', type=parse_size, default=(640, 512), help='phantom size WxH (default 640x512)'
+    )
     parser.add_argument('--seed', type=int, default=0, help='phantom seed (default 0)')
     parser.add_argument('--fps', type=float, default=15.0, help='bag frame rate (default 15)')
     parser.add_argument('--rate', type=float, default=1.0, help='playback rate (default 1)')
-    parser.add_argument('--train-after', type=float, default=60.0,
-                        help='seconds the model trains on after the bag ends, before the '
-                        'checkpoint is saved and scored offline (default 60)')
-    parser.add_argument('--namespace', default=contract.DEFAULT_NAMESPACE,
-                        help=f'namespace of the nodes (default {contract.DEFAULT_NAMESPACE})')
-    parser.add_argument('--deformation-param', action='append', default=[],
-                        metavar='NAME:=VALUE', help='override a deformation node parameter')
+    parser.add_argument(
+        '--train-after',
+        type=float,
+        default=60.0,
+        help='seconds the model trains on after the bag ends, before the '
+        'checkpoint is saved and scored offline (default 60)',
+    )
+    parser.add_argument(
+        '--namespace',
+        default=contract.DEFAULT_NAMESPACE,
+        help=f'namespace of the nodes (default {contract.DEFAULT_NAMESPACE})',
+    )
+    parser.add_argument(
+        '--deformation-param',
+        action='append',
+        default=[],
+        metavar='NAME:=VALUE',
+        help='override a deformation node parameter',
+    )
     return parser
 
 

@@ -34,12 +34,14 @@ from tadf_ros.tracking.instruments import InstrumentDetector
 
 def input_stamps(bag: Path, namespace: str) -> np.ndarray:
     topic = contract.in_namespace(namespace, contract.LEFT_IMAGE)
-    return np.array(sorted(stamp_ns(deserialize(d, t)) for _, d, t in topic_messages(bag, topic)),
-                    np.int64)
+    return np.array(
+        sorted(stamp_ns(deserialize(d, t)) for _, d, t in topic_messages(bag, topic)), np.int64
+    )
 
 
-def _input_arrays(bag: Path, namespace: str, topic: str, stamps: np.ndarray,
-                  convert) -> list[np.ndarray | None]:
+def _input_arrays(
+    bag: Path, namespace: str, topic: str, stamps: np.ndarray, convert
+) -> list[np.ndarray | None]:
     """``convert``ed messages of an input topic, one per stamp (None where missing)."""
     by_stamp = {}
     for _, data, msgtype in topic_messages(bag, contract.in_namespace(namespace, topic)):
@@ -62,9 +64,11 @@ class InputFrames:
         images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, stamps, image_to_rgb8)
         if any(image is None for image in images):
             raise BagError(f'{bag} lacks left images for some published stamps')
-        return cls(images,
-                   _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m),
-                   _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask))
+        return cls(
+            images,
+            _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m),
+            _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask),
+        )
 
     def excluded(self, index: int, detector: InstrumentDetector) -> np.ndarray:
         """The frame's mask, or without one its instruments found by colour (as the nodes do
@@ -73,19 +77,22 @@ class InputFrames:
         return mask if mask is not None else detector.excluded(self.images[index])
 
 
-def consistency(inputs: InputFrames, intrinsics: CameraIntrinsics,
-                export: DeformationExport) -> dict:
+def consistency(
+    inputs: InputFrames, intrinsics: CameraIntrinsics, export: DeformationExport
+) -> dict:
     """Photometric and depth consistency of the published estimate (no ground truth needed);
     reference points under the mask, or without one under detected instruments, are not
     scored."""
     images = inputs.images
     scored = textured_points(images[0], export.uv, inputs.excluded(0, InstrumentDetector()))
-    return consistency_scores(images[0], images, inputs.depths, export.uv, export.x_ref,
-                              export.delta, intrinsics, scored).as_dict()
+    return consistency_scores(
+        images[0], images, inputs.depths, export.uv, export.x_ref, export.delta, intrinsics, scored
+    ).as_dict()
 
 
-def tracks_forward_backward(inputs: InputFrames, outputs: Path, namespace: str,
-                            stamps: np.ndarray) -> dict:
+def tracks_forward_backward(
+    inputs: InputFrames, outputs: Path, namespace: str, stamps: np.ndarray
+) -> dict:
     """Forward-backward consistency of the tracker's published key points over its first
     reference: the last frame's points tracked back to the reference frame (Lucas-Kanade with
     the defaults, masks or, without them, instruments found by colour, as the tracker does)."""
@@ -95,27 +102,37 @@ def tracks_forward_backward(inputs: InputFrames, outputs: Path, namespace: str,
 
     keypoints = {}
     for _, data, msgtype in topic_messages(
-            outputs, contract.in_namespace(namespace, contract.TRACKING_KEYPOINTS)):
+        outputs, contract.in_namespace(namespace, contract.TRACKING_KEYPOINTS)
+    ):
         message = deserialize(data, msgtype)
         keypoints[stamp_ns(message)] = pointcloud_to_array(message)
-    references = sorted(stamp_ns(deserialize(data, msgtype)) for _, data, msgtype in
-                        topic_messages(outputs, contract.in_namespace(
-                            namespace, contract.TRACKING_REFERENCE)))
+    references = sorted(
+        stamp_ns(deserialize(data, msgtype))
+        for _, data, msgtype in topic_messages(
+            outputs, contract.in_namespace(namespace, contract.TRACKING_REFERENCE)
+        )
+    )
     index_of = {int(stamp): index for index, stamp in enumerate(stamps)}
     if not references or references[0] not in index_of or references[0] not in keypoints:
-        raise BagError(f'{outputs} holds no key points of the tracker\'s reference frame')
+        raise BagError(f"{outputs} holds no key points of the tracker's reference frame")
     first = index_of[references[0]]
     end = index_of.get(references[1], len(stamps)) if len(references) > 1 else len(stamps)
     last = max(i for i in range(first, end) if int(stamps[i]) in keypoints)
     detector = InstrumentDetector()
     excluded = [inputs.excluded(i, detector) for i in range(first, last + 1)]
     ends = [keypoints[int(stamps[first])], keypoints[int(stamps[last])]]
-    states = [TrackState(np.stack([cloud[u], cloud[v]], -1).astype(np.float32),
-                         cloud['visibility'] > 0.5, cloud['confidence'])
-              for cloud, (u, v) in zip(ends, [('u0', 'v0'), ('u', 'v')], strict=True)]
+    states = [
+        TrackState(
+            np.stack([cloud[u], cloud[v]], -1).astype(np.float32),
+            cloud['visibility'] > 0.5,
+            cloud['confidence'],
+        )
+        for cloud, (u, v) in zip(ends, [('u0', 'v0'), ('u', 'v')], strict=True)
+    ]
     grid = (len(np.unique(ends[0]['v0'])), len(np.unique(ends[0]['u0'])))
-    return forward_backward(inputs.images[first:last + 1], excluded, *states,
-                            LucasKanadeTracker(grid_shape=grid)).as_dict()
+    return forward_backward(
+        inputs.images[first : last + 1], excluded, *states, LucasKanadeTracker(grid_shape=grid)
+    ).as_dict()
 
 
 def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> DeformationExport:
@@ -141,9 +158,16 @@ def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> Def
             start = np.stack([cloud[n] - cloud['d' + n] for n in 'xyz'], -1)
             unset = ~np.isfinite(x_ref).all(axis=1)
             x_ref[unset] = start[unset]
-    return DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(stamps)),
-                             stamp_ns=stamps, delta=delta, method='tadf', causal=True,
-                             sigma=sigma)
+    return DeformationExport(
+        uv=uv,
+        x_ref=x_ref,
+        frame_index=np.arange(len(stamps)),
+        stamp_ns=stamps,
+        delta=delta,
+        method='tadf',
+        causal=True,
+        sigma=sigma,
+    )
 
 
 def _sources(outputs: Path, namespace: str) -> list[tuple[int, str, dict]]:
@@ -171,9 +195,12 @@ def _last_diagnostics(outputs: Path, node: str) -> dict:
 def _takeover_frame(outputs: Path, namespace: str, stamps: np.ndarray) -> int | None:
     """The first frame whose published estimate used the model in any part (its surface or its
     deformation): the deformation node's diagnostics name the stamp since which it does."""
-    since = [float(values[key]) for _, _, values in _sources(outputs, namespace)
-             for key in ('model_surface_since_stamp', 'model_deformation_since_stamp')
-             if values.get(key)]
+    since = [
+        float(values[key])
+        for _, _, values in _sources(outputs, namespace)
+        for key in ('model_surface_since_stamp', 'model_deformation_since_stamp')
+        if values.get(key)
+    ]
     if not since:
         return None
     first = round(min(since) * 1e9)
@@ -181,8 +208,9 @@ def _takeover_frame(outputs: Path, namespace: str, stamps: np.ndarray) -> int | 
     return int(later[0]) if len(later) else None
 
 
-def _offline_quality(checkpoint: Path, outputs: Path, namespace: str, export: DeformationExport,
-                     true: np.ndarray) -> dict | None:
+def _offline_quality(
+    checkpoint: Path, outputs: Path, namespace: str, export: DeformationExport, true: np.ndarray
+) -> dict | None:
     """Errors of the run's final model, queried for every frame with the recorded P̂_t."""
     if not checkpoint.exists():
         return None
@@ -199,11 +227,14 @@ def _offline_quality(checkpoint: Path, outputs: Path, namespace: str, export: De
     for index, stamp in enumerate(export.stamp_ns):
         if int(stamp) in fields:
             estimated[index] = trainer.deformation(x_ref, int(stamp), fields[int(stamp)])
-    per_frame = [ground_truth_errors(estimated[i], true[i])['rmse_mm']
-                 for i in range(len(estimated))]
-    return {'iterations': trainer.iteration, 'all_frames': ground_truth_errors(estimated[1:],
-                                                                               true[1:]),
-            'per_frame_rmse_mm': per_frame}
+    per_frame = [
+        ground_truth_errors(estimated[i], true[i])['rmse_mm'] for i in range(len(estimated))
+    ]
+    return {
+        'iterations': trainer.iteration,
+        'all_frames': ground_truth_errors(estimated[1:], true[1:]),
+        'per_frame_rmse_mm': per_frame,
+    }
 
 
 def input_intrinsics(bag: Path, namespace: str):
@@ -215,8 +246,15 @@ def input_intrinsics(bag: Path, namespace: str):
     raise BagError(f'{bag} holds no {topic}')
 
 
-def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport,
-             frame: int, per_frame: dict[str, list[float]], takeover: int | None) -> None:
+def _figures(
+    out: Path,
+    outputs: Path,
+    namespace: str,
+    export: DeformationExport,
+    frame: int,
+    per_frame: dict[str, list[float]],
+    takeover: int | None,
+) -> None:
     import matplotlib
 
     matplotlib.use('Agg')
@@ -229,12 +267,17 @@ def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport
     for _, data, msgtype in heatmaps:
         message = deserialize(data, msgtype)
         if stamp_ns(message) == stamp:
-            cv2.imwrite(str(out / 'heatmap.png'),
-                        cv2.cvtColor(image_to_rgb8(message), cv2.COLOR_RGB2BGR))
+            cv2.imwrite(
+                str(out / 'heatmap.png'), cv2.cvtColor(image_to_rgb8(message), cv2.COLOR_RGB2BGR)
+            )
             break
     # the mesh comes at most mesh.publish_rate_hz: the latest one not after the frame
-    meshes = [mesh_from_marker_cdr(data) for _, data, _ in topic_messages(
-        outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH))]
+    meshes = [
+        mesh_from_marker_cdr(data)
+        for _, data, _ in topic_messages(
+            outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH)
+        )
+    ]
     meshes = [mesh for mesh in meshes if len(mesh.points) and mesh.stamp_ns <= stamp]
     if meshes:
         mesh = max(meshes, key=lambda m: m.stamp_ns)
@@ -254,8 +297,9 @@ def _figures(out: Path, outputs: Path, namespace: str, export: DeformationExport
         pyplot.close(figure)
 
 
-def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: str,
-                 checkpoint: Path) -> dict:
+def write_report(
+    out: Path, input_bag: Path, sequence: Path | None, namespace: str, checkpoint: Path
+) -> dict:
     outputs = out / 'outputs'
     stamps = input_stamps(input_bag, namespace)
     export = export_from_points(outputs, namespace, stamps)
@@ -263,14 +307,15 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
     export.save(out / 'deformation.npz')
     published = int(np.isfinite(export.delta).any(axis=(1, 2)).sum())
     takeover = _takeover_frame(outputs, namespace, stamps)
-    summary: dict = {'frames': len(stamps), 'frames_with_points': published,
-                     'model_takes_over_at_frame': takeover,
-                     'consistency': consistency(inputs, input_intrinsics(input_bag, namespace),
-                                                export),
-                     'tracks_forward_backward': tracks_forward_backward(inputs, outputs,
-                                                                        namespace, stamps),
-                     'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
-                     'deformation': _last_diagnostics(outputs, 'tadf_deformation')}
+    summary: dict = {
+        'frames': len(stamps),
+        'frames_with_points': published,
+        'model_takes_over_at_frame': takeover,
+        'consistency': consistency(inputs, input_intrinsics(input_bag, namespace), export),
+        'tracks_forward_backward': tracks_forward_backward(inputs, outputs, namespace, stamps),
+        'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
+        'deformation': _last_diagnostics(outputs, 'tadf_deformation'),
+    }
     per_frame: dict[str, list[float]] = {}
     gt = load_ground_truth(sequence) if sequence is not None else None
     if gt is not None:
@@ -278,15 +323,18 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
         estimated = export.delta.astype(np.float64)
         summary['causal'] = ground_truth_errors(estimated[1:], true[1:])
         summary['zero_estimate'] = ground_truth_errors(np.zeros_like(estimated[1:]), true[1:])
-        per_frame['published (causal)'] = [ground_truth_errors(estimated[i], true[i])['rmse_mm']
-                                           for i in range(len(stamps))]
-        per_frame['zero displacement'] = [ground_truth_errors(np.zeros_like(true[i]),
-                                                              true[i])['rmse_mm']
-                                          for i in range(len(stamps))]
+        per_frame['published (causal)'] = [
+            ground_truth_errors(estimated[i], true[i])['rmse_mm'] for i in range(len(stamps))
+        ]
+        per_frame['zero displacement'] = [
+            ground_truth_errors(np.zeros_like(true[i]), true[i])['rmse_mm']
+            for i in range(len(stamps))
+        ]
         offline = _offline_quality(checkpoint, outputs, namespace, export, true)
         if offline is not None:
-            summary['final_model_offline'] = {k: v for k, v in offline.items()
-                                              if k != 'per_frame_rmse_mm'}
+            summary['final_model_offline'] = {
+                k: v for k, v in offline.items() if k != 'per_frame_rmse_mm'
+            }
             per_frame['final model (offline)'] = offline['per_frame_rmse_mm']
     magnitude = np.linalg.norm(export.delta, axis=-1)
     peak = np.where(np.isfinite(magnitude), magnitude, -1).max(axis=1)
@@ -299,49 +347,76 @@ def write_report(out: Path, input_bag: Path, sequence: Path | None, namespace: s
 
 
 def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int) -> str:
-    lines = ['# tadf-demo report', '', f'- input bag: `{input_bag}`'
-             + (f' (from `{sequence}`)' if sequence else ''),
-             f'- frames: {summary["frames"]}, with published deformation: '
-             f'{summary["frames_with_points"]}',
-             f'- the model replaced the direct estimate at frame: '
-             f'{summary["model_takes_over_at_frame"]}', '']
+    lines = [
+        '# tadf-demo report',
+        '',
+        f'- input bag: `{input_bag}`' + (f' (from `{sequence}`)' if sequence else ''),
+        f'- frames: {summary["frames"]}, with published deformation: '
+        f'{summary["frames_with_points"]}',
+        f'- the model replaced the direct estimate at frame: '
+        f'{summary["model_takes_over_at_frame"]}',
+        '',
+    ]
     if 'causal' in summary:
         causal, zero = summary['causal'], summary['zero_estimate']
-        lines += ['| estimate | RMSE (mm) | median (mm) | p95 (mm) | max (mm) |',
-                  '|---|---|---|---|---|',
-                  f'| published, causal | {causal["rmse_mm"]:.3f} | {causal["median_mm"]:.3f} | '
-                  f'{causal["p95_mm"]:.3f} | {causal["max_mm"]:.3f} |',
-                  f'| zero displacement | {zero["rmse_mm"]:.3f} | {zero["median_mm"]:.3f} | '
-                  f'{zero["p95_mm"]:.3f} | {zero["max_mm"]:.3f} |']
+        lines += [
+            '| estimate | RMSE (mm) | median (mm) | p95 (mm) | max (mm) |',
+            '|---|---|---|---|---|',
+            f'| published, causal | {causal["rmse_mm"]:.3f} | {causal["median_mm"]:.3f} | '
+            f'{causal["p95_mm"]:.3f} | {causal["max_mm"]:.3f} |',
+            f'| zero displacement | {zero["rmse_mm"]:.3f} | {zero["median_mm"]:.3f} | '
+            f'{zero["p95_mm"]:.3f} | {zero["max_mm"]:.3f} |',
+        ]
         offline = summary.get('final_model_offline')
         if offline:
             errors = offline['all_frames']
-            lines.append(f'| final model, offline ({offline["iterations"]} iterations) | '
-                         f'{errors["rmse_mm"]:.3f} | {errors["median_mm"]:.3f} | '
-                         f'{errors["p95_mm"]:.3f} | {errors["max_mm"]:.3f} |')
+            lines.append(
+                f'| final model, offline ({offline["iterations"]} iterations) | '
+                f'{errors["rmse_mm"]:.3f} | {errors["median_mm"]:.3f} | '
+                f'{errors["p95_mm"]:.3f} | {errors["max_mm"]:.3f} |'
+            )
         lines += ['', '![error over time](error_over_time.png)', '']
     scores = summary['consistency']
-    lines += ['Without ground truth (reference points moved by the published Δx and projected '
-              'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):', '',
-              '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
-              '|---|---|---|---|---|',
-              f'| published | {scores["photometric_error"]:.3f} | '
-              f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
-              f'{scores["coverage"]:.3f} |',
-              f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
-              f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |', '',
-              f'- {scores["points"]} textured tissue reference points scored; depth '
-              f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
-              ' mm', '']
+    lines += [
+        'Without ground truth (reference points moved by the published Δx and projected '
+        'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):',
+        '',
+        '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
+        '|---|---|---|---|---|',
+        f'| published | {scores["photometric_error"]:.3f} | '
+        f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
+        f'{scores["coverage"]:.3f} |',
+        f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
+        f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |',
+        '',
+        f'- {scores["points"]} textured tissue reference points scored; depth '
+        f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
+        ' mm',
+        '',
+    ]
     lines += [f'- {forward_backward_text(summary["tracks_forward_backward"])}', '']
     for node in ('tracker', 'deformation'):
         values = summary[node]
         if values:
-            keys = ('output_rate_hz', 'latency_median_ms', 'latency_p95_ms',
-                    'worker_dropped_frames', 'skipped_inputs', 'model_iterations',
-                    'training_iterations_per_s', 'estimate_source')
-            lines.append(f'- {node} node (last diagnostics): ' + ', '.join(
-                f'{k} {values[k]}' for k in keys if k in values))
-    lines += ['', f'Frame {frame} (largest displacement):', '', '![heatmap](heatmap.png) '
-              '![mesh](mesh.png)', '']
+            keys = (
+                'output_rate_hz',
+                'latency_median_ms',
+                'latency_p95_ms',
+                'worker_dropped_frames',
+                'skipped_inputs',
+                'model_iterations',
+                'training_iterations_per_s',
+                'estimate_source',
+            )
+            lines.append(
+                f'- {node} node (last diagnostics): '
+                + ', '.join(f'{k} {values[k]}' for k in keys if k in values)
+            )
+    lines += [
+        '',
+        f'Frame {frame} (largest displacement):',
+        '',
+        '![heatmap](heatmap.png) ![mesh](mesh.png)',
+        '',
+    ]
     return '\n'.join(lines)

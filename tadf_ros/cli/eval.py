@@ -30,63 +30,131 @@ from tadf_ros.tracking.instruments import DETECTION_MODES
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='tadf-eval', description='Evaluate TADF, the EndoSurf baseline and the direct '
+        prog='tadf-eval',
+        description='Evaluate TADF, the EndoSurf baseline and the direct '
         'method on an EndoNeRF-format sequence: PSNR/SSIM(/LPIPS) on every 8th frame held out, '
-        'MSE/MaxSE against the depth point cloud, errors against gt/ when present.')
+        'MSE/MaxSE against the depth point cloud, errors against gt/ when present.',
+    )
     parser.add_argument('data_dir', type=Path, help='EndoNeRF-format sequence folder')
-    parser.add_argument('--method', nargs='+', choices=METHODS, default=['tadf'],
-                        help='one or more methods (default tadf)')
-    parser.add_argument('--noise', nargs='+', type=float, default=[0.0],
-                        help='share(s) of inputs x_o cleared at random ("w/ noise"; default 0)')
-    parser.add_argument('--budget-seconds', type=float, default=600.0,
-                        help='training time per learned method (default 600)')
-    parser.add_argument('--iterations', type=int, default=None,
-                        help='train this many iterations instead of a time budget')
+    parser.add_argument(
+        '--method',
+        nargs='+',
+        choices=METHODS,
+        default=['tadf'],
+        help='one or more methods (default tadf)',
+    )
+    parser.add_argument(
+        '--noise',
+        nargs='+',
+        type=float,
+        default=[0.0],
+        help='share(s) of inputs x_o cleared at random ("w/ noise"; default 0)',
+    )
+    parser.add_argument(
+        '--budget-seconds',
+        type=float,
+        default=600.0,
+        help='training time per learned method (default 600)',
+    )
+    parser.add_argument(
+        '--iterations',
+        type=int,
+        default=None,
+        help='train this many iterations instead of a time budget',
+    )
     parser.add_argument('--config', type=Path, help='model configuration YAML')
-    parser.add_argument('--track-loss', type=float, default=None, metavar='WEIGHT',
-                        help='weight of the track loss on the deformation field (not in the '
-                        'paper; applies to tadf and endosurf; default: the configuration\'s, '
-                        '0)')
-    parser.add_argument('--export', type=Path,
-                        help='also copy the (first run\'s) deformation.npz here')
+    parser.add_argument(
+        '--track-loss',
+        type=float,
+        default=None,
+        metavar='WEIGHT',
+        help='weight of the track loss on the deformation field (not in the '
+        "paper; applies to tadf and endosurf; default: the configuration's, "
+        '0)',
+    )
+    parser.add_argument(
+        '--export', type=Path, help="also copy the (first run's) deformation.npz here"
+    )
     parser.add_argument('--query-uv', type=Path, help='float32 (N, 2) reference pixels (.npy)')
-    parser.add_argument('--query-stride', type=int, default=8,
-                        help='stride of the default query grid in px (default 8)')
-    parser.add_argument('--eval-scale', type=float, default=0.25,
-                        help='resolution of rendered test views (default 0.25)')
-    parser.add_argument('--report-at', nargs='*', type=float, default=[],
-                        help='training times (s) at which to record the error vs ground truth')
-    parser.add_argument('--lpips-weights', type=Path,
-                        help='LPIPS (AlexNet) weights file; LPIPS is skipped without one')
-    parser.add_argument('--instrument-detection', choices=DETECTION_MODES,
-                        default='when_no_mask', help='exclude instruments and highlights found '
-                        'by their low saturation (default when_no_mask: for sequences without '
-                        'masks/, as the nodes do)')
-    parser.add_argument('--fill-depth-holes', type=float, default=DEFAULT_MAX_HOLE_PX,
-                        metavar='PX', help='fill depth holes whose every pixel lies within PX '
-                        'of valid depth, as the deformation node does (default '
-                        f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
-                        'depth')
-    parser.add_argument('--depth-radius', type=int, default=DEFAULT_DEPTH_RADIUS_PX,
-                        metavar='PX',
-                        help='direct and the reference points take the robust mean of the '
-                        'depths within PX of their pixel, as the deformation node\'s '
-                        f'direct.depth_radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
-                        'pixel\'s own depth)')
-    parser.add_argument('--depth-source', choices=DEPTH_SOURCES, default='files',
-                        help='files: the depth/ images; stereo: depth matched from the right/ '
-                        'images with the baseline of calibration.yaml, as the deformation '
-                        'node\'s depth_source: stereo (default files)')
-    parser.add_argument('--stereo-disparities', type=int, default=StereoConfig.num_disparities,
-                        metavar='N', help='disparity range of the stereo matcher, for '
-                        '--depth-source stereo and for the score against the depth source not '
-                        'used (a multiple of 16; default '
-                        f'{StereoConfig.num_disparities}, the node\'s stereo.num_disparities; '
-                        'the Hamlyn clip needs 128)')
-    parser.add_argument('--fill-without-depth', action=argparse.BooleanOptionalAction,
-                        default=True, help='tadf / endosurf: place the reference points '
-                        'without depth on the trained model\'s surface and estimate them too, '
-                        'as the deformation node\'s model.fill_without_depth (default on)')
+    parser.add_argument(
+        '--query-stride',
+        type=int,
+        default=8,
+        help='stride of the default query grid in px (default 8)',
+    )
+    parser.add_argument(
+        '--eval-scale',
+        type=float,
+        default=0.25,
+        help='resolution of rendered test views (default 0.25)',
+    )
+    parser.add_argument(
+        '--report-at',
+        nargs='*',
+        type=float,
+        default=[],
+        help='training times (s) at which to record the error vs ground truth',
+    )
+    parser.add_argument(
+        '--lpips-weights',
+        type=Path,
+        help='LPIPS (AlexNet) weights file; LPIPS is skipped without one',
+    )
+    parser.add_argument(
+        '--instrument-detection',
+        choices=DETECTION_MODES,
+        default='when_no_mask',
+        help='exclude instruments and highlights found '
+        'by their low saturation (default when_no_mask: for sequences without '
+        'masks/, as the nodes do)',
+    )
+    parser.add_argument(
+        '--fill-depth-holes',
+        type=float,
+        default=DEFAULT_MAX_HOLE_PX,
+        metavar='PX',
+        help='fill depth holes whose every pixel lies within PX '
+        'of valid depth, as the deformation node does (default '
+        f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
+        'depth',
+    )
+    parser.add_argument(
+        '--depth-radius',
+        type=int,
+        default=DEFAULT_DEPTH_RADIUS_PX,
+        metavar='PX',
+        help='direct and the reference points take the robust mean of the '
+        "depths within PX of their pixel, as the deformation node's "
+        f'direct.depth_radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
+        "pixel's own depth)",
+    )
+    parser.add_argument(
+        '--depth-source',
+        choices=DEPTH_SOURCES,
+        default='files',
+        help='files: the depth/ images; stereo: depth matched from the right/ '
+        'images with the baseline of calibration.yaml, as the deformation '
+        "node's depth_source: stereo (default files)",
+    )
+    parser.add_argument(
+        '--stereo-disparities',
+        type=int,
+        default=StereoConfig.num_disparities,
+        metavar='N',
+        help='disparity range of the stereo matcher, for '
+        '--depth-source stereo and for the score against the depth source not '
+        'used (a multiple of 16; default '
+        f"{StereoConfig.num_disparities}, the node's stereo.num_disparities; "
+        'the Hamlyn clip needs 128)',
+    )
+    parser.add_argument(
+        '--fill-without-depth',
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help='tadf / endosurf: place the reference points '
+        "without depth on the trained model's surface and estimate them too, "
+        "as the deformation node's model.fill_without_depth (default on)",
+    )
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
 
@@ -108,33 +176,50 @@ def _main(argv: list[str] | None = None) -> int:
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
     if not 0 <= args.fill_depth_holes <= LARGEST_MAX_HOLE_PX:
-        raise CommandError(f'--fill-depth-holes must be in [0, {LARGEST_MAX_HOLE_PX:g}], got '
-                           f'{args.fill_depth_holes}')
+        raise CommandError(
+            f'--fill-depth-holes must be in [0, {LARGEST_MAX_HOLE_PX:g}], got '
+            f'{args.fill_depth_holes}'
+        )
     if not 0 <= args.depth_radius <= MAX_DEPTH_RADIUS_PX:
-        raise CommandError(f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got '
-                           f'{args.depth_radius}')
+        raise CommandError(
+            f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got {args.depth_radius}'
+        )
     try:
         stereo = StereoConfig(num_disparities=args.stereo_disparities)
     except ConfigError as error:
         raise CommandError(f'--stereo-disparities: {error}') from None
-    data = SequenceData.load(args.data_dir, GridSpec(), args.instrument_detection,
-                             depth_fill_holes_px=args.fill_depth_holes,
-                             depth_source=args.depth_source, stereo=stereo)
+    data = SequenceData.load(
+        args.data_dir,
+        GridSpec(),
+        args.instrument_detection,
+        depth_fill_holes_px=args.fill_depth_holes,
+        depth_source=args.depth_source,
+        stereo=stereo,
+    )
     results = []
     for method in args.method:
         for noise in args.noise:
-            options = EvalOptions(method=method, noise=noise, budget_seconds=args.budget_seconds,
-                                  iterations=args.iterations, config=config, query_uv=query_uv,
-                                  query_stride_px=args.query_stride, eval_scale=args.eval_scale,
-                                  report_at_s=tuple(args.report_at),
-                                  lpips_weights=args.lpips_weights,
-                                  depth_radius_px=args.depth_radius,
-                                  fill_without_depth=args.fill_without_depth)
+            options = EvalOptions(
+                method=method,
+                noise=noise,
+                budget_seconds=args.budget_seconds,
+                iterations=args.iterations,
+                config=config,
+                query_uv=query_uv,
+                query_stride_px=args.query_stride,
+                eval_scale=args.eval_scale,
+                report_at_s=tuple(args.report_at),
+                lpips_weights=args.lpips_weights,
+                depth_radius_px=args.depth_radius,
+                fill_without_depth=args.fill_without_depth,
+            )
             run_dir = args.out / f'{method}_noise{noise:g}'
             result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))
             results.append(result)
-            print(f'{method} (noise {noise:g}): ' + json.dumps(
-                {k: result[k] for k in ('point_cloud', 'ground_truth') if k in result}))
+            print(
+                f'{method} (noise {noise:g}): '
+                + json.dumps({k: result[k] for k in ('point_cloud', 'ground_truth') if k in result})
+            )
     (args.out / 'metrics.json').write_text(json.dumps(results, indent=2))
     (args.out / 'table.md').write_text(table_markdown(results))
     if args.export is not None:

@@ -19,8 +19,10 @@ class ProgressBar:
         width = 30
         filled = int(width * done / max(total, 1))
         rate = done / max(time.monotonic() - self._start, 1e-9)
-        self.stream.write(f'\r{self.label} [{"#" * filled}{"." * (width - filled)}] '
-                          f'{done}/{total} {rate:.1f}/s {suffix}')
+        self.stream.write(
+            f'\r{self.label} [{"#" * filled}{"." * (width - filled)}] '
+            f'{done}/{total} {rate:.1f}/s {suffix}'
+        )
         if done >= total:
             self.stream.write('\n')
         self.stream.flush()

@@ -36,8 +36,9 @@ def _read_camera_poses(root: Path, frames: int) -> np.ndarray | None:
         return None
     poses = np.load(path, allow_pickle=False)
     if poses.shape != (frames, 4, 4) or not np.isfinite(poses).all():
-        raise SequenceError(f'{path} must hold {frames} finite 4 x 4 poses, has shape '
-                            f'{poses.shape}')
+        raise SequenceError(
+            f'{path} must hold {frames} finite 4 x 4 poses, has shape {poses.shape}'
+        )
     return poses.astype(np.float64)
 
 
@@ -51,8 +52,9 @@ def _frame_files(folder: Path) -> dict[int, Path]:
             continue
         key = int(match.group(1))
         if key in files:
-            raise SequenceError(f'two files for frame {key} in {folder}: {files[key].name}, '
-                                f'{path.name}')
+            raise SequenceError(
+                f'two files for frame {key} in {folder}: {files[key].name}, {path.name}'
+            )
         files[key] = path
     if not files:
         raise SequenceError(f'no PNG frames in {folder}')
@@ -63,8 +65,9 @@ def _check_same_frames(reference: dict[int, Path], other: dict[int, Path], folde
     missing = sorted(set(reference) - set(other))
     extra = sorted(set(other) - set(reference))
     if missing:
-        raise SequenceError(f'{folder} lacks the file for frame {missing[0]} '
-                            f'(image {reference[missing[0]]})')
+        raise SequenceError(
+            f'{folder} lacks the file for frame {missing[0]} (image {reference[missing[0]]})'
+        )
     if extra:
         raise SequenceError(f'{folder} has {other[extra[0]]} with no matching image')
 
@@ -83,8 +86,9 @@ def _read_intrinsics(root: Path, width: int, height: int) -> CameraIntrinsics:
         missing = [key for key in CALIBRATION_KEYS if key not in values]
         if missing:
             raise SequenceError(f'{calibration} lacks {", ".join(missing)}')
-        return CameraIntrinsics.pinhole(width, height, *(float(values[k]) for k in
-                                                         CALIBRATION_KEYS))
+        return CameraIntrinsics.pinhole(
+            width, height, *(float(values[k]) for k in CALIBRATION_KEYS)
+        )
     poses_path = root / 'poses_bounds.npy'
     if not poses_path.exists():
         raise SequenceError(f'missing {poses_path} (or calibration.yaml) for the intrinsics')
@@ -93,10 +97,10 @@ def _read_intrinsics(root: Path, width: int, height: int) -> CameraIntrinsics:
         raise SequenceError(f'{poses_path} must be N x 17, is {poses.shape}')
     pose_height, pose_width, focal = poses[0, :15].reshape(3, 5)[:, 4]
     if (int(round(pose_height)), int(round(pose_width))) != (height, width):
-        raise SequenceError(f'{poses_path} says {pose_width:.0f} x {pose_height:.0f}, images are '
-                            f'{width} x {height}')
-    return CameraIntrinsics.pinhole(width, height, focal, focal, (width - 1) / 2,
-                                    (height - 1) / 2)
+        raise SequenceError(
+            f'{poses_path} says {pose_width:.0f} x {pose_height:.0f}, images are {width} x {height}'
+        )
+    return CameraIntrinsics.pinhole(width, height, focal, focal, (width - 1) / 2, (height - 1) / 2)
 
 
 def _read_baseline(root: Path) -> float:
@@ -106,8 +110,12 @@ def _read_baseline(root: Path) -> float:
     return float((yaml.safe_load(calibration.read_text()) or {}).get('baseline_m', 0.0))
 
 
-def clean_depth(depth_m: np.ndarray, tool_mask: np.ndarray, low_percentile: float = 3.0,
-                high_percentile: float = 99.9) -> np.ndarray:
+def clean_depth(
+    depth_m: np.ndarray,
+    tool_mask: np.ndarray,
+    low_percentile: float = 3.0,
+    high_percentile: float = 99.9,
+) -> np.ndarray:
     """EndoSurf-style cleaning: outside the percentile range and under the tool -> NaN."""
     depth = depth_m.astype(np.float32, copy=True)
     depth[tool_mask] = np.nan
@@ -162,18 +170,20 @@ class EndoNerfSequence:
     @property
     def right_intrinsics(self) -> CameraIntrinsics:
         i = self.intrinsics
-        return CameraIntrinsics.pinhole(i.width, i.height, i.fx, i.fy, i.cx, i.cy,
-                                        self.baseline_m)
+        return CameraIntrinsics.pinhole(i.width, i.height, i.fx, i.fy, i.cx, i.cy, self.baseline_m)
 
     def _checked(self, image: np.ndarray, path: Path) -> np.ndarray:
         if image.shape[:2] != (self.height, self.width):
-            raise SequenceError(f'{path} is {image.shape[1]} x {image.shape[0]}, the sequence '
-                                f'is {self.width} x {self.height}')
+            raise SequenceError(
+                f'{path} is {image.shape[1]} x {image.shape[0]}, the sequence '
+                f'is {self.width} x {self.height}'
+            )
         return image
 
     def _rgb(self, path: Path) -> np.ndarray:
-        return cv2.cvtColor(self._checked(read_png(path, cv2.IMREAD_COLOR), path),
-                            cv2.COLOR_BGR2RGB)
+        return cv2.cvtColor(
+            self._checked(read_png(path, cv2.IMREAD_COLOR), path), cv2.COLOR_BGR2RGB
+        )
 
     def _tool_mask(self, key: int) -> np.ndarray:
         if self._masks is None:
@@ -195,8 +205,14 @@ class EndoNerfSequence:
             depth_m = clean_depth(depth_m, tool_mask)
         right = self._rgb(self._rights[key]) if self._rights is not None else None
         pose = self.camera_poses[position] if self.camera_poses is not None else None
-        return Frame(index=position, rgb=rgb, depth_m=depth_m, tool_mask=tool_mask,
-                     right_rgb=right, camera_pose=pose)
+        return Frame(
+            index=position,
+            rgb=rgb,
+            depth_m=depth_m,
+            tool_mask=tool_mask,
+            right_rgb=right,
+            camera_pose=pose,
+        )
 
     def __iter__(self) -> Iterator[Frame]:
         for position in range(len(self)):

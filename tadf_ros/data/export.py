@@ -23,30 +23,46 @@ class DeformationExport:
 
     def __post_init__(self) -> None:
         count, frames = len(self.uv), len(self.frame_index)
-        shapes = {'uv': (self.uv.shape, (count, 2)), 'x_ref': (self.x_ref.shape, (count, 3)),
-                  'stamp_ns': (self.stamp_ns.shape, (frames,)),
-                  'delta': (self.delta.shape, (frames, count, 3))}
+        shapes = {
+            'uv': (self.uv.shape, (count, 2)),
+            'x_ref': (self.x_ref.shape, (count, 3)),
+            'stamp_ns': (self.stamp_ns.shape, (frames,)),
+            'delta': (self.delta.shape, (frames, count, 3)),
+        }
         if self.sigma is not None:
             shapes['sigma'] = (self.sigma.shape, (frames, count))
         for name, (actual, expected) in shapes.items():
             if tuple(actual) != expected:
-                raise SequenceError(f'deformation export: {name} is {tuple(actual)}, expected '
-                                 f'{expected}')
+                raise SequenceError(
+                    f'deformation export: {name} is {tuple(actual)}, expected {expected}'
+                )
 
     def save(self, path: Path | str) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, uv=self.uv.astype(np.float32), x_ref=self.x_ref.astype(np.float32),
-                 frame_index=self.frame_index.astype(np.int32),
-                 stamp_ns=self.stamp_ns.astype(np.int64), delta=self.delta.astype(np.float32),
-                 method=np.array(self.method), causal=np.array(bool(self.causal)),
-                 **({} if self.sigma is None else {'sigma': self.sigma.astype(np.float32)}))
+        np.savez(
+            path,
+            uv=self.uv.astype(np.float32),
+            x_ref=self.x_ref.astype(np.float32),
+            frame_index=self.frame_index.astype(np.int32),
+            stamp_ns=self.stamp_ns.astype(np.int64),
+            delta=self.delta.astype(np.float32),
+            method=np.array(self.method),
+            causal=np.array(bool(self.causal)),
+            **({} if self.sigma is None else {'sigma': self.sigma.astype(np.float32)}),
+        )
         return path
 
     @classmethod
     def load(cls, path: Path | str) -> DeformationExport:
         with np.load(path, allow_pickle=False) as data:
-            return cls(uv=data['uv'], x_ref=data['x_ref'], frame_index=data['frame_index'],
-                       stamp_ns=data['stamp_ns'], delta=data['delta'],
-                       method=str(data['method']), causal=bool(data['causal']),
-                       sigma=data['sigma'] if 'sigma' in data.files else None)
+            return cls(
+                uv=data['uv'],
+                x_ref=data['x_ref'],
+                frame_index=data['frame_index'],
+                stamp_ns=data['stamp_ns'],
+                delta=data['delta'],
+                method=str(data['method']),
+                causal=bool(data['causal']),
+                sigma=data['sigma'] if 'sigma' in data.files else None,
+            )

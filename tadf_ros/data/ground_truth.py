@@ -36,8 +36,9 @@ class GroundTruthAtPixels:
         height, width = gt['visible'].shape[1:]
         self._gt = gt
         self._column, self._row = nearest_pixel(uv, width, height)
-        self._offset = (np.asarray(uv, np.float32)
-                        - np.stack([self._column, self._row], -1)).astype(np.float32)
+        self._offset = (
+            np.asarray(uv, np.float32) - np.stack([self._column, self._row], -1)
+        ).astype(np.float32)
 
     @cached_property
     def deformation(self) -> np.ndarray:
@@ -47,8 +48,10 @@ class GroundTruthAtPixels:
     @cached_property
     def tracks(self) -> np.ndarray:
         """(T, N, 2) float32 px: where each query point is at frame t."""
-        return (np.asarray(self._gt['tracks'][:, self._row, self._column], np.float32)
-                + self._offset[None])
+        return (
+            np.asarray(self._gt['tracks'][:, self._row, self._column], np.float32)
+            + self._offset[None]
+        )
 
     @cached_property
     def visible(self) -> np.ndarray:

@@ -65,8 +65,9 @@ class PhantomConfig:
     @property
     def intrinsics(self) -> CameraIntrinsics:
         focal = ENDONERF_FOCAL_PX * self.width / ENDONERF_WIDTH
-        return CameraIntrinsics.pinhole(self.width, self.height, focal, focal,
-                                        (self.width - 1) / 2, (self.height - 1) / 2)
+        return CameraIntrinsics.pinhole(
+            self.width, self.height, focal, focal, (self.width - 1) / 2, (self.height - 1) / 2
+        )
 
 
 class PhantomScene:
@@ -80,22 +81,31 @@ class PhantomScene:
         self.cx, self.cy = intrinsics.cx, intrinsics.cy
         half_width = config.width / 2 / self.focal * config.distance_m
         half_height = config.height / 2 / self.focal * config.distance_m
-        self._bumps = [(rng.uniform(-half_width, half_width),
-                        rng.uniform(-half_height, half_height), rng.uniform(0.006, 0.015),
-                        rng.uniform(-0.004, 0.004))
-                       for _ in range(6)]
+        self._bumps = [
+            (
+                rng.uniform(-half_width, half_width),
+                rng.uniform(-half_height, half_height),
+                rng.uniform(0.006, 0.015),
+                rng.uniform(-0.004, 0.004),
+            )
+            for _ in range(6)
+        ]
         self._tilt_direction = rng.uniform(0, 2 * np.pi)
         count = 24
         angles = rng.uniform(0, np.pi, count)
         wavelengths = np.exp(rng.uniform(np.log(0.0012), np.log(0.008), count))
-        self._waves = (np.cos(angles) * 2 * np.pi / wavelengths,
-                       np.sin(angles) * 2 * np.pi / wavelengths,
-                       rng.uniform(0, 2 * np.pi, count),
-                       rng.uniform(0.4, 1.0, count) / np.sqrt(count), rng.uniform(0, 1, (count, 3)))
+        self._waves = (
+            np.cos(angles) * 2 * np.pi / wavelengths,
+            np.sin(angles) * 2 * np.pi / wavelengths,
+            rng.uniform(0, 2 * np.pi, count),
+            rng.uniform(0.4, 1.0, count) / np.sqrt(count),
+            rng.uniform(0, 1, (count, 3)),
+        )
         self._vessel_phase = rng.uniform(0, 2 * np.pi, 4)
         self._poor_centre = (rng.uniform(-half_width, 0) * 0.6, rng.uniform(0, half_height) * 0.6)
-        self.grasp = np.array([rng.uniform(0.15, 0.4) * half_width,
-                               rng.uniform(-0.3, 0.3) * half_height])
+        self.grasp = np.array(
+            [rng.uniform(0.15, 0.4) * half_width, rng.uniform(-0.3, 0.3) * half_height]
+        )
         direction = np.array([rng.uniform(0.3, 0.6), rng.uniform(-0.3, 0.3), -1.0])
         self._pull_direction = direction / np.linalg.norm(direction)
         self._tool_far = np.array([2.5 * half_width, -2.0 * half_height, 0.02])
@@ -109,10 +119,11 @@ class PhantomScene:
     # geometry -------------------------------------------------------------------------------
     def reference_depth(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         c = self.config
-        depth = c.distance_m + c.tilt * (np.cos(self._tilt_direction) * a
-                                         + np.sin(self._tilt_direction) * b)
+        depth = c.distance_m + c.tilt * (
+            np.cos(self._tilt_direction) * a + np.sin(self._tilt_direction) * b
+        )
         for ca, cb, sigma, height in self._bumps:
-            depth = depth + height * np.exp(-((a - ca) ** 2 + (b - cb) ** 2) / (2 * sigma ** 2))
+            depth = depth + height * np.exp(-((a - ca) ** 2 + (b - cb) ** 2) / (2 * sigma**2))
         return depth
 
     def pull_amount(self, t: float) -> float:
@@ -140,9 +151,14 @@ class PhantomScene:
         dz = -breathing
         pull = self.pull_amount(t)
         if pull > 0:
-            weight = c.pull_m * pull * np.exp(
-                -((a - self.grasp[0]) ** 2 + (b - self.grasp[1]) ** 2)
-                / (2 * c.pull_radius_m ** 2))
+            weight = (
+                c.pull_m
+                * pull
+                * np.exp(
+                    -((a - self.grasp[0]) ** 2 + (b - self.grasp[1]) ** 2)
+                    / (2 * c.pull_radius_m**2)
+                )
+            )
             dx = dx + weight * self._pull_direction[0]
             dy = dy + weight * self._pull_direction[1]
             dz = dz + weight * self._pull_direction[2]
@@ -150,8 +166,9 @@ class PhantomScene:
 
     def position(self, a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
         d = self.displacement(a, b, t)
-        return np.stack([a + d[..., 0], b + d[..., 1], self.reference_depth(a, b) + d[..., 2]],
-                        axis=-1)
+        return np.stack(
+            [a + d[..., 0], b + d[..., 1], self.reference_depth(a, b) + d[..., 2]], axis=-1
+        )
 
     def project(self, points: np.ndarray, camera_x: float = 0.0) -> np.ndarray:
         z = points[..., 2]
@@ -159,8 +176,15 @@ class PhantomScene:
         v = self.focal * points[..., 1] / z + self.cy
         return np.stack([u, v], axis=-1)
 
-    def solve_material(self, u: np.ndarray, v: np.ndarray, t: float, camera_x: float = 0.0,
-                       tolerance_px: float = 1e-4, iterations: int = 60) -> np.ndarray:
+    def solve_material(
+        self,
+        u: np.ndarray,
+        v: np.ndarray,
+        t: float,
+        camera_x: float = 0.0,
+        tolerance_px: float = 1e-4,
+        iterations: int = 60,
+    ) -> np.ndarray:
         """Material coordinates (..., 2) of the tissue seen at pixels (u, v) at frame t."""
         a = (u - self.cx) / self.focal * self.config.distance_m + camera_x
         b = (v - self.cy) / self.focal * self.config.distance_m
@@ -194,7 +218,7 @@ class PhantomScene:
         vessels = np.zeros_like(a)
         for i, offset in enumerate(self._vessel_phase):
             warped = np.sin((a * (1 + i) + 0.5 * b) * 180 + 3 * np.sin(b * 150 + offset))
-            vessels = np.maximum(vessels, np.exp(-(warped ** 2) / 0.01))
+            vessels = np.maximum(vessels, np.exp(-(warped**2) / 0.01))
         contrast = np.ones_like(a)
         if self.config.texture_poor:
             pa, pb = self._poor_centre[0] * scale, self._poor_centre[1] * scale
@@ -204,7 +228,8 @@ class PhantomScene:
         base = np.array([0.78, 0.42, 0.40])
         colour = base + 0.22 * variation * contrast[..., None]
         colour = colour * (1 - 0.45 * vessels[..., None]) + vessels[..., None] * np.array(
-            [0.25, 0.0, 0.02])
+            [0.25, 0.0, 0.02]
+        )
         return np.clip(colour, 0, 1)
 
     # tool -----------------------------------------------------------------------------------
@@ -244,14 +269,16 @@ class PhantomScene:
             return tip + np.array([-0.05, 0.012, -0.01])
         return self._tool_far
 
-    def tool_depth(self, u: np.ndarray, v: np.ndarray, t: float,
-                   camera_x: float = 0.0) -> np.ndarray:
+    def tool_depth(
+        self, u: np.ndarray, v: np.ndarray, t: float, camera_x: float = 0.0
+    ) -> np.ndarray:
         """Depth (m) of the tool shaft along each pixel ray; inf where the ray misses it."""
         tip = self.tool_tip(t)
         if tip is None:
             return np.full(u.shape, np.inf)
-        rays = np.stack([(u - self.cx) / self.focal, (v - self.cy) / self.focal,
-                         np.ones_like(u)], axis=-1)
+        rays = np.stack(
+            [(u - self.cx) / self.focal, (v - self.cy) / self.focal, np.ones_like(u)], axis=-1
+        )
         origin = np.array([camera_x, 0.0, 0.0])
         axis = self._tool_far_end(tip) - tip
         w0 = origin - tip
@@ -260,17 +287,17 @@ class PhantomScene:
         axis_axis = axis @ axis
         ray_w0 = rays @ w0
         axis_w0 = axis @ w0
-        denominator = ray_ray * axis_axis - ray_axis ** 2
-        along_axis = np.clip((ray_ray * axis_w0 - ray_axis * ray_w0)
-                             / np.maximum(denominator, 1e-18), 0.0, 1.0)
+        denominator = ray_ray * axis_axis - ray_axis**2
+        along_axis = np.clip(
+            (ray_ray * axis_w0 - ray_axis * ray_w0) / np.maximum(denominator, 1e-18), 0.0, 1.0
+        )
         along_ray = (along_axis * ray_axis - ray_w0) / ray_ray
         closest_ray = origin + along_ray[..., None] * rays
         closest_axis = tip + along_axis[..., None] * axis
         distance = np.linalg.norm(closest_ray - closest_axis, axis=-1)
         radius = self.config.tool_radius_m * (1 + 0.5 * along_axis)
         hit = (distance < radius) & (along_ray > 0)
-        depth = np.where(hit, along_ray - np.sqrt(np.maximum(radius ** 2 - distance ** 2, 0)),
-                         np.inf)
+        depth = np.where(hit, along_ray - np.sqrt(np.maximum(radius**2 - distance**2, 0)), np.inf)
         return depth
 
 
@@ -284,7 +311,7 @@ class RenderedView:
 
 def render(scene: PhantomScene, t: float, camera_x: float = 0.0) -> RenderedView:
     c = scene.config
-    v, u = np.mgrid[0:c.height, 0:c.width].astype(np.float64)
+    v, u = np.mgrid[0 : c.height, 0 : c.width].astype(np.float64)
     material = scene.solve_material(u, v, t, camera_x)
     points = scene.position(material[..., 0], material[..., 1], t)
     tissue_depth = points[..., 2]
@@ -293,9 +320,10 @@ def render(scene: PhantomScene, t: float, camera_x: float = 0.0) -> RenderedView
         colour = colour * np.clip((c.distance_m / tissue_depth) ** 2, 0, 1.6)[..., None] * 0.9
     if c.highlights:
         gy, gx = np.gradient(tissue_depth)
-        facing = 1.0 / np.sqrt(1 + (gx * scene.focal / tissue_depth) ** 2
-                               + (gy * scene.focal / tissue_depth) ** 2)
-        colour = colour + (facing ** 400)[..., None] * 0.9
+        facing = 1.0 / np.sqrt(
+            1 + (gx * scene.focal / tissue_depth) ** 2 + (gy * scene.focal / tissue_depth) ** 2
+        )
+        colour = colour + (facing**400)[..., None] * 0.9
     tool_depth = scene.tool_depth(u, v, t, camera_x)
     tool_mask = tool_depth < tissue_depth
     shade = 0.45 + 0.25 * np.cos(u * 0.05 + v * 0.03)
@@ -307,8 +335,9 @@ def render(scene: PhantomScene, t: float, camera_x: float = 0.0) -> RenderedView
 
 def camera_offset(config: PhantomConfig, t: float) -> float:
     """x of the left camera at frame t (metres, in the reference camera frame)."""
-    return config.camera_motion_m * float(np.sin(2 * np.pi * t /
-                                                 config.camera_motion_period_frames))
+    return config.camera_motion_m * float(
+        np.sin(2 * np.pi * t / config.camera_motion_period_frames)
+    )
 
 
 def _frame_name(index: int, kind: str) -> str:
@@ -323,8 +352,9 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
     scene = PhantomScene(config)
     rng = np.random.default_rng(config.seed + 1)
     shape = (config.frames, config.height, config.width)
-    deformation = np.lib.format.open_memmap(out / 'gt' / 'deformation.npy', 'w+', np.float32,
-                                            shape + (3,))
+    deformation = np.lib.format.open_memmap(
+        out / 'gt' / 'deformation.npy', 'w+', np.float32, shape + (3,)
+    )
     tracks = np.lib.format.open_memmap(out / 'gt' / 'tracks.npy', 'w+', np.float32, shape + (2,))
     visible = np.lib.format.open_memmap(out / 'gt' / 'visible.npy', 'w+', np.bool_, shape)
     reference: RenderedView | None = None
@@ -338,8 +368,9 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
         a, b = reference.material[..., 0], reference.material[..., 1]
         moved = scene.position(a, b, t)
         pixels = scene.project(moved, camera_x[t])
-        deformation[t] = np.where(reference.tool_mask[..., None], np.nan,
-                                  scene.displacement(a, b, t)).astype(np.float32)
+        deformation[t] = np.where(
+            reference.tool_mask[..., None], np.nan, scene.displacement(a, b, t)
+        ).astype(np.float32)
         tracks[t] = pixels.astype(np.float32)
         column, row = np.rint(pixels[..., 0]), np.rint(pixels[..., 1])
         inside = (column >= 0) & (column < config.width) & (row >= 0) & (row < config.height)
@@ -351,32 +382,48 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
         depth_mm = np.clip(np.rint(depth * 1000), 0, 65535).astype(np.uint16)
         if config.depth_dropout > 0:
             depth_mm[rng.random(depth_mm.shape) < config.depth_dropout] = 0
-        depth_range = [min(depth_range[0], float(depth_mm[depth_mm > 0].min())),
-                       max(depth_range[1], float(depth_mm.max()))]
-        cv2.imwrite(str(out / 'images' / _frame_name(t, 'color')),
-                    cv2.cvtColor(left.rgb, cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(out / 'right' / _frame_name(t, 'color')),
-                    cv2.cvtColor(right.rgb, cv2.COLOR_RGB2BGR))
+        depth_range = [
+            min(depth_range[0], float(depth_mm[depth_mm > 0].min())),
+            max(depth_range[1], float(depth_mm.max())),
+        ]
+        cv2.imwrite(
+            str(out / 'images' / _frame_name(t, 'color')), cv2.cvtColor(left.rgb, cv2.COLOR_RGB2BGR)
+        )
+        cv2.imwrite(
+            str(out / 'right' / _frame_name(t, 'color')), cv2.cvtColor(right.rgb, cv2.COLOR_RGB2BGR)
+        )
         cv2.imwrite(str(out / 'depth' / _frame_name(t, 'depth')), depth_mm)
-        cv2.imwrite(str(out / 'masks' / _frame_name(t, 'mask')),
-                    left.tool_mask.astype(np.uint8) * 255)
+        cv2.imwrite(
+            str(out / 'masks' / _frame_name(t, 'mask')), left.tool_mask.astype(np.uint8) * 255
+        )
         if progress is not None:
             progress(t + 1, config.frames)
     for array in (deformation, tracks, visible):
         array.flush()
     intrinsics = config.intrinsics
-    hwf = np.array([[1, 0, 0, 0, config.height], [0, 1, 0, 0, config.width],
-                    [0, 0, 1, 0, intrinsics.fx]], dtype=np.float64)
+    hwf = np.array(
+        [[1, 0, 0, 0, config.height], [0, 1, 0, 0, config.width], [0, 0, 1, 0, intrinsics.fx]],
+        dtype=np.float64,
+    )
     poses = np.tile(np.concatenate([hwf.reshape(-1), depth_range]), (config.frames, 1))
     np.save(out / 'poses_bounds.npy', poses)
     if config.camera_motion_m:
         camera_poses = np.tile(np.eye(4), (config.frames, 1, 1))
         camera_poses[:, 0, 3] = camera_x
         np.save(out / CAMERA_POSES, camera_poses)
-    calibration = {'fx': intrinsics.fx, 'fy': intrinsics.fy, 'cx': intrinsics.cx,
-                   'cy': intrinsics.cy, 'baseline_m': config.baseline_m,
-                   'width': config.width, 'height': config.height}
+    calibration = {
+        'fx': intrinsics.fx,
+        'fy': intrinsics.fy,
+        'cx': intrinsics.cx,
+        'cy': intrinsics.cy,
+        'baseline_m': config.baseline_m,
+        'width': config.width,
+        'height': config.height,
+    }
     (out / 'calibration.yaml').write_text(yaml.safe_dump(calibration, sort_keys=False))
-    (out / 'phantom.yaml').write_text(yaml.safe_dump(
-        {k: getattr(config, k) for k in config.__dataclass_fields__}, sort_keys=False))
+    (out / 'phantom.yaml').write_text(
+        yaml.safe_dump(
+            {k: getattr(config, k) for k in config.__dataclass_fields__}, sort_keys=False
+        )
+    )
     return out

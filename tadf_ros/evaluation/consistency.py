@@ -32,11 +32,20 @@ def patches(image: np.ndarray, uv: np.ndarray, size: int = PATCH_PX) -> np.ndarr
     uv = np.asarray(uv, np.float32)
     map_u = (uv[:, :1] + du.reshape(1, -1)).astype(np.float32)
     map_v = (uv[:, 1:] + dv.reshape(1, -1)).astype(np.float32)
-    sampled = cv2.remap(image, np.nan_to_num(map_u, nan=-1e4), np.nan_to_num(map_v, nan=-1e4),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    sampled = cv2.remap(
+        image,
+        np.nan_to_num(map_u, nan=-1e4),
+        np.nan_to_num(map_v, nan=-1e4),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     height, width = image.shape
-    inside = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5)
-              & (uv[:, 1] <= height - 0.5))
+    inside = (
+        (uv[:, 0] >= -0.5)
+        & (uv[:, 0] <= width - 0.5)
+        & (uv[:, 1] >= -0.5)
+        & (uv[:, 1] <= height - 0.5)
+    )
     sampled[~inside] = np.nan
     return sampled
 
@@ -50,12 +59,15 @@ def ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.where(denominator > 1e-12, (a * b).sum(axis=1) / denominator, np.nan)
 
 
-def textured_points(reference_rgb: np.ndarray, uv: np.ndarray, excluded: np.ndarray,
-                    min_std: float = MIN_TEXTURE_STD) -> np.ndarray:
+def textured_points(
+    reference_rgb: np.ndarray,
+    uv: np.ndarray,
+    excluded: np.ndarray,
+    min_std: float = MIN_TEXTURE_STD,
+) -> np.ndarray:
     """(N,) bool: reference points on tissue (not ``excluded``) with texture to correlate."""
     column, row = nearest_pixel(uv, excluded.shape[1], excluded.shape[0])
-    return (np.nanstd(patches(grey(reference_rgb), uv), axis=1) >= min_std) & ~excluded[row,
-                                                                                         column]
+    return (np.nanstd(patches(grey(reference_rgb), uv), axis=1) >= min_std) & ~excluded[row, column]
 
 
 @dataclass(frozen=True)
@@ -75,10 +87,16 @@ class ConsistencyScores:
         return asdict(self)
 
 
-def consistency_scores(reference_rgb: np.ndarray, frames_rgb: list[np.ndarray],
-                       depths_m: list[np.ndarray | None], uv: np.ndarray, x_ref: np.ndarray,
-                       delta: np.ndarray, intrinsics: CameraIntrinsics,
-                       scored: np.ndarray) -> ConsistencyScores:
+def consistency_scores(
+    reference_rgb: np.ndarray,
+    frames_rgb: list[np.ndarray],
+    depths_m: list[np.ndarray | None],
+    uv: np.ndarray,
+    x_ref: np.ndarray,
+    delta: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    scored: np.ndarray,
+) -> ConsistencyScores:
     """Scores of ``delta`` (T, N, 3; frame 0 is the reference) for the ``scored`` (N,) points;
     ``frames_rgb`` and ``depths_m`` hold frames 0..T-1 (a depth may be None)."""
     if not scored.any() or len(frames_rgb) < 2:
@@ -108,17 +126,20 @@ def consistency_scores(reference_rgb: np.ndarray, frames_rgb: list[np.ndarray],
     depth_error = np.concatenate(depth_errors) if depth_errors else np.zeros(0)
     return ConsistencyScores(
         photometric_error=float(np.where(estimated, error, 1.0).mean()),
-        photometric_error_estimated=float(error[estimated].mean()) if estimated.any()
+        photometric_error_estimated=float(error[estimated].mean())
+        if estimated.any()
         else float('nan'),
         zero_motion_error=float(zero.mean()),
-        zero_motion_error_estimated=float(zero[estimated].mean()) if estimated.any()
+        zero_motion_error_estimated=float(zero[estimated].mean())
+        if estimated.any()
         else float('nan'),
-        good_share=float((estimated & (1.0 - np.nan_to_num(error, nan=1.0) > GOOD_NCC))
-                         .mean()),
+        good_share=float((estimated & (1.0 - np.nan_to_num(error, nan=1.0) > GOOD_NCC)).mean()),
         coverage=float(estimated.mean()),
-        depth_error_median_mm=float(np.median(depth_error) * 1e3) if len(depth_error)
+        depth_error_median_mm=float(np.median(depth_error) * 1e3)
+        if len(depth_error)
         else float('nan'),
-        points=int(scored.sum()))
+        points=int(scored.sum()),
+    )
 
 
 @dataclass(frozen=True)
@@ -135,17 +156,24 @@ class IndependentDepthScores:
         return asdict(self)
 
 
-def independent_depth_scores(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray,
-                             intrinsics: CameraIntrinsics, depths_m: list[np.ndarray],
-                             scored: np.ndarray, source: str) -> IndependentDepthScores:
+def independent_depth_scores(
+    uv: np.ndarray,
+    x_ref: np.ndarray,
+    delta: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    depths_m: list[np.ndarray],
+    scored: np.ndarray,
+    source: str,
+) -> IndependentDepthScores:
     """Δz of ``delta`` (T, N, 3) against an independent source's depth ``depths_m`` (frames
     0..T-1): at the reference pixel in frame 0, where x_ref + Δx_t projects in frame t.
 
     A method's absolute z carries one depth error either way (``direct``'s frame t measures
     it, a model's x_ref does); its displacement is what a better estimate improves, and an
     independent source's errors do not favour the method that read its own depth files."""
-    column, row = nearest_pixel(np.asarray(uv, np.float64)[scored], intrinsics.width,
-                                intrinsics.height)
+    column, row = nearest_pixel(
+        np.asarray(uv, np.float64)[scored], intrinsics.width, intrinsics.height
+    )
     reference_z = depths_m[0][row, column]
     x_ref = np.asarray(x_ref, np.float64)[scored]
     errors = []
@@ -153,8 +181,11 @@ def independent_depth_scores(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarra
         change = np.asarray(delta[index], np.float64)[scored]
         moved = x_ref + change
         known = np.isfinite(moved).all(axis=1) & np.isfinite(reference_z)
-        column, row = nearest_pixel(project(np.where(known[:, None], moved, 1.0), intrinsics),
-                                    intrinsics.width, intrinsics.height)
+        column, row = nearest_pixel(
+            project(np.where(known[:, None], moved, 1.0), intrinsics),
+            intrinsics.width,
+            intrinsics.height,
+        )
         other = depths_m[index][row, column] - reference_z
         known &= np.isfinite(other)
         errors.append(np.abs(change[known, 2] - other[known]))
@@ -162,5 +193,6 @@ def independent_depth_scores(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarra
     if not len(error):
         nan = float('nan')
         return IndependentDepthScores(source, nan, nan, 0)
-    return IndependentDepthScores(source, float(np.median(error) * 1e3),
-                                  float(np.percentile(error, 90) * 1e3), len(error))
+    return IndependentDepthScores(
+        source, float(np.median(error) * 1e3), float(np.percentile(error, 90) * 1e3), len(error)
+    )

@@ -15,9 +15,15 @@ def _rotation(elevation_deg: float, azimuth_deg: float) -> np.ndarray:
     return turn @ tilt
 
 
-def render_mesh_png(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
-                    colours: np.ndarray, elevation_deg: float = 40.0, azimuth_deg: float = 25.0,
-                    size_px: tuple[int, int] = (800, 600)) -> None:
+def render_mesh_png(
+    path: Path | str,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    colours: np.ndarray,
+    elevation_deg: float = 40.0,
+    azimuth_deg: float = 25.0,
+    size_px: tuple[int, int] = (800, 600),
+) -> None:
     """The mesh as a shaded surface seen obliquely (orthographic, painter's order), each face in
     the mean colour of its vertices (uint8 RGB) times a Lambert term, written as PNG."""
     import matplotlib
@@ -40,9 +46,14 @@ def render_mesh_png(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
         shade = 0.3 + 0.7 * np.abs(normals[:, 2])
         colour = colours[faces].astype(np.float64).mean(axis=1) / 255.0 * shade[:, None]
         order = np.argsort(-triangles[:, :, 2].mean(axis=1))  # far faces first
-        axis.add_collection(PolyCollection(triangles[order][:, :, :2],
-                                           facecolors=np.clip(colour[order], 0, 1),
-                                           edgecolors='none', antialiased=False))
+        axis.add_collection(
+            PolyCollection(
+                triangles[order][:, :, :2],
+                facecolors=np.clip(colour[order], 0, 1),
+                edgecolors='none',
+                antialiased=False,
+            )
+        )
         # framed on the bulk of the surface: a few faces thrown far (depth outliers at an
         # edge) must not shrink it to a dot
         centres = triangles[..., :2].mean(axis=1)

@@ -26,11 +26,20 @@ class _AlexFeatures(nn.Module):
         super().__init__()
         relu = nn.ReLU
         pool = nn.MaxPool2d(kernel_size=3, stride=2)
-        layers = [nn.Conv2d(3, 64, 11, stride=4, padding=2), relu(), pool,
-                  nn.Conv2d(64, 192, 5, padding=2), relu(), pool,
-                  nn.Conv2d(192, 384, 3, padding=1), relu(),
-                  nn.Conv2d(384, 256, 3, padding=1), relu(),
-                  nn.Conv2d(256, 256, 3, padding=1), relu()]
+        layers = [
+            nn.Conv2d(3, 64, 11, stride=4, padding=2),
+            relu(),
+            pool,
+            nn.Conv2d(64, 192, 5, padding=2),
+            relu(),
+            pool,
+            nn.Conv2d(192, 384, 3, padding=1),
+            relu(),
+            nn.Conv2d(384, 256, 3, padding=1),
+            relu(),
+            nn.Conv2d(256, 256, 3, padding=1),
+            relu(),
+        ]
         for index, (start, end) in enumerate(((0, 2), (2, 5), (5, 8), (8, 10), (10, 12))):
             stage = nn.Sequential()
             for position in range(start, end):
@@ -68,8 +77,10 @@ class LPIPS(nn.Module):
         missing, unexpected = model.load_state_dict(state, strict=False)
         missing = [k for k in missing if k not in ('shift', 'scale')]
         if missing or unexpected:
-            raise CheckpointError(f'{path} is not an LPIPS (AlexNet) state_dict: missing '
-                                  f'{missing}, unexpected {unexpected}')
+            raise CheckpointError(
+                f'{path} is not an LPIPS (AlexNet) state_dict: missing '
+                f'{missing}, unexpected {unexpected}'
+            )
         return model.eval()
 
     @torch.no_grad()
@@ -83,8 +94,9 @@ class LPIPS(nn.Module):
             total = total + getattr(self, f'lin{index}').model((a - b) ** 2).mean((2, 3))
         return total[:, 0]
 
-    def distance(self, predicted: np.ndarray, target: np.ndarray,
-                 mask: np.ndarray | None = None) -> float:
+    def distance(
+        self, predicted: np.ndarray, target: np.ndarray, mask: np.ndarray | None = None
+    ) -> float:
         """LPIPS of (H, W, 3) images in [0, 1]; pixels outside ``mask`` are taken from the
         target in both, so that they add (almost) nothing."""
         predicted = np.asarray(predicted, np.float32)
@@ -99,4 +111,3 @@ class LPIPS(nn.Module):
         if size < 32:
             raise ConfigError(f'LPIPS needs images of at least 32 px, got {predicted.shape[:2]}')
         return float(self(tensor(predicted), tensor(target))[0])
-

@@ -96,41 +96,57 @@ class SequenceData:
     independent_depths: list[np.ndarray] | None = None
 
     @classmethod
-    def load(cls, root: Path, grid: GridSpec, instrument_detection: str = 'when_no_mask',
-             detector: InstrumentDetector | None = None,
-             depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX, depth_source: str = 'files',
-             stereo: StereoConfig | None = None) -> SequenceData:
+    def load(
+        cls,
+        root: Path,
+        grid: GridSpec,
+        instrument_detection: str = 'when_no_mask',
+        detector: InstrumentDetector | None = None,
+        depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX,
+        depth_source: str = 'files',
+        stereo: StereoConfig | None = None,
+    ) -> SequenceData:
         """The sequence tracked; instruments are found by colour where ``instrument_detection``
         (one of DETECTION_MODES) says so, and depth holes are filled up to
         ``depth_fill_holes_px``, as the nodes do. With ``depth_source`` 'stereo' the depth
         comes from matching the `right/` images with ``stereo`` (the nodes' ``depth_source:
         stereo``), not from `depth/`; the source not used is kept to score against."""
         if depth_source not in DEPTH_SOURCES:
-            raise ConfigError(f'depth_source must be one of {", ".join(DEPTH_SOURCES)}, got '
-                              f'{depth_source!r}')
+            raise ConfigError(
+                f'depth_source must be one of {", ".join(DEPTH_SOURCES)}, got {depth_source!r}'
+            )
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
         stereo = stereo or StereoConfig()
         other = None  # the depth source the estimates do not use, where the sequence has both
         if depth_source == 'stereo':
             other = [frame.depth_m for frame in frames]
-            frames = [replace(frame, depth_m=_stereo_depth(sequence, frame, stereo))
-                      for frame in frames]
+            frames = [
+                replace(frame, depth_m=_stereo_depth(sequence, frame, stereo)) for frame in frames
+            ]
         elif sequence.has_right and sequence.baseline_m > 0:
             other = [_stereo_depth(sequence, frame, stereo) for frame in frames]
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             excluded = [detector.excluded(frame.rgb) for frame in frames]
-            frames = [_excluding(frame, pixels) for frame, pixels in zip(frames, excluded,
-                                                                         strict=True)]
+            frames = [
+                _excluding(frame, pixels) for frame, pixels in zip(frames, excluded, strict=True)
+            ]
             if other is not None:
-                other = [np.where(pixels, np.nan, depth).astype(np.float32)
-                         for depth, pixels in zip(other, excluded, strict=True)]
+                other = [
+                    np.where(pixels, np.nan, depth).astype(np.float32)
+                    for depth, pixels in zip(other, excluded, strict=True)
+                ]
         measured = [frame.depth_m for frame in frames]
         if depth_fill_holes_px > 0:
-            frames = [replace(frame, depth_m=fill_depth_holes(frame.depth_m, depth_fill_holes_px,
-                                                               frame.tool_mask))
-                      for frame in frames]
+            frames = [
+                replace(
+                    frame,
+                    depth_m=fill_depth_holes(frame.depth_m, depth_fill_holes_px, frame.tool_mask),
+                )
+                for frame in frames
+            ]
+
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(grid_shape=(grid.rows, grid.cols))
 
@@ -138,27 +154,43 @@ class SequenceData:
         results = [tracker.process(f.rgb, f.tool_mask) for f in frames]
         fields = np.stack([result.dense_displacement for result in results])
         ends = [TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1])]
-        consistency = forward_backward([f.rgb for f in frames], [f.tool_mask for f in frames],
-                                       *ends, backend())
+        consistency = forward_backward(
+            [f.rgb for f in frames], [f.tool_mask for f in frames], *ends, backend()
+        )
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
-        return cls(sequence, frames, fields, load_ground_truth(root), stamps, consistency,
-                   measured, depth_source, other)
+        return cls(
+            sequence,
+            frames,
+            fields,
+            load_ground_truth(root),
+            stamps,
+            consistency,
+            measured,
+            depth_source,
+            other,
+        )
 
 
 def _stereo_depth(sequence: EndoNerfSequence, frame: Frame, stereo: StereoConfig) -> np.ndarray:
     if frame.right_rgb is None or sequence.baseline_m <= 0:
-        raise SequenceError(f'{sequence.root}: stereo depth needs right/ images and a positive '
-                            'baseline_m in calibration.yaml')
-    depth = stereo_depth(frame.rgb, frame.right_rgb, sequence.intrinsics, sequence.baseline_m,
-                         stereo)
+        raise SequenceError(
+            f'{sequence.root}: stereo depth needs right/ images and a positive '
+            'baseline_m in calibration.yaml'
+        )
+    depth = stereo_depth(
+        frame.rgb, frame.right_rgb, sequence.intrinsics, sequence.baseline_m, stereo
+    )
     depth[frame.tool_mask] = np.nan
     return depth
 
 
 def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
     excluded = frame.tool_mask | pixels
-    return replace(frame, tool_mask=excluded,
-                   depth_m=np.where(excluded, np.nan, frame.depth_m).astype(np.float32))
+    return replace(
+        frame,
+        tool_mask=excluded,
+        depth_m=np.where(excluded, np.nan, frame.depth_m).astype(np.float32),
+    )
 
 
 def _method_config(options: EvalOptions) -> TADFConfig:
@@ -175,8 +207,14 @@ def _noise_mask(options: EvalOptions, frames: int, points: int) -> np.ndarray:
     return rng.random((frames, points)) < options.noise
 
 
-def _train(trainer: Trainer, options: EvalOptions, data: SequenceData, uv: np.ndarray,
-           x_ref: np.ndarray, progress: Progress | None) -> list[dict]:
+def _train(
+    trainer: Trainer,
+    options: EvalOptions,
+    data: SequenceData,
+    uv: np.ndarray,
+    x_ref: np.ndarray,
+    progress: Progress | None,
+) -> list[dict]:
     """Train within the budget; returns quality snapshots at options.report_at_s."""
     start = time.monotonic()
     snapshots = []
@@ -190,27 +228,32 @@ def _train(trainer: Trainer, options: EvalOptions, data: SequenceData, uv: np.nd
             break
         losses = trainer.step()
         if pending and elapsed >= pending[0] and data.gt is not None:
-            snapshots.append({'seconds': pending.pop(0), 'iteration': trainer.iteration,
-                              **_quick_error(trainer, data, uv, x_ref)})
+            snapshots.append(
+                {
+                    'seconds': pending.pop(0),
+                    'iteration': trainer.iteration,
+                    **_quick_error(trainer, data, uv, x_ref),
+                }
+            )
         if trainer.iteration % 10 == 0:
             done = trainer.iteration if total else int(elapsed)
             if progress is not None:
-                progress(done, total or int(options.budget_seconds),
-                         f'loss {losses["total"]:.4f}')
+                progress(done, total or int(options.budget_seconds), f'loss {losses["total"]:.4f}')
     return snapshots
 
 
-def _quick_error(trainer: Trainer, data: SequenceData, uv: np.ndarray,
-                 x_ref: np.ndarray) -> dict:
+def _quick_error(trainer: Trainer, data: SequenceData, uv: np.ndarray, x_ref: np.ndarray) -> dict:
     true = ground_truth_at_pixels(data.gt, uv).deformation
     frames = range(1, len(data.frames), max(1, len(data.frames) // 10))
-    estimated = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
-                          for i in frames])
+    estimated = np.stack(
+        [trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i]) for i in frames]
+    )
     return {'rmse_mm': ground_truth_errors(estimated, true[list(frames)])['rmse_mm']}
 
 
-def _vision_metrics(trainer: Trainer, data: SequenceData, scale: float,
-                    lpips_weights: Path | None) -> dict:
+def _vision_metrics(
+    trainer: Trainer, data: SequenceData, scale: float, lpips_weights: Path | None
+) -> dict:
     lpips = None
     if lpips_weights is not None:
         from tadf_ros.evaluation.lpips import LPIPS
@@ -222,8 +265,9 @@ def _vision_metrics(trainer: Trainer, data: SequenceData, scale: float,
         rendered, _ = trainer.render(int(data.stamps[index]), data.fields[index], scale)
         size = (rendered.shape[1], rendered.shape[0])
         target = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA) / 255.0
-        tissue = cv2.resize(frame.tool_mask.astype(np.uint8), size,
-                            interpolation=cv2.INTER_NEAREST) == 0
+        tissue = (
+            cv2.resize(frame.tool_mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) == 0
+        )
         scores['psnr'].append(psnr(rendered, target, tissue))
         scores['ssim'].append(ssim(rendered, target, tissue))
         if lpips is not None:
@@ -231,30 +275,47 @@ def _vision_metrics(trainer: Trainer, data: SequenceData, scale: float,
     return {name: float(np.mean(values)) if values else None for name, values in scores.items()}
 
 
-def evaluate(data: SequenceData, options: EvalOptions, out: Path,
-             progress: Progress | None = None) -> dict:
+def evaluate(
+    data: SequenceData, options: EvalOptions, out: Path, progress: Progress | None = None
+) -> dict:
     """Run one method on one sequence; writes deformation.npz, metrics.json and figures.
     ``progress(done, total, note)`` hears about training."""
     out.mkdir(parents=True, exist_ok=True)
     sequence, frames = data.sequence, data.frames
     intrinsics = sequence.intrinsics
-    uv = (options.query_uv if options.query_uv is not None
-          else regular_query_grid(sequence.width, sequence.height, options.query_stride_px))
-    x_ref = reference_points(uv, frames[0].depth_m, intrinsics,
-                             depth_radius_px=options.depth_radius_px)
-    result: dict = {'sequence': str(sequence.root), 'method': options.method,
-                    'noise': options.noise, 'depth_source': data.depth_source,
-                    'frames': len(frames), 'points': len(uv),
-                    'tracks_forward_backward': data.tracks_forward_backward.as_dict()}
+    uv = (
+        options.query_uv
+        if options.query_uv is not None
+        else regular_query_grid(sequence.width, sequence.height, options.query_stride_px)
+    )
+    x_ref = reference_points(
+        uv, frames[0].depth_m, intrinsics, depth_radius_px=options.depth_radius_px
+    )
+    result: dict = {
+        'sequence': str(sequence.root),
+        'method': options.method,
+        'noise': options.noise,
+        'depth_source': data.depth_source,
+        'frames': len(frames),
+        'points': len(uv),
+        'tracks_forward_backward': data.tracks_forward_backward.as_dict(),
+    }
     started = time.monotonic()
     sigma = None
     if options.method == 'fit':
         column, row = nearest_pixel(uv, sequence.width, sequence.height)
-        fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column],
-                             intrinsics, replace(options.fit,
-                                                 depth_radius_px=options.depth_radius_px))
-        fitted = [fitter.fit(data.fields[i], frames[i].depth_m, frames[i].tool_mask)
-                  for i in range(len(frames))]
+        fitter = FrameFitter(
+            uv,
+            x_ref,
+            frames[0].depth_m,
+            frames[0].tool_mask[row, column],
+            intrinsics,
+            replace(options.fit, depth_radius_px=options.depth_radius_px),
+        )
+        fitted = [
+            fitter.fit(data.fields[i], frames[i].depth_m, frames[i].tool_mask)
+            for i in range(len(frames))
+        ]
         x_ref = fitter.x_ref
         delta = np.stack([result.delta for result in fitted])
         sigma = np.stack([result.sigma for result in fitted])
@@ -263,38 +324,70 @@ def evaluate(data: SequenceData, options: EvalOptions, out: Path,
     elif options.method == 'direct':
         cleared = _noise_mask(options, len(frames), len(uv))
         check = NeighbourhoodCheck(uv, options.max_neighbour_difference_m)
-        delta = np.stack([check(direct_deformation(
-            uv, x_ref, data.fields[i], frames[i].depth_m, intrinsics, frames[i].tool_mask,
-            depth_radius_px=options.depth_radius_px)) for i in range(len(frames))])
+        delta = np.stack(
+            [
+                check(
+                    direct_deformation(
+                        uv,
+                        x_ref,
+                        data.fields[i],
+                        frames[i].depth_m,
+                        intrinsics,
+                        frames[i].tool_mask,
+                        depth_radius_px=options.depth_radius_px,
+                    )
+                )
+                for i in range(len(frames))
+            ]
+        )
         delta[cleared] = np.nan
         delta[0] = 0.0
         causal = True
     else:
         config = _method_config(options)
-        trainer = Trainer.for_reference(config, intrinsics, frames[0].depth_m,
-                                        int(data.stamps[0]), frames[0].tool_mask,
-                                        recent_ray_fraction=0.0)
+        trainer = Trainer.for_reference(
+            config,
+            intrinsics,
+            frames[0].depth_m,
+            int(data.stamps[0]),
+            frames[0].tool_mask,
+            recent_ray_fraction=0.0,
+        )
         for index, frame in enumerate(frames):
             if not is_test_frame(index):
-                trainer.add_frame(int(data.stamps[index]), frame.rgb, frame.depth_m,
-                                  frame.tool_mask, data.fields[index])
+                trainer.add_frame(
+                    int(data.stamps[index]),
+                    frame.rgb,
+                    frame.depth_m,
+                    frame.tool_mask,
+                    data.fields[index],
+                )
         result['quality_over_time'] = _train(trainer, options, data, uv, x_ref, progress)
         result['iterations'] = trainer.iteration
         result['train_seconds'] = time.monotonic() - started
         if options.fill_without_depth:
             column, row = nearest_pixel(uv, sequence.width, sequence.height)
-            x_ref = trainer.query().with_surface_points(uv, x_ref,
-                                                        frames[0].tool_mask[row, column])
-        delta = np.stack([trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
-                          for i in range(len(frames))])
-        result['vision'] = _vision_metrics(trainer, data, options.eval_scale,
-                                           options.lpips_weights)
+            x_ref = trainer.query().with_surface_points(uv, x_ref, frames[0].tool_mask[row, column])
+        delta = np.stack(
+            [
+                trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
+                for i in range(len(frames))
+            ]
+        )
+        result['vision'] = _vision_metrics(trainer, data, options.eval_scale, options.lpips_weights)
         trainer.save(out / 'checkpoint.pt', include_frames=False)
         causal = False
     result['seconds'] = time.monotonic() - started
-    export = DeformationExport(uv=uv, x_ref=x_ref, frame_index=np.arange(len(frames)),
-                               stamp_ns=data.stamps, delta=delta, method=options.method,
-                               causal=causal, sigma=sigma)
+    export = DeformationExport(
+        uv=uv,
+        x_ref=x_ref,
+        frame_index=np.arange(len(frames)),
+        stamp_ns=data.stamps,
+        delta=delta,
+        method=options.method,
+        causal=causal,
+        sigma=sigma,
+    )
     export.save(out / 'deformation.npz')
     result.update(_deformation_metrics(data, export))
     (out / 'metrics.json').write_text(json.dumps(result, indent=2))
@@ -315,17 +408,31 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
         coverage.append(float(np.isfinite(export.delta[index]).all(axis=1).mean()))
     reference = data.frames[0]
     scored = textured_points(reference.rgb, export.uv, reference.tool_mask)
-    metrics = {'point_cloud': {'mse_mm2': float(np.nanmean(mse)),
-                               'maxse_mm2': float(np.nanmean(maxse))},
-               'coverage': float(np.mean(coverage)),
-               'consistency': consistency_scores(
-                   reference.rgb, [f.rgb for f in data.frames], data.measured_depths,
-                   export.uv, export.x_ref, export.delta, intrinsics, scored).as_dict()}
+    metrics = {
+        'point_cloud': {'mse_mm2': float(np.nanmean(mse)), 'maxse_mm2': float(np.nanmean(maxse))},
+        'coverage': float(np.mean(coverage)),
+        'consistency': consistency_scores(
+            reference.rgb,
+            [f.rgb for f in data.frames],
+            data.measured_depths,
+            export.uv,
+            export.x_ref,
+            export.delta,
+            intrinsics,
+            scored,
+        ).as_dict(),
+    }
     if data.independent_depths is not None:
         source = 'files' if data.depth_source == 'stereo' else 'stereo'
         metrics['independent_depth'] = independent_depth_scores(
-            export.uv, export.x_ref, export.delta, intrinsics, data.independent_depths, scored,
-            source).as_dict()
+            export.uv,
+            export.x_ref,
+            export.delta,
+            intrinsics,
+            data.independent_depths,
+            scored,
+            source,
+        ).as_dict()
     if data.gt is not None:
         truth = ground_truth_at_pixels(data.gt, export.uv)
         true, visible = truth.deformation, truth.visible
@@ -343,8 +450,9 @@ def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
     return metrics
 
 
-def _figures(data: SequenceData, export: DeformationExport, out: Path,
-             per_frame_rmse_mm: list[float] | None) -> None:
+def _figures(
+    data: SequenceData, export: DeformationExport, out: Path, per_frame_rmse_mm: list[float] | None
+) -> None:
     import matplotlib
 
     matplotlib.use('Agg')
@@ -358,17 +466,18 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
     reference = data.frames[0]
     figure, axis = pyplot.subplots(figsize=(6, 4.8))
     axis.imshow(reference.rgb)
-    scatter = axis.scatter(export.uv[:, 0], export.uv[:, 1], c=magnitude[frame] * 1000, s=4,
-                           cmap='viridis')
+    scatter = axis.scatter(
+        export.uv[:, 0], export.uv[:, 1], c=magnitude[frame] * 1000, s=4, cmap='viridis'
+    )
     figure.colorbar(scatter, label='|Δx| (mm)')
     axis.set_title(f'{export.method}: displacement at frame {frame}')
     axis.axis('off')
     figure.savefig(out / 'heatmap.png', dpi=100, bbox_inches='tight')
     pyplot.close(figure)
-    vertices, faces = depth_mesh(reference.depth_m, data.sequence.intrinsics, stride=4,
-                                 excluded=reference.tool_mask)
-    deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(
-        export.delta[frame])
+    vertices, faces = depth_mesh(
+        reference.depth_m, data.sequence.intrinsics, stride=4, excluded=reference.tool_mask
+    )
+    deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(export.delta[frame])
     export_ply(out / f'mesh_frame{frame:04d}.ply', deformed, faces, colours)
     render_mesh_png(out / 'mesh.png', deformed, faces, colours)
     if per_frame_rmse_mm is not None:
@@ -383,15 +492,20 @@ def _figures(data: SequenceData, export: DeformationExport, out: Path,
 
 def table_markdown(results: list[dict]) -> str:
     """Rows shaped like the paper's Table I: method x noise x sequence."""
-    lines = ['| sequence | method | noise | PSNR | SSIM | LPIPS | MSE (mm²) | MaxSE (mm²) | '
-             'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | 1 - NCC | '
-             '1 - NCC estimated | 1 - NCC zero motion | coverage | Δz vs other depth (mm) | '
-             'iterations |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+    lines = [
+        '| sequence | method | noise | PSNR | SSIM | LPIPS | MSE (mm²) | MaxSE (mm²) | '
+        'RMSE vs gt (mm) | RMSE visible (mm) | zero-motion RMSE (mm) | 1 - NCC | '
+        '1 - NCC estimated | 1 - NCC zero motion | coverage | Δz vs other depth (mm) | '
+        'iterations |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
 
     def number(value, digits=3):
-        return '-' if value is None or (isinstance(value, float) and np.isnan(value)) else \
-            f'{value:.{digits}f}'
+        return (
+            '-'
+            if value is None or (isinstance(value, float) and np.isnan(value))
+            else f'{value:.{digits}f}'
+        )
 
     for r in results:
         vision = r.get('vision') or {}
@@ -410,8 +524,10 @@ def table_markdown(results: list[dict]) -> str:
             f'{number(consistency["photometric_error_estimated"])} | '
             f'{number(consistency["zero_motion_error"])} | {number(consistency["coverage"], 2)} | '
             f'{number(independent.get("depth_change_error_median_mm"))} | '
-            f'{r.get("iterations", "-")} |')
-    for name, tracks in {Path(r['sequence']).name: r['tracks_forward_backward']
-                         for r in results}.items():
+            f'{r.get("iterations", "-")} |'
+        )
+    for name, tracks in {
+        Path(r['sequence']).name: r['tracks_forward_backward'] for r in results
+    }.items():
         lines.append(f'\n{name}: {forward_backward_text(tracks)}')
     return '\n'.join(lines) + '\n'

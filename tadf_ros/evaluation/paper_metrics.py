@@ -20,10 +20,16 @@ def ssim(predicted: np.ndarray, target: np.ndarray, mask: np.ndarray | None = No
     """Mean SSIM (images in [0, 1], Gaussian window as in the paper) over ``mask``."""
     from skimage.metrics import structural_similarity
 
-    _, full = structural_similarity(np.asarray(predicted, np.float64),
-                                    np.asarray(target, np.float64), channel_axis=2,
-                                    data_range=1.0, gaussian_weights=True, sigma=1.5,
-                                    use_sample_covariance=False, full=True)
+    _, full = structural_similarity(
+        np.asarray(predicted, np.float64),
+        np.asarray(target, np.float64),
+        channel_axis=2,
+        data_range=1.0,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+        full=True,
+    )
     full = full.mean(axis=2)
     return float(full[mask].mean() if mask is not None else full.mean())
 
@@ -39,16 +45,26 @@ def point_cloud_errors(deformed_m: np.ndarray, cloud_m: np.ndarray) -> tuple[flo
     return float(squared.mean()), float(squared.max())
 
 
-def ground_truth_errors(estimated_m: np.ndarray, true_m: np.ndarray,
-                        include: np.ndarray | None = None) -> dict[str, float]:
+def ground_truth_errors(
+    estimated_m: np.ndarray, true_m: np.ndarray, include: np.ndarray | None = None
+) -> dict[str, float]:
     """RMSE, median, max and 95th percentile (mm) of |Δx - Δx_gt| over known points."""
     known = np.isfinite(estimated_m).all(axis=-1) & np.isfinite(true_m).all(axis=-1)
     if include is not None:
         known &= include
     if not known.any():
-        return {'rmse_mm': float('nan'), 'median_mm': float('nan'), 'max_mm': float('nan'),
-                'p95_mm': float('nan'), 'points': 0}
+        return {
+            'rmse_mm': float('nan'),
+            'median_mm': float('nan'),
+            'max_mm': float('nan'),
+            'p95_mm': float('nan'),
+            'points': 0,
+        }
     error = np.linalg.norm(estimated_m[known] - true_m[known], axis=-1) * 1000
-    return {'rmse_mm': float(np.sqrt((error ** 2).mean())), 'median_mm': float(np.median(error)),
-            'max_mm': float(error.max()), 'p95_mm': float(np.percentile(error, 95)),
-            'points': int(known.sum())}
+    return {
+        'rmse_mm': float(np.sqrt((error**2).mean())),
+        'median_mm': float(np.median(error)),
+        'max_mm': float(error.max()),
+        'p95_mm': float(np.percentile(error, 95)),
+        'points': int(known.sum()),
+    }

@@ -23,8 +23,9 @@ class TrackAccuracy:
     points: int
 
 
-def track_accuracy(predicted: np.ndarray, predicted_visible: np.ndarray, true: np.ndarray,
-                   true_visible: np.ndarray) -> TrackAccuracy:
+def track_accuracy(
+    predicted: np.ndarray, predicted_visible: np.ndarray, true: np.ndarray, true_visible: np.ndarray
+) -> TrackAccuracy:
     """``predicted``/``true`` (T, N, 2) px, visibilities (T, N) bool; frames after the first."""
     predicted, true = predicted[1:], true[1:]
     predicted_visible, true_visible = predicted_visible[1:], true_visible[1:]
@@ -33,10 +34,13 @@ def track_accuracy(predicted: np.ndarray, predicted_visible: np.ndarray, true: n
         raise SequenceError('no visible ground-truth points to score')
     within = {t: float((error < t).mean()) for t in THRESHOLDS_PX}
     return TrackAccuracy(
-        delta_avg=float(np.mean(list(within.values()))), within=within,
-        median_epe_px=float(np.median(error)), p95_epe_px=float(np.percentile(error, 95)),
+        delta_avg=float(np.mean(list(within.values()))),
+        within=within,
+        median_epe_px=float(np.median(error)),
+        p95_epe_px=float(np.percentile(error, 95)),
         occlusion_accuracy=float((predicted_visible == true_visible).mean()),
-        points=int(true_visible.sum()))
+        points=int(true_visible.sum()),
+    )
 
 
 @dataclass(frozen=True)
@@ -55,9 +59,13 @@ class ForwardBackward:
         return asdict(self)
 
 
-def forward_backward(frames_rgb: list[np.ndarray], excluded: list[np.ndarray],
-                     first: TrackState, last: TrackState,
-                     backend: TrackerBackend) -> ForwardBackward:
+def forward_backward(
+    frames_rgb: list[np.ndarray],
+    excluded: list[np.ndarray],
+    first: TrackState,
+    last: TrackState,
+    backend: TrackerBackend,
+) -> ForwardBackward:
     """``first`` and ``last`` are the forward tracks' states in the first (reference) and last
     of ``frames_rgb``; ``backend`` (a fresh one, configured as forward) tracks ``last``'s points
     back through the frames before it."""
@@ -74,15 +82,21 @@ def forward_backward(frames_rgb: list[np.ndarray], excluded: list[np.ndarray],
     error = np.linalg.norm(back.points[kept] - first.points[kept], axis=1)
     if error.size == 0:
         return nothing
-    return ForwardBackward(median_px=float(np.median(error)), mean_px=float(error.mean()),
-                           within_1px=float((error < 1).mean()),
-                           within_3px=float((error < 3).mean()), points=int(error.size),
-                           frames=frames)
+    return ForwardBackward(
+        median_px=float(np.median(error)),
+        mean_px=float(error.mean()),
+        within_1px=float((error < 1).mean()),
+        within_3px=float((error < 3).mean()),
+        points=int(error.size),
+        frames=frames,
+    )
 
 
 def forward_backward_text(tracks: dict) -> str:
     """One sentence of a ForwardBackward's ``as_dict``, for the reports."""
-    return (f'key-point tracks followed from the last frame back to the reference land '
-            f'{tracks["median_px"]:.2f} px (median) from where they started; '
-            f'{tracks["within_1px"]:.3f} within 1 px, {tracks["within_3px"]:.3f} within 3 px '
-            f'({tracks["points"]} points visible at both ends, {tracks["frames"]} frames)')
+    return (
+        f'key-point tracks followed from the last frame back to the reference land '
+        f'{tracks["median_px"]:.2f} px (median) from where they started; '
+        f'{tracks["within_1px"]:.3f} within 1 px, {tracks["within_3px"]:.3f} within 3 px '
+        f'({tracks["points"]} points visible at both ends, {tracks["frames"]} frames)'
+    )

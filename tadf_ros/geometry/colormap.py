@@ -5,8 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-VIRIDIS = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None],
-                            cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()  # (256, 3) RGB
+VIRIDIS = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[
+    :, 0, ::-1
+].copy()  # (256, 3) RGB
 
 
 def viridis_index(values: np.ndarray, vmax: float | None = None) -> np.ndarray:

@@ -24,8 +24,9 @@ def _fill_sources(depth_m: np.ndarray, excluded: np.ndarray | None) -> np.ndarra
     return source if excluded is None else source & ~excluded
 
 
-def fillable_holes(depth_m: np.ndarray, max_hole_px: float,
-                   excluded: np.ndarray | None = None) -> np.ndarray:
+def fillable_holes(
+    depth_m: np.ndarray, max_hole_px: float, excluded: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W) bool: the invalid pixels (not ``excluded``) of holes whose every pixel lies
     within ``max_hole_px`` of valid depth."""
     source = _fill_sources(depth_m, excluded)
@@ -41,8 +42,9 @@ def fillable_holes(depth_m: np.ndarray, max_hole_px: float,
     return small[labels]
 
 
-def fill_depth_holes(depth_m: np.ndarray, max_hole_px: float,
-                     excluded: np.ndarray | None = None) -> np.ndarray:
+def fill_depth_holes(
+    depth_m: np.ndarray, max_hole_px: float, excluded: np.ndarray | None = None
+) -> np.ndarray:
     """A float32 copy of ``depth_m`` (H, W metres, NaN or <= 0 invalid) with its small holes
     filled; ``excluded`` pixels (instruments) are neither filled nor used to fill."""
     if max_hole_px < 0:

@@ -27,8 +27,13 @@ def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
     return np.squeeze(np.where(count > 0, 0.5 * (low + high), np.nan), axis=axis)
 
 
-def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray,
-                       radius_px: int, max_deviation: float = 0.05) -> np.ndarray:
+def robust_local_depth(
+    depth_m: np.ndarray,
+    rows: np.ndarray,
+    columns: np.ndarray,
+    radius_px: int,
+    max_deviation: float = 0.05,
+) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
     ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the smaller
     square within ``CENTRE_RADIUS_PX`` (the whole square's median would sort (2 r + 1)² values
@@ -40,8 +45,9 @@ def robust_local_depth(depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarra
     corners = (np.asarray(rows) * padded.shape[1] + np.asarray(columns)).reshape(-1)
     values = padded.reshape(-1)[corners[:, None] + window]  # (pixels, side²)
     centre = min(radius_px, CENTRE_RADIUS_PX)
-    inner = values.reshape(-1, side, side)[:, radius_px - centre:radius_px + centre + 1,
-                                           radius_px - centre:radius_px + centre + 1]
+    inner = values.reshape(-1, side, side)[
+        :, radius_px - centre : radius_px + centre + 1, radius_px - centre : radius_px + centre + 1
+    ]
     median = nan_median(inner.reshape(len(corners), -1), axis=-1)[:, None]
     near = np.abs(values - median) <= max_deviation * median  # False for NaN
     mean = values.sum(axis=-1, where=near) / np.maximum(near.sum(axis=-1), 1)

@@ -10,17 +10,23 @@ from tadf_ros.geometry.depth_smoothing import nan_median, robust_local_depth
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
 
-def reference_points(uv: np.ndarray, reference_depth_m: np.ndarray,
-                     intrinsics: CameraIntrinsics, speckle_fraction: float = 0.1,
-                     depth_radius_px: int = 0) -> np.ndarray:
+def reference_points(
+    uv: np.ndarray,
+    reference_depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    speckle_fraction: float = 0.1,
+    depth_radius_px: int = 0,
+) -> np.ndarray:
     """x_o of reference pixels: (N, 3) metres, NaN where the reference depth is invalid or a
     speckle (see direct_deformation)."""
-    return backproject(uv, depth_at(reference_depth_m, uv, speckle_fraction, depth_radius_px),
-                       intrinsics)
+    return backproject(
+        uv, depth_at(reference_depth_m, uv, speckle_fraction, depth_radius_px), intrinsics
+    )
 
 
-def depth_at(depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float = 0.1,
-             radius_px: int = 0) -> np.ndarray:
+def depth_at(
+    depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float = 0.1, radius_px: int = 0
+) -> np.ndarray:
     """Bilinear depth at ``uv``, NaN where it differs from its 5 x 5 neighbourhood's median by
     more than ``speckle_fraction`` of it (a stereo speckle would throw the point far); with
     ``radius_px``, where it is valid, the robust mean of the depths within that of its nearest
@@ -45,10 +51,16 @@ def _local_median(depth_m: np.ndarray) -> np.ndarray:
     return np.where((share >= 0.5) & (median > 0), median, np.nan)
 
 
-def direct_deformation(uv: np.ndarray, x_reference: np.ndarray, displacement_px: np.ndarray,
-                       depth_m: np.ndarray, intrinsics: CameraIntrinsics,
-                       excluded: np.ndarray | None = None,
-                       speckle_fraction: float = 0.1, depth_radius_px: int = 0) -> np.ndarray:
+def direct_deformation(
+    uv: np.ndarray,
+    x_reference: np.ndarray,
+    displacement_px: np.ndarray,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    excluded: np.ndarray | None = None,
+    speckle_fraction: float = 0.1,
+    depth_radius_px: int = 0,
+) -> np.ndarray:
     """Δx (N, 3) metres: back-project uv + P̂_t(uv) with depth_t, minus x_reference.
 
     ``displacement_px`` is the dense field P̂_t (H, W, 2). NaN where any input is unknown, and
@@ -76,8 +88,9 @@ class NeighbourhoodCheck:
     neighbours was tracked or depth-sampled across an edge (onto the background, a highlight),
     and so was, on real stereo depth, most of a point without known neighbours."""
 
-    def __init__(self, uv: np.ndarray, max_difference_m: float, neighbours: int = 8,
-                 min_known: int = 2) -> None:
+    def __init__(
+        self, uv: np.ndarray, max_difference_m: float, neighbours: int = 8, min_known: int = 2
+    ) -> None:
         self.max_difference_m = max_difference_m
         self.min_known = min_known
         self._around: np.ndarray | None = None
@@ -98,4 +111,3 @@ class NeighbourhoodCheck:
         checked = delta.copy()
         checked[far | alone] = np.nan
         return checked
-

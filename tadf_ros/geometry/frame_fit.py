@@ -98,11 +98,19 @@ class ControlGrid:
         self.shape = (len(self.v_axis), len(self.u_axis))
         self.size = self.shape[0] * self.shape[1]
         index = np.arange(self.size).reshape(self.shape)
-        pairs = np.concatenate([np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], 1),
-                                np.stack([index[:-1].ravel(), index[1:].ravel()], 1)])
+        pairs = np.concatenate(
+            [
+                np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], 1),
+                np.stack([index[:-1].ravel(), index[1:].ravel()], 1),
+            ]
+        )
         difference = scipy.sparse.csr_matrix(
-            (np.tile([1.0, -1.0], len(pairs)),
-             (np.repeat(np.arange(len(pairs)), 2), pairs.ravel())), shape=(len(pairs), self.size))
+            (
+                np.tile([1.0, -1.0], len(pairs)),
+                (np.repeat(np.arange(len(pairs)), 2), pairs.ravel()),
+            ),
+            shape=(len(pairs), self.size),
+        )
         self.membrane = (difference.T @ difference).toarray()
 
     def interpolation(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,21 +118,29 @@ class ControlGrid:
         column, fu = _weights_1d(uv[:, 0], self.u_axis)
         row, fv = _weights_1d(uv[:, 1], self.v_axis)
         width = self.shape[1]
-        nodes = np.stack([row * width + column, row * width + column + 1,
-                          (row + 1) * width + column, (row + 1) * width + column + 1], 1)
+        nodes = np.stack(
+            [
+                row * width + column,
+                row * width + column + 1,
+                (row + 1) * width + column,
+                (row + 1) * width + column + 1,
+            ],
+            1,
+        )
         weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], 1)
         return nodes, weights
 
     def basis(self, uv: np.ndarray) -> scipy.sparse.csr_matrix:
         nodes, weights = self.interpolation(uv)
         points = np.repeat(np.arange(len(uv)), 4)
-        return scipy.sparse.csr_matrix((weights.ravel(), (points, nodes.ravel())),
-                                       shape=(len(uv), self.size))
+        return scipy.sparse.csr_matrix(
+            (weights.ravel(), (points, nodes.ravel())), shape=(len(uv), self.size)
+        )
 
 
 def _cauchy(residual: np.ndarray) -> np.ndarray:
     """IRLS weight of a residual in units of its scale."""
-    return 1.0 / (1.0 + residual ** 2)
+    return 1.0 / (1.0 + residual**2)
 
 
 def _solve(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -172,18 +188,23 @@ class BandedNormal:
         node_rows, node_cols = np.nonzero(np.tril(regulariser))
         for axis in range(3):
             rows, cols = 3 * node_rows + axis, 3 * node_cols + axis
-            np.add.at(regular.reshape(-1), (rows - cols) * columns + cols,
-                      regulariser[node_rows, node_cols])
+            np.add.at(
+                regular.reshape(-1),
+                (rows - cols) * columns + cols,
+                regulariser[node_rows, node_cols],
+            )
         self._regulariser = regular.reshape(-1)
 
     def solve(self, blocks: dict[tuple[int, int], np.ndarray], rhs: np.ndarray) -> np.ndarray:
         """Solve (regulariser + sum_i B_i^T M_i B_i) g = rhs; ``blocks`` holds the per-point
         entries ``BLOCKS`` of the symmetric 3 x 3 M_i; ``rhs`` and the result (K, 3)."""
         values = self._coefficients * np.stack([blocks[key] for key in BLOCKS])[:, :, None]
-        banded = self._regulariser + np.bincount(self._positions, values.ravel(),
-                                                 minlength=self._regulariser.size)
-        solution = scipy.linalg.solveh_banded(banded.reshape(self._shape), rhs.reshape(-1),
-                                              lower=True, check_finite=False)
+        banded = self._regulariser + np.bincount(
+            self._positions, values.ravel(), minlength=self._regulariser.size
+        )
+        solution = scipy.linalg.solveh_banded(
+            banded.reshape(self._shape), rhs.reshape(-1), lower=True, check_finite=False
+        )
         return solution.reshape(self.size, 3)
 
 
@@ -191,9 +212,15 @@ class FrameFitter:
     """The fit of one reference: built when the reference starts, then one ``fit`` per frame
     (warm-started from the last)."""
 
-    def __init__(self, uv: np.ndarray, x_ref: np.ndarray, reference_depth_m: np.ndarray,
-                 not_tissue: np.ndarray, intrinsics: CameraIntrinsics,
-                 config: FitConfig | None = None) -> None:
+    def __init__(
+        self,
+        uv: np.ndarray,
+        x_ref: np.ndarray,
+        reference_depth_m: np.ndarray,
+        not_tissue: np.ndarray,
+        intrinsics: CameraIntrinsics,
+        config: FitConfig | None = None,
+    ) -> None:
         """``x_ref`` (N, 3) NaN where the reference has no depth; ``not_tissue`` (N,) the
         points on an excluded pixel of the reference frame (never estimated)."""
         self.config = config = config or FitConfig()
@@ -203,15 +230,19 @@ class FrameFitter:
         # no finer than every other point column: a node without points of its own would be
         # held by the priors alone
         columns = min(config.node_columns, max(2, len(np.unique(self.uv[:, 0])) // 2 + 1))
-        self.grid = ControlGrid(intrinsics.width, intrinsics.height,
-                                (intrinsics.width - 1) / (columns - 1))
+        self.grid = ControlGrid(
+            intrinsics.width, intrinsics.height, (intrinsics.width - 1) / (columns - 1)
+        )
         self.basis = self.grid.basis(self.uv)
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         self.nodes = np.zeros((self.grid.size, 3))
-        self._banded = BandedNormal(self.grid, self.uv, self.grid.membrane
-                                    / config.smoothness_m ** 2 + np.eye(self.grid.size)
-                                    / config.temporal_m ** 2)
+        self._banded = BandedNormal(
+            self.grid,
+            self.uv,
+            self.grid.membrane / config.smoothness_m**2
+            + np.eye(self.grid.size) / config.temporal_m**2,
+        )
 
     def _complete_reference(self, x_ref: np.ndarray) -> np.ndarray:
         """x_ref with the tissue points without depth on the grid's fit of the reference
@@ -221,15 +252,17 @@ class FrameFitter:
             return x_ref
         known = self.measured_reference
         basis = self.basis[known]
-        normal = (basis.T @ basis).toarray() / self.config.depth_m ** 2 + (
-            self.grid.membrane / self.config.smoothness_m ** 2)
-        normal[np.diag_indices_from(normal)] += 1e-6 / self.config.smoothness_m ** 2
+        normal = (basis.T @ basis).toarray() / self.config.depth_m**2 + (
+            self.grid.membrane / self.config.smoothness_m**2
+        )
+        normal[np.diag_indices_from(normal)] += 1e-6 / self.config.smoothness_m**2
         depth = x_ref[known, 2]
         offset = float(np.median(depth))
-        heights = _solve(normal, basis.T @ (depth - offset) / self.config.depth_m ** 2)
+        heights = _solve(normal, basis.T @ (depth - offset) / self.config.depth_m**2)
         filled = x_ref.copy()
-        filled[missing] = backproject(self.uv[missing],
-                                      self.basis[missing] @ heights + offset, self.intrinsics)
+        filled[missing] = backproject(
+            self.uv[missing], self.basis[missing] @ heights + offset, self.intrinsics
+        )
         return filled
 
     def use_surface(self, x_ref: np.ndarray) -> None:
@@ -238,26 +271,33 @@ class FrameFitter:
         take = ~self.measured_reference & ~self.not_tissue & np.isfinite(x_ref).all(axis=1)
         self.x_ref[take] = x_ref[take]
 
-    def fit(self, displacement_px: np.ndarray, depth_m: np.ndarray,
-            excluded: np.ndarray | None = None) -> FitResult:
+    def fit(
+        self, displacement_px: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray | None = None
+    ) -> FitResult:
         """Frame t's estimate from its dense track field P̂_t (H, W, 2, NaN unknown), depth
         (H, W, NaN invalid) and excluded pixels (H, W) bool."""
         config, intrinsics = self.config, self.intrinsics
         tissue = ~self.not_tissue
         moved = self.uv + sample_bilinear(displacement_px, self.uv)
         tracked = tissue & np.isfinite(moved).all(axis=1)
-        inside = ((moved[:, 0] >= 0) & (moved[:, 0] <= intrinsics.width - 1)
-                  & (moved[:, 1] >= 0) & (moved[:, 1] <= intrinsics.height - 1))
+        inside = (
+            (moved[:, 0] >= 0)
+            & (moved[:, 0] <= intrinsics.width - 1)
+            & (moved[:, 1] >= 0)
+            & (moved[:, 1] <= intrinsics.height - 1)
+        )
         tracked &= inside
         if excluded is not None and excluded.any():
-            column, row = nearest_pixel(np.where(tracked[:, None], moved, 0.0),
-                                        intrinsics.width, intrinsics.height)
+            column, row = nearest_pixel(
+                np.where(tracked[:, None], moved, 0.0), intrinsics.width, intrinsics.height
+            )
             tracked &= ~excluded[row, column]
             depth_m = np.where(excluded, np.nan, depth_m)
         observed_depth = np.full(len(self.uv), np.nan)
         if tracked.any():
-            observed_depth[tracked] = depth_at(depth_m, moved[tracked],
-                                               radius_px=config.depth_radius_px)
+            observed_depth[tracked] = depth_at(
+                depth_m, moved[tracked], radius_px=config.depth_radius_px
+            )
         has_depth = tracked & np.isfinite(observed_depth)
         a = np.where(tracked, (moved[:, 0] - intrinsics.cx) / intrinsics.fx, 0.0)
         b = np.where(tracked, (moved[:, 1] - intrinsics.cy) / intrinsics.fy, 0.0)
@@ -278,19 +318,30 @@ class FrameFitter:
             rz = np.where(has_depth, position[:, 2] - observed, 0.0)
             track_weight = tracked * _cauchy(np.hypot(ru, rv) / config.track_px)
             depth_weight = has_depth * _cauchy(rz / config.depth_m)
-            wu = track_weight * su ** 2 / config.track_px ** 2
-            wv = track_weight * sv ** 2 / config.track_px ** 2
-            wz = depth_weight / config.depth_m ** 2
+            wu = track_weight * su**2 / config.track_px**2
+            wv = track_weight * sv**2 / config.track_px**2
+            wz = depth_weight / config.depth_m**2
             # residuals ru ∝ x - a z, rv ∝ y - b z, rz = z - depth over y = x_ref + B g: the
             # per-point 3 x 3 normal blocks, and minus the residuals at g = 0
-            blocks = {(0, 0): wu, (1, 1): wv, (2, 0): -wu * a, (2, 1): -wv * b,
-                      (2, 2): wu * a * a + wv * b * b + wz}
+            blocks = {
+                (0, 0): wu,
+                (1, 1): wv,
+                (2, 0): -wu * a,
+                (2, 1): -wv * b,
+                (2, 2): wu * a * a + wv * b * b + wz,
+            }
             cu = x_ref[:, 0] - a * x_ref[:, 2]
             cv = x_ref[:, 1] - b * x_ref[:, 2]
             cz = np.where(has_depth, x_ref[:, 2] - observed, 0.0)
-            rhs = np.stack([-(basis.T @ (wu * cu)), -(basis.T @ (wv * cv)),
-                            basis.T @ (wu * a * cu + wv * b * cv - wz * cz)], 1)
-            rhs += previous / config.temporal_m ** 2
+            rhs = np.stack(
+                [
+                    -(basis.T @ (wu * cu)),
+                    -(basis.T @ (wv * cv)),
+                    basis.T @ (wu * a * cu + wv * b * cv - wz * cz),
+                ],
+                1,
+            )
+            rhs += previous / config.temporal_m**2
             nodes = self._banded.solve(blocks, rhs)
         self.nodes = nodes
         delta = basis @ nodes
@@ -299,24 +350,37 @@ class FrameFitter:
         sigma[self.not_tissue] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
 
-    def _sigma(self, position: np.ndarray, moved: np.ndarray, observed_depth: np.ndarray,
-               tracked: np.ndarray, has_depth: np.ndarray) -> np.ndarray:
+    def _sigma(
+        self,
+        position: np.ndarray,
+        moved: np.ndarray,
+        observed_depth: np.ndarray,
+        tracked: np.ndarray,
+        has_depth: np.ndarray,
+    ) -> np.ndarray:
         """Expected 3D error per point (m): a share of the mean squared residual of the
         observed points its nodes carry, a floor, and a term for points without a track or a
         depth of their own and for nodes with few observations."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
-        projected = np.stack([intrinsics.fx * position[:, 0] / z + intrinsics.cx,
-                              intrinsics.fy * position[:, 1] / z + intrinsics.cy], 1)
-        lateral = np.where(tracked, np.linalg.norm(projected - moved, axis=1) * z
-                           / intrinsics.fx, 0.0)
+        projected = np.stack(
+            [
+                intrinsics.fx * position[:, 0] / z + intrinsics.cx,
+                intrinsics.fy * position[:, 1] / z + intrinsics.cy,
+            ],
+            1,
+        )
+        lateral = np.where(
+            tracked, np.linalg.norm(projected - moved, axis=1) * z / intrinsics.fx, 0.0
+        )
         along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
         observed = (tracked & has_depth).astype(np.float64)
         basis = self.basis
         node_count = basis.T @ observed
-        node_mean = (basis.T @ ((lateral ** 2 + along ** 2) * observed)) / np.maximum(
-            node_count, 1e-9)
-        variance = (SIGMA_LOCAL_SHARE * (basis @ node_mean) + SIGMA_FLOOR_M ** 2
-                    + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked
-                                             + ~has_depth))
+        node_mean = (basis.T @ ((lateral**2 + along**2) * observed)) / np.maximum(node_count, 1e-9)
+        variance = (
+            SIGMA_LOCAL_SHARE * (basis @ node_mean)
+            + SIGMA_FLOOR_M**2
+            + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked + ~has_depth)
+        )
         return np.sqrt(variance)

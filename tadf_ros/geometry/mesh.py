@@ -13,9 +13,13 @@ from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.pinhole import sampled_depth_to_points
 
 
-def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 4,
-               excluded: np.ndarray | None = None,
-               max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def depth_mesh(
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    stride: int = 4,
+    excluded: np.ndarray | None = None,
+    max_jump: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
     """A triangle mesh of the depth map sampled every ``stride`` px (metres, faces (F, 3)).
 
     A vertex takes the robust mean of the depths within ``stride`` px of its pixel (1 mm
@@ -27,9 +31,10 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     depth = depth_m.astype(np.float32, copy=True)  # the precision of depth images; faster means
     if excluded is not None:
         depth[excluded] = np.nan
-    pixel_rows, pixel_columns = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    pixel_rows, pixel_columns = np.mgrid[0 : depth.shape[0] : stride, 0 : depth.shape[1] : stride]
     points = sampled_depth_to_points(
-        robust_local_depth(depth, pixel_rows, pixel_columns, stride), intrinsics, stride)
+        robust_local_depth(depth, pixel_rows, pixel_columns, stride), intrinsics, stride
+    )
     rows, cols = points.shape[:2]
     vertices = points.reshape(-1, 3)
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -46,8 +51,9 @@ def depth_mesh(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 
     return vertices[used], remap[faces]
 
 
-def decimated(vertices: np.ndarray, faces: np.ndarray,
-              max_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+def decimated(
+    vertices: np.ndarray, faces: np.ndarray, max_triangles: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The mesh with at most ``max_triangles`` faces, by vertex clustering: the vertices in one
     cell of a regular grid merge into their mean and faces that collapse are dropped; the cells
     grow by 20 % until the faces fit (so about 0.7 to 1 x ``max_triangles`` remain). A mesh that
@@ -65,8 +71,11 @@ def decimated(vertices: np.ndarray, faces: np.ndarray,
         keys = (cells[:, 0] * size[1] + cells[:, 1]) * size[2] + cells[:, 2]
         _, cluster, counts = np.unique(keys, return_inverse=True, return_counts=True)
         merged = cluster.reshape(-1)[faces]
-        merged = merged[(merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2])
-                        & (merged[:, 0] != merged[:, 2])]
+        merged = merged[
+            (merged[:, 0] != merged[:, 1])
+            & (merged[:, 1] != merged[:, 2])
+            & (merged[:, 0] != merged[:, 2])
+        ]
         if len(merged) <= max_triangles:
             sums = np.zeros((len(counts), 3))
             np.add.at(sums, cluster.reshape(-1), vertices)
@@ -74,8 +83,9 @@ def decimated(vertices: np.ndarray, faces: np.ndarray,
         cell *= 1.2
 
 
-def deformed_mesh_colours(vertices: np.ndarray, vertex_delta: np.ndarray,
-                          vmax: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def deformed_mesh_colours(
+    vertices: np.ndarray, vertex_delta: np.ndarray, vmax: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Deformed vertices (unknown displacement: left in place) and viridis colours (uint8)
     of |Δx|, normalised per frame (or to ``vmax``)."""
     magnitude = np.linalg.norm(vertex_delta, axis=1)
@@ -95,8 +105,9 @@ class MeshColouring:
             _, nearest = cKDTree(x_ref[known]).query(vertices, workers=-1)
             self._nearest = known[nearest]
 
-    def deformed(self, delta: np.ndarray, camera_motion: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+    def deformed(
+        self, delta: np.ndarray, camera_motion: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Deformed vertices and their viridis colours (uint8) for one frame's Δx; with
         ``camera_motion`` (4 x 4, current camera <- reference camera) the vertices move with
         the camera first, and only Δx colours them."""
@@ -110,13 +121,18 @@ class MeshColouring:
         return deformed_mesh_colours(vertices, vertex_delta)
 
 
-def export_ply(path: Path | str, vertices: np.ndarray, faces: np.ndarray,
-               colours: np.ndarray) -> None:
+def export_ply(
+    path: Path | str, vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray
+) -> None:
     """A binary PLY with 8-bit RGBA vertex colours."""
     import trimesh
 
     alpha = np.full((len(colours), 1), 255, np.uint8)
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
-                           vertex_colors=np.concatenate([colours.astype(np.uint8), alpha], 1))
+    mesh = trimesh.Trimesh(
+        vertices=vertices,
+        faces=faces,
+        process=False,
+        vertex_colors=np.concatenate([colours.astype(np.uint8), alpha], 1),
+    )
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     mesh.export(str(path), file_type='ply')

@@ -21,8 +21,13 @@ def project(points: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     """(N, 3) points in metres -> (N, 2) pixels (NaN for points not in front of the camera)."""
     points = np.asarray(points, dtype=np.float64)
     z = np.where(points[:, 2] > 0, points[:, 2], np.nan)
-    return np.stack([points[:, 0] / z * intrinsics.fx + intrinsics.cx,
-                     points[:, 1] / z * intrinsics.fy + intrinsics.cy], axis=-1)
+    return np.stack(
+        [
+            points[:, 0] / z * intrinsics.fx + intrinsics.cx,
+            points[:, 1] / z * intrinsics.fy + intrinsics.cy,
+        ],
+        axis=-1,
+    )
 
 
 def nearest_pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -34,15 +39,17 @@ def nearest_pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, 
     return column, row
 
 
-def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
-                    stride: int = 1) -> np.ndarray:
+def depth_to_points(
+    depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 1
+) -> np.ndarray:
     """(H, W) depth -> (H, W, 3) points (NaN where invalid); with ``stride``, only every
     ``stride``-th pixel of every ``stride``-th row, (ceil(H / stride), ceil(W / stride), 3)."""
     return sampled_depth_to_points(depth_m[::stride, ::stride], intrinsics, stride)
 
 
-def sampled_depth_to_points(sampled_depth_m: np.ndarray, intrinsics: CameraIntrinsics,
-                            stride: int) -> np.ndarray:
+def sampled_depth_to_points(
+    sampled_depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int
+) -> np.ndarray:
     """(rows, cols) depths of every ``stride``-th pixel of every ``stride``-th row ->
     (rows, cols, 3) points."""
     rows, cols = sampled_depth_m.shape
@@ -67,8 +74,12 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     fu, fv = np.where(inside, u, 0) - u0, np.where(inside, v, 0) - v0
     total = np.zeros((len(u), values.shape[2]))
     weight_sum = np.zeros((len(u), values.shape[2]))
-    for du, dv, weight in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
-                           (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+    for du, dv, weight in (
+        (0, 0, (1 - fu) * (1 - fv)),
+        (1, 0, fu * (1 - fv)),
+        (0, 1, (1 - fu) * fv),
+        (1, 1, fu * fv),
+    ):
         sample = values[np.minimum(v0 + dv, height - 1), np.minimum(u0 + du, width - 1)]
         valid = np.isfinite(sample)
         total += np.where(valid, sample, 0.0) * weight[:, None]

@@ -91,9 +91,13 @@ class LastGoodState:
 
 
 class BackgroundTrainer:
-    def __init__(self, make_trainer: Callable[[], Trainer], schedule: BackgroundSchedule,
-                 reference_points_m: np.ndarray,
-                 on_error: Callable[[Exception], None]) -> None:
+    def __init__(
+        self,
+        make_trainer: Callable[[], Trainer],
+        schedule: BackgroundSchedule,
+        reference_points_m: np.ndarray,
+        on_error: Callable[[Exception], None],
+    ) -> None:
         self._make_trainer = make_trainer
         self.trainer: Trainer | None = None
         self._early_frames: list[tuple] = []
@@ -126,8 +130,12 @@ class BackgroundTrainer:
         trainer = self.trainer
         if trainer is None:
             return TrainingProgress(0, float('nan'), 0, 0)
-        return TrainingProgress(trainer.iteration, trainer.last_losses.get('total', float('nan')),
-                                trainer.frame_count, trainer.config.trainer.max_frames)
+        return TrainingProgress(
+            trainer.iteration,
+            trainer.last_losses.get('total', float('nan')),
+            trainer.frame_count,
+            trainer.config.trainer.max_frames,
+        )
 
     def save(self, path: Path, extras: dict, timeout: float) -> None:
         """Write a checkpoint between two steps (waiting, within ``timeout``, for a trainer
@@ -167,8 +175,11 @@ class BackgroundTrainer:
 
     def _may_step(self) -> bool:
         per_frame = self.schedule.iterations_per_frame
-        return self.trainer is not None and self.trainer.frame_count > 0 and (
-            per_frame == 0 or self.trainer.iteration < per_frame * self._frames_added)
+        return (
+            self.trainer is not None
+            and self.trainer.frame_count > 0
+            and (per_frame == 0 or self.trainer.iteration < per_frame * self._frames_added)
+        )
 
     def _build_trainer(self) -> bool:
         try:
@@ -225,8 +236,9 @@ class BackgroundTrainer:
             self.query = self.trainer.query().frozen_copy()
         since = iteration - schedule.takeover_iterations
         if schedule.mesh_every > 0 and since % schedule.mesh_every == 0:
-            vertices, faces = self.trainer.reference_mesh(self._reference_points,
-                                                          schedule.mesh_resolution)
+            vertices, faces = self.trainer.reference_mesh(
+                self._reference_points, schedule.mesh_resolution
+            )
             if len(faces):
                 self.mesh = (vertices, faces)
 

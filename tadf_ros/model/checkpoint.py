@@ -75,8 +75,9 @@ def save_checkpoint(checkpoint: TrainerCheckpoint, path: Path | str) -> Path:
     except OSError as error:
         with contextlib.suppress(OSError):
             temporary.unlink(missing_ok=True)
-        raise CheckpointError(f'cannot write checkpoint {path}: {error.strerror or error}'
-                              ) from None
+        raise CheckpointError(
+            f'cannot write checkpoint {path}: {error.strerror or error}'
+        ) from None
     return path
 
 
@@ -89,8 +90,10 @@ def load_checkpoint(path: Path | str) -> TrainerCheckpoint:
     try:
         state = torch.load(path, map_location='cpu', weights_only=True)
     except Exception as error:  # torch raises several types for damaged or unsafe files
-        raise CheckpointError(f'cannot read checkpoint {path}: {type(error).__name__}: '
-                              f'{str(error).splitlines()[0] if str(error) else ""}') from None
+        raise CheckpointError(
+            f'cannot read checkpoint {path}: {type(error).__name__}: '
+            f'{str(error).splitlines()[0] if str(error) else ""}'
+        ) from None
     if not isinstance(state, dict) or state.get('format') != FORMAT:
         raise CheckpointError(f'{path} is not a tadf_ros trainer checkpoint ({FORMAT})')
     names = [f.name for f in fields(TrainerCheckpoint)]

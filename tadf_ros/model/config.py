@@ -134,8 +134,11 @@ def _value(value: Any, default: Any, where: str) -> Any:
             raise ConfigError(f'{where} must be true or false, got {value!r}')
         return value
     if isinstance(default, int):
-        if (isinstance(value, bool) or not isinstance(value, (int, float))
-                or not float(value).is_integer()):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not float(value).is_integer()
+        ):
             raise ConfigError(f'{where} must be an integer, got {value!r}')
         return int(value)
     if isinstance(default, float):

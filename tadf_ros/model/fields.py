@@ -17,8 +17,9 @@ class FrequencyEncoding(nn.Module):
 
     def __init__(self, in_features: int, frequencies: int) -> None:
         super().__init__()
-        self.register_buffer('scales', (2.0 ** torch.arange(frequencies)) * math.pi,
-                             persistent=False)
+        self.register_buffer(
+            'scales', (2.0 ** torch.arange(frequencies)) * math.pi, persistent=False
+        )
         self.out_features = in_features * (1 + 2 * frequencies)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -38,8 +39,9 @@ class TriPlaneEncoding(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         flat = x.reshape(-1, 3).clamp(-1, 1)
         pairs = torch.stack([flat[:, [0, 1]], flat[:, [0, 2]], flat[:, [1, 2]]])  # (3, P, 2)
-        sampled = F.grid_sample(self.planes, pairs[:, :, None], mode='bilinear',
-                                align_corners=True)  # (3, C, P, 1)
+        sampled = F.grid_sample(
+            self.planes, pairs[:, :, None], mode='bilinear', align_corners=True
+        )  # (3, C, P, 1)
         features = sampled[..., 0].permute(2, 0, 1).reshape(flat.shape[0], -1)
         return features.reshape(*x.shape[:-1], -1)
 
@@ -70,8 +72,9 @@ class DeformationField(nn.Module):
         nn.init.zeros_(self.network[-1].weight)
         nn.init.zeros_(self.network[-1].bias)
 
-    def forward(self, x_o: torch.Tensor, time: torch.Tensor,
-                tracks: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        self, x_o: torch.Tensor, time: torch.Tensor, tracks: torch.Tensor | None
+    ) -> torch.Tensor:
         inputs = [self.position(x_o), self.time(time)]
         if self.config.use_tracks:
             if tracks is None:
@@ -87,8 +90,9 @@ class SDFField(nn.Module):
         super().__init__()
         self.config = config
         self.position = FrequencyEncoding(3, config.position_frequencies)
-        self.network = mlp(self.position.out_features, config.width, config.depth,
-                           1 + config.feature_size)
+        self.network = mlp(
+            self.position.out_features, config.width, config.depth, 1 + config.feature_size
+        )
         self._geometric_init()
         self.variance = nn.Parameter(torch.tensor(config.init_variance))
 
@@ -97,14 +101,16 @@ class SDFField(nn.Module):
         linears = [m for m in self.network if isinstance(m, nn.Linear)]
         for index, layer in enumerate(linears):
             if index == len(linears) - 1:
-                nn.init.normal_(layer.weight, mean=math.sqrt(math.pi) / math.sqrt(
-                    layer.in_features), std=1e-4)
+                nn.init.normal_(
+                    layer.weight, mean=math.sqrt(math.pi) / math.sqrt(layer.in_features), std=1e-4
+                )
                 nn.init.constant_(layer.bias, -self.config.init_radius)
             elif index == 0:
                 nn.init.constant_(layer.bias, 0.0)
                 nn.init.constant_(layer.weight[:, 3:], 0.0)
-                nn.init.normal_(layer.weight[:, :3], 0.0, math.sqrt(2) / math.sqrt(
-                    layer.out_features))
+                nn.init.normal_(
+                    layer.weight[:, :3], 0.0, math.sqrt(2) / math.sqrt(layer.out_features)
+                )
             else:
                 nn.init.constant_(layer.bias, 0.0)
                 nn.init.normal_(layer.weight, 0.0, math.sqrt(2) / math.sqrt(layer.out_features))
@@ -128,12 +134,19 @@ class RadianceField(nn.Module):
         elif config.position_encoding == 'frequency':
             self.position = FrequencyEncoding(3, config.position_frequencies)
         else:
-            raise ConfigError(f'radiance.position_encoding must be planes or frequency, got '
-                             f'{config.position_encoding!r}')
-        self.network = mlp(self.position.out_features + self.direction.out_features + 3
-                           + feature_size, config.width, config.depth, 3)
+            raise ConfigError(
+                f'radiance.position_encoding must be planes or frequency, got '
+                f'{config.position_encoding!r}'
+            )
+        self.network = mlp(
+            self.position.out_features + self.direction.out_features + 3 + feature_size,
+            config.width,
+            config.depth,
+            3,
+        )
 
-    def forward(self, x_c: torch.Tensor, v_c: torch.Tensor, normal: torch.Tensor,
-                feature: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x_c: torch.Tensor, v_c: torch.Tensor, normal: torch.Tensor, feature: torch.Tensor
+    ) -> torch.Tensor:
         inputs = [self.position(x_c), self.direction(v_c), normal, feature]
         return torch.sigmoid(self.network(torch.cat(inputs, -1)))

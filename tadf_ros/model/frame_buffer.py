@@ -26,13 +26,20 @@ FRAME_TENSORS = ('colors', 'depths', 'valid', 'fields', 'times')
 DEPTH_SPREAD_FRACTION = 0.02
 
 
-def at_pixel_centres(array: np.ndarray, intrinsics: CameraIntrinsics,
-                     small: CameraIntrinsics) -> np.ndarray:
+def at_pixel_centres(
+    array: np.ndarray, intrinsics: CameraIntrinsics, small: CameraIntrinsics
+) -> np.ndarray:
     """Nearest full-resolution samples at the pixel centres of a smaller image."""
-    u = np.clip(np.rint((np.arange(small.width) + 0.5) * intrinsics.width / small.width - 0.5),
-                0, intrinsics.width - 1).astype(int)
-    v = np.clip(np.rint((np.arange(small.height) + 0.5) * intrinsics.height / small.height
-                        - 0.5), 0, intrinsics.height - 1).astype(int)
+    u = np.clip(
+        np.rint((np.arange(small.width) + 0.5) * intrinsics.width / small.width - 0.5),
+        0,
+        intrinsics.width - 1,
+    ).astype(int)
+    v = np.clip(
+        np.rint((np.arange(small.height) + 0.5) * intrinsics.height / small.height - 0.5),
+        0,
+        intrinsics.height - 1,
+    ).astype(int)
     return array[v[:, None], u[None, :]]
 
 
@@ -46,9 +53,14 @@ class TrainingFrame:
     field: np.ndarray  # (h, w, 2) float32 P̂ in full-resolution pixels (0 where unknown)
 
 
-def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
-                   displacement_px: np.ndarray | None, intrinsics: CameraIntrinsics,
-                   small: CameraIntrinsics) -> TrainingFrame:
+def training_frame(
+    rgb: np.ndarray,
+    depth_m: np.ndarray,
+    excluded: np.ndarray,
+    displacement_px: np.ndarray | None,
+    intrinsics: CameraIntrinsics,
+    small: CameraIntrinsics,
+) -> TrainingFrame:
     """Full-resolution inputs at the training resolution: colour and depth are the means over
     each small pixel's tissue pixels (what a camera of that resolution would see: a picked
     pixel aliases texture and keeps the depth files' millimetre steps), P̂ is sampled at the
@@ -59,8 +71,9 @@ def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
     tissue_full = (~excluded).astype(np.float32)
     tissue_share = cv2.resize(tissue_full, size, interpolation=cv2.INTER_AREA)
     tissue = tissue_share >= 0.5
-    colour_sum = cv2.resize(rgb.astype(np.float32) * tissue_full[..., None], size,
-                            interpolation=cv2.INTER_AREA)
+    colour_sum = cv2.resize(
+        rgb.astype(np.float32) * tissue_full[..., None], size, interpolation=cv2.INTER_AREA
+    )
     with np.errstate(invalid='ignore', divide='ignore'):
         colours = np.where(tissue[..., None], colour_sum / tissue_share[..., None], 0.0)
     known = np.isfinite(depth_m) & ~excluded
@@ -78,7 +91,9 @@ def training_frame(rgb: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray,
     return TrainingFrame(
         colors=(colours.reshape(-1, 3) / 255.0).astype(np.float32),
         depth_m=np.where(keep, mean, np.nan).reshape(-1).astype(np.float32),
-        tissue=tissue.reshape(-1), field=field.astype(np.float32))
+        tissue=tissue.reshape(-1),
+        field=field.astype(np.float32),
+    )
 
 
 @dataclass
@@ -98,9 +113,16 @@ class TrackPairs:
 class FrameBuffer:
     recent_frames = 8
 
-    def __init__(self, capacity: int, intrinsics: CameraIntrinsics, small: CameraIntrinsics,
-                 normalisation: SceneNormalisation, device: torch.device, seed: int,
-                 recent_ray_fraction: float) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        intrinsics: CameraIntrinsics,
+        small: CameraIntrinsics,
+        normalisation: SceneNormalisation,
+        device: torch.device,
+        seed: int,
+        recent_ray_fraction: float,
+    ) -> None:
         if capacity < 2:
             raise ConfigError(f'trainer.max_frames must be at least 2, got {capacity}')
         self.capacity, self.intrinsics, self.small = capacity, intrinsics, small
@@ -117,11 +139,12 @@ class FrameBuffer:
         self.added = 0
         self._lock = threading.Lock()
         self._replacement = np.random.default_rng(seed)
-        v, u = np.mgrid[0:small.height, 0:small.width]
+        v, u = np.mgrid[0 : small.height, 0 : small.width]
         uv = torch.tensor(np.stack([u.reshape(-1), v.reshape(-1)], -1), dtype=torch.float32)
         self._directions = ray_directions(uv, small).to(device)
-        self.origin = torch.as_tensor(-normalisation.center / normalisation.scale,
-                                      dtype=torch.float32, device=device)
+        self.origin = torch.as_tensor(
+            -normalisation.center / normalisation.scale, dtype=torch.float32, device=device
+        )
         self.lookup = TrackLookup(self.fields, small, normalisation, intrinsics)
 
     def __len__(self) -> int:
@@ -130,7 +153,7 @@ class FrameBuffer:
     def _slot_for_new_frame(self) -> int:
         if len(self.order) < self.capacity:
             return len(self.order)
-        candidates = self.order[1:max(1, len(self.order) - self.recent_frames)]
+        candidates = self.order[1 : max(1, len(self.order) - self.recent_frames)]
         if not candidates:
             candidates = self.order[1:]
         slot = candidates[int(self._replacement.integers(len(candidates)))]
@@ -158,31 +181,48 @@ class FrameBuffer:
             order = torch.as_tensor(self.order, device=device)
         if len(order) == 0:
             raise RuntimeError('the trainer has no frames yet')
-        recent = order[-self.recent_frames:]
+        recent = order[-self.recent_frames :]
         recent_count = int(round(count * self.recent_ray_fraction))
-        choice = torch.cat([
-            recent[torch.randint(len(recent), (recent_count,), device=device,
-                                 generator=generator)],
-            order[torch.randint(len(order), (count - recent_count,), device=device,
-                                generator=generator)]])
+        choice = torch.cat(
+            [
+                recent[
+                    torch.randint(len(recent), (recent_count,), device=device, generator=generator)
+                ],
+                order[
+                    torch.randint(
+                        len(order), (count - recent_count,), device=device, generator=generator
+                    )
+                ],
+            ]
+        )
         pixels = self._directions.shape[0]
         pixel = torch.randint(pixels, (count,), device=device, generator=generator)
         for _ in range(8):
             invalid = ~self.valid[choice, pixel]
             if not invalid.any():
                 break
-            pixel[invalid] = torch.randint(pixels, (int(invalid.sum()),), device=device,
-                                           generator=generator)
+            pixel[invalid] = torch.randint(
+                pixels, (int(invalid.sum()),), device=device, generator=generator
+            )
         keep = self.valid[choice, pixel]
         choice, pixel = choice[keep], pixel[keep]
-        return RayBatch(origins=self.origin.expand(len(pixel), 3),
-                        directions=self._directions[pixel],
-                        time=self.times[choice][:, None], depth=self.depths[choice, pixel],
-                        frame=choice, lookup=self.lookup, color=self.colors[choice, pixel])
+        return RayBatch(
+            origins=self.origin.expand(len(pixel), 3),
+            directions=self._directions[pixel],
+            time=self.times[choice][:, None],
+            depth=self.depths[choice, pixel],
+            frame=choice,
+            lookup=self.lookup,
+            color=self.colors[choice, pixel],
+        )
 
-    def sample_track_pairs(self, count: int, generator: torch.Generator,
-                           reference_depths: torch.Tensor | None = None,
-                           unmeasured: bool = False) -> TrackPairs | None:
+    def sample_track_pairs(
+        self,
+        count: int,
+        generator: torch.Generator,
+        reference_depths: torch.Tensor | None = None,
+        unmeasured: bool = False,
+    ) -> TrackPairs | None:
         """Up to ``count`` tracked tissue pixels of the reference in random later frames, whose
         reference and current positions both have depth; with ``unmeasured`` also those whose
         tracked pixel is tissue without depth (x_now NaN), and with ``reference_depths`` (h * w,
@@ -194,20 +234,25 @@ class FrameBuffer:
         if len(order) < 2:
             return None
         reference = order[0]
-        choice = order[1:][torch.randint(len(order) - 1, (count,), device=device,
-                                         generator=generator)]
-        pixel = torch.randint(small.width * small.height, (count,), device=device,
-                              generator=generator)
+        choice = order[1:][
+            torch.randint(len(order) - 1, (count,), device=device, generator=generator)
+        ]
+        pixel = torch.randint(
+            small.width * small.height, (count,), device=device, generator=generator
+        )
         uv = torch.stack([pixel % small.width, pixel // small.width], -1).float()
         moved = self.fields.reshape(self.capacity, -1, 2)[choice, pixel]
         # full-resolution pixels move by ``moved``; in the small image by its scaled value
-        now = uv + moved * torch.tensor([small.width / full.width, small.height / full.height],
-                                        device=device)
-        grid = torch.stack([(now[:, 0] + 0.5) / small.width * 2 - 1,
-                            (now[:, 1] + 0.5) / small.height * 2 - 1], -1)
+        now = uv + moved * torch.tensor(
+            [small.width / full.width, small.height / full.height], device=device
+        )
+        grid = torch.stack(
+            [(now[:, 0] + 0.5) / small.width * 2 - 1, (now[:, 1] + 0.5) / small.height * 2 - 1], -1
+        )
         depths = self.depths.reshape(self.capacity, 1, small.height, small.width)
-        tau_now = F.grid_sample(depths[choice], grid[:, None, None], align_corners=False,
-                                padding_mode='zeros').reshape(-1)
+        tau_now = F.grid_sample(
+            depths[choice], grid[:, None, None], align_corners=False, padding_mode='zeros'
+        ).reshape(-1)
         inside = (grid.abs() <= 1).all(-1)
         tau_ref = self.depths[reference, pixel]
         if reference_depths is not None:
@@ -223,10 +268,14 @@ class FrameBuffer:
         if not keep.any():
             return None
         directions_now = ray_directions(now[keep], small)
-        return TrackPairs(x_ref=self.origin + tau_ref[keep, None] * self._directions[pixel[keep]],
-                          x_now=self.origin + tau_now[keep, None] * directions_now,
-                          time=self.times[choice[keep]][:, None], frame=choice[keep],
-                          origin=self.origin, direction_now=directions_now)
+        return TrackPairs(
+            x_ref=self.origin + tau_ref[keep, None] * self._directions[pixel[keep]],
+            x_now=self.origin + tau_now[keep, None] * directions_now,
+            time=self.times[choice[keep]][:, None],
+            frame=choice[keep],
+            origin=self.origin,
+            direction_now=directions_now,
+        )
 
     def reference_pixels_without_depth(self) -> torch.Tensor:
         """(M,) small pixels of the reference frame that are tissue without measured depth."""
@@ -241,9 +290,12 @@ class FrameBuffer:
     # checkpoints ------------------------------------------------------------------------
     def state(self) -> dict:
         with self._lock:
-            return {**{name: getattr(self, name).cpu() for name in FRAME_TENSORS},
-                    'stamps': list(self.stamps), 'order': list(self.order),
-                    'added': self.added}
+            return {
+                **{name: getattr(self, name).cpu() for name in FRAME_TENSORS},
+                'stamps': list(self.stamps),
+                'order': list(self.order),
+                'added': self.added,
+            }
 
     def load_state(self, state: dict) -> None:
         try:
@@ -252,8 +304,9 @@ class FrameBuffer:
             self.stamps, self.order = list(state['stamps']), list(state['order'])
             self.added = int(state['added'])
         except (KeyError, RuntimeError, TypeError, ValueError) as error:
-            raise CheckpointError(f'the checkpoint\'s frames do not fit this buffer: '
-                                  f'{error}') from None
+            raise CheckpointError(
+                f"the checkpoint's frames do not fit this buffer: {error}"
+            ) from None
 
     @property
     def replacement_state(self) -> dict:

@@ -24,36 +24,51 @@ def track_loss(model: TADFModel, pairs: TrackPairs, rays: RayBatch) -> torch.Ten
         x_now[unmeasured] = _on_tracked_ray_at_model_depth(model, pairs, rays.lookup, unmeasured)
     x_now, x_ref = x_now[:, None], pairs.x_ref[:, None]
     canonical_now = x_now + model.delta_x(x_now, pairs.time[:, None], pairs.frame, rays.lookup)
-    canonical_ref = x_ref + model.delta_x(x_ref, torch.zeros_like(pairs.time)[:, None],
-                                          pairs.frame, None)
+    canonical_ref = x_ref + model.delta_x(
+        x_ref, torch.zeros_like(pairs.time)[:, None], pairs.frame, None
+    )
     return (canonical_now - canonical_ref).abs().sum(-1).mean()
 
 
 @torch.no_grad()
-def _on_tracked_ray_at_model_depth(model: TADFModel, pairs: TrackPairs, lookup: TrackLookup,
-                                   rows: torch.Tensor, iterations: int = 4) -> torch.Tensor:
+def _on_tracked_ray_at_model_depth(
+    model: TADFModel,
+    pairs: TrackPairs,
+    lookup: TrackLookup,
+    rows: torch.Tensor,
+    iterations: int = 4,
+) -> torch.Tensor:
     """The points of the tracked pixels' rays at the depth of where the model moves the
     reference points ``rows`` by their frame's time (TADFModel.moved)."""
-    x = model.moved(pairs.x_ref[rows][:, None], pairs.time[rows][:, None], pairs.frame[rows],
-                    lookup, iterations)
+    x = model.moved(
+        pairs.x_ref[rows][:, None], pairs.time[rows][:, None], pairs.frame[rows], lookup, iterations
+    )
     depth = (x[:, 0] - pairs.origin)[:, 2:]
     return pairs.origin + depth * pairs.direction_now[rows]
 
 
-def training_losses(model: TADFModel, rays: RayBatch, near: float, far: float,
-                    weights: LossConfig, generator: torch.Generator | None,
-                    noise_fraction: float, pairs: TrackPairs | None = None
-                    ) -> dict[str, torch.Tensor]:
+def training_losses(
+    model: TADFModel,
+    rays: RayBatch,
+    near: float,
+    far: float,
+    weights: LossConfig,
+    generator: torch.Generator | None,
+    noise_fraction: float,
+    pairs: TrackPairs | None = None,
+) -> dict[str, torch.Tensor]:
     """Colour L1, depth L1, eikonal, SDF = 0 at observed surface points, the angle between
     surface normals and the view and, with ``pairs``, the track loss; ``total`` is their sum
     weighted by ``weights``."""
-    output = model.render(rays, near, far, randomise=True, generator=generator,
-                          noise_fraction=noise_fraction)
+    output = model.render(
+        rays, near, far, randomise=True, generator=generator, noise_fraction=noise_fraction
+    )
     known = torch.isfinite(rays.depth)
     losses = {'color': (output.color - rays.color).abs().mean()}
     zero = output.color.sum() * 0
-    losses['depth'] = ((output.depth[known] - rays.depth[known]).abs().mean()
-                       if known.any() else zero)
+    losses['depth'] = (
+        (output.depth[known] - rays.depth[known]).abs().mean() if known.any() else zero
+    )
     losses['eikonal'] = ((output.gradients.norm(dim=-1) - 1) ** 2).mean()
     if known.any():
         sdf, normals = model.surface_sdf(rays, noise_fraction, generator)

@@ -35,9 +35,16 @@ class DeformationQuery:
         model = copy.deepcopy(self.model).eval()
         for parameter in model.parameters():
             parameter.requires_grad_(False)
-        return DeformationQuery(model, self.normalisation, self.intrinsics,
-                                self.reference_stamp_ns, self.time_scale_s, self.noise_fraction,
-                                self.seed, self.device)
+        return DeformationQuery(
+            model,
+            self.normalisation,
+            self.intrinsics,
+            self.reference_stamp_ns,
+            self.time_scale_s,
+            self.noise_fraction,
+            self.seed,
+            self.device,
+        )
 
     def normalised_time(self, stamp_ns: int) -> float:
         return normalised_time(stamp_ns, self.reference_stamp_ns, self.time_scale_s)
@@ -53,8 +60,13 @@ class DeformationQuery:
 
     @torch.no_grad()
     @denormals_flushed()
-    def deformation(self, x_reference_m: np.ndarray, stamp_ns: int,
-                    displacement_px: np.ndarray | None, iterations: int = 6) -> np.ndarray:
+    def deformation(
+        self,
+        x_reference_m: np.ndarray,
+        stamp_ns: int,
+        displacement_px: np.ndarray | None,
+        iterations: int = 6,
+    ) -> np.ndarray:
         """Δx (N, 3) metres of reference points at ``stamp_ns`` (NaN where x_ref is unknown).
 
         The canonical point of x_ref is c = x_ref + Ψ_d(x_ref, P̂ = 0, t_ref); its position at
@@ -64,30 +76,40 @@ class DeformationQuery:
         finite = np.isfinite(x_reference_m).all(axis=1)
         result = np.full(x_reference_m.shape, np.nan)
         if finite.any():
-            result[finite] = self._solve(x_reference_m[finite], stamp_ns, displacement_px,
-                                         iterations)
+            result[finite] = self._solve(
+                x_reference_m[finite], stamp_ns, displacement_px, iterations
+            )
         self.model.train(was_training)
         return result
 
-    def _solve(self, x_reference_m: np.ndarray, stamp_ns: int,
-               displacement_px: np.ndarray | None, iterations: int) -> np.ndarray:
+    def _solve(
+        self,
+        x_reference_m: np.ndarray,
+        stamp_ns: int,
+        displacement_px: np.ndarray | None,
+        iterations: int,
+    ) -> np.ndarray:
         device = self.device
         lookup = self.track_lookup(displacement_px)
-        x_ref = torch.as_tensor(self.normalisation.to_normalised(x_reference_m),
-                                dtype=torch.float32, device=device)[:, None]
+        x_ref = torch.as_tensor(
+            self.normalisation.to_normalised(x_reference_m), dtype=torch.float32, device=device
+        )[:, None]
         time = torch.full((len(x_ref), 1, 1), self.normalised_time(stamp_ns), device=device)
         frame = torch.zeros(len(x_ref), dtype=torch.long, device=device)
         noise = None
         if self.noise_fraction > 0:
             generator = torch.Generator(device=device)
             generator.manual_seed(self.seed)
-            noise = torch.rand(x_ref.shape[:-1], device=device,
-                               generator=generator) < self.noise_fraction
+            noise = (
+                torch.rand(x_ref.shape[:-1], device=device, generator=generator)
+                < self.noise_fraction
+            )
         x_o = self.model.moved(x_ref, time, frame, lookup, iterations, noise)
         return (x_o - x_ref)[:, 0].double().cpu().numpy() * self.normalisation.scale
 
-    def with_surface_points(self, uv: np.ndarray, x_reference_m: np.ndarray,
-                            excluded: np.ndarray) -> np.ndarray:
+    def with_surface_points(
+        self, uv: np.ndarray, x_reference_m: np.ndarray, excluded: np.ndarray
+    ) -> np.ndarray:
         """``x_reference_m`` with its unknown rows (no reference depth) placed where their
         pixel's ray meets the model's surface, searched between 0.6 x the nearest and 1.4 x the
         farthest known reference depth. Rows ``excluded`` (N,) (on an instrument in the
@@ -98,30 +120,35 @@ class DeformationQuery:
         if not missing.any() or not len(known):
             return x_reference_m
         filled = x_reference_m.copy()
-        filled[missing] = self.reference_surface(np.asarray(uv)[missing], 0.6 * float(known.min()),
-                                                 1.4 * float(known.max()))
+        filled[missing] = self.reference_surface(
+            np.asarray(uv)[missing], 0.6 * float(known.min()), 1.4 * float(known.max())
+        )
         return filled
 
     @torch.no_grad()
     @denormals_flushed()
-    def reference_surface(self, uv: np.ndarray, near_m: float, far_m: float,
-                          samples: int = 128) -> np.ndarray:
+    def reference_surface(
+        self, uv: np.ndarray, near_m: float, far_m: float, samples: int = 128
+    ) -> np.ndarray:
         """(N, 3) metres: where each reference pixel's ray first crosses the model's surface
         (SDF sign change, canonical points at the reference time), NaN where it does not
         between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
         device, k, scale = self.device, self.intrinsics, self.normalisation.scale
         uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)
-        directions = torch.stack([(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy,
-                                  torch.ones_like(uv[:, 0])], -1)
-        origin = torch.as_tensor(-self.normalisation.center / scale, dtype=torch.float32,
-                                 device=device)
+        directions = torch.stack(
+            [(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy, torch.ones_like(uv[:, 0])], -1
+        )
+        origin = torch.as_tensor(
+            -self.normalisation.center / scale, dtype=torch.float32, device=device
+        )
         depths = torch.linspace(near_m / scale, far_m / scale, samples, device=device)
         depth_m = first_surface_depths(self.model, origin, directions, depths).double() * scale
         return (directions.double() * depth_m[:, None]).cpu().numpy()
 
 
-def first_surface_depths(model: TADFModel, origin: torch.Tensor, directions: torch.Tensor,
-                         depths: torch.Tensor) -> torch.Tensor:
+def first_surface_depths(
+    model: TADFModel, origin: torch.Tensor, directions: torch.Tensor, depths: torch.Tensor
+) -> torch.Tensor:
     """(N,) the ray parameter s at which each ray origin + s * direction (normalised; origin
     (3,), directions (N, 3)) first crosses the model's surface from outside at the reference
     time, interpolated between the ascending ``depths`` (S,); NaN where it does not."""

@@ -22,8 +22,9 @@ class SceneNormalisation:
     def from_points(cls, points_m: np.ndarray, margin: float = 1.25) -> SceneNormalisation:
         points_m = points_m[np.isfinite(points_m).all(axis=1)]
         if len(points_m) < 10:
-            raise InputError('reference_invalid',
-                             'the reference frame has fewer than 10 valid depth points')
+            raise InputError(
+                'reference_invalid', 'the reference frame has fewer than 10 valid depth points'
+            )
         center = np.median(points_m, axis=0)
         radius = float(np.percentile(np.linalg.norm(points_m - center, axis=1), 99.5))
         return cls(center=center.astype(np.float64), scale=max(radius * margin, 1e-4))
@@ -34,9 +35,14 @@ class SceneNormalisation:
 
 def ray_directions(uv: torch.Tensor, intrinsics: CameraIntrinsics) -> torch.Tensor:
     """Metric ray directions (x/z, y/z, 1) of pixels: a point at depth z is z * direction."""
-    return torch.stack([(uv[:, 0] - intrinsics.cx) / intrinsics.fx,
-                        (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
-                        torch.ones_like(uv[:, 0])], dim=-1)
+    return torch.stack(
+        [
+            (uv[:, 0] - intrinsics.cx) / intrinsics.fx,
+            (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
+            torch.ones_like(uv[:, 0]),
+        ],
+        dim=-1,
+    )
 
 
 class TrackLookup:
@@ -51,16 +57,22 @@ class TrackLookup:
 
     reference_pixel_iterations = 4
 
-    def __init__(self, fields: torch.Tensor, intrinsics: CameraIntrinsics,
-                 normalisation: SceneNormalisation,
-                 value_intrinsics: CameraIntrinsics | None = None) -> None:
+    def __init__(
+        self,
+        fields: torch.Tensor,
+        intrinsics: CameraIntrinsics,
+        normalisation: SceneNormalisation,
+        value_intrinsics: CameraIntrinsics | None = None,
+    ) -> None:
         self.fields = fields  # (F, H, W, 2) pixels of the full-resolution image
         self.height, self.width = fields.shape[1:3]
         self.intrinsics = intrinsics  # of the fields' resolution
         # of the image whose pixels the values count (the full resolution)
         self.value_intrinsics = value_intrinsics or intrinsics
-        self._to_field_px = (self.width / self.value_intrinsics.width,
-                             self.height / self.value_intrinsics.height)
+        self._to_field_px = (
+            self.width / self.value_intrinsics.width,
+            self.height / self.value_intrinsics.height,
+        )
         device = fields.device
         self.center = torch.as_tensor(normalisation.center, dtype=torch.float32, device=device)
         self.scale = float(normalisation.scale)
@@ -75,8 +87,11 @@ class TrackLookup:
         base = frame.reshape(-1, *([1] * (x_o.dim() - 2))) * (self.height * self.width)
 
         def back_by(moved: torch.Tensor) -> torch.Tensor:
-            return self._sample(u - moved[..., 0] * self._to_field_px[0],
-                                v - moved[..., 1] * self._to_field_px[1], base)
+            return self._sample(
+                u - moved[..., 0] * self._to_field_px[0],
+                v - moved[..., 1] * self._to_field_px[1],
+                base,
+            )
 
         with torch.no_grad():  # only the last sample's gradient flows (through u, v)
             moved = self._sample(u, v, base)
@@ -96,8 +111,12 @@ class TrackLookup:
         def at(dv: int, du: int) -> torch.Tensor:
             return flat[base + (v0 + dv) * self.width + (u0 + du)]
 
-        return ((1 - fu) * (1 - fv) * at(0, 0) + fu * (1 - fv) * at(0, 1)
-                + (1 - fu) * fv * at(1, 0) + fu * fv * at(1, 1))
+        return (
+            (1 - fu) * (1 - fv) * at(0, 0)
+            + fu * (1 - fv) * at(0, 1)
+            + (1 - fu) * fv * at(1, 0)
+            + fu * fv * at(1, 1)
+        )
 
     def back_along_track(self, x_o: torch.Tensor, p_hat: torch.Tensor) -> torch.Tensor:
         """(R, S, 3) normalised: the move that takes x_o, at its depth, back by its pixel
@@ -105,6 +124,7 @@ class TrackLookup:
         tracked from; depth changes are left to the network."""
         z = (x_o[..., 2] * self.scale + self.center[2]).clamp_min(1e-6)
         k = self.value_intrinsics
-        lateral = torch.stack([-z * p_hat[..., 0] / k.fx, -z * p_hat[..., 1] / k.fy,
-                               torch.zeros_like(z)], dim=-1)
+        lateral = torch.stack(
+            [-z * p_hat[..., 0] / k.fx, -z * p_hat[..., 1] / k.fy, torch.zeros_like(z)], dim=-1
+        )
         return lateral / self.scale

@@ -57,8 +57,9 @@ class ReferenceSource:
     excluded: np.ndarray
 
     def build(self) -> Trainer:
-        return Trainer.for_reference(self.config, self.intrinsics, self.depth_m, self.stamp_ns,
-                                     self.excluded)
+        return Trainer.for_reference(
+            self.config, self.intrinsics, self.depth_m, self.stamp_ns, self.excluded
+        )
 
 
 @dataclass(frozen=True)
@@ -100,9 +101,13 @@ class TrainingJob:
     initial: tuple[dict, int] | None = None
 
 
-def _train(job: TrainingJob | None, schedule: BackgroundSchedule,
-           frames: multiprocessing.Queue, commands: multiprocessing.Queue,
-           results: multiprocessing.Queue) -> None:
+def _train(
+    job: TrainingJob | None,
+    schedule: BackgroundSchedule,
+    frames: multiprocessing.Queue,
+    commands: multiprocessing.Queue,
+    results: multiprocessing.Queue,
+) -> None:
     """The trainer process: waits for a first job (None: none yet), then trains one job after
     another, until told to stop."""
     generation = job.generation if job is not None else -1
@@ -127,8 +132,9 @@ def _orphaned() -> bool:
     return parent is not None and not parent.is_alive()
 
 
-def _first_job(commands: multiprocessing.Queue,
-               results: multiprocessing.Queue) -> TrainingJob | None:
+def _first_job(
+    commands: multiprocessing.Queue, results: multiprocessing.Queue
+) -> TrainingJob | None:
     """Wait for the first reference (None: told to stop first, or orphaned)."""
     while not _orphaned():
         try:
@@ -143,8 +149,12 @@ def _first_job(commands: multiprocessing.Queue,
     return None
 
 
-def _run_commands(commands: multiprocessing.Queue, results: multiprocessing.Queue,
-                  generation: int, trainer: Trainer) -> tuple[bool, TrainingJob | None]:
+def _run_commands(
+    commands: multiprocessing.Queue,
+    results: multiprocessing.Queue,
+    generation: int,
+    trainer: Trainer,
+) -> tuple[bool, TrainingJob | None]:
     """Saves between steps; (True, the next job or None to stop) when the job ends."""
     if _orphaned():
         return True, None
@@ -160,8 +170,14 @@ def _run_commands(commands: multiprocessing.Queue, results: multiprocessing.Queu
         except CheckpointError as error:  # names the file; the parent reports it
             results.put((generation, 'saved', request, str(error)))
         except Exception as error:  # the parent reports it
-            results.put((generation, 'saved', request,
-                         f'cannot write {path}: {type(error).__name__}: {error}'))
+            results.put(
+                (
+                    generation,
+                    'saved',
+                    request,
+                    f'cannot write {path}: {type(error).__name__}: {error}',
+                )
+            )
     return False, None
 
 
@@ -173,19 +189,30 @@ def _frames_of(generation: int, arrived: list[tuple], ahead: list[tuple]) -> lis
     return mine + [item[1:] for item in arrived if item[0] == generation]
 
 
-def _train_job(job: TrainingJob, schedule: BackgroundSchedule, frames: multiprocessing.Queue,
-               commands: multiprocessing.Queue, results: multiprocessing.Queue,
-               ahead: list[tuple]) -> TrainingJob | None:
+def _train_job(
+    job: TrainingJob,
+    schedule: BackgroundSchedule,
+    frames: multiprocessing.Queue,
+    commands: multiprocessing.Queue,
+    results: multiprocessing.Queue,
+    ahead: list[tuple],
+) -> TrainingJob | None:
     """Build the job's trainer, then step while frames come in, answering commands between
     steps; returns the next job (None: stop)."""
     generation = job.generation
     trainer = job.source.build()
     if job.initial is not None:  # a restart: the last snapshot's weights and iteration
-        trainer.model.load_state_dict({k: torch.from_numpy(v)
-                                       for k, v in job.initial[0].items()})
+        trainer.model.load_state_dict({k: torch.from_numpy(v) for k, v in job.initial[0].items()})
         trainer.iteration = job.initial[1]
-    results.put((generation, 'ready', trainer.normalisation.center, trainer.normalisation.scale,
-                 trainer.reference_stamp_ns))
+    results.put(
+        (
+            generation,
+            'ready',
+            trainer.normalisation.center,
+            trainer.normalisation.scale,
+            trainer.reference_stamp_ns,
+        )
+    )
     window_start, window_iterations, since_snapshot = time.monotonic(), 0, 0
     good = LastGoodState(trainer, schedule.snapshot_every)
     while True:
@@ -218,19 +245,28 @@ def _train_job(job: TrainingJob, schedule: BackgroundSchedule, frames: multiproc
             window_start, window_iterations = time.monotonic(), 0
         snapshot = None
         if iteration >= schedule.takeover_iterations and (
-                since_snapshot >= schedule.snapshot_every
-                or iteration == schedule.takeover_iterations):
+            since_snapshot >= schedule.snapshot_every or iteration == schedule.takeover_iterations
+        ):
             # numpy, not tensors: torch would share tensors through file descriptors that
             # the parent cannot always reach
-            snapshot = {k: v.detach().cpu().numpy().copy()
-                        for k, v in trainer.model.state_dict().items()}
+            snapshot = {
+                k: v.detach().cpu().numpy().copy() for k, v in trainer.model.state_dict().items()
+            }
             since_snapshot = 0
-        results.put((generation, 'progress', iteration, losses.get('total', float('nan')),
-                     trainer.frame_count, rate, snapshot))
+        results.put(
+            (
+                generation,
+                'progress',
+                iteration,
+                losses.get('total', float('nan')),
+                trainer.frame_count,
+                rate,
+                snapshot,
+            )
+        )
         since = iteration - schedule.takeover_iterations
         if since >= 0 and schedule.mesh_every > 0 and since % schedule.mesh_every == 0:
-            vertices, faces = trainer.reference_mesh(job.reference_points,
-                                                     schedule.mesh_resolution)
+            vertices, faces = trainer.reference_mesh(job.reference_points, schedule.mesh_resolution)
             if len(faces):
                 results.put((generation, 'mesh', vertices, faces))
 
@@ -263,8 +299,13 @@ class TrainingProcess:
         self._reader = threading.Thread(target=self._read, daemon=True, name='tadf-training')
         self._reader.start()
 
-    def _begin_reference(self, source: ReferenceSource | CheckpointSource, config: TADFConfig,
-                         intrinsics: CameraIntrinsics, reference_points_m: np.ndarray) -> None:
+    def _begin_reference(
+        self,
+        source: ReferenceSource | CheckpointSource,
+        config: TADFConfig,
+        intrinsics: CameraIntrinsics,
+        reference_points_m: np.ndarray,
+    ) -> None:
         with self._lock:
             self._generation += 1
             self._source, self._config, self._intrinsics = source, config, intrinsics
@@ -284,8 +325,9 @@ class TrainingProcess:
     def _job(self) -> TrainingJob | None:
         if self._source is None:
             return None
-        return TrainingJob(self._generation, self._source, self._reference_points,
-                           self._last_snapshot)
+        return TrainingJob(
+            self._generation, self._source, self._reference_points, self._last_snapshot
+        )
 
     def _new_child(self, job: TrainingJob | None) -> None:
         context = self._context
@@ -296,8 +338,11 @@ class TrainingProcess:
             # what a stopped or dead trainer never read must not hold this process at exit
             unread.cancel_join_thread()
         self._process = context.Process(
-            target=_train, name='tadf-trainer', daemon=True,
-            args=(job, self.schedule, self._frames, self._commands, self._results))
+            target=_train,
+            name='tadf-trainer',
+            daemon=True,
+            args=(job, self.schedule, self._frames, self._commands, self._results),
+        )
 
     # the owner's side ---------------------------------------------------------------------
     @property
@@ -305,19 +350,31 @@ class TrainingProcess:
         """False once the trainer process failed more often than it may be restarted."""
         return self._running
 
-    def new_reference(self, source: ReferenceSource | CheckpointSource, config: TADFConfig,
-                      intrinsics: CameraIntrinsics, reference_points_m: np.ndarray) -> None:
+    def new_reference(
+        self,
+        source: ReferenceSource | CheckpointSource,
+        config: TADFConfig,
+        intrinsics: CameraIntrinsics,
+        reference_points_m: np.ndarray,
+    ) -> None:
         """Train a new reference from now on, in the same process; never waits."""
         self._begin_reference(source, config, intrinsics, reference_points_m)
         self._commands.put(('reference', self._job()))
 
-    def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth_m: np.ndarray,
-                  excluded: np.ndarray, displacement_px: np.ndarray | None) -> None:
+    def add_frame(
+        self,
+        stamp_ns: int,
+        rgb: np.ndarray,
+        depth_m: np.ndarray,
+        excluded: np.ndarray,
+        displacement_px: np.ndarray | None,
+    ) -> None:
         """Queue a frame for training (reduced here); never waits."""
         if self._source is None:
             raise RuntimeError('add_frame before new_reference')
-        frame = training_frame(rgb, depth_m, excluded, displacement_px, self._intrinsics,
-                               self._small)
+        frame = training_frame(
+            rgb, depth_m, excluded, displacement_px, self._intrinsics, self._small
+        )
         try:
             self._frames.put_nowait((self._generation, int(stamp_ns), frame))
         except queue.Full:
@@ -356,8 +413,9 @@ class TrainingProcess:
                 message = self._results.get(timeout=0.5)
             except queue.Empty:
                 if self._running and not self._process.is_alive():
-                    self._child_died(f'the trainer process exited with code '
-                                     f'{self._process.exitcode}')
+                    self._child_died(
+                        f'the trainer process exited with code {self._process.exitcode}'
+                    )
                 continue
             except Exception as error:  # an unreadable message: reported, the next one read
                 self._on_error(error)
@@ -398,10 +456,20 @@ class TrainingProcess:
                 for name, value in values.items():
                     setattr(self, name, value)
 
-    def _progress(self, generation: int, iteration: int, loss: float, frame_count: int,
-                  rate: float | None, snapshot: dict | None) -> None:
-        values: dict[str, object] = {'progress': TrainingProgress(
-            iteration, loss, frame_count, self._config.trainer.max_frames)}
+    def _progress(
+        self,
+        generation: int,
+        iteration: int,
+        loss: float,
+        frame_count: int,
+        rate: float | None,
+        snapshot: dict | None,
+    ) -> None:
+        values: dict[str, object] = {
+            'progress': TrainingProgress(
+                iteration, loss, frame_count, self._config.trainer.max_frames
+            )
+        }
         if rate is not None:
             values['iterations_per_second'] = rate
         if snapshot is not None and self._scene is not None:
@@ -417,9 +485,16 @@ class TrainingProcess:
         for parameter in model.parameters():
             parameter.requires_grad_(False)
         trainer = self._config.trainer
-        return DeformationQuery(model, SceneNormalisation(np.asarray(center), scale),
-                                self._intrinsics, reference_stamp_ns, trainer.time_scale_s,
-                                trainer.noise_fraction, trainer.seed, torch.device('cpu'))
+        return DeformationQuery(
+            model,
+            SceneNormalisation(np.asarray(center), scale),
+            self._intrinsics,
+            reference_stamp_ns,
+            trainer.time_scale_s,
+            trainer.noise_fraction,
+            trainer.seed,
+            torch.device('cpu'),
+        )
 
     def _child_died(self, reason: str) -> None:
         for done, answer, path in list(self._saves.values()):

@@ -27,118 +27,284 @@ from tadf_ros.ros.worker import BLAS_THREADS
 FIT = FitConfig()
 PARAMETERS = [
     ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
-    ParameterSpec('estimator', 'fit', 'the live estimate: each frame fitted to its tracks and '
-                  'depth (fit), or tracked pixels back-projected with their depth (direct)',
-                  choices=('fit', 'direct')),
-    ParameterSpec('fit.node_columns', FIT.node_columns, 'control-grid nodes of the fit across '
-                  'the image width (the rows follow at the same spacing)', 2, 200),
-    ParameterSpec('fit.track_px', FIT.track_px, 'expected error of a good track (px): tracks '
-                  'far beyond it lose their weight', 0.01, 100.0),
-    ParameterSpec('fit.depth_m', FIT.depth_m, 'expected error of a good depth sample (m)',
-                  1e-6, 0.1),
-    ParameterSpec('fit.smoothness_m', FIT.smoothness_m, 'expected displacement difference '
-                  'between neighbouring nodes (m)', 1e-6, 0.1),
-    ParameterSpec('fit.temporal_m', FIT.temporal_m, 'expected change of a node\'s '
-                  'displacement between frames (m)', 1e-6, 1.0),
-    ParameterSpec('fit.iterations', FIT.iterations, 'reweighting passes of the fit per frame',
-                  1, 20),
-    ParameterSpec('direct.max_neighbour_difference_m', 0.003, 'the direct estimate of a point '
-                  'is refused (NaN) where it differs from the median of its 8 nearest '
-                  "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
-                  'across an edge jumps alone', 0.0, 1.0),
-    ParameterSpec('direct.depth_radius_px', DEFAULT_DEPTH_RADIUS_PX, 'the reference points, '
-                  'the direct estimate and the fit\'s depth samples take the robust mean of the '
-                  'depths within this of their pixel (px; 0: the pixel\'s own)', 0,
-                  MAX_DEPTH_RADIUS_PX),
+    ParameterSpec(
+        'estimator',
+        'fit',
+        'the live estimate: each frame fitted to its tracks and '
+        'depth (fit), or tracked pixels back-projected with their depth (direct)',
+        choices=('fit', 'direct'),
+    ),
+    ParameterSpec(
+        'fit.node_columns',
+        FIT.node_columns,
+        'control-grid nodes of the fit across '
+        'the image width (the rows follow at the same spacing)',
+        2,
+        200,
+    ),
+    ParameterSpec(
+        'fit.track_px',
+        FIT.track_px,
+        'expected error of a good track (px): tracks far beyond it lose their weight',
+        0.01,
+        100.0,
+    ),
+    ParameterSpec(
+        'fit.depth_m', FIT.depth_m, 'expected error of a good depth sample (m)', 1e-6, 0.1
+    ),
+    ParameterSpec(
+        'fit.smoothness_m',
+        FIT.smoothness_m,
+        'expected displacement difference between neighbouring nodes (m)',
+        1e-6,
+        0.1,
+    ),
+    ParameterSpec(
+        'fit.temporal_m',
+        FIT.temporal_m,
+        "expected change of a node's displacement between frames (m)",
+        1e-6,
+        1.0,
+    ),
+    ParameterSpec(
+        'fit.iterations', FIT.iterations, 'reweighting passes of the fit per frame', 1, 20
+    ),
+    ParameterSpec(
+        'direct.max_neighbour_difference_m',
+        0.003,
+        'the direct estimate of a point '
+        'is refused (NaN) where it differs from the median of its 8 nearest '
+        "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
+        'across an edge jumps alone',
+        0.0,
+        1.0,
+    ),
+    ParameterSpec(
+        'direct.depth_radius_px',
+        DEFAULT_DEPTH_RADIUS_PX,
+        'the reference points, '
+        "the direct estimate and the fit's depth samples take the robust mean of the "
+        "depths within this of their pixel (px; 0: the pixel's own)",
+        0,
+        MAX_DEPTH_RADIUS_PX,
+    ),
     ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
-    ParameterSpec('mesh.publish_rate_hz', 2.0, 'largest rate of deformation/mesh (Hz; 0: every '
-                  'frame); deformation/points and deformation/targets come every frame', 0.0,
-                  1000.0, read_only=False),
-    ParameterSpec('mesh.max_triangles', 20000, 'triangles of deformation/mesh at most (vertex '
-                  'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
-                  100, 10000000),
+    ParameterSpec(
+        'mesh.publish_rate_hz',
+        2.0,
+        'largest rate of deformation/mesh (Hz; 0: every '
+        'frame); deformation/points and deformation/targets come every frame',
+        0.0,
+        1000.0,
+        read_only=False,
+    ),
+    ParameterSpec(
+        'mesh.max_triangles',
+        20000,
+        'triangles of deformation/mesh at most (vertex '
+        'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
+        100,
+        10000000,
+    ),
     ParameterSpec('mesh.sdf_resolution', 64, 'marching-cubes grid of the SDF mesh', 16, 256),
-    ParameterSpec('mesh.refresh_iterations', 500, 'training iterations between SDF meshes; '
-                  'one replaces the depth-map mesh once the model is trusted (0: never)', 0,
-                  1000000),
-    ParameterSpec('depth_source', 'topic', 'depth from depth/image, or from the stereo pair '
-                  '(semi-global matching; baseline from right/camera_info)',
-                  choices=('topic', 'stereo')),
-    ParameterSpec('stereo.num_disparities', 64, 'SGBM disparity range (multiple of 16)', 16,
-                  512),
+    ParameterSpec(
+        'mesh.refresh_iterations',
+        500,
+        'training iterations between SDF meshes; '
+        'one replaces the depth-map mesh once the model is trusted (0: never)',
+        0,
+        1000000,
+    ),
+    ParameterSpec(
+        'depth_source',
+        'topic',
+        'depth from depth/image, or from the stereo pair '
+        '(semi-global matching; baseline from right/camera_info)',
+        choices=('topic', 'stereo'),
+    ),
+    ParameterSpec('stereo.num_disparities', 64, 'SGBM disparity range (multiple of 16)', 16, 512),
     ParameterSpec('stereo.block_size', 5, 'SGBM block size (odd)', 1, 31),
-    ParameterSpec('depth.fill_holes_px', DEFAULT_MAX_HOLE_PX, 'holes in the depth (highlights, '
-                  'stereo mismatches) whose every pixel lies within this of valid depth are '
-                  'filled from their rim; wider regions stay invalid (px; 0: none)', 0.0,
-                  LARGEST_MAX_HOLE_PX),
-    ParameterSpec('camera_pose.enabled', False, 'synchronise with camera/pose (the left camera '
-                  'optical frame in a fixed frame) and leave the camera\'s own motion out of the '
-                  'deformation (outputs stay in the current camera frame)'),
+    ParameterSpec(
+        'depth.fill_holes_px',
+        DEFAULT_MAX_HOLE_PX,
+        'holes in the depth (highlights, '
+        'stereo mismatches) whose every pixel lies within this of valid depth are '
+        'filled from their rim; wider regions stay invalid (px; 0: none)',
+        0.0,
+        LARGEST_MAX_HOLE_PX,
+    ),
+    ParameterSpec(
+        'camera_pose.enabled',
+        False,
+        'synchronise with camera/pose (the left camera '
+        "optical frame in a fixed frame) and leave the camera's own motion out of the "
+        'deformation (outputs stay in the current camera frame)',
+    ),
     ParameterSpec('model.enabled', True, 'train the TADF model (false: the live estimate only)'),
-    ParameterSpec('model.use_tracks', True, 'feed P̂_t to the deformation field (false: the '
-                  'EndoSurf baseline)'),
+    ParameterSpec(
+        'model.use_tracks', True, 'feed P̂_t to the deformation field (false: the EndoSurf baseline)'
+    ),
     ParameterSpec('model.device', 'auto', 'torch device', choices=('auto', 'cpu', 'cuda')),
     ParameterSpec('model.config_file', '', 'model configuration YAML (empty: defaults)'),
-    ParameterSpec('model.track_loss_weight', 3.0, 'weight of the loss that ties the '
-                  'deformation field to back-projected tracked points (not in the paper; 0: '
-                  'off)', 0.0, 1000.0),
-    ParameterSpec('model.samples_near_surface', 8, 'samples per ray in the band around the '
-                  'measured depth (the offline configuration has 16)', 1, 256),
-    ParameterSpec('model.samples_uniform', 4, 'samples per ray spread between near and far (the '
-                  'offline configuration has 8)', 0, 256),
+    ParameterSpec(
+        'model.track_loss_weight',
+        3.0,
+        'weight of the loss that ties the '
+        'deformation field to back-projected tracked points (not in the paper; 0: '
+        'off)',
+        0.0,
+        1000.0,
+    ),
+    ParameterSpec(
+        'model.samples_near_surface',
+        8,
+        'samples per ray in the band around the measured depth (the offline configuration has 16)',
+        1,
+        256,
+    ),
+    ParameterSpec(
+        'model.samples_uniform',
+        4,
+        'samples per ray spread between near and far (the offline configuration has 8)',
+        0,
+        256,
+    ),
     ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
     ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
-    ParameterSpec('model.iterations_per_frame', 0, 'training iterations allowed per received '
-                  'frame (0: train continuously)', 0, 100000),
-    ParameterSpec('model.buffer_frames', 200, 'frames kept for training (reference always '
-                  'kept; older frames replaced at random)', 2, 100000),
-    ParameterSpec('model.takeover_iterations', 100, 'iterations after which the model may '
-                  'replace the live estimate', 1, 10000000),
-    ParameterSpec('model.takeover_agreement_m', 0.001, 'the model takes over only while its '
-                  'median difference from the live estimate is below this (m; it hands back '
-                  'above twice this)', 0.0, 1.0, read_only=False),
-    ParameterSpec('model.takeover_image_agreement_px', 0.6, 'and only while its points lie '
-                  'within this of the tracked pixels, median over the window and in the frame '
-                  '(px; 0: not checked; it hands back above 1.5 x this)', 0.0, 1000.0,
-                  read_only=False),
-    ParameterSpec('model.takeover_window_frames', 15, 'frames over which the image distance of '
-                  'model.takeover_image_agreement_px is taken', 1, 10000),
-    ParameterSpec('model.fill_without_depth', True, 'once the model is in use, also estimate '
-                  'reference points without measured depth (x_ref where the pixel ray meets the '
-                  'model surface; not those on an excluded pixel of the reference frame)'),
-    ParameterSpec('model.training_process', True, 'train in a child process of its own, one for '
-                  'the node\'s life (false: a thread of the node, which shares the interpreter '
-                  'lock with its work)'),
-    ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0,
-                  256),
-    ParameterSpec('model.training_nice', 10, 'niceness of the training thread or process '
-                  '(0..19), so that inputs and outputs go first on a busy CPU', 0, 19),
-    ParameterSpec('model.training_idle_policy', True, 'run the trainer process under Linux\'s '
-                  'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
-                  'niceness alone)'),
+    ParameterSpec(
+        'model.iterations_per_frame',
+        0,
+        'training iterations allowed per received frame (0: train continuously)',
+        0,
+        100000,
+    ),
+    ParameterSpec(
+        'model.buffer_frames',
+        200,
+        'frames kept for training (reference always kept; older frames replaced at random)',
+        2,
+        100000,
+    ),
+    ParameterSpec(
+        'model.takeover_iterations',
+        100,
+        'iterations after which the model may replace the live estimate',
+        1,
+        10000000,
+    ),
+    ParameterSpec(
+        'model.takeover_agreement_m',
+        0.001,
+        'the model takes over only while its '
+        'median difference from the live estimate is below this (m; it hands back '
+        'above twice this)',
+        0.0,
+        1.0,
+        read_only=False,
+    ),
+    ParameterSpec(
+        'model.takeover_image_agreement_px',
+        0.6,
+        'and only while its points lie '
+        'within this of the tracked pixels, median over the window and in the frame '
+        '(px; 0: not checked; it hands back above 1.5 x this)',
+        0.0,
+        1000.0,
+        read_only=False,
+    ),
+    ParameterSpec(
+        'model.takeover_window_frames',
+        15,
+        'frames over which the image distance of model.takeover_image_agreement_px is taken',
+        1,
+        10000,
+    ),
+    ParameterSpec(
+        'model.fill_without_depth',
+        True,
+        'once the model is in use, also estimate '
+        'reference points without measured depth (x_ref where the pixel ray meets the '
+        'model surface; not those on an excluded pixel of the reference frame)',
+    ),
+    ParameterSpec(
+        'model.training_process',
+        True,
+        'train in a child process of its own, one for '
+        "the node's life (false: a thread of the node, which shares the interpreter "
+        'lock with its work)',
+    ),
+    ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0, 256),
+    ParameterSpec(
+        'model.training_nice',
+        10,
+        'niceness of the training thread or process '
+        '(0..19), so that inputs and outputs go first on a busy CPU',
+        0,
+        19,
+    ),
+    ParameterSpec(
+        'model.training_idle_policy',
+        True,
+        "run the trainer process under Linux's "
+        'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
+        'niceness alone)',
+    ),
     ParameterSpec('model.seed', 0, 'seed of the model and its sampling', 0, 2**31 - 1),
-    ParameterSpec('alert_displacement_m', 0.005, 'diagnostics level WARN above this largest '
-                  'displacement (m)', 0.0, 1.0, read_only=False),
+    ParameterSpec(
+        'alert_displacement_m',
+        0.005,
+        'diagnostics level WARN above this largest displacement (m)',
+        0.0,
+        1.0,
+        read_only=False,
+    ),
     ParameterSpec('export.ply_dir', '', 'write each published mesh as PLY here (empty: off)'),
-    ParameterSpec('checkpoint.save_path', '', 'checkpoint written on shutdown and by '
-                  '~/save_checkpoint (empty: none on shutdown)'),
-    ParameterSpec('checkpoint.resume_path', '', 'checkpoint to resume from (its reference is '
-                  'kept)'),
-    ParameterSpec('checkpoint.autosave_period_s', 60.0, 'write checkpoint.save_path this often '
-                  'while the model trains (s; 0: only on shutdown and ~/save_checkpoint), so that '
-                  'a killed node loses at most this much training', 0.0, 86400.0),
-    ParameterSpec('checkpoint.start_fresh_if_unreadable', False, 'start without the checkpoint '
-                  'when checkpoint.resume_path cannot be read (false: the node stops with the '
-                  'reason)'),
-    ParameterSpec('reference.follow_tracker', True, 'take the reference the tracker announces on '
-                  'tracking/reference, and publish a frame only while it is this node\'s too '
-                  '(false: the first frame and each reset are the reference)'),
-    ParameterSpec('reference.tracker_reset_service', 'tadf_tracker/reset_reference', 'the '
-                  'tracker\'s reset service: called by this node\'s ~/reset_reference, and when '
-                  'this node has no frame of the tracker\'s reference (it started later)'),
-    ParameterSpec('worker.queue_size', 8, 'frames waiting for the worker (a new reference takes '
-                  'it about 0.1 s at 640 x 512); the oldest is dropped (and counted) beyond this',
-                  1, 100),
+    ParameterSpec(
+        'checkpoint.save_path',
+        '',
+        'checkpoint written on shutdown and by ~/save_checkpoint (empty: none on shutdown)',
+    ),
+    ParameterSpec(
+        'checkpoint.resume_path', '', 'checkpoint to resume from (its reference is kept)'
+    ),
+    ParameterSpec(
+        'checkpoint.autosave_period_s',
+        60.0,
+        'write checkpoint.save_path this often '
+        'while the model trains (s; 0: only on shutdown and ~/save_checkpoint), so that '
+        'a killed node loses at most this much training',
+        0.0,
+        86400.0,
+    ),
+    ParameterSpec(
+        'checkpoint.start_fresh_if_unreadable',
+        False,
+        'start without the checkpoint '
+        'when checkpoint.resume_path cannot be read (false: the node stops with the '
+        'reason)',
+    ),
+    ParameterSpec(
+        'reference.follow_tracker',
+        True,
+        'take the reference the tracker announces on '
+        "tracking/reference, and publish a frame only while it is this node's too "
+        '(false: the first frame and each reset are the reference)',
+    ),
+    ParameterSpec(
+        'reference.tracker_reset_service',
+        'tadf_tracker/reset_reference',
+        'the '
+        "tracker's reset service: called by this node's ~/reset_reference, and when "
+        "this node has no frame of the tracker's reference (it started later)",
+    ),
+    ParameterSpec(
+        'worker.queue_size',
+        8,
+        'frames waiting for the worker (a new reference takes '
+        'it about 0.1 s at 640 x 512); the oldest is dropped (and counted) beyond this',
+        1,
+        100,
+    ),
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *MASK_PARAMETERS,
@@ -168,26 +334,36 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
 
 
 def session_config(values: dict[str, Any]) -> SessionConfig:
-    schedule = BackgroundSchedule(iterations_per_frame=values['model.iterations_per_frame'],
-                                  takeover_iterations=values['model.takeover_iterations'],
-                                  mesh_every=values['mesh.refresh_iterations'],
-                                  mesh_resolution=values['mesh.sdf_resolution'],
-                                  nice=values['model.training_nice'],
-                                  idle_policy=values['model.training_idle_policy'],
-                                  torch_threads=values['model.torch_threads'])
-    fit = FitConfig(node_columns=values['fit.node_columns'],
-                    track_px=values['fit.track_px'], depth_m=values['fit.depth_m'],
-                    smoothness_m=values['fit.smoothness_m'],
-                    temporal_m=values['fit.temporal_m'], iterations=values['fit.iterations'],
-                    depth_radius_px=values['direct.depth_radius_px'])
+    schedule = BackgroundSchedule(
+        iterations_per_frame=values['model.iterations_per_frame'],
+        takeover_iterations=values['model.takeover_iterations'],
+        mesh_every=values['mesh.refresh_iterations'],
+        mesh_resolution=values['mesh.sdf_resolution'],
+        nice=values['model.training_nice'],
+        idle_policy=values['model.training_idle_policy'],
+        torch_threads=values['model.torch_threads'],
+    )
+    fit = FitConfig(
+        node_columns=values['fit.node_columns'],
+        track_px=values['fit.track_px'],
+        depth_m=values['fit.depth_m'],
+        smoothness_m=values['fit.smoothness_m'],
+        temporal_m=values['fit.temporal_m'],
+        iterations=values['fit.iterations'],
+        depth_radius_px=values['direct.depth_radius_px'],
+    )
     return SessionConfig(
-        points_stride_px=values['points.stride_px'], estimator=values['estimator'], fit=fit,
+        points_stride_px=values['points.stride_px'],
+        estimator=values['estimator'],
+        fit=fit,
         mesh_stride_px=values['mesh.stride_px'],
         mesh_max_triangles=values['mesh.max_triangles'],
         depth_source=values['depth_source'],
         stereo=StereoConfig(values['stereo.num_disparities'], values['stereo.block_size']),
         depth_fill_holes_px=values['depth.fill_holes_px'],
-        model_enabled=values['model.enabled'], model=model_config(values), schedule=schedule,
+        model_enabled=values['model.enabled'],
+        model=model_config(values),
+        schedule=schedule,
         takeover_agreement_m=values['model.takeover_agreement_m'],
         takeover_image_agreement_px=values['model.takeover_image_agreement_px'],
         takeover_window_frames=values['model.takeover_window_frames'],
@@ -195,4 +371,5 @@ def session_config(values: dict[str, Any]) -> SessionConfig:
         direct_max_neighbour_difference_m=values['direct.max_neighbour_difference_m'],
         direct_depth_radius_px=values['direct.depth_radius_px'],
         training_process=values['model.training_process'],
-        ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None)
+        ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None,
+    )

@@ -21,36 +21,75 @@ from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKan
 PARAMETERS = [
     ParameterSpec('grid.rows', 32, 'key-point grid rows (Hg)', 2, 256),
     ParameterSpec('grid.cols', 32, 'key-point grid columns (Wg)', 2, 256),
-    ParameterSpec('grid.margin_px', 8.0, 'distance of the outer key points from the image '
-                  'border (px)', 0.0, 200.0),
-    ParameterSpec('backend', 'lucas_kanade', 'tracking backend: lucas_kanade (frame by frame) '
-                  'or cotracker3 (windows of 16 frames, results up to 15 frames late)',
-                  choices=('lucas_kanade', 'cotracker3')),
-    ParameterSpec('cotracker3.checkpoint', '', 'path of the official CoTracker3 online '
-                  'checkpoint (CC-BY-NC 4.0; not shipped)'),
-    ParameterSpec('cotracker3.device', 'auto', 'torch device of CoTracker3',
-                  choices=('auto', 'cpu', 'cuda')),
-    ParameterSpec('cotracker3.height', 384, 'image height fed to CoTracker3 (multiple of 4)',
-                  32, 2048),
-    ParameterSpec('cotracker3.width', 512, 'image width fed to CoTracker3 (multiple of 4)', 32,
-                  2048),
-    ParameterSpec('cotracker3.visibility_threshold', 0.5, 'visibility above which a CoTracker3 '
-                  'point counts as visible', 0.0, 1.0),
+    ParameterSpec(
+        'grid.margin_px',
+        8.0,
+        'distance of the outer key points from the image border (px)',
+        0.0,
+        200.0,
+    ),
+    ParameterSpec(
+        'backend',
+        'lucas_kanade',
+        'tracking backend: lucas_kanade (frame by frame) '
+        'or cotracker3 (windows of 16 frames, results up to 15 frames late)',
+        choices=('lucas_kanade', 'cotracker3'),
+    ),
+    ParameterSpec(
+        'cotracker3.checkpoint',
+        '',
+        'path of the official CoTracker3 online checkpoint (CC-BY-NC 4.0; not shipped)',
+    ),
+    ParameterSpec(
+        'cotracker3.device', 'auto', 'torch device of CoTracker3', choices=('auto', 'cpu', 'cuda')
+    ),
+    ParameterSpec(
+        'cotracker3.height', 384, 'image height fed to CoTracker3 (multiple of 4)', 32, 2048
+    ),
+    ParameterSpec(
+        'cotracker3.width', 512, 'image width fed to CoTracker3 (multiple of 4)', 32, 2048
+    ),
+    ParameterSpec(
+        'cotracker3.visibility_threshold',
+        0.5,
+        'visibility above which a CoTracker3 point counts as visible',
+        0.0,
+        1.0,
+    ),
     ParameterSpec('lk.window_px', 21, 'Lucas-Kanade window size (odd, px)', 5, 101),
     ParameterSpec('lk.pyramid_levels', 2, 'Lucas-Kanade pyramid levels above the image', 0, 8),
     ParameterSpec('lk.iterations', 10, 'Lucas-Kanade iterations per level', 1, 100),
-    ParameterSpec('lk.fb_threshold_px', 1.0, 'forward-backward error above which a track '
-                  'fails (px)', 0.05, 20.0),
-    ParameterSpec('lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key '
-                  'points (px)', 0, 50),
+    ParameterSpec(
+        'lk.fb_threshold_px',
+        1.0,
+        'forward-backward error above which a track fails (px)',
+        0.05,
+        20.0,
+    ),
+    ParameterSpec(
+        'lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key points (px)', 0, 50
+    ),
     *MASK_PARAMETERS,
     *IMAGE_TRANSPORT_PARAMETERS,
-    ParameterSpec('inputs.use_camera_info', True, 'wait for left/camera_info (the latest one '
-                  'received is used) and check its size against the image'),
-    ParameterSpec('publish_heatmap', True, 'publish tracking/heatmap and '
-                  'tracking/heatmap/compressed (jpeg)', read_only=False),
-    ParameterSpec('worker.queue_size', 4, 'frames waiting for the tracker; the oldest is '
-                  'dropped (and counted) beyond this', 1, 100),
+    ParameterSpec(
+        'inputs.use_camera_info',
+        True,
+        'wait for left/camera_info (the latest one '
+        'received is used) and check its size against the image',
+    ),
+    ParameterSpec(
+        'publish_heatmap',
+        True,
+        'publish tracking/heatmap and tracking/heatmap/compressed (jpeg)',
+        read_only=False,
+    ),
+    ParameterSpec(
+        'worker.queue_size',
+        4,
+        'frames waiting for the tracker; the oldest is dropped (and counted) beyond this',
+        1,
+        100,
+    ),
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *QOS_PARAMETERS,
@@ -70,9 +109,12 @@ class TrackerNode(StreamNode):
         values = self.values
         spec = GridSpec(values['grid.rows'], values['grid.cols'], values['grid.margin_px'])
         config = LucasKanadeConfig(
-            window_px=values['lk.window_px'], pyramid_levels=values['lk.pyramid_levels'],
-            iterations=values['lk.iterations'], fb_threshold_px=values['lk.fb_threshold_px'],
-            mask_dilation_px=values['lk.mask_dilation_px'])
+            window_px=values['lk.window_px'],
+            pyramid_levels=values['lk.pyramid_levels'],
+            iterations=values['lk.iterations'],
+            fb_threshold_px=values['lk.fb_threshold_px'],
+            mask_dilation_px=values['lk.mask_dilation_px'],
+        )
         self.tracker = GridTracker(spec, self._backend(values, config, spec))
         self._warm_up(config)
         self._pending: dict[int, tuple] = {}
@@ -82,21 +124,29 @@ class TrackerNode(StreamNode):
         from msg_adapters.flavours import rclpy_class
 
         self._outputs = {
-            name: self.create_lifecycle_publisher(rclpy_class(msgtype), name, output_qos(),
-                                                  qos_overriding_options=overridable())
-            for name, msgtype in ((contract.TRACKING_DISPLACEMENT, image_msg),
-                                  (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
-                                  (contract.TRACKING_HEATMAP, image_msg),
-                                  (contract.TRACKING_HEATMAP_COMPRESSED,
-                                   'sensor_msgs/msg/CompressedImage'))}
+            name: self.create_lifecycle_publisher(
+                rclpy_class(msgtype), name, output_qos(), qos_overriding_options=overridable()
+            )
+            for name, msgtype in (
+                (contract.TRACKING_DISPLACEMENT, image_msg),
+                (contract.TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
+                (contract.TRACKING_HEATMAP, image_msg),
+                (contract.TRACKING_HEATMAP_COMPRESSED, 'sensor_msgs/msg/CompressedImage'),
+            )
+        }
         self._reference_publisher = self.create_lifecycle_publisher(
-            rclpy_class('std_msgs/msg/Header'), contract.TRACKING_REFERENCE, latched_qos())
-        streams = ['image'] + (['camera_info'] if values['inputs.use_camera_info'] else []) + (
-            ['mask'] if values['inputs.use_mask'] else [])
+            rclpy_class('std_msgs/msg/Header'), contract.TRACKING_REFERENCE, latched_qos()
+        )
+        streams = (
+            ['image']
+            + (['camera_info'] if values['inputs.use_camera_info'] else [])
+            + (['mask'] if values['inputs.use_mask'] else [])
+        )
         self._start_streams(values, streams)
         self.get_logger().info(
             f'tracking a {spec.rows} x {spec.cols} grid on {self.inputs.topic("image")} '
-            f'(synchronised with {", ".join(streams[1:]) or "nothing"})')
+            f'(synchronised with {", ".join(streams[1:]) or "nothing"})'
+        )
 
     @staticmethod
     def _warm_up(config: LucasKanadeConfig) -> None:
@@ -108,8 +158,9 @@ class TrackerNode(StreamNode):
 
         rng = np.random.default_rng(0)
         rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
-        rgb = compressed_image_to_rgb8(array_to_compressed_image(rgb, 'jpeg', stamp_ns=0,
-                                                                 frame_id=''))
+        rgb = compressed_image_to_rgb8(
+            array_to_compressed_image(rgb, 'jpeg', stamp_ns=0, frame_id='')
+        )
         tracker = GridTracker(GridSpec(4, 4, 6.0), LucasKanadeTracker(config, (4, 4)))
         tracker.process(rgb)
         result = tracker.process(np.roll(rgb, 1, axis=1))
@@ -129,16 +180,20 @@ class TrackerNode(StreamNode):
         )
 
         if not values['cotracker3.checkpoint']:
-            raise ConfigError(f'backend cotracker3: cotracker3.checkpoint is not set. '
-                             f'{CHECKPOINT_HELP}')
+            raise ConfigError(
+                f'backend cotracker3: cotracker3.checkpoint is not set. {CHECKPOINT_HELP}'
+            )
         resolution = (values['cotracker3.height'], values['cotracker3.width'])
         if resolution[0] % 4 or resolution[1] % 4:
-            raise ConfigError(f'cotracker3.height and width must be multiples of 4, got '
-                             f'{resolution}')
+            raise ConfigError(
+                f'cotracker3.height and width must be multiples of 4, got {resolution}'
+            )
         device = str(select_device(values['cotracker3.device']))
-        return CoTracker3Backend(load_checkpoint(values['cotracker3.checkpoint'], device),
-                                 resolution, visibility_threshold=values[
-                                     'cotracker3.visibility_threshold'])
+        return CoTracker3Backend(
+            load_checkpoint(values['cotracker3.checkpoint'], device),
+            resolution,
+            visibility_threshold=values['cotracker3.visibility_threshold'],
+        )
 
     def _process(self, item: tuple[int, dict, float]) -> None:
         stamp_ns, messages, arrival = item
@@ -152,9 +207,12 @@ class TrackerNode(StreamNode):
             self.tracker.reset()
             self._pending.clear()
         if self.tracker.has_reference and frame.shape != self.tracker.image_shape:
-            self.drops.drop('size_mismatch', f'image is {frame.shape[1]} x {frame.shape[0]}, '
-                            f'the reference {self.tracker.image_shape[1]} x '
-                            f'{self.tracker.image_shape[0]} (reset the reference to change)')
+            self.drops.drop(
+                'size_mismatch',
+                f'image is {frame.shape[1]} x {frame.shape[0]}, '
+                f'the reference {self.tracker.image_shape[1]} x '
+                f'{self.tracker.image_shape[0]} (reset the reference to change)',
+            )
             return
         new_reference = not self.tracker.has_reference
         results = self.tracker.push(frame.rgb, frame.excluded)
@@ -169,22 +227,29 @@ class TrackerNode(StreamNode):
         from msg_adapters import RCLPY, header
 
         self._reference_publisher.publish(header(RCLPY, stamp_ns, frame_id))
-        self.get_logger().info(f'new reference at {stamp_ns / 1e9:.3f} s (published on '
-                               f'{self.resolve_topic_name(contract.TRACKING_REFERENCE)})')
+        self.get_logger().info(
+            f'new reference at {stamp_ns / 1e9:.3f} s (published on '
+            f'{self.resolve_topic_name(contract.TRACKING_REFERENCE)})'
+        )
 
-    def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any,
-                 arrival: float) -> None:
+    def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any, arrival: float) -> None:
         self._outputs[contract.TRACKING_DISPLACEMENT].publish(
-            displacement_cdr(result, stamp_ns, frame_id))
+            displacement_cdr(result, stamp_ns, frame_id)
+        )
         self._outputs[contract.TRACKING_KEYPOINTS].publish(
-            keypoints_cdr(result, stamp_ns, frame_id))
-        heatmaps = [self._outputs[topic] for topic in (contract.TRACKING_HEATMAP,
-                                                       contract.TRACKING_HEATMAP_COMPRESSED)]
+            keypoints_cdr(result, stamp_ns, frame_id)
+        )
+        heatmaps = [
+            self._outputs[topic]
+            for topic in (contract.TRACKING_HEATMAP, contract.TRACKING_HEATMAP_COMPRESSED)
+        ]
         # drawn only while someone subscribes (12 ms of a 640 x 512 frame), as image_transport
         if self.get_parameter('publish_heatmap').value and any(
-                publisher.get_subscription_count() for publisher in heatmaps):
-            for publisher, data in zip(heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id),
-                                       strict=True):
+            publisher.get_subscription_count() for publisher in heatmaps
+        ):
+            for publisher, data in zip(
+                heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id), strict=True
+            ):
                 publisher.publish(data)
         self._last_visible_fraction = result.visible_fraction
         self.output_rate.record(time.monotonic() - arrival)
@@ -196,9 +261,14 @@ class TrackerNode(StreamNode):
             level, message = WARN, 'waiting for synchronised input'
         elif self._last_visible_fraction < 0.2:
             level, message = WARN, 'fewer than 20 % of the key points are visible'
-        self._publish_status(level, message, {
-            'processing_median_ms': f'{processing * 1e3:.1f}',
-            'visible_fraction': f'{self._last_visible_fraction:.3f}'})
+        self._publish_status(
+            level,
+            message,
+            {
+                'processing_median_ms': f'{processing * 1e3:.1f}',
+                'visible_fraction': f'{self._last_visible_fraction:.3f}',
+            },
+        )
 
 
 def main() -> None:

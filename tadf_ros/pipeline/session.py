@@ -89,12 +89,20 @@ class Reference:
     mesh_source: Literal['depth', 'sdf'] = 'depth'
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
 
-    def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, max_triangles: int,
-                 source: Literal['depth', 'sdf']) -> None:
+    def set_mesh(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        max_triangles: int,
+        source: Literal['depth', 'sdf'],
+    ) -> None:
         self.mesh = MeshColouring(vertices, faces, self.x_ref)
         small_vertices, small_faces = decimated(vertices, faces, max_triangles)
-        self.published_mesh = (self.mesh if small_faces is faces else
-                               MeshColouring(small_vertices, small_faces, self.x_ref))
+        self.published_mesh = (
+            self.mesh
+            if small_faces is faces
+            else MeshColouring(small_vertices, small_faces, self.x_ref)
+        )
         self.mesh_source = source
 
 
@@ -137,8 +145,9 @@ class SessionStatistics:
 
 
 class DeformationSession:
-    def __init__(self, config: SessionConfig,
-                 on_training_error: Callable[[Exception], None]) -> None:
+    def __init__(
+        self, config: SessionConfig, on_training_error: Callable[[Exception], None]
+    ) -> None:
         self.config = config
         self._on_training_error = on_training_error
         self.reference: Reference | None = None
@@ -172,8 +181,13 @@ class DeformationSession:
         if self.config.depth_source == 'stereo':
             if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
                 raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
-            depth = stereo_depth(frame.rgb, frame.right_rgb, frame.intrinsics,
-                                 frame.right_intrinsics.baseline_m, self.config.stereo)
+            depth = stereo_depth(
+                frame.rgb,
+                frame.right_rgb,
+                frame.intrinsics,
+                frame.right_intrinsics.baseline_m,
+                self.config.stereo,
+            )
             if not np.isfinite(depth[~frame.excluded]).any():
                 raise InputError('depth_invalid', 'stereo matching found no valid depth')
         if self.config.depth_fill_holes_px > 0:
@@ -192,8 +206,11 @@ class DeformationSession:
                 raise
         reference = self.reference
         if frame.shape != reference.shape:
-            raise InputError('size_mismatch', f'frame is {frame.shape[1]} x {frame.shape[0]}, '
-                             f'the reference {reference.shape[1]} x {reference.shape[0]}')
+            raise InputError(
+                'size_mismatch',
+                f'frame is {frame.shape[1]} x {frame.shape[0]}, '
+                f'the reference {reference.shape[1]} x {reference.shape[0]}',
+            )
         if not np.isfinite(frame.depth_m[~frame.excluded]).any():
             if reference.fitter is None:
                 raise InputError('depth_invalid', 'depth holds no valid value on tissue')
@@ -205,13 +222,23 @@ class DeformationSession:
             moved = x_ref @ camera_motion[:3, :3].T + camera_motion[:3, 3]
             delta, x_ref = x_ref + delta - moved, moved
         self._refresh_mesh()
-        estimate = Estimate(frame.stamp_ns, frame.frame_id, delta, source, sigma, model_parts,
-                            started, x_ref, camera_motion)
+        estimate = Estimate(
+            frame.stamp_ns,
+            frame.frame_id,
+            delta,
+            source,
+            sigma,
+            model_parts,
+            started,
+            x_ref,
+            camera_motion,
+        )
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
         self._last_parts = '+'.join(model_parts) or 'none'
         if self.background is not None:
-            self.background.add_frame(frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded,
-                                      frame.displacement)
+            self.background.add_frame(
+                frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded, frame.displacement
+            )
         return estimate
 
     def export_mesh(self, estimate: Estimate) -> Path | None:
@@ -237,16 +264,25 @@ class DeformationSession:
         uv = regular_query_grid(width, height, config.points_stride_px)
         depth = frame.depth_m.copy()
         depth[frame.excluded] = np.nan
-        x_ref = reference_points(uv, depth, intrinsics,
-                                 depth_radius_px=config.direct_depth_radius_px)
+        x_ref = reference_points(
+            uv, depth, intrinsics, depth_radius_px=config.direct_depth_radius_px
+        )
         if not np.isfinite(x_ref).all(axis=1).any():
             raise InputError('reference_invalid', 'no reference point has depth')
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
         column, row = nearest_pixel(uv, width, height)
         excluded_points = frame.excluded[row, column]
-        self.reference = Reference(frame.stamp_ns, frame.frame_id, frame.shape, uv, x_ref,
-                                   depth, excluded_points, self._neighbourhood(uv),
-                                   self._fitter(uv, x_ref, depth, excluded_points, intrinsics))
+        self.reference = Reference(
+            frame.stamp_ns,
+            frame.frame_id,
+            frame.shape,
+            uv,
+            x_ref,
+            depth,
+            excluded_points,
+            self._neighbourhood(uv),
+            self._fitter(uv, x_ref, depth, excluded_points, intrinsics),
+        )
         self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
         self.reference.camera_pose = frame.camera_pose
         self._mesh_in_use = None
@@ -261,12 +297,17 @@ class DeformationSession:
             if config.training_process:
                 self._train_in_process(source, model_config, intrinsics, x_ref)
             else:
-                self.background = BackgroundTrainer(source.build, config.schedule, x_ref,
-                                                    self._on_training_error)
+                self.background = BackgroundTrainer(
+                    source.build, config.schedule, x_ref, self._on_training_error
+                )
 
-    def _train_in_process(self, source: ReferenceSource | CheckpointSource,
-                          model_config: TADFConfig, intrinsics: CameraIntrinsics,
-                          x_ref: np.ndarray) -> None:
+    def _train_in_process(
+        self,
+        source: ReferenceSource | CheckpointSource,
+        model_config: TADFConfig,
+        intrinsics: CameraIntrinsics,
+        x_ref: np.ndarray,
+    ) -> None:
         """The trainer process takes the new reference; one is started when there is none
         (or the last one gave up)."""
         if not (isinstance(self.background, TrainingProcess) and self.background.running):
@@ -274,9 +315,14 @@ class DeformationSession:
             self.background = TrainingProcess(self.config.schedule, self._on_training_error)
         self.background.new_reference(source, model_config, intrinsics, x_ref)
 
-    def _fitter(self, uv: np.ndarray, x_ref: np.ndarray, depth_m: np.ndarray,
-                excluded_points: np.ndarray, intrinsics: CameraIntrinsics
-                ) -> FrameFitter | None:
+    def _fitter(
+        self,
+        uv: np.ndarray,
+        x_ref: np.ndarray,
+        depth_m: np.ndarray,
+        excluded_points: np.ndarray,
+        intrinsics: CameraIntrinsics,
+    ) -> FrameFitter | None:
         if self.config.estimator != 'fit':
             return None
         return FrameFitter(uv, x_ref, depth_m, excluded_points, intrinsics, self.config.fit)
@@ -285,8 +331,9 @@ class DeformationSession:
         return NeighbourhoodCheck(uv, self.config.direct_max_neighbour_difference_m)
 
     # the estimate and its takeover gate --------------------------------------------------
-    def _estimate(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray, EstimateSource,
-                                                    np.ndarray, tuple[str, ...]]:
+    def _estimate(
+        self, frame: InputFrame
+    ) -> tuple[np.ndarray, np.ndarray, EstimateSource, np.ndarray, tuple[str, ...]]:
         """(Δx, x_ref, source, sigma, model parts): the live estimate (the fit, or direct),
         the model's surface in the fit once it agrees with the measured reference depth, and
         the model's deformation once it has trained enough and agrees with the live estimate
@@ -300,10 +347,17 @@ class DeformationSession:
             fitted = fitter.fit(frame.displacement, frame.depth_m, frame.excluded)
             live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
         else:
-            live = reference.neighbourhood(direct_deformation(
-                reference.uv, reference.x_ref, frame.displacement, frame.depth_m,
-                frame.intrinsics, frame.excluded,
-                depth_radius_px=self.config.direct_depth_radius_px))
+            live = reference.neighbourhood(
+                direct_deformation(
+                    reference.uv,
+                    reference.x_ref,
+                    frame.displacement,
+                    frame.depth_m,
+                    frame.intrinsics,
+                    frame.excluded,
+                    depth_radius_px=self.config.direct_depth_radius_px,
+                )
+            )
             sigma, x_live, source = np.full(len(live), np.nan), reference.x_ref, 'direct'
         parts = ('surface',) if self._surface_since_ns is not None else ()
         if query is None:
@@ -315,17 +369,27 @@ class DeformationSession:
         if both.any():
             difference_m = float(np.median(np.linalg.norm(model[both] - live[both], axis=1)))
             # the live estimate's points project onto the tracked pixels
-            off_track_px = float(np.nanmedian(np.linalg.norm(
-                project(x_model[both] + model[both], frame.intrinsics)
-                - project(x_live[both] + live[both], frame.intrinsics), axis=1)))
+            off_track_px = float(
+                np.nanmedian(
+                    np.linalg.norm(
+                        project(x_model[both] + model[both], frame.intrinsics)
+                        - project(x_live[both] + live[both], frame.intrinsics),
+                        axis=1,
+                    )
+                )
+            )
         config = self.config
-        trusted = self._gate.observe(difference_m, off_track_px, config.takeover_agreement_m,
-                                     config.takeover_image_agreement_px)
+        trusted = self._gate.observe(
+            difference_m,
+            off_track_px,
+            config.takeover_agreement_m,
+            config.takeover_image_agreement_px,
+        )
         if not trusted:
             return live, x_live, source, sigma, parts
         if self._deformation_since_ns is None:
             self._deformation_since_ns = frame.stamp_ns
-        sigma = np.sqrt(sigma ** 2 + np.sum((model - live) ** 2, axis=1))
+        sigma = np.sqrt(sigma**2 + np.sum((model - live) ** 2, axis=1))
         return model, x_model, 'model', sigma, (*parts, 'deformation')
 
     def _adopt_surface(self, query: object, stamp_ns: int) -> None:
@@ -341,17 +405,21 @@ class DeformationSession:
         missing = ~np.isfinite(reference.x_ref).all(axis=1) & ~reference.excluded_points
         if not missing.any() or not len(measured):
             return
-        checked = measured[np.linspace(0, len(measured) - 1,
-                                       min(SURFACE_CHECK_POINTS, len(measured))).astype(int)]
+        checked = measured[
+            np.linspace(0, len(measured) - 1, min(SURFACE_CHECK_POINTS, len(measured))).astype(int)
+        ]
         depths = reference.x_ref[measured, 2]
-        surface = query.reference_surface(reference.uv[checked], 0.6 * float(depths.min()),
-                                          1.4 * float(depths.max()))
+        surface = query.reference_surface(
+            reference.uv[checked], 0.6 * float(depths.min()), 1.4 * float(depths.max())
+        )
         difference = np.abs(surface[:, 2] - reference.x_ref[checked, 2])
-        if not (np.nanmedian(difference) <= self.config.takeover_agreement_m
-                if np.isfinite(difference).any() else False):
+        if not (
+            np.nanmedian(difference) <= self.config.takeover_agreement_m
+            if np.isfinite(difference).any()
+            else False
+        ):
             return
-        filled = query.with_surface_points(reference.uv, reference.x_ref,
-                                           reference.excluded_points)
+        filled = query.with_surface_points(reference.uv, reference.x_ref, reference.excluded_points)
         self._surface = (query, filled)
         reference.fitter.use_surface(filled)
         if self._surface_since_ns is None and np.isfinite(filled[missing]).all(axis=1).any():
@@ -370,8 +438,10 @@ class DeformationSession:
         if not self.config.fill_without_depth:
             return reference.x_ref
         if self._surface is None or self._surface[0] is not query:
-            self._surface = (query, query.with_surface_points(reference.uv, reference.x_ref,
-                                                              reference.excluded_points))
+            self._surface = (
+                query,
+                query.with_surface_points(reference.uv, reference.x_ref, reference.excluded_points),
+            )
         return self._surface[1]
 
     def _refresh_mesh(self) -> None:
@@ -386,13 +456,19 @@ class DeformationSession:
     # checkpoints -------------------------------------------------------------------------
     def _checkpoint_extras(self) -> dict:
         reference = self.reference
-        return {'uv': reference.uv, 'x_ref': reference.x_ref, 'depth_m': reference.depth_m,
-                'excluded_points': reference.excluded_points,
-                'stamp_ns': reference.stamp_ns, 'frame_id': reference.frame_id,
-                'shape': list(reference.shape), 'mesh_vertices': reference.mesh.vertices,
-                'mesh_faces': reference.mesh.faces, 'mesh_source': reference.mesh_source,
-                **({'camera_pose': reference.camera_pose}
-                   if reference.camera_pose is not None else {})}
+        return {
+            'uv': reference.uv,
+            'x_ref': reference.x_ref,
+            'depth_m': reference.depth_m,
+            'excluded_points': reference.excluded_points,
+            'stamp_ns': reference.stamp_ns,
+            'frame_id': reference.frame_id,
+            'shape': list(reference.shape),
+            'mesh_vertices': reference.mesh.vertices,
+            'mesh_faces': reference.mesh.faces,
+            'mesh_source': reference.mesh_source,
+            **({'camera_pose': reference.camera_pose} if reference.camera_pose is not None else {}),
+        }
 
     @property
     def can_save(self) -> bool:
@@ -419,21 +495,34 @@ class DeformationSession:
         # checkpoints written before instruments were kept out of the fill have no such rows
         excluded = np.asarray(extras.get('excluded_points', np.zeros(len(uv), bool)), bool)
         depth_m = np.asarray(extras['depth_m'])
-        self.reference = Reference(int(extras['stamp_ns']), str(extras['frame_id']),
-                                   tuple(extras['shape']), uv, x_ref, depth_m, excluded,
-                                   self._neighbourhood(uv),
-                                   self._fitter(uv, x_ref, depth_m, excluded, trainer.intrinsics))
-        self.reference.set_mesh(vertices, faces, self.config.mesh_max_triangles,
-                                str(extras['mesh_source']))
+        self.reference = Reference(
+            int(extras['stamp_ns']),
+            str(extras['frame_id']),
+            tuple(extras['shape']),
+            uv,
+            x_ref,
+            depth_m,
+            excluded,
+            self._neighbourhood(uv),
+            self._fitter(uv, x_ref, depth_m, excluded, trainer.intrinsics),
+        )
+        self.reference.set_mesh(
+            vertices, faces, self.config.mesh_max_triangles, str(extras['mesh_source'])
+        )
         if 'camera_pose' in extras:
             self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         if self.config.training_process:
-            self._train_in_process(CheckpointSource(path, self.config.model.trainer.device),
-                                   trainer.config, trainer.intrinsics, x_ref)
+            self._train_in_process(
+                CheckpointSource(path, self.config.model.trainer.device),
+                trainer.config,
+                trainer.intrinsics,
+                x_ref,
+            )
         else:
             self.stop_training(wait=False)
-            self.background = BackgroundTrainer(lambda: trainer, self.config.schedule, x_ref,
-                                                self._on_training_error)
+            self.background = BackgroundTrainer(
+                lambda: trainer, self.config.schedule, x_ref, self._on_training_error
+            )
         if trainer.iteration >= self.config.schedule.takeover_iterations:
             self.background.query = trainer.query().frozen_copy()
         return trainer.iteration
@@ -442,12 +531,15 @@ class DeformationSession:
     def statistics(self) -> SessionStatistics:
         background = self.background
         statistics = SessionStatistics(
-            source=self._last_source, max_displacement_m=self._last_max_m,
+            source=self._last_source,
+            max_displacement_m=self._last_max_m,
             model_direct_difference_m=self._gate.difference_m,
             model_track_difference_px=self.image_difference_px,
             mesh_source=self.reference.mesh_source if self.reference else '',
-            model_parts=self._last_parts, model_surface_since_ns=self._surface_since_ns,
-            model_deformation_since_ns=self._deformation_since_ns)
+            model_parts=self._last_parts,
+            model_surface_since_ns=self._surface_since_ns,
+            model_deformation_since_ns=self._deformation_since_ns,
+        )
         if background is not None:
             progress = background.progress
             statistics.iterations_per_second = background.iterations_per_second
@@ -465,6 +557,4 @@ class DeformationSession:
         if wait:
             background.stop()
         else:
-            threading.Thread(target=background.stop, name='tadf-training-stop',
-                             daemon=True).start()
-
+            threading.Thread(target=background.stop, name='tadf-training-stop', daemon=True).start()

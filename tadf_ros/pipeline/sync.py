@@ -47,8 +47,9 @@ class ApproximateTimeSync:
         if self.slop_ns < 0:
             raise ConfigError(f'slop must not be negative, got {self.slop_ns} ns')
         if self.jump_confirmations < 1:
-            raise ConfigError(f'jump_confirmations must be at least 1, got '
-                              f'{self.jump_confirmations}')
+            raise ConfigError(
+                f'jump_confirmations must be at least 1, got {self.jump_confirmations}'
+            )
         self._queues: dict[str, deque[tuple[int, Any]]] = {s: deque() for s in self.streams}
         self._behind: list[tuple[str, int, Any]] = []
         self.last_emitted_ns: int | None = None
@@ -111,7 +112,8 @@ class ApproximateTimeSync:
         best = None
         for candidate in self._queues[stream]:
             if abs(candidate[0] - stamp_ns) <= self.slop_ns and (
-                    best is None or abs(candidate[0] - stamp_ns) < abs(best[0] - stamp_ns)):
+                best is None or abs(candidate[0] - stamp_ns) < abs(best[0] - stamp_ns)
+            ):
                 best = candidate
         return best
 

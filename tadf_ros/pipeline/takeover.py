@@ -33,8 +33,13 @@ class TakeoverGate:
         """The median of the window's image distances (NaN before any)."""
         return float(np.median(self._image)) if self._image else float('nan')
 
-    def observe(self, difference_m: float, image_difference_px: float | None,
-                agreement_m: float, image_agreement_px: float) -> bool:
+    def observe(
+        self,
+        difference_m: float,
+        image_difference_px: float | None,
+        agreement_m: float,
+        image_agreement_px: float,
+    ) -> bool:
         """This frame's agreement (``image_difference_px`` None: no point both estimate, the
         3D difference then inf); returns whether the model is trusted for the frame."""
         self.difference_m = difference_m
@@ -44,9 +49,15 @@ class TakeoverGate:
         checks_image = image_agreement_px > 0
         if self.trusted:
             self.trusted = difference_m <= 2 * agreement_m and (
-                not checks_image or (bool(window) and window[-1] <= 1.5 * image_agreement_px))
+                not checks_image or (bool(window) and window[-1] <= 1.5 * image_agreement_px)
+            )
         else:
-            self.trusted = difference_m <= agreement_m and (not checks_image or (
-                len(window) == window.maxlen and self.image_difference_px <= image_agreement_px
-                and window[-1] <= image_agreement_px))
+            self.trusted = difference_m <= agreement_m and (
+                not checks_image
+                or (
+                    len(window) == window.maxlen
+                    and self.image_difference_px <= image_agreement_px
+                    and window[-1] <= image_agreement_px
+                )
+            )
         return self.trusted

@@ -61,8 +61,9 @@ class Targets:
             for target in self._targets:
                 if target.neighbours is None:
                     self._tie(target)
-            return np.array([self._position(target, positions) for target in self._targets],
-                            np.float64).reshape(-1, 3)
+            return np.array(
+                [self._position(target, positions) for target in self._targets], np.float64
+            ).reshape(-1, 3)
 
     def _rebase(self, stamp_ns: int) -> None:
         """A new reference: each target starts again from where it was last seen."""

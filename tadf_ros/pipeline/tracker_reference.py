@@ -69,8 +69,12 @@ class TrackerReferences:
         to the latest announced reference with a stamp not after its own."""
         tracker = next((r for r in reversed(self._stamps) if r <= stamp_ns), None)
         if tracker is None:
-            return FrameReference(False, error=InputError(
-                'reference_unknown', 'the frame is older than every tracking/reference received'))
+            return FrameReference(
+                False,
+                error=InputError(
+                    'reference_unknown', 'the frame is older than every tracking/reference received'
+                ),
+            )
         if own_reference_ns == tracker and not self._restart_pending:
             return FrameReference(False)
         if tracker == stamp_ns:
@@ -78,6 +82,12 @@ class TrackerReferences:
             return FrameReference(True)
         ask = tracker if self._asked_for != tracker else None
         self._asked_for = tracker
-        return FrameReference(False, ask_tracker_for=ask, error=InputError(
-            'reference_mismatch', f'the displacement refers to the tracker\'s reference at '
-            f'{tracker / 1e9:.3f} s, of which this node has no frame'))
+        return FrameReference(
+            False,
+            ask_tracker_for=ask,
+            error=InputError(
+                'reference_mismatch',
+                f"the displacement refers to the tracker's reference at "
+                f'{tracker / 1e9:.3f} s, of which this node has no frame',
+            ),
+        )

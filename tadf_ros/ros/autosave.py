@@ -15,13 +15,19 @@ class Autosave:
     since the last save; a failure is counted in ``failures`` and logged once per cause, and
     the node goes on."""
 
-    def __init__(self, period_s: float, save: Callable[[], Any],
-                 iteration: Callable[[], int | None], logger: Any) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        save: Callable[[], Any],
+        iteration: Callable[[], int | None],
+        logger: Any,
+    ) -> None:
         self.failures = 0
         self._save, self._iteration, self._logger = save, iteration, logger
         self._stop = threading.Event()
-        threading.Thread(target=self._run, args=(period_s,), name='checkpoint_autosave',
-                         daemon=True).start()
+        threading.Thread(
+            target=self._run, args=(period_s,), name='checkpoint_autosave', daemon=True
+        ).start()
 
     def stop(self) -> None:
         self._stop.set()
@@ -38,6 +44,7 @@ class Autosave:
             except TadfError as error:
                 self.failures += 1
                 if str(error) != last_error:
-                    self._logger.error(f'autosave failed: {error} (counted as '
-                                       'autosave_failures; the node goes on)')
+                    self._logger.error(
+                        f'autosave failed: {error} (counted as autosave_failures; the node goes on)'
+                    )
                 last_error = str(error)

@@ -29,5 +29,7 @@ def use_project_profile() -> str:
     if given is not None and Path(given) != PROFILE:
         return f'DDS profile: yours, {given} (FASTDDS_DEFAULT_PROFILES_FILE)'
     os.environ.update(project_profile_environment(os.environ))
-    return (f'DDS profile: the project\'s, {PROFILE} (large shared-memory segments; '
-            'TADF_DDS_PROFILE=0 turns it off, FASTDDS_DEFAULT_PROFILES_FILE sets your own)')
+    return (
+        f"DDS profile: the project's, {PROFILE} (large shared-memory segments; "
+        'TADF_DDS_PROFILE=0 turns it off, FASTDDS_DEFAULT_PROFILES_FILE sets your own)'
+    )

@@ -12,8 +12,9 @@ from tadf_ros.geometry.mesh import MeshColouring
 POINT_DTYPE = np.dtype([(name, '<f4') for name in POINT_FIELDS])
 
 
-def points_array(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray,
-                 sigma: np.ndarray) -> np.ndarray:
+def points_array(
+    uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray, sigma: np.ndarray
+) -> np.ndarray:
     """One point per query point, NaN where unknown; rgb is viridis of |Δx| per frame, sigma
     each point's expected position error (m)."""
     points = np.zeros(len(uv), POINT_DTYPE)
@@ -29,17 +30,34 @@ def points_array(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray,
     return points
 
 
-def points_cdr(uv: np.ndarray, x_ref: np.ndarray, delta: np.ndarray, sigma: np.ndarray,
-               stamp_ns: int, frame_id: str) -> bytes:
-    return serialize(array_to_pointcloud(points_array(uv, x_ref, delta, sigma),
-                                         stamp_ns=stamp_ns,
-                                         frame_id=frame_id, is_dense=False))
+def points_cdr(
+    uv: np.ndarray,
+    x_ref: np.ndarray,
+    delta: np.ndarray,
+    sigma: np.ndarray,
+    stamp_ns: int,
+    frame_id: str,
+) -> bytes:
+    return serialize(
+        array_to_pointcloud(
+            points_array(uv, x_ref, delta, sigma),
+            stamp_ns=stamp_ns,
+            frame_id=frame_id,
+            is_dense=False,
+        )
+    )
 
 
-def mesh_cdr(mesh: MeshColouring, delta: np.ndarray, stamp_ns: int, frame_id: str,
-             camera_motion: np.ndarray | None = None) -> bytes:
+def mesh_cdr(
+    mesh: MeshColouring,
+    delta: np.ndarray,
+    stamp_ns: int,
+    frame_id: str,
+    camera_motion: np.ndarray | None = None,
+) -> bytes:
     """The deformation/mesh Marker of one frame's Δx (and the camera's motion since the
     reference, when known)."""
     vertices, colours = mesh.deformed(delta, camera_motion)
-    return mesh_marker_cdr(vertices, mesh.faces, colours, stamp_ns=stamp_ns, frame_id=frame_id,
-                           ns='deformation')
+    return mesh_marker_cdr(
+        vertices, mesh.faces, colours, stamp_ns=stamp_ns, frame_id=frame_id, ns='deformation'
+    )

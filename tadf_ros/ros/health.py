@@ -54,17 +54,23 @@ class RateMeter:
             return 0.0, 0.0, 0.0
         latencies = sorted(latency for _, latency in events)
         span = max(now - events[0][0], 1e-3) if len(events) > 1 else self.window_s
-        return (len(events) / span, latencies[len(latencies) // 2],
-                latencies[min(len(latencies) - 1, int(0.95 * len(latencies)))])
+        return (
+            len(events) / span,
+            latencies[len(latencies) // 2],
+            latencies[min(len(latencies) - 1, int(0.95 * len(latencies)))],
+        )
 
 
-def diagnostic_array(node: Any, name: str, level: int, message: str,
-                     values: dict[str, Any]) -> Any:
+def diagnostic_array(node: Any, name: str, level: int, message: str, values: dict[str, Any]) -> Any:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
-                              hardware_id=node.get_fully_qualified_name(),
-                              values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+    status = DiagnosticStatus(
+        level=bytes([level]),
+        name=name,
+        message=message,
+        hardware_id=node.get_fully_qualified_name(),
+        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+    )
     array = DiagnosticArray(status=[status])
     array.header.stamp = node.get_clock().now().to_msg()
     return array

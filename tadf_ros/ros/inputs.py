@@ -17,38 +17,72 @@ from tadf_ros.ros.qos import latched_qos, overridable
 from tadf_ros.tracking.instruments import DETECTION_MODES
 
 SYNC_PARAMETERS = [
-    ParameterSpec('sync.queue_size', 10, 'messages kept per input stream while waiting for a '
-                  'match', 1, 1000),
-    ParameterSpec('sync.slop_s', 0.01, 'largest stamp difference (s) within a synchronised set',
-                  0.0, 1.0),
-    ParameterSpec('sync.warn_after_s', 3.0, 'warn when inputs arrive but nothing has '
-                  'synchronised for this long (s)', 0.5, 600.0),
+    ParameterSpec(
+        'sync.queue_size', 10, 'messages kept per input stream while waiting for a match', 1, 1000
+    ),
+    ParameterSpec(
+        'sync.slop_s', 0.01, 'largest stamp difference (s) within a synchronised set', 0.0, 1.0
+    ),
+    ParameterSpec(
+        'sync.warn_after_s',
+        3.0,
+        'warn when inputs arrive but nothing has synchronised for this long (s)',
+        0.5,
+        600.0,
+    ),
 ]
 
 MASK_PARAMETERS = [
-    ParameterSpec('inputs.use_mask', True, 'synchronise with mask/image and exclude its pixels '
-                  '(tools) from tracking and deformation'),
-    ParameterSpec('inputs.instrument_detection', 'when_no_mask', 'find instruments and specular '
-                  'highlights by their low saturation and exclude them too: never, when_no_mask '
-                  '(inputs.use_mask false) or always', choices=DETECTION_MODES),
-    ParameterSpec('instruments.max_saturation', 0.27, 'HSV saturation below which a pixel counts '
-                  'as instrument or highlight', 0.01, 0.99, read_only=False),
+    ParameterSpec(
+        'inputs.use_mask',
+        True,
+        'synchronise with mask/image and exclude its pixels (tools) from tracking and deformation',
+    ),
+    ParameterSpec(
+        'inputs.instrument_detection',
+        'when_no_mask',
+        'find instruments and specular '
+        'highlights by their low saturation and exclude them too: never, when_no_mask '
+        '(inputs.use_mask false) or always',
+        choices=DETECTION_MODES,
+    ),
+    ParameterSpec(
+        'instruments.max_saturation',
+        0.27,
+        'HSV saturation below which a pixel counts as instrument or highlight',
+        0.01,
+        0.99,
+        read_only=False,
+    ),
 ]
 
 
 IMAGE_TRANSPORT_PARAMETERS = [
-    ParameterSpec('transport.image', 'raw', 'image_transport of the left and right images: raw '
-                  '(left/image_rect) or compressed (left/image_rect/compressed, jpeg or png)',
-                  choices=TRANSPORTS['transport.image']),
-    ParameterSpec('transport.mask', 'raw', 'image_transport of the mask: raw (mask/image) or '
-                  'compressed (mask/image/compressed; png keeps it exact, jpeg is thresholded '
-                  'at 128)', choices=TRANSPORTS['transport.mask']),
+    ParameterSpec(
+        'transport.image',
+        'raw',
+        'image_transport of the left and right images: raw '
+        '(left/image_rect) or compressed (left/image_rect/compressed, jpeg or png)',
+        choices=TRANSPORTS['transport.image'],
+    ),
+    ParameterSpec(
+        'transport.mask',
+        'raw',
+        'image_transport of the mask: raw (mask/image) or '
+        'compressed (mask/image/compressed; png keeps it exact, jpeg is thresholded '
+        'at 128)',
+        choices=TRANSPORTS['transport.mask'],
+    ),
 ]
 
 DEPTH_TRANSPORT_PARAMETERS = [
-    ParameterSpec('transport.depth', 'raw', 'image_transport of the depth: raw (depth/image) or '
-                  'compressedDepth (depth/image/compressedDepth, 16UC1 or 32FC1 in PNG)',
-                  choices=TRANSPORTS['transport.depth']),
+    ParameterSpec(
+        'transport.depth',
+        'raw',
+        'image_transport of the depth: raw (depth/image) or '
+        'compressedDepth (depth/image/compressedDepth, 16UC1 or 32FC1 in PNG)',
+        choices=TRANSPORTS['transport.depth'],
+    ),
 ]
 
 
@@ -66,17 +100,25 @@ TWIN_CHECK_PERIOD_S = 0.2  # how often the publishers of a latest-received strea
 def _copy(qos: Any) -> Any:
     from rclpy.qos import QoSProfile
 
-    return QoSProfile(history=qos.history, depth=qos.depth, reliability=qos.reliability,
-                      durability=qos.durability)
+    return QoSProfile(
+        history=qos.history, depth=qos.depth, reliability=qos.reliability, durability=qos.durability
+    )
 
 
 class SynchronisedInputs:
     """Raw (CDR) subscriptions to ``streams``; each set matched by stamp, with the latest
     message of each LATEST_STREAMS stream added, goes to ``on_set``."""
 
-    def __init__(self, node: Any, streams: list[str], qos: Any, values: dict[str, Any],
-                 on_set: Callable[[int, dict[str, Any], float], None], drops: DropCounter,
-                 on_time_jump: Callable[[int, int], None]) -> None:
+    def __init__(
+        self,
+        node: Any,
+        streams: list[str],
+        qos: Any,
+        values: dict[str, Any],
+        on_set: Callable[[int, dict[str, Any], float], None],
+        drops: DropCounter,
+        on_time_jump: Callable[[int, int], None],
+    ) -> None:
         self.node = node
         self._on_set = on_set
         self._drops = drops
@@ -91,25 +133,38 @@ class SynchronisedInputs:
         self._before_latest: deque[tuple[int, dict[str, Any], float]] = deque()
         self._queue_size = int(values['sync.queue_size'])
         self.sync = ApproximateTimeSync(
-            [name for name in streams if name not in LATEST_STREAMS], self._emit,
+            [name for name in streams if name not in LATEST_STREAMS],
+            self._emit,
             queue_size=int(values['sync.queue_size']),
-            slop_ns=round(float(values['sync.slop_s']) * 1e9), on_time_jump=on_time_jump)
+            slop_ns=round(float(values['sync.slop_s']) * 1e9),
+            on_time_jump=on_time_jump,
+        )
         self._topics = {name: input_topic(name, values) for name in streams}
         # qos_overrides.<topic>.subscription.{reliability,depth,history} parameters override
         # the qos.* defaults per topic, the ROS way (rclpy writes them into the profile it is
         # given: one copy each)
         self._subscriptions = {
-            name: [node.create_subscription(rclpy_class(msgtype), topic,
-                                            lambda data, n=name: self._receive(n, data),
-                                            _copy(qos), raw=True,
-                                            qos_overriding_options=overridable())]
-            for name, (topic, msgtype) in self._topics.items()}
+            name: [
+                node.create_subscription(
+                    rclpy_class(msgtype),
+                    topic,
+                    lambda data, n=name: self._receive(n, data),
+                    _copy(qos),
+                    raw=True,
+                    qos_overriding_options=overridable(),
+                )
+            ]
+            for name, (topic, msgtype) in self._topics.items()
+        }
         # a latched twin of each latest-received stream, made only once a publisher that
         # latches (transient local) shows up: made at once, it would put an incompatible-QoS
         # warning in every volatile publisher's log (the usual driver's)
         self._twins_pending = set(self._latest_streams)
-        self._twin_timer = (node.create_timer(TWIN_CHECK_PERIOD_S, self._add_latched_twins)
-                            if self._twins_pending else None)
+        self._twin_timer = (
+            node.create_timer(TWIN_CHECK_PERIOD_S, self._add_latched_twins)
+            if self._twins_pending
+            else None
+        )
 
     def _add_latched_twins(self) -> None:
         from rclpy.qos import DurabilityPolicy
@@ -119,13 +174,21 @@ class SynchronisedInputs:
                 self._twins_pending.discard(name)
                 continue
             topic, msgtype = self._topics[name]
-            latching = [info for info in self.node.get_publishers_info_by_topic(
-                self.topic(name)) if info.qos_profile.durability
-                == DurabilityPolicy.TRANSIENT_LOCAL]
+            latching = [
+                info
+                for info in self.node.get_publishers_info_by_topic(self.topic(name))
+                if info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            ]
             if latching:
-                self._subscriptions[name].append(self.node.create_subscription(
-                    rclpy_class(msgtype), topic, lambda data, n=name: self._receive(n, data),
-                    latched_qos(), raw=True))
+                self._subscriptions[name].append(
+                    self.node.create_subscription(
+                        rclpy_class(msgtype),
+                        topic,
+                        lambda data, n=name: self._receive(n, data),
+                        latched_qos(),
+                        raw=True,
+                    )
+                )
                 self._twins_pending.discard(name)
         if not self._twins_pending and self._twin_timer is not None:
             self._twin_timer.cancel()
@@ -136,8 +199,10 @@ class SynchronisedInputs:
     def publishers(self) -> dict[str, int]:
         """Publishers matched with each stream's subscription (this node's side of discovery;
         its latched twin's not counted twice)."""
-        return {name: max(s.get_publisher_count() for s in subscriptions)
-                for name, subscriptions in self._subscriptions.items()}
+        return {
+            name: max(s.get_publisher_count() for s in subscriptions)
+            for name, subscriptions in self._subscriptions.items()
+        }
 
     def _receive(self, stream: str, data: bytes) -> None:
         try:
@@ -161,8 +226,11 @@ class SynchronisedInputs:
         if missing:
             if len(self._before_latest) == self._queue_size:
                 self._before_latest.popleft()
-                self._drops.drop('camera_info_missing', f'no {self.topic(missing[0])} received '
-                                 f'yet ({self._queue_size} sets wait for it; the oldest dropped)')
+                self._drops.drop(
+                    'camera_info_missing',
+                    f'no {self.topic(missing[0])} received '
+                    f'yet ({self._queue_size} sets wait for it; the oldest dropped)',
+                )
             self._before_latest.append((stamp, messages, time.monotonic()))
             return
         self._on_set(stamp, {**messages, **self._latest}, time.monotonic())
@@ -171,26 +239,32 @@ class SynchronisedInputs:
         """Topics a set is waiting for (never received, or nothing queued to match)."""
         streams = [name for name in self._latest_streams if name not in self._latest]
         publishers = self.publishers()
-        return [self.topic(name) + ('' if publishers[name] else ' (no publisher)')
-                for name in streams + self.sync.waiting_for()]
+        return [
+            self.topic(name) + ('' if publishers[name] else ' (no publisher)')
+            for name in streams + self.sync.waiting_for()
+        ]
 
     def check_stalled(self) -> None:
         """Warn (at most every warn_after_s) when inputs come but never form a set, and once
         when sets start to be lost (a stream lacked a message for some stamp)."""
         counters = self.sync.counters
-        dropped = (counters.dropped_unmatched + counters.dropped_queue_full
-                   + counters.dropped_stale)
+        dropped = counters.dropped_unmatched + counters.dropped_queue_full + counters.dropped_stale
         if dropped and not self._reported_drops:
             self.node.get_logger().warning(
                 f'{dropped} input message(s) dropped: some stream had no message with their '
                 'stamp, or a stamp was behind the last set without a new timeline starting '
-                '(counted in diagnostics as sync_dropped_*)')
+                '(counted in diagnostics as sync_dropped_*)'
+            )
         self._reported_drops = dropped
         now = time.monotonic()
-        if (sum(self.received.values()) and now - self._last_set_wall > self._warn_after_s
-                and now - self._last_warning_wall > self._warn_after_s):
+        if (
+            sum(self.received.values())
+            and now - self._last_set_wall > self._warn_after_s
+            and now - self._last_warning_wall > self._warn_after_s
+        ):
             self._last_warning_wall = now
             waiting = self.waiting_for() or ['stamps within slop']
             self.node.get_logger().warning(
                 f'nothing synchronised for {now - self._last_set_wall:.1f} s; waiting for: '
-                f'{", ".join(waiting)}')
+                f'{", ".join(waiting)}'
+            )

@@ -17,9 +17,11 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
 
     argv = sys.argv if argv is None else argv
     if '-h' in argv[1:] or '--help' in argv[1:]:
-        print(f'usage: {argv[0]} [--ros-args [-r FROM:=TO] [-p NAME:=VALUE] '
-              '[--params-file FILE] ...]\n\nA tadf_ros node; its parameters and topics are '
-              'documented in docs/interfaces.md.')
+        print(
+            f'usage: {argv[0]} [--ros-args [-r FROM:=TO] [-p NAME:=VALUE] '
+            '[--params-file FILE] ...]\n\nA tadf_ros node; its parameters and topics are '
+            'documented in docs/interfaces.md.'
+        )
         return 0
     profile = use_project_profile()
     rclpy.init(args=argv)

@@ -10,10 +10,15 @@ from msg_adapters.flavours import rclpy_class
 from tadf_ros.errors import TadfError
 
 
-def count_messages(topic: str, msgtype: str, expected: int, idle_timeout_s: float,
-                   producers: list[subprocess.Popen],
-                   watched: list[tuple[subprocess.Popen, str]],
-                   progress: Callable[[int, int], None] | None = None) -> int:
+def count_messages(
+    topic: str,
+    msgtype: str,
+    expected: int,
+    idle_timeout_s: float,
+    producers: list[subprocess.Popen],
+    watched: list[tuple[subprocess.Popen, str]],
+    progress: Callable[[int, int], None] | None = None,
+) -> int:
     """Messages received on ``topic`` until ``expected`` came, or until every producer has
     exited and none came for ``idle_timeout_s``. A ``watched`` process that exits raises a
     TadfError with its message."""
@@ -27,9 +32,13 @@ def count_messages(topic: str, msgtype: str, expected: int, idle_timeout_s: floa
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     received = []
-    node.create_subscription(rclpy_class(msgtype), topic,
-                             lambda data: received.append(time.monotonic()),
-                             QoSProfile(depth=100), raw=True)
+    node.create_subscription(
+        rclpy_class(msgtype),
+        topic,
+        lambda data: received.append(time.monotonic()),
+        QoSProfile(depth=100),
+        raw=True,
+    )
     last_change, last_count = time.monotonic(), 0
     try:
         while len(received) < expected:

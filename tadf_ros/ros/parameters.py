@@ -32,32 +32,44 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
             descriptor.additional_constraints = f'one of: {", ".join(spec.choices)}'
         if spec.minimum is not None and isinstance(spec.default, bool) is False:
             if isinstance(spec.default, int):
-                descriptor.integer_range = [IntegerRange(from_value=int(spec.minimum),
-                                                         to_value=int(spec.maximum), step=1)]
+                descriptor.integer_range = [
+                    IntegerRange(from_value=int(spec.minimum), to_value=int(spec.maximum), step=1)
+                ]
             elif isinstance(spec.default, float):
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]
+                descriptor.floating_point_range = [
+                    FloatingPointRange(
+                        from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0
+                    )
+                ]
         try:
             value = node.declare_parameter(spec.name, spec.default, descriptor).value
         except InvalidParameterValueException as error:
             raise ConfigError(f'parameter {spec.name}: {error}') from None
         except InvalidParameterTypeException:
             given = node._parameter_overrides.get(spec.name)  # what --ros-args or a file gave
-            raise ConfigError(f'parameter {spec.name} must be of type '
-                              f'{type(spec.default).__name__} (e.g. {spec.default!r}), got '
-                              f'{given.value!r} ({type(given.value).__name__})'
-                              if given is not None else f'parameter {spec.name} has the '
-                              f'wrong type; it takes a {type(spec.default).__name__}') from None
+            raise ConfigError(
+                f'parameter {spec.name} must be of type '
+                f'{type(spec.default).__name__} (e.g. {spec.default!r}), got '
+                f'{given.value!r} ({type(given.value).__name__})'
+                if given is not None
+                else f'parameter {spec.name} has the '
+                f'wrong type; it takes a {type(spec.default).__name__}'
+            ) from None
         if spec.choices and value not in spec.choices:
-            raise ConfigError(f'parameter {spec.name} must be one of {", ".join(spec.choices)}, '
-                             f'got {value!r}')
+            raise ConfigError(
+                f'parameter {spec.name} must be one of {", ".join(spec.choices)}, got {value!r}'
+            )
         values[spec.name] = value
-    unknown = sorted(set(node._parameter_overrides) - {spec.name for spec in specs}
-                     - {'use_sim_time'} - {name for name in node._parameter_overrides
-                                           if name.startswith('qos_overrides.')})
+    unknown = sorted(
+        set(node._parameter_overrides)
+        - {spec.name for spec in specs}
+        - {'use_sim_time'}
+        - {name for name in node._parameter_overrides if name.startswith('qos_overrides.')}
+    )
     if unknown:
-        node.get_logger().warning(f'unknown parameter(s) ignored: {", ".join(unknown)} (a '
-                                  'misspelt key in a params file?)')
+        node.get_logger().warning(
+            f'unknown parameter(s) ignored: {", ".join(unknown)} (a misspelt key in a params file?)'
+        )
     return values
 
 

@@ -7,9 +7,13 @@ from typing import Any
 from tadf_ros.ros.parameters import ParameterSpec
 
 QOS_PARAMETERS = [
-    ParameterSpec('qos.reliability', 'best_effort', 'reliability of the input subscriptions; '
-                  'best_effort matches reliable and best-effort publishers alike',
-                  choices=('best_effort', 'reliable')),
+    ParameterSpec(
+        'qos.reliability',
+        'best_effort',
+        'reliability of the input subscriptions; '
+        'best_effort matches reliable and best-effort publishers alike',
+        choices=('best_effort', 'reliable'),
+    ),
     ParameterSpec('qos.depth', 5, 'history depth of the input subscriptions', 1, 1000),
 ]
 
@@ -17,10 +21,17 @@ QOS_PARAMETERS = [
 def input_qos(values: dict[str, Any]) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    reliability = (ReliabilityPolicy.RELIABLE if values['qos.reliability'] == 'reliable'
-                   else ReliabilityPolicy.BEST_EFFORT)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(values['qos.depth']),
-                      reliability=reliability, durability=DurabilityPolicy.VOLATILE)
+    reliability = (
+        ReliabilityPolicy.RELIABLE
+        if values['qos.reliability'] == 'reliable'
+        else ReliabilityPolicy.BEST_EFFORT
+    )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=int(values['qos.depth']),
+        reliability=reliability,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def latched_qos() -> Any:
@@ -29,8 +40,9 @@ def latched_qos() -> Any:
     received streams subscribe with this profile too."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
 
 
 def output_qos(depth: int = 10) -> Any:

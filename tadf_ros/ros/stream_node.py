@@ -28,8 +28,12 @@ from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
-AUTOSTART = ParameterSpec('lifecycle.autostart', True, 'configure and activate the node at '
-                          'start (false: it waits unconfigured for a lifecycle manager)')
+AUTOSTART = ParameterSpec(
+    'lifecycle.autostart',
+    True,
+    'configure and activate the node at '
+    'start (false: it waits unconfigured for a lifecycle manager)',
+)
 ENTITY_KINDS = ('subscriptions', 'publishers', 'services', 'clients', 'timers')
 
 
@@ -94,9 +98,10 @@ class StreamNode(LifecycleNode):
                 self.get_logger().error(f'configure failed: {error}')
             self._destroy_since(before)
             return TransitionCallbackReturn.FAILURE
-        self._configured = {kind: [entity for entity in entities if all(
-            entity is not old for old in before[kind])]
-            for kind, entities in self._entities().items()}
+        self._configured = {
+            kind: [entity for entity in entities if all(entity is not old for old in before[kind])]
+            for kind, entities in self._entities().items()
+        }
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -130,9 +135,14 @@ class StreamNode(LifecycleNode):
         self.worker = self.inputs = None
 
     def _destroy_since(self, before: dict[str, list]) -> None:
-        self._destroy({kind: [entity for entity in entities if all(
-            entity is not old for old in before[kind])]
-            for kind, entities in self._entities().items()})
+        self._destroy(
+            {
+                kind: [
+                    entity for entity in entities if all(entity is not old for old in before[kind])
+                ]
+                for kind, entities in self._entities().items()
+            }
+        )
 
     def _destroy(self, entities: dict[str, list]) -> None:
         for subscription in entities['subscriptions']:
@@ -153,13 +163,16 @@ class StreamNode(LifecycleNode):
         """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""
         from std_srvs.srv import Trigger
 
-        self._instruments = (InstrumentDetector(values['instruments.max_saturation'])
-                             if detects(values['inputs.instrument_detection'],
-                                        'mask' in streams) else None)
+        self._instruments = (
+            InstrumentDetector(values['instruments.max_saturation'])
+            if detects(values['inputs.instrument_detection'], 'mask' in streams)
+            else None
+        )
         limit_blas_threads(values['worker.blas_threads'])
         self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
-        self.inputs = SynchronisedInputs(self, streams, input_qos(values), values, self._queue,
-                                         self.drops, self._time_jumped)
+        self.inputs = SynchronisedInputs(
+            self, streams, input_qos(values), values, self._queue, self.drops, self._time_jumped
+        )
         self.create_service(Trigger, '~/reset_reference', self._reset)
         self.runtime_handlers['instruments.max_saturation'] = self._set_max_saturation
 
@@ -195,18 +208,25 @@ class StreamNode(LifecycleNode):
         frame = decode(messages)
         depth = messages.get('depth')
         if depth is not None and depth.header.frame_id != frame.frame_id:
-            self._warn_once('depth_frame', f'depth/image is in frame {depth.header.frame_id!r}, '
-                            f'the left image in {frame.frame_id!r}: the depth is used as if it '
-                            'were registered to the left image')
+            self._warn_once(
+                'depth_frame',
+                f'depth/image is in frame {depth.header.frame_id!r}, '
+                f'the left image in {frame.frame_id!r}: the depth is used as if it '
+                'were registered to the left image',
+            )
         if frame.intrinsics is not None and np.any(frame.intrinsics.d):
-            self._warn_once('distortion', 'left camera_info has non-zero distortion D: the '
-                            'images are used as rectified (image_rect), D is ignored')
+            self._warn_once(
+                'distortion',
+                'left camera_info has non-zero distortion D: the '
+                'images are used as rectified (image_rect), D is ignored',
+            )
         if self._instruments is None:
             return frame
         excluded = frame.excluded | self._instruments.excluded(frame.rgb)
         if excluded.all():
-            raise InputError('mask_all_excluded', 'mask and detected instruments exclude every '
-                             'pixel')
+            raise InputError(
+                'mask_all_excluded', 'mask and detected instruments exclude every pixel'
+            )
         return replace(frame, excluded=excluded)
 
     def _diagnose(self) -> None:
@@ -220,10 +240,15 @@ class StreamNode(LifecycleNode):
             return
         try:
             if self.inputs is None:
-                self._diagnostics.publish(diagnostic_array(
-                    self, self.status_name, OK,
-                    f'{self.lifecycle_state}: not configured',
-                    {'lifecycle_state': self.lifecycle_state}))
+                self._diagnostics.publish(
+                    diagnostic_array(
+                        self,
+                        self.status_name,
+                        OK,
+                        f'{self.lifecycle_state}: not configured',
+                        {'lifecycle_state': self.lifecycle_state},
+                    )
+                )
             else:
                 self._diagnose()
         except Exception as error:  # noqa: BLE001 - a bug in a report must not stop the node
@@ -238,8 +263,10 @@ class StreamNode(LifecycleNode):
 
     def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
         self._reset_requested = True
-        self.get_logger().warning(f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
-                                  f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference')
+        self.get_logger().warning(
+            f'input stamps jumped back ({previous_ns / 1e9:.3f} s -> '
+            f'{stamp_ns / 1e9:.3f} s, a looping bag?): new reference'
+        )
 
     def _reset(self, request: Any, response: Any) -> Any:
         self._reset_requested = True
@@ -263,24 +290,27 @@ class StreamNode(LifecycleNode):
         _, work, work_p95 = self.worker.work.summary()
         counters = self.inputs.sync.counters
         values = {
-            **values, 'lifecycle_state': self.lifecycle_state,
+            **values,
+            'lifecycle_state': self.lifecycle_state,
             'frames_while_inactive': self.frames_while_inactive,
-            'output_rate_hz': f'{rate:.2f}', 'latency_median_ms': f'{latency * 1e3:.1f}',
+            'output_rate_hz': f'{rate:.2f}',
+            'latency_median_ms': f'{latency * 1e3:.1f}',
             'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
-            'work_median_ms': f'{work * 1e3:.1f}', 'work_p95_ms': f'{work_p95 * 1e3:.1f}',
+            'work_median_ms': f'{work * 1e3:.1f}',
+            'work_p95_ms': f'{work_p95 * 1e3:.1f}',
             'frames_published': self.output_rate.count,
             'worker_dropped_frames': self.worker.dropped,
-            'sync_sets': counters.emitted, 'sync_dropped_queue_full': counters.dropped_queue_full,
+            'sync_sets': counters.emitted,
+            'sync_dropped_queue_full': counters.dropped_queue_full,
             'sync_dropped_unmatched': counters.dropped_unmatched,
             'sync_dropped_stale': counters.dropped_stale,
-            'time_jumps_back': counters.time_jumps_back, 'skipped_inputs': self.drops.total,
+            'time_jumps_back': counters.time_jumps_back,
+            'skipped_inputs': self.drops.total,
             **{f'skipped.{cause}': count for cause, count in self.drops.counts.items()},
             **{f'received.{stream}': count for stream, count in self.inputs.received.items()},
-            **{f'publishers.{stream}': count
-               for stream, count in self.inputs.publishers().items()},
+            **{f'publishers.{stream}': count for stream, count in self.inputs.publishers().items()},
         }
-        self._diagnostics.publish(diagnostic_array(self, self.status_name, level, message,
-                                                   values))
+        self._diagnostics.publish(diagnostic_array(self, self.status_name, level, message, values))
 
     def close(self) -> None:
         """Stop the worker (what configure started); safe in any state."""

@@ -27,20 +27,24 @@ def keypoint_array(result: TrackingResult) -> np.ndarray:
 
 
 def displacement_cdr(result: TrackingResult, stamp_ns: int, frame_id: str) -> bytes:
-    return serialize(array_to_image(result.dense_displacement, '32FC2', stamp_ns=stamp_ns,
-                                    frame_id=frame_id))
+    return serialize(
+        array_to_image(result.dense_displacement, '32FC2', stamp_ns=stamp_ns, frame_id=frame_id)
+    )
 
 
 def keypoints_cdr(result: TrackingResult, stamp_ns: int, frame_id: str) -> bytes:
-    return serialize(array_to_pointcloud(keypoint_array(result), stamp_ns=stamp_ns,
-                                         frame_id=frame_id))
+    return serialize(
+        array_to_pointcloud(keypoint_array(result), stamp_ns=stamp_ns, frame_id=frame_id)
+    )
 
 
-def heatmap_cdrs(result: TrackingResult, rgb: np.ndarray, stamp_ns: int,
-                 frame_id: str) -> tuple[bytes, bytes]:
+def heatmap_cdrs(
+    result: TrackingResult, rgb: np.ndarray, stamp_ns: int, frame_id: str
+) -> tuple[bytes, bytes]:
     """The heatmap as a raw rgb8 Image and as a jpeg CompressedImage (CDR bytes)."""
     field = result.dense_displacement
     overlay = heatmap_overlay(rgb, np.hypot(field[..., 0], field[..., 1]))
-    return (serialize(array_to_image(overlay, 'rgb8', stamp_ns=stamp_ns, frame_id=frame_id)),
-            serialize(array_to_compressed_image(overlay, 'jpeg', stamp_ns=stamp_ns,
-                                                frame_id=frame_id)))
+    return (
+        serialize(array_to_image(overlay, 'rgb8', stamp_ns=stamp_ns, frame_id=frame_id)),
+        serialize(array_to_compressed_image(overlay, 'jpeg', stamp_ns=stamp_ns, frame_id=frame_id)),
+    )

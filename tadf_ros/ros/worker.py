@@ -14,14 +14,23 @@ from tadf_ros.ros.health import RateMeter
 from tadf_ros.ros.parameters import ParameterSpec
 
 BLAS_THREADS = ParameterSpec(
-    'worker.blas_threads', 1, "threads of numpy's and OpenCV's BLAS (OpenBLAS) in this node; 0 "
+    'worker.blas_threads',
+    1,
+    "threads of numpy's and OpenCV's BLAS (OpenBLAS) in this node; 0 "
     'keeps the library default (one per core; idle ones spin for a while, which takes CPU from '
-    'the other processes of a pipeline)', 0, 256)
+    'the other processes of a pipeline)',
+    0,
+    256,
+)
 
 
 # the thread-count setters of the OpenBLAS builds numpy, scipy and OpenCV wheels bundle
-OPENBLAS_SETTERS = ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads',
-                    'openblas_set_num_threads64_', 'openblas_set_num_threads')
+OPENBLAS_SETTERS = (
+    'scipy_openblas_set_num_threads64_',
+    'scipy_openblas_set_num_threads',
+    'openblas_set_num_threads64_',
+    'openblas_set_num_threads',
+)
 
 
 def limit_blas_threads(threads: int) -> int:
@@ -34,8 +43,9 @@ def limit_blas_threads(threads: int) -> int:
 
     try:
         with open('/proc/self/maps') as maps:
-            mapped = {line.split()[-1] for line in maps if line.rstrip().endswith('.so')
-                      or '.so.' in line}
+            mapped = {
+                line.split()[-1] for line in maps if line.rstrip().endswith('.so') or '.so.' in line
+            }
         paths = {path for path in mapped if 'openblas' in path.rsplit('/', 1)[-1].lower()}
     except OSError:
         return 0
@@ -55,8 +65,9 @@ def limit_blas_threads(threads: int) -> int:
 
 
 class LatestWorker:
-    def __init__(self, process: Callable[[Any], None], max_queue: int,
-                 on_error: Callable[[Exception], None]) -> None:
+    def __init__(
+        self, process: Callable[[Any], None], max_queue: int, on_error: Callable[[Exception], None]
+    ) -> None:
         if max_queue < 1:
             raise ConfigError(f'max_queue must be at least 1, got {max_queue}')
         self._process = process

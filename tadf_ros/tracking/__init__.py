@@ -6,5 +6,15 @@ from tadf_ros.tracking.grid_tracker import GridTracker, TrackingResult
 from tadf_ros.tracking.interpolation import densify, fill_invisible
 from tadf_ros.tracking.lucas_kanade import LucasKanadeConfig, LucasKanadeTracker
 
-__all__ = ['GridSpec', 'GridTracker', 'LucasKanadeConfig', 'LucasKanadeTracker', 'TrackState',
-           'TrackerBackend', 'TrackingResult', 'densify', 'fill_invisible', 'grid_points']
+__all__ = [
+    'GridSpec',
+    'GridTracker',
+    'LucasKanadeConfig',
+    'LucasKanadeTracker',
+    'TrackState',
+    'TrackerBackend',
+    'TrackingResult',
+    'densify',
+    'fill_invisible',
+    'grid_points',
+]

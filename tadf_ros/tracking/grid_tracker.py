@@ -57,16 +57,17 @@ class GridTracker:
         """The next frame becomes the reference."""
         self._reference_points = None
 
-    def push(self, rgb: np.ndarray, excluded: np.ndarray | None = None
-             ) -> list[TrackingResult]:
+    def push(self, rgb: np.ndarray, excluded: np.ndarray | None = None) -> list[TrackingResult]:
         """Take a frame (the first one becomes the reference); returns the results that are
         ready, oldest first (one per frame for a frame-by-frame backend)."""
         height, width = rgb.shape[:2]
         if excluded is None:
             excluded = np.zeros((height, width), bool)
         if excluded.shape != (height, width):
-            raise InputError('size_mismatch', f'mask is {excluded.shape[1]} x '
-                             f'{excluded.shape[0]}, image is {width} x {height}')
+            raise InputError(
+                'size_mismatch',
+                f'mask is {excluded.shape[1]} x {excluded.shape[0]}, image is {width} x {height}',
+            )
         if self._reference_points is None:
             u, v = self.spec.axes(width, height)
             self._densifier = Densifier(u, v, width, height)
@@ -78,8 +79,11 @@ class GridTracker:
             ready = self.backend.start(rgb, self._reference_points, excluded)
         else:
             if (height, width) != self._shape:
-                raise InputError('size_mismatch', f'image is {width} x {height}, the reference is '
-                                 f'{self._shape[1]} x {self._shape[0]}')
+                raise InputError(
+                    'size_mismatch',
+                    f'image is {width} x {height}, the reference is '
+                    f'{self._shape[1]} x {self._shape[0]}',
+                )
             self.frame_index += 1
             ready = self.backend.track(rgb, excluded)
         return [self._result(index, state) for index, state in ready]
@@ -101,12 +105,18 @@ class GridTracker:
         rows, cols = self.spec.rows, self.spec.cols
         displacement = (state.points - self._reference_points).reshape(rows, cols, 2)
         filled, support = fill_invisible(displacement, state.visible.reshape(rows, cols))
-        confidence = np.where(state.visible, state.confidence,
-                              FILLED_CONFIDENCE_SCALE * support.reshape(-1)).astype(np.float32)
+        confidence = np.where(
+            state.visible, state.confidence, FILLED_CONFIDENCE_SCALE * support.reshape(-1)
+        ).astype(np.float32)
         dense = self._densifier(filled)
         dense[self._reference_excluded] = np.nan
         points = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
-            frame_index=frame_index, reference_points=self._reference_points.copy(),
-            points=points, visible=state.visible.copy(), confidence=confidence,
-            grid_displacement=filled.astype(np.float32), dense_displacement=dense)
+            frame_index=frame_index,
+            reference_points=self._reference_points.copy(),
+            points=points,
+            visible=state.visible.copy(),
+            confidence=confidence,
+            grid_displacement=filled.astype(np.float32),
+            dense_displacement=dense,
+        )

@@ -48,6 +48,7 @@ def _disc(radius: int) -> np.ndarray:
 def detects(mode: str, has_mask: bool) -> bool:
     """Whether ``mode`` (one of DETECTION_MODES) looks for instruments in a frame."""
     if mode not in DETECTION_MODES:
-        raise ConfigError(f'instrument detection must be one of {", ".join(DETECTION_MODES)}, '
-                          f'got {mode!r}')
+        raise ConfigError(
+            f'instrument detection must be one of {", ".join(DETECTION_MODES)}, got {mode!r}'
+        )
     return mode == 'always' or (mode == 'when_no_mask' and not has_mask)

@@ -38,21 +38,24 @@ class Densifier:
 
     def __call__(self, grid_values: np.ndarray) -> np.ndarray:
         grid_values = np.asarray(grid_values, dtype=np.float32)
-        dense = np.empty((len(self._along_v), self._along_u_t.shape[1], grid_values.shape[2]),
-                         np.float32)
+        dense = np.empty(
+            (len(self._along_v), self._along_u_t.shape[1], grid_values.shape[2]), np.float32
+        )
         for k in range(grid_values.shape[2]):
             dense[..., k] = self._along_v @ grid_values[..., k] @ self._along_u_t
         return dense
 
 
-def densify(grid_values: np.ndarray, grid_u: np.ndarray, grid_v: np.ndarray, width: int,
-            height: int) -> np.ndarray:
+def densify(
+    grid_values: np.ndarray, grid_u: np.ndarray, grid_v: np.ndarray, width: int, height: int
+) -> np.ndarray:
     """One-off form of Densifier: (rows, cols, C) -> (height, width, C) float32."""
     return Densifier(grid_u, grid_v, width, height)(grid_values)
 
 
-def fill_invisible(values: np.ndarray, visible: np.ndarray,
-                   sigma: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+def fill_invisible(
+    values: np.ndarray, visible: np.ndarray, sigma: float = 1.5
+) -> tuple[np.ndarray, np.ndarray]:
     """Replace values of invisible grid cells by a Gaussian-weighted mean of visible neighbours.
 
     ``values`` (rows, cols, C), ``visible`` (rows, cols). Returns the filled values and the
@@ -71,8 +74,9 @@ def fill_invisible(values: np.ndarray, visible: np.ndarray,
         blurred_weight = ndimage.gaussian_filter(weight, current_sigma, mode='nearest')
         reachable = missing & (blurred_weight > 1e-6)
         for channel in range(values.shape[2]):
-            blurred = ndimage.gaussian_filter(values[..., channel] * weight, current_sigma,
-                                              mode='nearest')
+            blurred = ndimage.gaussian_filter(
+                values[..., channel] * weight, current_sigma, mode='nearest'
+            )
             filled[..., channel][reachable] = blurred[reachable] / blurred_weight[reachable]
         support[reachable] = np.clip(blurred_weight[reachable], 0, 1) * sigma / current_sigma
         missing &= ~reachable

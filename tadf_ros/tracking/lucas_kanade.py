@@ -51,14 +51,21 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
 class LucasKanadeTracker:
     latency_frames = 0
 
-    def __init__(self, config: LucasKanadeConfig | None = None,
-                 grid_shape: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self, config: LucasKanadeConfig | None = None, grid_shape: tuple[int, int] | None = None
+    ) -> None:
         self.config = config or LucasKanadeConfig()
         self.grid_shape = grid_shape
         window = (self.config.window_px, self.config.window_px)
-        self._lk = dict(winSize=window, maxLevel=self.config.pyramid_levels,
-                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
-                                  self.config.iterations, 0.01))
+        self._lk = dict(
+            winSize=window,
+            maxLevel=self.config.pyramid_levels,
+            criteria=(
+                cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
+                self.config.iterations,
+                0.01,
+            ),
+        )
         self._reference_gray: np.ndarray | None = None
         self._previous_gray: np.ndarray | None = None
         self._reference_points: np.ndarray | None = None
@@ -66,16 +73,31 @@ class LucasKanadeTracker:
         self._visible: np.ndarray | None = None
         self._frame = 0
 
-    def _flow(self, source: np.ndarray, target: np.ndarray, points: np.ndarray,
-              guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _flow(
+        self,
+        source: np.ndarray,
+        target: np.ndarray,
+        points: np.ndarray,
+        guess: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW if guess is not None else 0
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            source, target, points.reshape(-1, 1, 2),
-            None if guess is None else guess.reshape(-1, 1, 2).copy(), flags=flags, **self._lk)
+            source,
+            target,
+            points.reshape(-1, 1, 2),
+            None if guess is None else guess.reshape(-1, 1, 2).copy(),
+            flags=flags,
+            **self._lk,
+        )
         return moved.reshape(-1, 2), status.reshape(-1).astype(bool)
 
-    def _checked_flow(self, source: np.ndarray, target: np.ndarray, points: np.ndarray,
-                      guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _checked_flow(
+        self,
+        source: np.ndarray,
+        target: np.ndarray,
+        points: np.ndarray,
+        guess: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Track source -> target and back; returns positions, pass flags and the FB error."""
         moved, forward_ok = self._flow(source, target, points, guess)
         back, backward_ok = self._flow(target, source, moved, points)
@@ -86,8 +108,12 @@ class LucasKanadeTracker:
     def _excluded(self, excluded: np.ndarray, points: np.ndarray) -> np.ndarray:
         height, width = excluded.shape
         border = self.config.border_px
-        inside = ((points[:, 0] >= border) & (points[:, 0] <= width - 1 - border)
-                  & (points[:, 1] >= border) & (points[:, 1] <= height - 1 - border))
+        inside = (
+            (points[:, 0] >= border)
+            & (points[:, 0] <= width - 1 - border)
+            & (points[:, 1] >= border)
+            & (points[:, 1] <= height - 1 - border)
+        )
         if self.config.mask_dilation_px > 0 and excluded.any():
             size = 2 * self.config.mask_dilation_px + 1
             excluded = cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
@@ -122,18 +148,21 @@ class LucasKanadeTracker:
         gray = _gray(rgb)
         start_points = self._predict_hidden(self._points, self._visible)
         points, anchored_ok, error = self._checked_flow(
-            self._reference_gray, gray, self._reference_points, start_points)
+            self._reference_gray, gray, self._reference_points, start_points
+        )
         threshold = self.config.fb_threshold_px
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
         fallback = np.flatnonzero(~anchored_ok & self._visible)
         sequential_ok = np.zeros_like(anchored_ok)
         if fallback.size:
             moved, ok, sequential_error = self._checked_flow(
-                self._previous_gray, gray, start_points[fallback])
+                self._previous_gray, gray, start_points[fallback]
+            )
             sequential_ok[fallback] = ok
             points[fallback[ok]] = moved[ok]
             confidence[fallback[ok]] = self.config.sequential_confidence * (
-                1.0 - 0.5 * sequential_error[ok] / threshold)
+                1.0 - 0.5 * sequential_error[ok] / threshold
+            )
         tracked = anchored_ok | sequential_ok
         points = np.where(tracked[:, None], points, start_points).astype(np.float32)
         visible = tracked & ~self._excluded(excluded, points)

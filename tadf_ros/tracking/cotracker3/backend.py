@@ -23,10 +23,12 @@ from tadf_ros.tracking.backend import Ready, TrackState
 from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 from tadf_ros.tracking.cotracker3.protocol import load_model
 
-CHECKPOINT_HELP = ('CoTracker3 needs its official online checkpoint (scaled_online.pth or '
-                   'baseline_online.pth, published by Meta under CC-BY-NC 4.0 at '
-                   'https://huggingface.co/facebook/cotracker3; tadf_ros does not ship it): '
-                   'download it and set the parameter cotracker3.checkpoint to its path')
+CHECKPOINT_HELP = (
+    'CoTracker3 needs its official online checkpoint (scaled_online.pth or '
+    'baseline_online.pth, published by Meta under CC-BY-NC 4.0 at '
+    'https://huggingface.co/facebook/cotracker3; tadf_ros does not ship it): '
+    'download it and set the parameter cotracker3.checkpoint to its path'
+)
 
 
 def load_checkpoint(path: Path | str, device: str = 'cpu') -> CoTracker3Online:
@@ -41,8 +43,13 @@ def load_checkpoint(path: Path | str, device: str = 'cpu') -> CoTracker3Online:
 
 
 class CoTracker3Backend:
-    def __init__(self, model: CoTracker3Online, resolution: tuple[int, int] = (384, 512),
-                 iterations: int = 6, visibility_threshold: float = 0.5) -> None:
+    def __init__(
+        self,
+        model: CoTracker3Online,
+        resolution: tuple[int, int] = (384, 512),
+        iterations: int = 6,
+        visibility_threshold: float = 0.5,
+    ) -> None:
         self.model = model
         self.device = next(model.parameters()).device
         self.resolution = resolution  # (height, width) fed to the model
@@ -71,8 +78,9 @@ class CoTracker3Backend:
         self.model.reset()
         self._reset_stream()
         height, width = rgb.shape[:2]
-        self._scale = np.array([(self.resolution[1] - 1) / (width - 1),
-                                (self.resolution[0] - 1) / (height - 1)])
+        self._scale = np.array(
+            [(self.resolution[1] - 1) / (width - 1), (self.resolution[0] - 1) / (height - 1)]
+        )
         scaled = np.asarray(points, np.float64) * self._scale
         queries = np.concatenate([np.zeros((len(points), 1)), scaled], axis=1)
         self._queries = torch.tensor(queries, dtype=torch.float32, device=self.device)[None]
@@ -99,7 +107,7 @@ class CoTracker3Backend:
 
     def _run(self, end: int) -> None:
         start = self._next_window
-        chunk = torch.stack(self._frames[start - self._first:end - self._first])[None]
+        chunk = torch.stack(self._frames[start - self._first : end - self._first])[None]
         self._latest = self.model.forward_online(chunk, self._queries, self.iterations)
 
     def _emit(self, end: int) -> Ready:
@@ -113,12 +121,23 @@ class CoTracker3Backend:
             mask = self._masks.pop(index)
             height, width = mask.shape
             column, row = nearest_pixel(points, width, height)
-            inside = ((points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0)
-                      & (points[:, 1] <= height - 1))
+            inside = (
+                (points[:, 0] >= 0)
+                & (points[:, 0] <= width - 1)
+                & (points[:, 1] >= 0)
+                & (points[:, 1] <= height - 1)
+            )
             visible = (visibility[index] > self.visibility_threshold) & inside & ~mask[row, column]
-            ready.append((index, TrackState(points, visible,
-                                            np.where(visible, confidence[index], 0.0)
-                                            .astype(np.float32))))
+            ready.append(
+                (
+                    index,
+                    TrackState(
+                        points,
+                        visible,
+                        np.where(visible, confidence[index], 0.0).astype(np.float32),
+                    ),
+                )
+            )
         self._emitted = max(self._emitted, end)
         return ready
 

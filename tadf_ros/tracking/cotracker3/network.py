@@ -45,8 +45,9 @@ class ResidualBlock(nn.Module):
         self.norm2 = nn.InstanceNorm2d(planes)
         self.downsample = None
         if stride != 1:
-            self.downsample = nn.Sequential(nn.Conv2d(in_planes, planes, 1, stride=stride),
-                                            nn.InstanceNorm2d(planes))
+            self.downsample = nn.Sequential(
+                nn.Conv2d(in_planes, planes, 1, stride=stride), nn.InstanceNorm2d(planes)
+            )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu(self.norm1(self.conv1(x)))
@@ -67,8 +68,13 @@ class Encoder(nn.Module):
         self.norm1 = nn.InstanceNorm2d(widths[0])
         in_planes = widths[0]
         for index, (width, stride_) in enumerate(zip(widths, (1, 2, 2, 2), strict=True)):
-            setattr(self, f'layer{index + 1}', nn.Sequential(
-                ResidualBlock(in_planes, width, stride_), ResidualBlock(width, width, 1)))
+            setattr(
+                self,
+                f'layer{index + 1}',
+                nn.Sequential(
+                    ResidualBlock(in_planes, width, stride_), ResidualBlock(width, width, 1)
+                ),
+            )
             in_planes = width
         self.conv2 = nn.Conv2d(sum(widths), output_dim * 2, 3, padding=1)
         self.norm2 = nn.InstanceNorm2d(output_dim * 2)
@@ -80,8 +86,14 @@ class Encoder(nn.Module):
         stages = []
         for index in range(1, 5):
             x = getattr(self, f'layer{index}')(x)
-            stages.append(F.interpolate(x, (height // self.stride, width // self.stride),
-                                        mode='bilinear', align_corners=True))
+            stages.append(
+                F.interpolate(
+                    x,
+                    (height // self.stride, width // self.stride),
+                    mode='bilinear',
+                    align_corners=True,
+                )
+            )
         x = F.relu(self.norm2(self.conv2(torch.cat(stages, dim=1))))
         return self.conv3(x)
 
@@ -91,7 +103,7 @@ class Attention(nn.Module):
         super().__init__()
         inner = heads * head_dim
         self.heads = heads
-        self.scale = head_dim ** -0.5
+        self.scale = head_dim**-0.5
         self.to_q = nn.Linear(dim, inner)
         self.to_kv = nn.Linear(dim, inner * 2)
         self.to_out = nn.Linear(inner, dim)
@@ -128,8 +140,7 @@ class CrossAttentionBlock(nn.Module):
         self.mlp = FeedForward(dim, dim * 4, dim, tanh_gelu=True)
 
     def forward(self, x: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        x = x + self.cross_attn(F.layer_norm(x, x.shape[-1:], eps=1e-6),
-                                self.norm_context(context))
+        x = x + self.cross_attn(F.layer_norm(x, x.shape[-1:], eps=1e-6), self.norm_context(context))
         return x + self.mlp(F.layer_norm(x, x.shape[-1:], eps=1e-6))
 
 
@@ -144,10 +155,8 @@ class UpdateTransformer(nn.Module):
         self.virual_tracks = nn.Parameter(torch.zeros(1, virtual_tracks, 1, HIDDEN_SIZE))
         self.time_blocks = nn.ModuleList(SelfAttentionBlock() for _ in range(depth))
         self.space_virtual_blocks = nn.ModuleList(SelfAttentionBlock() for _ in range(depth))
-        self.space_point2virtual_blocks = nn.ModuleList(CrossAttentionBlock()
-                                                        for _ in range(depth))
-        self.space_virtual2point_blocks = nn.ModuleList(CrossAttentionBlock()
-                                                        for _ in range(depth))
+        self.space_point2virtual_blocks = nn.ModuleList(CrossAttentionBlock() for _ in range(depth))
+        self.space_virtual2point_blocks = nn.ModuleList(CrossAttentionBlock() for _ in range(depth))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, N, T, INPUT_DIM) -> (B, N, T, 4): Δx, Δy, Δvisibility, Δconfidence."""
@@ -158,13 +167,17 @@ class UpdateTransformer(nn.Module):
         total = tokens.shape[1]
         for index, time_block in enumerate(self.time_blocks):
             tokens = time_block(tokens.reshape(batch * total, frames, -1)).view(
-                batch, total, frames, -1)
+                batch, total, frames, -1
+            )
             space = tokens.permute(0, 2, 1, 3).reshape(batch * frames, total, -1)
-            point_tokens, virtual_tokens = space[:, :total - virtual], space[:, total - virtual:]
+            point_tokens, virtual_tokens = space[:, : total - virtual], space[:, total - virtual :]
             virtual_tokens = self.space_virtual2point_blocks[index](virtual_tokens, point_tokens)
             virtual_tokens = self.space_virtual_blocks[index](virtual_tokens)
             point_tokens = self.space_point2virtual_blocks[index](point_tokens, virtual_tokens)
-            tokens = torch.cat([point_tokens, virtual_tokens], dim=1).view(
-                batch, frames, total, -1).permute(0, 2, 1, 3)
+            tokens = (
+                torch.cat([point_tokens, virtual_tokens], dim=1)
+                .view(batch, frames, total, -1)
+                .permute(0, 2, 1, 3)
+            )
         tokens = tokens[:, :points]
         return torch.cat([self.flow_head(tokens), self.vis_conf_head(tokens)], dim=-1)

@@ -10,8 +10,9 @@ import torch
 from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 
 
-def fixture_state_dict(keys: Sequence[tuple[str, Sequence[int]]],
-                       seed: int = 2026) -> dict[str, torch.Tensor]:
+def fixture_state_dict(
+    keys: Sequence[tuple[str, Sequence[int]]], seed: int = 2026
+) -> dict[str, torch.Tensor]:
     """Weights made by the fixture's rule, in the order of ``keys`` ([name, shape] pairs)."""
     rng = np.random.default_rng(seed)
     state = {}
@@ -41,8 +42,9 @@ def load_model(state_dict: dict[str, torch.Tensor], device: str = 'cpu') -> CoTr
     return model.to(device).eval()
 
 
-def run_protocol(state_dict: dict[str, torch.Tensor], video: np.ndarray,
-                 queries: np.ndarray) -> dict[str, np.ndarray]:
+def run_protocol(
+    state_dict: dict[str, torch.Tensor], video: np.ndarray, queries: np.ndarray
+) -> dict[str, np.ndarray]:
     """Run the model at the input resolution in online mode: after a reset, one call per
     window of window_len frames starting at 0, step, 2 step, ..., with the same queries,
     6 iterations. ``video`` uint8 (T, H, W, 3), ``queries`` float32 (N, 3) rows (t, x, y).
@@ -54,7 +56,10 @@ def run_protocol(state_dict: dict[str, torch.Tensor], video: np.ndarray,
     model.reset()
     result = None
     for start in range(0, max(len(video) - window, 0) + 1, step):
-        result = model.forward_online(frames[:, start:start + window], query, iterations=6)
+        result = model.forward_online(frames[:, start : start + window], query, iterations=6)
     coords, visibility, confidence = result
-    return {'tracks': coords[0].numpy(), 'visibility': visibility[0].numpy(),
-            'confidence': confidence[0].numpy()}
+    return {
+        'tracks': coords[0].numpy(),
+        'visibility': visibility[0].numpy(),
+        'confidence': confidence[0].numpy(),
+    }
