@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# The project's test command: install, lint and format check, the full pytest suite, then a
-# user's non-editable install with a short demo (fails on any failure).
-# Fast tier while developing: .venv/bin/python -m pytest -m "not ros and not slow"
+# The project's test command (what .ci/run runs): install (tools/install.sh), lint (ruff check)
+# and format check (ruff format --check), the full pytest suite (real nodes over DDS, real bags;
+# about 11 minutes on 2 cores), then a user's non-editable install with a short demo
+# (tools/check_install.sh). Stops at the first failure.
+# Fast tier while developing (about 35 s): .venv/bin/python -m pytest -m "not ros and not slow"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install.sh
 .venv/bin/ruff check .
+.venv/bin/ruff format --check .
 .venv/bin/python -m pytest -q test "$@"
 bash tools/check_install.sh
