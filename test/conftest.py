@@ -31,12 +31,21 @@ def shared_dir() -> Path:
     ).resolve()
 
 
+def shared_missing(path: Path) -> None:
+    """A test that needs the shared folder's ``path`` skips without it (a user's clone), and
+    fails where TADF_REQUIRE_SHARED=1 (CI: nothing may be skipped there)."""
+    reason = f"{path} is missing: set TADF_SHARED to the project's shared folder"
+    if os.environ.get('TADF_REQUIRE_SHARED') == '1':
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
 @pytest.fixture(scope='session')
 def hamlyn_invivo() -> Path:
     """The real in-vivo clip of the shared folder (read there, never copied into the repo)."""
     path = shared_dir() / 'real' / 'hamlyn_invivo'
     if not (path / 'images').is_dir():
-        pytest.fail(f"{path} is missing: set TADF_SHARED to the project's shared folder")
+        shared_missing(path)
     return path
 
 

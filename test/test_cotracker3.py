@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import shared_dir
+from conftest import shared_dir, shared_missing
 from tadf_ros.tracking.cotracker3 import fixture_state_dict, load_model, run_protocol
 from tadf_ros.tracking.cotracker3.model import CoTracker3Online
 
 FIXTURE = shared_dir() / 'cotracker3_fixture'
-needs_fixture = pytest.mark.skipif(
-    not (FIXTURE / 'keys.json').exists(), reason=f'no CoTracker3 fixture at {FIXTURE}'
-)
+needs_fixture = pytest.mark.usefixtures('fixture')
 
 
 @pytest.fixture(scope='module')
 def fixture():
+    if not (FIXTURE / 'keys.json').exists():
+        shared_missing(FIXTURE)
     keys = json.loads((FIXTURE / 'keys.json').read_text())
     return {
         'keys': keys,

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import shared_dir
+from conftest import shared_dir, shared_missing
 
 ROOT = Path(__file__).resolve().parents[1]
 # imported module -> the rosdep key that provides it
@@ -50,7 +50,7 @@ def _dependencies() -> dict[str, str]:
 def rosdep_keys() -> tuple[dict, set[str]]:
     folder = shared_dir() / 'rosdep'
     if not (folder / 'base.yaml').is_file():
-        pytest.skip(f"{folder} is missing: set TADF_SHARED to the project's shared folder")
+        shared_missing(folder)
     keys = {}
     for name in ('base.yaml', 'python.yaml'):
         keys.update(yaml.safe_load((folder / name).read_text()))
