@@ -145,7 +145,11 @@ PARAMETERS = [
         'model.use_tracks', True, 'feed P̂_t to the deformation field (false: the EndoSurf baseline)'
     ),
     ParameterSpec('model.device', 'auto', 'torch device', choices=('auto', 'cpu', 'cuda')),
-    ParameterSpec('model.config_file', '', 'model configuration YAML (empty: defaults)'),
+    ParameterSpec(
+        'model.config_file',
+        '',
+        'model configuration YAML, merged: model.* parameters left at their defaults keep its values (empty: defaults)',
+    ),
     ParameterSpec(
         'model.track_loss_weight',
         3.0,
@@ -316,20 +320,36 @@ PARAMETERS = [
 ]
 
 
+def _set_model_width(config: TADFConfig, width: int) -> None:
+    for field_config in (config.deformation, config.sdf, config.radiance):
+        field_config.width = width
+
+
+# model.* parameter -> how it sets the model configuration
+MODEL_FIELDS: dict[str, Any] = {
+    'model.use_tracks': lambda c, v: setattr(c.deformation, 'use_tracks', bool(v)),
+    'model.track_loss_weight': lambda c, v: setattr(c.loss, 'track', float(v)),
+    'model.samples_near_surface': lambda c, v: setattr(c.renderer, 'samples_near_surface', int(v)),
+    'model.samples_uniform': lambda c, v: setattr(c.renderer, 'samples_uniform', int(v)),
+    'model.width': lambda c, v: _set_model_width(c, int(v)),
+    'model.device': lambda c, v: setattr(c.trainer, 'device', v),
+    'model.rays_per_batch': lambda c, v: setattr(c.trainer, 'rays_per_batch', int(v)),
+    'model.buffer_frames': lambda c, v: setattr(c.trainer, 'max_frames', int(v)),
+    'model.seed': lambda c, v: setattr(c.trainer, 'seed', int(v)),
+}
+
+
 def model_config(values: dict[str, Any]) -> TADFConfig:
-    """The model configuration file (or the defaults) with the node's model.* parameters."""
+    """The node's model configuration: without ``model.config_file`` the defaults with every
+    model.* parameter; with one, that file (unknown keys fail) with the model.* parameters set
+    to something else than their defaults (a parameter left at its default keeps the file's
+    value)."""
     path = values['model.config_file']
     config = TADFConfig.from_yaml(path) if path else TADFConfig()
-    config.deformation.use_tracks = bool(values['model.use_tracks'])
-    config.loss.track = float(values['model.track_loss_weight'])
-    config.renderer.samples_near_surface = int(values['model.samples_near_surface'])
-    config.renderer.samples_uniform = int(values['model.samples_uniform'])
-    for field_config in (config.deformation, config.sdf, config.radiance):
-        field_config.width = int(values['model.width'])
-    config.trainer.device = values['model.device']
-    config.trainer.rays_per_batch = int(values['model.rays_per_batch'])
-    config.trainer.max_frames = int(values['model.buffer_frames'])
-    config.trainer.seed = int(values['model.seed'])
+    defaults = {spec.name: spec.default for spec in PARAMETERS}
+    for name, apply in MODEL_FIELDS.items():
+        if not path or values[name] != defaults[name]:
+            apply(config, values[name])
     return config
 
 
