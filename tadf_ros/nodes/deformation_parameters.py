@@ -148,7 +148,8 @@ PARAMETERS = [
     ParameterSpec(
         'model.config_file',
         '',
-        'model configuration YAML, merged: model.* parameters left at their defaults keep its values (empty: defaults)',
+        'model configuration YAML, merged: model.* parameters left at their defaults keep '
+        'its values (empty: defaults)',
     ),
     ParameterSpec(
         'model.track_loss_weight',
