@@ -26,6 +26,7 @@ from tadf_ros.pipeline.tracker_reference import TrackerReferences
 from tadf_ros.ros.autosave import Autosave
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import ERROR, ERROR_HOLD_S, OK, WARN
+from tadf_ros.ros.inputs import InputSet
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.qos import latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
@@ -215,7 +216,7 @@ class DeformationNode(StreamNode):
         for item in self._references.announce(stamp_of(header)):
             self.worker.put(item)
 
-    def _await_reference(self, item: tuple[int, dict, float]) -> bool:
+    def _await_reference(self, item: InputSet) -> bool:
         """Hold a set while no tracking/reference has come; True when it was held."""
         held, dropped = self._references.hold(item)
         if dropped:
@@ -277,7 +278,7 @@ class DeformationNode(StreamNode):
         )
         self.drops.drop('training_error', str(error))
 
-    def _process(self, item: tuple[int, dict, float]) -> None:
+    def _process(self, item: InputSet) -> None:
         stamp_ns, messages, arrival = item
         session = self.session
         if self._follow and self._await_reference(item):

@@ -9,7 +9,12 @@ from typing import Any
 from tadf_ros import contract
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.ros.health import OK, WARN, RateMeter
-from tadf_ros.ros.inputs import IMAGE_TRANSPORT_PARAMETERS, MASK_PARAMETERS, SYNC_PARAMETERS
+from tadf_ros.ros.inputs import (
+    IMAGE_TRANSPORT_PARAMETERS,
+    MASK_PARAMETERS,
+    SYNC_PARAMETERS,
+    InputSet,
+)
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
@@ -195,7 +200,7 @@ class TrackerNode(StreamNode):
             visibility_threshold=values['cotracker3.visibility_threshold'],
         )
 
-    def _process(self, item: tuple[int, dict, float]) -> None:
+    def _process(self, item: InputSet) -> None:
         stamp_ns, messages, arrival = item
         started = time.monotonic()
         try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from msg_adapters import deserialize, stamp_ns
 from msg_adapters.flavours import rclpy_class
@@ -91,6 +91,14 @@ def input_topic(stream: str, values: dict[str, Any]) -> tuple[str, str]:
     return stream_topic(stream, values.get(TRANSPORT_PARAMETER.get(stream, ''), 'raw'))
 
 
+class InputSet(NamedTuple):
+    """One synchronised set of input messages, as it goes to a node's worker."""
+
+    stamp_ns: int
+    messages: dict[str, Any]  # stream name -> message
+    arrival: float  # time.monotonic() when the set was complete
+
+
 # Streams used as last received rather than matched by stamp: drivers latch camera_info or
 # stamp it their own way (contract, input rules).
 LATEST_STREAMS = ('camera_info', 'right_camera_info')
@@ -115,7 +123,7 @@ class SynchronisedInputs:
         streams: list[str],
         qos: Any,
         values: dict[str, Any],
-        on_set: Callable[[int, dict[str, Any], float], None],
+        on_set: Callable[[InputSet], None],
         drops: DropCounter,
         on_time_jump: Callable[[int, int], None],
     ) -> None:
@@ -130,7 +138,7 @@ class SynchronisedInputs:
         self._latest_streams = [name for name in streams if name in LATEST_STREAMS]
         self._latest: dict[str, Any] = {}
         # sets that came before the first camera_info, kept (bounded) until it arrives
-        self._before_latest: deque[tuple[int, dict[str, Any], float]] = deque()
+        self._before_latest: deque[InputSet] = deque()
         self._queue_size = int(values['sync.queue_size'])
         self.sync = ApproximateTimeSync(
             [name for name in streams if name not in LATEST_STREAMS],
@@ -216,7 +224,7 @@ class SynchronisedInputs:
             if all(name in self._latest for name in self._latest_streams):
                 while self._before_latest:
                     stamp, messages, arrival = self._before_latest.popleft()
-                    self._on_set(stamp, {**messages, **self._latest}, arrival)
+                    self._on_set(InputSet(stamp, {**messages, **self._latest}, arrival))
         else:
             self.sync.add(stream, stamp_ns(message), message)
 
@@ -231,9 +239,9 @@ class SynchronisedInputs:
                     f'no {self.topic(missing[0])} received '
                     f'yet ({self._queue_size} sets wait for it; the oldest dropped)',
                 )
-            self._before_latest.append((stamp, messages, time.monotonic()))
+            self._before_latest.append(InputSet(stamp, messages, time.monotonic()))
             return
-        self._on_set(stamp, {**messages, **self._latest}, time.monotonic())
+        self._on_set(InputSet(stamp, {**messages, **self._latest}, time.monotonic()))
 
     def waiting_for(self) -> list[str]:
         """Topics a set is waiting for (never received, or nothing queued to match)."""

@@ -22,7 +22,7 @@ from tadf_ros.errors import InputError, TadfError
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
-from tadf_ros.ros.inputs import SynchronisedInputs
+from tadf_ros.ros.inputs import InputSet, SynchronisedInputs
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
@@ -195,7 +195,7 @@ class StreamNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=f'{parameter.name}: {error}')
         return SetParametersResult(successful=True)
 
-    def _process(self, item: tuple[int, dict, float]) -> None:
+    def _process(self, item: InputSet) -> None:
         raise NotImplementedError
 
     def _warn_once(self, key: str, message: str) -> None:
@@ -255,11 +255,11 @@ class StreamNode(LifecycleNode):
             if self.context.ok():
                 self._failed(error)
 
-    def _queue(self, stamp_ns: int, messages: dict, arrival: float) -> None:
+    def _queue(self, item: InputSet) -> None:
         if not self._active:
             self.frames_while_inactive += 1
             return
-        self.worker.put((stamp_ns, messages, arrival))
+        self.worker.put(item)
 
     def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
         self._reset_requested = True
