@@ -353,8 +353,8 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
         f'- input bag: `{input_bag}`' + (f' (from `{sequence}`)' if sequence else ''),
         f'- frames: {summary["frames"]}, with published deformation: '
         f'{summary["frames_with_points"]}',
-        f'- the model replaced the direct estimate at frame: '
-        f'{summary["model_takes_over_at_frame"]}',
+        '- the model first used in the published estimate (its surface or its deformation) '
+        f'at frame: {summary["model_takes_over_at_frame"]}',
         '',
     ]
     if 'causal' in summary:
