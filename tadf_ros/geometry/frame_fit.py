@@ -33,10 +33,13 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
-# sigma's terms (see FrameFitter._sigma), calibrated on the phantoms (bench/bench_fit.py)
-SIGMA_LOCAL_SHARE = 0.13
-SIGMA_FLOOR_M = 3e-5
-SIGMA_UNOBSERVED_M2 = 1e-8
+# sigma's terms (see FrameFitter._sigma), calibrated on four 90-frame phantoms (clean, noisy,
+# a grasping tool without pull, a sweeping tool): 31 of their 40 tenths of points by sigma
+# have a measured RMSE within 0.67-1.5 x their mean sigma (bench/bench_fit.py prints it)
+SIGMA_LOCAL_SHARE = 0.08
+SIGMA_OWN_SHARE = 0.005
+SIGMA_FLOOR_M = 5e-5
+SIGMA_UNOBSERVED_M2 = 3e-9
 
 
 @dataclass(frozen=True)
@@ -358,9 +361,9 @@ class FrameFitter:
         tracked: np.ndarray,
         has_depth: np.ndarray,
     ) -> np.ndarray:
-        """Expected 3D error per point (m): a share of the mean squared residual of the
-        observed points its nodes carry, a floor, and a term for points without a track or a
-        depth of their own and for nodes with few observations."""
+        """Expected 3D error per point (m): shares of the mean squared residual of the
+        observed points its nodes carry and of its own, a floor, and a term for each of a
+        track and a depth it lacks."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = np.stack(
@@ -380,7 +383,8 @@ class FrameFitter:
         node_mean = (basis.T @ ((lateral**2 + along**2) * observed)) / np.maximum(node_count, 1e-9)
         variance = (
             SIGMA_LOCAL_SHARE * (basis @ node_mean)
+            + SIGMA_OWN_SHARE * (lateral**2 + along**2)
             + SIGMA_FLOOR_M**2
-            + SIGMA_UNOBSERVED_M2 * (1.0 / (1.0 + basis @ node_count) + ~tracked + ~has_depth)
+            + SIGMA_UNOBSERVED_M2 * (~tracked + ~has_depth)
         )
         return np.sqrt(variance)
