@@ -2,6 +2,8 @@
 services), frames come out only while active, deactivate keeps the deformation node's
 reference, cleanup tears down, and SIGINT ends either with exit status 0."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -146,6 +148,20 @@ def test_a_supervisor_drives_the_tracker_through_its_states(ros_node, capfd):
     assert 'incompatible QoS' not in capfd.readouterr().err
 
 
+def _trainer_children(pid: int) -> list[str]:
+    """The command lines of the process's children that are multiprocessing workers."""
+    import subprocess
+
+    children = subprocess.run(['pgrep', '-P', str(pid)], capture_output=True, text=True)
+    commands = []
+    for child in children.stdout.split():
+        try:
+            commands.append(Path(f'/proc/{child}/cmdline').read_text())
+        except OSError:
+            continue
+    return [command for command in commands if 'spawn_main' in command]
+
+
 def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigured(
     ros_node, tmp_path
 ):
@@ -153,17 +169,13 @@ def test_a_deformation_node_that_cannot_configure_says_why_and_stays_unconfigure
     missing = tmp_path / 'missing.pt'
     deformation = start(
         'tadf-deformation',
-        *_args(
-            'deformation.yaml',
-            '-p',
-            'model.enabled:=false',
-            '-p',
-            f'checkpoint.resume_path:={missing}',
-        ),
+        *_args('deformation.yaml', '-p', f'checkpoint.resume_path:={missing}'),
     )
     try:
         assert not _transition(node, executor, 'tadf_deformation', 'configure')
         assert _state(node, executor, 'tadf_deformation') == 'unconfigured'
+        # the trainer process the failed configure had started ends with it
+        assert spin_until(executor, lambda: not _trainer_children(deformation.pid), 20)
     finally:
         log = stop(deformation)
     assert 'configure failed' in log and str(missing) in log, log

@@ -384,8 +384,9 @@ class DeformationNode(StreamNode):
         configured."""
         if self.session is None:
             return super().close()
-        if self._autosave is not None:
-            self._autosave.stop()
+        autosave = getattr(self, '_autosave', None)  # absent where configure failed early
+        if autosave is not None:
+            autosave.stop()
         super().close()
         if self.values['checkpoint.save_path'] and self.session.can_save:
             try:

@@ -96,6 +96,7 @@ class StreamNode(LifecycleNode):
             self._configure_error = error
             if not self._autostarting:
                 self.get_logger().error(f'configure failed: {error}')
+            self.close()  # what it started (a trainer process) ends with it
             self._destroy_since(before)
             return TransitionCallbackReturn.FAILURE
         self._configured = {
