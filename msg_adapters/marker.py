@@ -70,6 +70,16 @@ def _color(flavour: Flavour, rgba: tuple[float, float, float, float]) -> Any:
     return flavour.new('std_msgs/msg/ColorRGBA', r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
+def _pose(flavour: Flavour, x: float = 0.0, y: float = 0.0, z: float = 0.0) -> Any:
+    """A geometry_msgs/Pose at (x, y, z) with the identity orientation (w = 1)."""
+    new = flavour.new
+    return new(
+        'geometry_msgs/msg/Pose',
+        position=new('geometry_msgs/msg/Point', x=x, y=y, z=z),
+        orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+
+
 def mesh_marker(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -91,10 +101,7 @@ def mesh_marker(
         id=marker_id,
         type=TRIANGLE_LIST,
         action=ADD,
-        pose=new(
-            'geometry_msgs/msg/Pose',
-            orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
-        ),
+        pose=_pose(flavour),
         scale=new('geometry_msgs/msg/Vector3', x=1.0, y=1.0, z=1.0),
         color=_color(flavour, (1.0, 1.0, 1.0, 1.0)),
         points=[
@@ -212,11 +219,7 @@ def target_markers(
                 id=index,
                 type=SPHERE,
                 action=ADD if known else DELETE,
-                pose=new(
-                    'geometry_msgs/msg/Pose',
-                    position=new('geometry_msgs/msg/Point', x=x, y=y, z=z),
-                    orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
-                ),
+                pose=_pose(flavour, x, y, z),
                 scale=new(
                     'geometry_msgs/msg/Vector3',
                     x=TARGET_DIAMETER_M,
@@ -241,10 +244,7 @@ def clear_targets_markers(*, stamp_ns: int, frame_id: str, flavour: Flavour = RO
                 ns=TARGET_NAMESPACE,
                 id=0,
                 action=DELETEALL,
-                pose=new(
-                    'geometry_msgs/msg/Pose',
-                    orientation=new('geometry_msgs/msg/Quaternion', x=0.0, y=0.0, z=0.0, w=1.0),
-                ),
+                pose=_pose(flavour),
             )
         ],
     )
