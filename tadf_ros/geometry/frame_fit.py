@@ -31,7 +31,7 @@ import scipy.sparse
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
-from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
+from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
 
 # sigma's terms (see FrameFitter._sigma), calibrated on four 90-frame phantoms (clean, noisy,
 # a grasping tool without pull, a sweeping tool): 31 of their 40 tenths of points by sigma
@@ -309,8 +309,10 @@ class FrameFitter:
         previous = self.nodes
         nodes = previous.copy()
         observed = np.nan_to_num(observed_depth)
-        track_weight = tracked.astype(np.float64)
-        depth_weight = has_depth.astype(np.float64)
+        # the residuals at g = 0: ru ∝ x - a z, rv ∝ y - b z, rz = z - depth
+        cu = x_ref[:, 0] - a * x_ref[:, 2]
+        cv = x_ref[:, 1] - b * x_ref[:, 2]
+        cz = np.where(has_depth, x_ref[:, 2] - observed, 0.0)
         for _ in range(config.iterations):
             position = x_ref + basis @ nodes
             z = np.maximum(position[:, 2], 1e-4)
@@ -324,8 +326,8 @@ class FrameFitter:
             wu = track_weight * su**2 / config.track_px**2
             wv = track_weight * sv**2 / config.track_px**2
             wz = depth_weight / config.depth_m**2
-            # residuals ru ∝ x - a z, rv ∝ y - b z, rz = z - depth over y = x_ref + B g: the
-            # per-point 3 x 3 normal blocks, and minus the residuals at g = 0
+            # over y = x_ref + B g: the per-point 3 x 3 normal blocks, and minus the
+            # residuals at g = 0
             blocks = {
                 (0, 0): wu,
                 (1, 1): wv,
@@ -333,9 +335,6 @@ class FrameFitter:
                 (2, 1): -wv * b,
                 (2, 2): wu * a * a + wv * b * b + wz,
             }
-            cu = x_ref[:, 0] - a * x_ref[:, 2]
-            cv = x_ref[:, 1] - b * x_ref[:, 2]
-            cz = np.where(has_depth, x_ref[:, 2] - observed, 0.0)
             rhs = np.stack(
                 [
                     -(basis.T @ (wu * cu)),
@@ -366,13 +365,7 @@ class FrameFitter:
         track and a depth it lacks."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
-        projected = np.stack(
-            [
-                intrinsics.fx * position[:, 0] / z + intrinsics.cx,
-                intrinsics.fy * position[:, 1] / z + intrinsics.cy,
-            ],
-            1,
-        )
+        projected = project(np.column_stack([position[:, :2], z]), intrinsics)
         lateral = np.where(
             tracked, np.linalg.norm(projected - moved, axis=1) * z / intrinsics.fx, 0.0
         )
