@@ -97,12 +97,9 @@ class StreamNode(LifecycleNode):
             if not self._autostarting:
                 self.get_logger().error(f'configure failed: {error}')
             self.close()  # what it started (a trainer process) ends with it
-            self._destroy_since(before)
+            self._destroy(self._created_since(before))
             return TransitionCallbackReturn.FAILURE
-        self._configured = {
-            kind: [entity for entity in entities if all(entity is not old for old in before[kind])]
-            for kind, entities in self._entities().items()
-        }
+        self._configured = self._created_since(before)
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -135,15 +132,12 @@ class StreamNode(LifecycleNode):
         self._destroy(configured)
         self.worker = self.inputs = None
 
-    def _destroy_since(self, before: dict[str, list]) -> None:
-        self._destroy(
-            {
-                kind: [
-                    entity for entity in entities if all(entity is not old for old in before[kind])
-                ]
-                for kind, entities in self._entities().items()
-            }
-        )
+    def _created_since(self, before: dict[str, list]) -> dict[str, list]:
+        """The entities of each kind that did not exist in ``before``."""
+        return {
+            kind: [entity for entity in entities if all(entity is not old for old in before[kind])]
+            for kind, entities in self._entities().items()
+        }
 
     def _destroy(self, entities: dict[str, list]) -> None:
         for subscription in entities['subscriptions']:
