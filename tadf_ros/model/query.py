@@ -120,9 +120,7 @@ class DeformationQuery:
         if not missing.any() or not len(known):
             return x_reference_m
         filled = x_reference_m.copy()
-        filled[missing] = self.reference_surface(
-            np.asarray(uv)[missing], 0.6 * float(known.min()), 1.4 * float(known.max())
-        )
+        filled[missing] = self.reference_surface(np.asarray(uv)[missing], *surface_search(known))
         return filled
 
     @torch.no_grad()
@@ -144,6 +142,12 @@ class DeformationQuery:
         depths = torch.linspace(near_m / scale, far_m / scale, samples, device=device)
         depth_m = first_surface_depths(self.model, origin, directions, depths).double() * scale
         return (directions.double() * depth_m[:, None]).cpu().numpy()
+
+
+def surface_search(known_depths_m: np.ndarray) -> tuple[float, float]:
+    """(near, far) depths (m) between which a reference pixel's ray is searched for the
+    model's surface: 0.6 x the nearest and 1.4 x the farthest known reference depth."""
+    return 0.6 * float(np.min(known_depths_m)), 1.4 * float(np.max(known_depths_m))
 
 
 def first_surface_depths(

@@ -26,6 +26,7 @@ from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
+from tadf_ros.model.query import surface_search
 from tadf_ros.model.training_process import CheckpointSource, ReferenceSource, TrainingProcess
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.takeover import TakeoverGate
@@ -401,22 +402,21 @@ class DeformationSession:
         if self._surface is not None and self._surface[0] is query:
             return
         self._surface = (query, reference.x_ref)
-        measured = np.flatnonzero(np.isfinite(reference.x_ref).all(axis=1))
-        missing = ~np.isfinite(reference.x_ref).all(axis=1) & ~reference.excluded_points
+        known = np.isfinite(reference.x_ref).all(axis=1)
+        measured = np.flatnonzero(known)
+        missing = ~known & ~reference.excluded_points
         if not missing.any() or not len(measured):
             return
         checked = measured[
             np.linspace(0, len(measured) - 1, min(SURFACE_CHECK_POINTS, len(measured))).astype(int)
         ]
-        depths = reference.x_ref[measured, 2]
         surface = query.reference_surface(
-            reference.uv[checked], 0.6 * float(depths.min()), 1.4 * float(depths.max())
+            reference.uv[checked], *surface_search(reference.x_ref[measured, 2])
         )
         difference = np.abs(surface[:, 2] - reference.x_ref[checked, 2])
-        if not (
-            np.nanmedian(difference) <= self.config.takeover_agreement_m
-            if np.isfinite(difference).any()
-            else False
+        if (
+            not np.isfinite(difference).any()
+            or np.nanmedian(difference) > self.config.takeover_agreement_m
         ):
             return
         filled = query.with_surface_points(reference.uv, reference.x_ref, reference.excluded_points)
