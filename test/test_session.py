@@ -189,6 +189,35 @@ def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
         assert (z >= 0.6 * np.nanmin(depth)).all() and (z <= 1.4 * np.nanmax(depth)).all()
 
 
+def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_depth(frames):
+    hole = np.zeros(frames[0].shape, bool)
+    hole[:, : frames[0].shape[1] // 4] = True
+    holed = [
+        replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32)) for f in frames
+    ]
+    for agreement_m in (1.0, 0.0):
+        session, errors = _session(agreement_m=agreement_m)
+        try:
+            _feed_until_model_ready(session, holed)
+            deadline = time.monotonic() + 120
+            while session.background.trainer.iteration < 30 and time.monotonic() < deadline:
+                time.sleep(0.1)  # past the initial sphere of the SDF
+            grid_fill = session.reference.fitter.x_ref.copy()
+            later = session.process(holed[4])
+        finally:
+            session.stop_training()
+        assert not errors and later.source in ('fit', 'model')
+        without_depth = ~np.isfinite(session.reference.x_ref).all(axis=1)
+        assert without_depth.mean() > 0.15
+        moved = np.abs(session.reference.fitter.x_ref - grid_fill)[without_depth].max()
+        if agreement_m:  # the surface agrees: its points replace the grid's fill
+            assert later.model_parts[0] == 'surface' and moved > 0
+            assert session.statistics().model_surface_since_ns == later.stamp_ns
+        else:
+            assert 'surface' not in later.model_parts and moved == 0
+            assert session.statistics().model_surface_since_ns is None
+
+
 @pytest.mark.slow
 def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_path):
     session, errors = _session(agreement_m=1.0, training_process=True)
