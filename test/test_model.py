@@ -336,53 +336,66 @@ def test_lpips_from_a_weights_file(tmp_path):
         LPIPS.from_file(tmp_path / 'bad.pth')
 
 
-def test_a_failed_training_step_is_reported_and_training_restarts_from_a_good_state(
+def test_a_failed_training_step_goes_back_to_the_last_good_state(phantom_frames):
+    from tadf_ros.errors import TrainingError
+    from tadf_ros.model.background import STEP_FAILURES_IN_A_ROW, LastGoodState
+
+    trainer = _trainer(phantom_frames[:3], small_model_config())
+    good = LastGoodState(trainer, snapshot_every=5)
+    for _ in range(6):
+        trainer.step()
+        good.stepped()
+    with torch.no_grad():  # what a diverging step leaves: weights that are NaN
+        for parameter in trainer.model.parameters():
+            parameter.fill_(float('nan'))
+    with pytest.raises(TrainingError):
+        trainer.step()
+    assert good.failed()
+    assert trainer.iteration == 5  # the state kept at the last multiple of snapshot_every
+    assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+    assert np.isfinite(trainer.step()['total'])
+    good.stepped()
+    for _ in range(STEP_FAILURES_IN_A_ROW):
+        assert good.failed()
+    assert not good.failed()  # one failure too many: the worker gives up
+
+
+def test_a_checkpoint_that_cannot_be_written_fails_the_caller_and_training_goes_on(
     phantom_frames, tmp_path
 ):
     import time
 
-    import torch
+    from tadf_ros.model.background import BackgroundTraining, ReferenceSource, TrainingSchedule
 
-    from tadf_ros.errors import TrainingError
-    from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
-
-    trainer = _trainer(phantom_frames[:3], small_model_config())
+    config, first = small_model_config(), phantom_frames[0]
     errors = []
-    background = BackgroundTrainer(
-        lambda: trainer,
-        BackgroundSchedule(takeover_iterations=2, snapshot_every=5, mesh_every=0, nice=0),
-        np.zeros((1, 3)),
+    training = BackgroundTraining(
+        TrainingSchedule(takeover_iterations=2, snapshot_every=5, mesh_every=0, nice=0),
         errors.append,
+        in_process=False,
     )
     try:
+        source = ReferenceSource(config, first.intrinsics, first.depth_m, 0, first.excluded)
+        training.new_reference(source, config, first.intrinsics, np.zeros((1, 3)))
+        for index, frame in enumerate(phantom_frames[:3]):
+            training.add_frame(
+                index * 66_666_667, frame.rgb, frame.depth_m, frame.excluded, frame.displacement
+            )
         deadline = time.monotonic() + 60
-        while background.progress.iteration < 6 and time.monotonic() < deadline:
+        while training.query is None and time.monotonic() < deadline:
             time.sleep(0.05)
-
-        def poison() -> None:  # what a diverging step leaves: weights that are NaN
-            with torch.no_grad():
-                for parameter in trainer.model.parameters():
-                    parameter.fill_(float('nan'))
-
-        assert background.run_between_steps(poison, timeout=30)
-        deadline = time.monotonic() + 60
-        while (not errors or background.progress.iteration < 12) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        # a checkpoint that cannot be written fails the caller, not the training thread
+        assert training.query is not None and training.progress.iteration >= 2
         (tmp_path / 'a_file').write_text('')
-        with pytest.raises(CheckpointError, match='cannot write checkpoint'):
-            background.save(tmp_path / 'a_file' / 'model.pt', {}, timeout=30)
-        saved_at = background.progress.iteration
-        deadline = time.monotonic() + 60
-        while background.progress.iteration < saved_at + 2 and time.monotonic() < deadline:
+        with pytest.raises(CheckpointError, match='cannot write'):
+            training.save(tmp_path / 'a_file' / 'model.pt', {}, timeout=30)
+        saved_at = training.progress.iteration
+        while training.progress.iteration < saved_at + 2 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert background.progress.iteration >= saved_at + 2
+        assert training.progress.iteration >= saved_at + 2
+        assert np.isfinite(training.progress.loss) and training.progress.frame_count == 3
     finally:
-        background.stop()
-    assert len(errors) == 1 and isinstance(errors[0], TrainingError), errors
-    assert background.restarts == 1
-    assert background.progress.iteration >= 12 and np.isfinite(background.progress.loss)
-    assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+        training.stop()
+    assert not errors and training.started.is_set()
 
 
 def test_the_track_lookup_reads_p_hat_at_the_reference_pixel_of_the_point():

@@ -13,7 +13,7 @@ import torch
 from session_helpers import phantom_input_frames, small_model_config
 
 from tadf_ros.errors import CheckpointError, InputError, TrainingError
-from tadf_ros.model.background import BackgroundSchedule
+from tadf_ros.model.background import TrainingSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 
 
@@ -32,7 +32,7 @@ def _session(
     config = SessionConfig(
         points_stride_px=16,
         mesh_stride_px=8,
-        schedule=BackgroundSchedule(
+        schedule=TrainingSchedule(
             takeover_iterations=2,
             snapshot_every=1,
             mesh_every=mesh_every,
@@ -167,7 +167,7 @@ def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
         try:
             first = _feed_until_model_ready(session, holed)[0]
             deadline = time.monotonic() + 120
-            while session.background.trainer.iteration < 30 and time.monotonic() < deadline:
+            while session.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
             later = session.process(holed[4])
         finally:
@@ -200,7 +200,7 @@ def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_
         try:
             _feed_until_model_ready(session, holed)
             deadline = time.monotonic() + 120
-            while session.background.trainer.iteration < 30 and time.monotonic() < deadline:
+            while session.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
             grid_fill = session.reference.fitter.x_ref.copy()
             later = session.process(holed[4])
@@ -225,16 +225,14 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
         _feed_until_model_ready(session, frames)
         later = [session.process(frame) for frame in frames[4:6]]
         path = session.save_checkpoint(tmp_path / 'process.pt')
-        crashed = session.background._process
+        crashed = session.background._worker
         crashed.kill()
         crashed.join()
         deadline = time.monotonic() + 60
-        while (
-            session.background._process is crashed or not errors
-        ) and time.monotonic() < deadline:
+        while (session.background._worker is crashed or not errors) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert errors and 'exited' in str(errors[0])
-        restarted = session.background._process
+        restarted = session.background._worker
         for frame in frames[6:9]:
             session.process(frame)
         iteration = session.statistics().model_iterations
@@ -259,7 +257,7 @@ def test_one_training_process_trains_one_reference_after_another(frames):
     session, errors = _session(agreement_m=1.0, training_process=True)
     try:
         _feed_until_model_ready(session, frames)
-        process = session.background._process
+        process = session.background._worker
         assert session.process(frames[5], new_reference=True).source == 'fit'
         assert session.background.query is None  # nothing of the old reference is used
         for frame in frames[6:9]:
@@ -268,7 +266,7 @@ def test_one_training_process_trains_one_reference_after_another(frames):
         while session.background.query is None and time.monotonic() < deadline:
             time.sleep(0.05)
         assert session.background.query.reference_stamp_ns == frames[5].stamp_ns
-        assert session.background._process is process and process.is_alive()
+        assert session.background._worker is process and process.is_alive()
         assert session.process(frames[9]).source == 'model'
         if hasattr(os, 'SCHED_IDLE'):  # Linux: the trainer runs on CPU time nothing else wants
             assert os.sched_getscheduler(process.pid) == os.SCHED_IDLE
@@ -279,13 +277,13 @@ def test_one_training_process_trains_one_reference_after_another(frames):
 
 NODE_WITH_A_TRAINER = """
 import time
-from tadf_ros.model.background import BackgroundSchedule
+from tadf_ros.model.background import TrainingSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 if __name__ == '__main__':
-    session = DeformationSession(SessionConfig(schedule=BackgroundSchedule(nice=0)), print)
-    while session.background._process.pid is None:
+    session = DeformationSession(SessionConfig(schedule=TrainingSchedule(nice=0)), print)
+    while session.background._worker.pid is None:
         time.sleep(0.05)
-    print(session.background._process.pid, flush=True)
+    print(session.background._worker.pid, flush=True)
     time.sleep(600)
 """
 
@@ -350,8 +348,8 @@ def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
     session, _ = _session(agreement_m=1.0)
     try:
         _feed_until_model_ready(session, frames)
+        iteration = session.background.progress.iteration  # the checkpoint's is no lower
         path = session.save_checkpoint(tmp_path / 'session.pt')
-        iteration = session.background.trainer.iteration
     finally:
         session.stop_training()
     resumed, errors = _session(agreement_m=1.0)

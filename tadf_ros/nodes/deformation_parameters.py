@@ -11,7 +11,7 @@ from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH
 from tadf_ros.geometry.frame_fit import FitConfig
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig
-from tadf_ros.model.background import BackgroundSchedule
+from tadf_ros.model.background import TrainingSchedule
 from tadf_ros.pipeline.session import SessionConfig
 from tadf_ros.ros.inputs import (
     DEPTH_TRANSPORT_PARAMETERS,
@@ -355,7 +355,7 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
 
 
 def session_config(values: dict[str, Any]) -> SessionConfig:
-    schedule = BackgroundSchedule(
+    schedule = TrainingSchedule(
         iterations_per_frame=values['model.iterations_per_frame'],
         takeover_iterations=values['model.takeover_iterations'],
         mesh_every=values['mesh.refresh_iterations'],

@@ -25,9 +25,13 @@ from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
-from tadf_ros.model.background import BackgroundSchedule, BackgroundTrainer
+from tadf_ros.model.background import (
+    BackgroundTraining,
+    CheckpointSource,
+    ReferenceSource,
+    TrainingSchedule,
+)
 from tadf_ros.model.query import surface_search
-from tadf_ros.model.training_process import CheckpointSource, ReferenceSource, TrainingProcess
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.takeover import TakeoverGate
 
@@ -50,7 +54,7 @@ class SessionConfig:
     depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX
     model_enabled: bool = True  # False: the direct estimate only
     model: TADFConfig = field(default_factory=TADFConfig)
-    schedule: BackgroundSchedule = field(default_factory=BackgroundSchedule)
+    schedule: TrainingSchedule = field(default_factory=TrainingSchedule)
     training_process: bool = True  # train in a child process (False: a thread of this one)
     # the model replaces the direct estimate once its median difference from it (on the
     # points both know) is at most this, after schedule.takeover_iterations, and hands back
@@ -152,10 +156,10 @@ class DeformationSession:
         self.config = config
         self._on_training_error = on_training_error
         self.reference: Reference | None = None
-        self.background: BackgroundTrainer | TrainingProcess | None = None
-        if config.model_enabled and config.training_process:
+        self.background: BackgroundTraining | None = None
+        if config.model_enabled:
             # started now, so that its start is over before the first frame
-            self.background = TrainingProcess(config.schedule, on_training_error)
+            self.background = self._new_training()
         self._mesh_in_use: tuple | None = None
         self._gate = TakeoverGate(config.takeover_window_frames)
         self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
@@ -167,10 +171,10 @@ class DeformationSession:
         self._deformation_since_ns: int | None = None
 
     def wait_for_trainer(self, timeout_s: float) -> bool:
-        """Wait until the trainer process is up (its start takes a core for a second or two
-        on a CPU: better before the first frame than during it); True when it is, or there
-        is none."""
-        if isinstance(self.background, TrainingProcess):
+        """Wait until the trainer is up (a process's start takes a core for a second or two on
+        a CPU: better before the first frame than during it); True when it is, or there is
+        none."""
+        if self.background is not None:
             return self.background.started.wait(timeout_s)
         return True
 
@@ -258,8 +262,6 @@ class DeformationSession:
         return path
 
     def _start_reference(self, frame: InputFrame) -> None:
-        if not isinstance(self.background, TrainingProcess):
-            self.stop_training(wait=False)
         config, intrinsics = self.config, frame.intrinsics
         height, width = frame.shape
         uv = regular_query_grid(width, height, config.points_stride_px)
@@ -291,29 +293,28 @@ class DeformationSession:
         self._surface = None
         self._surface_since_ns = self._deformation_since_ns = None
         if config.model_enabled:
-            model_config, stamp_ns = config.model, frame.stamp_ns
-            depth_m, excluded = frame.depth_m, frame.excluded
+            source = ReferenceSource(
+                config.model, intrinsics, frame.depth_m, frame.stamp_ns, frame.excluded
+            )
+            self._train(source, config.model, intrinsics, x_ref)
 
-            source = ReferenceSource(model_config, intrinsics, depth_m, stamp_ns, excluded)
-            if config.training_process:
-                self._train_in_process(source, model_config, intrinsics, x_ref)
-            else:
-                self.background = BackgroundTrainer(
-                    source.build, config.schedule, x_ref, self._on_training_error
-                )
+    def _new_training(self) -> BackgroundTraining:
+        return BackgroundTraining(
+            self.config.schedule, self._on_training_error, self.config.training_process
+        )
 
-    def _train_in_process(
+    def _train(
         self,
         source: ReferenceSource | CheckpointSource,
         model_config: TADFConfig,
         intrinsics: CameraIntrinsics,
         x_ref: np.ndarray,
     ) -> None:
-        """The trainer process takes the new reference; one is started when there is none
-        (or the last one gave up)."""
-        if not (isinstance(self.background, TrainingProcess) and self.background.running):
+        """The trainer takes the new reference; one is started when there is none (or the
+        last one gave up)."""
+        if self.background is None or not self.background.running:
             self.stop_training(wait=False)
-            self.background = TrainingProcess(self.config.schedule, self._on_training_error)
+            self.background = self._new_training()
         self.background.new_reference(source, model_config, intrinsics, x_ref)
 
     def _fitter(
@@ -511,18 +512,12 @@ class DeformationSession:
         )
         if 'camera_pose' in extras:
             self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
-        if self.config.training_process:
-            self._train_in_process(
-                CheckpointSource(path, self.config.model.trainer.device),
-                trainer.config,
-                trainer.intrinsics,
-                x_ref,
-            )
-        else:
-            self.stop_training(wait=False)
-            self.background = BackgroundTrainer(
-                lambda: trainer, self.config.schedule, x_ref, self._on_training_error
-            )
+        self._train(
+            CheckpointSource(path, self.config.model.trainer.device),
+            trainer.config,
+            trainer.intrinsics,
+            x_ref,
+        )
         if trainer.iteration >= self.config.schedule.takeover_iterations:
             self.background.query = trainer.query().frozen_copy()
         return trainer.iteration
