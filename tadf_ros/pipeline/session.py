@@ -147,6 +147,31 @@ class SessionStatistics:
     model_parts: str = 'none'  # what of the model the estimate uses ('surface+deformation')
     model_surface_since_ns: int | None = None
     model_deformation_since_ns: int | None = None
+    frames_without_depth: int = 0  # estimated from the tracks alone
+    training_frames_left_out: int = 0  # the trainer's queue was full
+
+    def diagnostic_values(self) -> dict[str, str | int]:
+        """The statistics as the deformation node's diagnostic values (mm, s)."""
+        return {
+            'estimate_source': self.source,
+            'model_parts': self.model_parts,
+            'model_surface_since_stamp': _stamp_text(self.model_surface_since_ns),
+            'model_deformation_since_stamp': _stamp_text(self.model_deformation_since_ns),
+            'frames_without_depth': self.frames_without_depth,
+            'max_displacement_mm': f'{self.max_displacement_m * 1e3:.2f}',
+            'model_direct_difference_mm': f'{self.model_direct_difference_m * 1e3:.2f}',
+            'model_track_difference_px': f'{self.model_track_difference_px:.2f}',
+            'model_iterations': self.model_iterations,
+            'training_iterations_per_s': f'{self.iterations_per_second:.2f}',
+            'training_frames_left_out': self.training_frames_left_out,
+            'loss': f'{self.loss:.5f}',
+            'buffer_fill': self.buffer_fill,
+            'mesh_source': self.mesh_source,
+        }
+
+
+def _stamp_text(stamp_ns: int | None) -> str:
+    return '' if stamp_ns is None else f'{stamp_ns / 1e9:.9f}'
 
 
 class DeformationSession:
@@ -534,8 +559,10 @@ class DeformationSession:
             model_parts=self._last_parts,
             model_surface_since_ns=self._surface_since_ns,
             model_deformation_since_ns=self._deformation_since_ns,
+            frames_without_depth=self.frames_without_depth,
         )
         if background is not None:
+            statistics.training_frames_left_out = background.frames_left_out
             progress = background.progress
             statistics.iterations_per_second = background.iterations_per_second
             statistics.model_iterations = progress.iteration
