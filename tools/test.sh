@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The project's test command (what .ci/run runs): install (tools/install.sh), lint (ruff check)
-# and format check (ruff format --check), the full pytest suite (real nodes over DDS, real bags;
+# The project's test command (what .ci/run runs): install (tools/install.sh), lint (ruff check),
+# format check (ruff format --check), types of the ROS-free core (mypy, setup.cfg), the full
+# pytest suite (real nodes over DDS, real bags;
 # about 11 minutes on 2 cores), then a user's non-editable install with a short demo
 # (tools/check_install.sh). Stops at the first failure.
 # Fast tier while developing (about 35 s): .venv/bin/python -m pytest -m "not ros and not slow"
@@ -9,5 +10,6 @@ cd "$(dirname "$0")/.."
 bash tools/install.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+.venv/bin/mypy
 .venv/bin/python -m pytest -q test "$@"
 bash tools/check_install.sh

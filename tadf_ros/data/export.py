@@ -40,17 +40,18 @@ class DeformationExport:
     def save(self, path: Path | str) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            path,
-            uv=self.uv.astype(np.float32),
-            x_ref=self.x_ref.astype(np.float32),
-            frame_index=self.frame_index.astype(np.int32),
-            stamp_ns=self.stamp_ns.astype(np.int64),
-            delta=self.delta.astype(np.float32),
-            method=np.array(self.method),
-            causal=np.array(bool(self.causal)),
-            **({} if self.sigma is None else {'sigma': self.sigma.astype(np.float32)}),
-        )
+        arrays: dict[str, np.ndarray] = {
+            'uv': self.uv.astype(np.float32),
+            'x_ref': self.x_ref.astype(np.float32),
+            'frame_index': self.frame_index.astype(np.int32),
+            'stamp_ns': self.stamp_ns.astype(np.int64),
+            'delta': self.delta.astype(np.float32),
+            'method': np.array(self.method),
+            'causal': np.array(bool(self.causal)),
+        }
+        if self.sigma is not None:
+            arrays['sigma'] = self.sigma.astype(np.float32)
+        np.savez(path, allow_pickle=False, **arrays)
         return path
 
     @classmethod

@@ -4,6 +4,7 @@ that frame measures there?"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -90,7 +91,7 @@ class ConsistencyScores:
 def consistency_scores(
     reference_rgb: np.ndarray,
     frames_rgb: list[np.ndarray],
-    depths_m: list[np.ndarray | None],
+    depths_m: Sequence[np.ndarray | None],
     uv: np.ndarray,
     x_ref: np.ndarray,
     delta: np.ndarray,

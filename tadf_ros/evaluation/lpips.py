@@ -61,6 +61,9 @@ class _Linear(nn.Module):
 
 
 class LPIPS(nn.Module):
+    shift: torch.Tensor  # buffers
+    scale: torch.Tensor
+
     def __init__(self) -> None:
         super().__init__()
         self.register_buffer('shift', torch.tensor([-0.030, -0.088, -0.188]).view(1, 3, 1, 1))
@@ -87,7 +90,7 @@ class LPIPS(nn.Module):
     def forward(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
         """Distances (B,) of images (B, 3, H, W) in [-1, 1]."""
         features = [self.net((image - self.shift) / self.scale) for image in (first, second)]
-        total = 0.0
+        total = torch.zeros((), device=first.device)
         for index, (a, b) in enumerate(zip(*features, strict=True)):
             a = a / (a.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
             b = b / (b.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)

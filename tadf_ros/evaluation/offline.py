@@ -84,7 +84,7 @@ class SequenceData:
     sequence: EndoNerfSequence
     frames: list
     fields: np.ndarray  # (T, H, W, 2) P̂
-    gt: dict | None
+    gt: dict[str, np.ndarray] | None
     stamps: np.ndarray
     tracks_forward_backward: ForwardBackward
     # each frame's depth as measured (the frames' own have their small holes filled): what
@@ -155,7 +155,7 @@ class SequenceData:
         fields = np.stack([result.dense_displacement for result in results])
         ends = [TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1])]
         consistency = forward_backward(
-            [f.rgb for f in frames], [f.tool_mask for f in frames], *ends, backend()
+            [f.rgb for f in frames], [f.tool_mask for f in frames], ends[0], ends[1], backend()
         )
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(
@@ -243,6 +243,7 @@ def _train(
 
 
 def _quick_error(trainer: Trainer, data: SequenceData, uv: np.ndarray, x_ref: np.ndarray) -> dict:
+    assert data.gt is not None  # scored only with ground truth
     true = ground_truth_at_pixels(data.gt, uv).deformation
     frames = range(1, len(data.frames), max(1, len(data.frames) // 10))
     estimated = np.stack(
@@ -259,7 +260,7 @@ def _vision_metrics(
         from tadf_ros.evaluation.lpips import LPIPS
 
         lpips = LPIPS.from_file(lpips_weights)
-    scores = {'psnr': [], 'ssim': [], 'lpips': []}
+    scores: dict[str, list[float]] = {'psnr': [], 'ssim': [], 'lpips': []}
     for index in (i for i in range(len(data.frames)) if is_test_frame(i)):
         frame = data.frames[index]
         rendered, _ = trainer.render(int(data.stamps[index]), data.fields[index], scale)

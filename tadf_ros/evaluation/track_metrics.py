@@ -70,7 +70,8 @@ def forward_backward(
     of ``frames_rgb``; ``backend`` (a fresh one, configured as forward) tracks ``last``'s points
     back through the frames before it."""
     frames = len(frames_rgb)
-    nothing = ForwardBackward(*[float('nan')] * 4, 0, frames)
+    nan = float('nan')
+    nothing = ForwardBackward(nan, nan, nan, nan, 0, frames)
     if frames < 2:
         return nothing
     states = dict(backend.start(frames_rgb[-1], last.points, excluded[-1]))

@@ -28,14 +28,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 import torch
 
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
-from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.config import Device, TADFConfig
 from tadf_ros.model.frame_buffer import TrainingFrame, training_frame
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.query import DeformationQuery
@@ -130,7 +130,7 @@ class CheckpointSource:
     """A trainer resumed from a checkpoint file."""
 
     path: Path
-    device: str
+    device: Device
 
     def build(self) -> Trainer:
         return Trainer.load(self.path, device=self.device)
@@ -247,6 +247,21 @@ class MessageQueue(Protocol):
     def get_nowait(self) -> object: ...
 
 
+class Worker(Protocol):
+    """What the owner calls of its worker (a multiprocessing.Process has it all)."""
+
+    @property
+    def exitcode(self) -> int | None: ...
+
+    def start(self) -> None: ...
+
+    def is_alive(self) -> bool: ...
+
+    def join(self, timeout: float | None = None) -> None: ...
+
+    def kill(self) -> None: ...
+
+
 @dataclass(frozen=True)
 class Channels:
     frames: MessageQueue
@@ -309,6 +324,7 @@ def _first_job(channels: Channels) -> TrainingJob | None:
             return None
         if isinstance(command, NewJob):
             return command.job
+        assert isinstance(command, SaveRequest)
         channels.results.put(SaveDone(command.request, 'there is no reference to save yet'))
     return None
 
@@ -398,6 +414,7 @@ class JobLoop:
                 return True, None
             if isinstance(command, NewJob):
                 return True, command.job
+            assert isinstance(command, SaveRequest)
             try:
                 trainer.save(command.path, extras=command.extras)
                 results.put(SaveDone(command.request, None))
@@ -441,11 +458,21 @@ class JobLoop:
 
 
 # the owner ------------------------------------------------------------------------------------
-class _ThreadWorker:
-    """run_training in a thread, with the few calls of a multiprocessing.Process the owner
-    makes (a thread cannot be killed: it is a daemon, and ends with its process)."""
+@dataclass(frozen=True)
+class _Reference:
+    """What the owner keeps of the reference being trained."""
 
-    pid = None
+    source: ReferenceSource | CheckpointSource
+    config: TADFConfig
+    intrinsics: CameraIntrinsics  # of the full-resolution frames
+    small: CameraIntrinsics  # of the training resolution
+    points_m: np.ndarray  # the points meshes are cut around
+
+
+class _ThreadWorker:
+    """run_training in a thread, as a Worker (a thread cannot be killed: it is a daemon, and
+    ends with its process)."""
+
     exitcode = None
 
     def __init__(self, args: tuple) -> None:
@@ -491,11 +518,7 @@ class BackgroundTraining:
         self._running = True
         self._lock = threading.Lock()  # the reference's state against the reader's updates
         self._generation = -1
-        self._source: ReferenceSource | CheckpointSource | None = None
-        self._config: TADFConfig | None = None
-        self._intrinsics: CameraIntrinsics | None = None
-        self._small: CameraIntrinsics | None = None
-        self._reference_points = np.zeros((0, 3))
+        self._reference: _Reference | None = None
         self._clear_reference_state(max_frames=0)
         self._new_worker(None)
         # the worker starts in the reader thread: a process takes until its interpreter is up,
@@ -514,19 +537,22 @@ class BackgroundTraining:
         self._last_snapshot: Snapshot | None = None
 
     def _job(self) -> TrainingJob | None:
-        if self._source is None:
+        reference = self._reference
+        if reference is None:
             return None
         return TrainingJob(
-            self._generation, self._source, self._reference_points, self._last_snapshot
+            self._generation, reference.source, reference.points_m, self._last_snapshot
         )
 
     def _new_worker(self, job: TrainingJob | None) -> None:
+        self._worker: Worker
         if self._in_process:
             context = self._context
-            channels = Channels(context.Queue(FRAME_QUEUE_SIZE), context.Queue(), context.Queue())
-            for unread in (channels.frames, channels.commands):
+            frames, commands = context.Queue(FRAME_QUEUE_SIZE), context.Queue()
+            for unread in (frames, commands):
                 # what a stopped or dead worker never read must not hold this process at exit
                 unread.cancel_join_thread()
+            channels = Channels(frames, commands, context.Queue())
             args = (job, self.schedule, channels, self.schedule.idle_policy)
             self._worker = context.Process(
                 target=run_training, name='tadf-trainer', daemon=True, args=args
@@ -549,13 +575,12 @@ class BackgroundTraining:
         reference_points_m: np.ndarray,
     ) -> None:
         """Train a new reference from now on, in the same worker; never waits."""
+        small = scaled_intrinsics(intrinsics, config.trainer.train_scale)
         with self._lock:
             self._generation += 1
-            self._source, self._config, self._intrinsics = source, config, intrinsics
-            self._small = scaled_intrinsics(intrinsics, config.trainer.train_scale)
-            self._reference_points = reference_points_m
+            self._reference = _Reference(source, config, intrinsics, small, reference_points_m)
             self._clear_reference_state(config.trainer.max_frames)
-            job = self._job()
+            job = TrainingJob(self._generation, source, reference_points_m)
         self._channels.commands.put(NewJob(job))
 
     def add_frame(
@@ -567,10 +592,11 @@ class BackgroundTraining:
         displacement_px: np.ndarray | None,
     ) -> None:
         """Queue a frame for training (reduced here); never waits."""
-        if self._source is None:
+        reference = self._reference
+        if reference is None:
             raise RuntimeError('add_frame before new_reference')
         frame = training_frame(
-            rgb, depth_m, excluded, displacement_px, self._intrinsics, self._small
+            rgb, depth_m, excluded, displacement_px, reference.intrinsics, reference.small
         )
         try:
             self._channels.frames.put_nowait(QueuedFrame(self._generation, int(stamp_ns), frame))
@@ -580,7 +606,7 @@ class BackgroundTraining:
     def save(self, path: Path, extras: dict, timeout: float) -> None:
         """Have the worker write a checkpoint between two steps; raises CheckpointError on
         failure."""
-        done, answer = threading.Event(), []
+        done, answer = threading.Event(), list[str | None]()
         with self._lock:
             request, self._next_request = self._next_request, self._next_request + 1
             self._saves[request] = (done, answer, Path(path))
@@ -608,7 +634,7 @@ class BackgroundTraining:
         self._worker.start()
         while self._running:
             try:
-                message = self._channels.results.get(timeout=0.5)
+                message = cast(Result, self._channels.results.get(timeout=0.5))
             except queue.Empty:
                 if self._running and not self._worker.is_alive():
                     self._worker_died(f'the trainer exited with code {self._worker.exitcode}')
@@ -652,7 +678,10 @@ class BackgroundTraining:
                     setattr(self, name, value)
 
     def _progress(self, step: StepDone) -> None:
-        max_frames = self._config.trainer.max_frames if self._config is not None else 0
+        reference = self._reference
+        if reference is None:
+            return
+        max_frames = reference.config.trainer.max_frames
         values: dict[str, object] = {
             'progress': TrainingProgress(step.iteration, step.loss, step.frame_count, max_frames)
         }
@@ -660,11 +689,13 @@ class BackgroundTraining:
             values['iterations_per_second'] = step.iterations_per_second
         if step.snapshot is not None and self._ready is not None:
             values['_last_snapshot'] = step.snapshot
-            values['query'] = self._snapshot_query(step.snapshot, self._ready)
+            values['query'] = self._snapshot_query(step.snapshot, self._ready, reference)
         self._update(step.generation, **values)
 
-    def _snapshot_query(self, snapshot: Snapshot, ready: JobReady) -> DeformationQuery:
-        config = self._config
+    def _snapshot_query(
+        self, snapshot: Snapshot, ready: JobReady, reference: _Reference
+    ) -> DeformationQuery:
+        config = reference.config
         model = TADFModel(config)
         model.load_state_dict({k: torch.from_numpy(v) for k, v in snapshot.weights.items()})
         model.eval()
@@ -674,7 +705,7 @@ class BackgroundTraining:
         return DeformationQuery(
             model,
             SceneNormalisation(np.asarray(ready.center), ready.scale),
-            self._intrinsics,
+            reference.intrinsics,
             ready.reference_stamp_ns,
             trainer.time_scale_s,
             trainer.noise_fraction,

@@ -10,6 +10,8 @@ import yaml
 
 from tadf_ros.errors import ConfigError
 
+Device = Literal['auto', 'cpu', 'cuda']
+
 
 @dataclass
 class DeformationConfig:
@@ -84,7 +86,7 @@ class TrainerConfig:
     time_scale_s: float = 10.0  # seconds of input per unit of normalised time
     noise_fraction: float = 0.0  # "w/ noise": share of x_o cleared at random
     seed: int = 0
-    device: Literal['auto', 'cpu', 'cuda'] = 'auto'
+    device: Device = 'auto'
     max_frames: int = 200  # bounded frame buffer of the incremental trainer
 
 

@@ -13,6 +13,7 @@ from tadf_ros.model.config import DeformationConfig, RadianceConfig, SDFConfig
 
 
 class FrequencyEncoding(nn.Module):
+    scales: torch.Tensor  # a buffer
     """[x, sin(2^k π x), cos(2^k π x)] for k < frequencies (EndoSurf/NeRF positional encoding)."""
 
     def __init__(self, in_features: int, frequencies: int) -> None:
@@ -69,8 +70,10 @@ class DeformationField(nn.Module):
             self.tracks = FrequencyEncoding(2, config.track_frequencies)
             features += self.tracks.out_features
         self.network = mlp(features, config.width, config.depth, 3)
-        nn.init.zeros_(self.network[-1].weight)
-        nn.init.zeros_(self.network[-1].bias)
+        output = self.network[-1]
+        assert isinstance(output, nn.Linear)
+        nn.init.zeros_(output.weight)
+        nn.init.zeros_(output.bias)
 
     def forward(
         self, x_o: torch.Tensor, time: torch.Tensor, tracks: torch.Tensor | None
@@ -129,6 +132,7 @@ class RadianceField(nn.Module):
     def __init__(self, config: RadianceConfig, feature_size: int) -> None:
         super().__init__()
         self.direction = FrequencyEncoding(3, config.direction_frequencies)
+        self.position: TriPlaneEncoding | FrequencyEncoding
         if config.position_encoding == 'planes':
             self.position = TriPlaneEncoding(config.plane_resolution, config.plane_channels)
         elif config.position_encoding == 'frequency':

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -309,9 +310,9 @@ class FrameBuffer:
             ) from None
 
     @property
-    def replacement_state(self) -> dict:
+    def replacement_state(self) -> dict[str, Any]:
         """The state of the random choice of frames to replace (kept with or without frames)."""
-        return self._replacement.bit_generator.state
+        return dict(self._replacement.bit_generator.state)
 
     @replacement_state.setter
     def replacement_state(self, state: dict) -> None:

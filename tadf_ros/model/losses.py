@@ -19,6 +19,8 @@ def track_loss(model: TADFModel, pairs: TrackPairs, rays: RayBatch) -> torch.Ten
     A tracked pixel without measured depth is taken at the depth the model gives the point."""
     x_now = pairs.x_now
     unmeasured = ~torch.isfinite(x_now).all(-1)
+    if rays.lookup is None:
+        raise ValueError('the track loss needs the rays of a buffer with displacement fields')
     if unmeasured.any():
         x_now = x_now.clone()
         x_now[unmeasured] = _on_tracked_ray_at_model_depth(model, pairs, rays.lookup, unmeasured)
@@ -63,6 +65,8 @@ def training_losses(
     output = model.render(
         rays, near, far, randomise=True, generator=generator, noise_fraction=noise_fraction
     )
+    if rays.color is None:
+        raise ValueError('training rays carry their observed colour')
     known = torch.isfinite(rays.depth)
     losses = {'color': (output.color - rays.color).abs().mean()}
     zero = output.color.sum() * 0

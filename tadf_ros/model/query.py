@@ -132,9 +132,14 @@ class DeformationQuery:
         (SDF sign change, canonical points at the reference time), NaN where it does not
         between ``near_m`` and ``far_m`` (depths). For points the depth map does not cover."""
         device, k, scale = self.device, self.intrinsics, self.normalisation.scale
-        uv = torch.as_tensor(np.asarray(uv, np.float32), device=device)
+        pixels = torch.as_tensor(np.asarray(uv, np.float32), device=device)
         directions = torch.stack(
-            [(uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy, torch.ones_like(uv[:, 0])], -1
+            [
+                (pixels[:, 0] - k.cx) / k.fx,
+                (pixels[:, 1] - k.cy) / k.fy,
+                torch.ones_like(pixels[:, 0]),
+            ],
+            -1,
         )
         origin = torch.as_tensor(
             -self.normalisation.center / scale, dtype=torch.float32, device=device

@@ -17,7 +17,7 @@ from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError, TadfError, TrainingError
 from tadf_ros.geometry.pinhole import depth_to_points
 from tadf_ros.model.checkpoint import TrainerCheckpoint, load_checkpoint, save_checkpoint
-from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.config import Device, TADFConfig
 from tadf_ros.model.frame_buffer import FrameBuffer, TrainingFrame, training_frame
 from tadf_ros.model.losses import training_losses
 from tadf_ros.model.mesh_extraction import reference_mesh
@@ -311,7 +311,7 @@ class Trainer:
         return save_checkpoint(self.checkpoint(include_frames, extras), path)
 
     @classmethod
-    def load(cls, path: Path | str, device: str | None = None) -> Trainer:
+    def load(cls, path: Path | str, device: Device | None = None) -> Trainer:
         state = load_checkpoint(path)
         try:
             config = TADFConfig.from_dict(state.config)

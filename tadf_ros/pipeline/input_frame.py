@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -25,3 +26,24 @@ class InputFrame:
     @property
     def shape(self) -> tuple[int, int]:
         return self.rgb.shape[:2]
+
+    @property
+    def camera(self) -> CameraIntrinsics:
+        """The left intrinsics; InputError where the frame has none."""
+        if self.intrinsics is None:
+            raise InputError('camera_info', 'the frame has no camera_info')
+        return self.intrinsics
+
+    @property
+    def depth(self) -> np.ndarray:
+        """The depth (m); InputError where the frame has none."""
+        if self.depth_m is None:
+            raise InputError('depth_invalid', 'the frame has no depth')
+        return self.depth_m
+
+    @property
+    def tracks(self) -> np.ndarray:
+        """The displacement P̂_t (px); InputError where the frame has none."""
+        if self.displacement is None:
+            raise InputError('displacement', 'the frame has no displacement')
+        return self.displacement

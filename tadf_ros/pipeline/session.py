@@ -31,12 +31,13 @@ from tadf_ros.model.background import (
     ReferenceSource,
     TrainingSchedule,
 )
-from tadf_ros.model.query import surface_search
+from tadf_ros.model.query import DeformationQuery, surface_search
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.takeover import TakeoverGate
 
 EstimateSource = Literal['fit', 'direct', 'model']
 Estimator = Literal['fit', 'direct']
+MeshSource = Literal['depth', 'sdf']
 # points checked against the measured reference depth before the model's surface is used
 SURFACE_CHECK_POINTS = 256
 
@@ -89,17 +90,18 @@ class Reference:
     excluded_points: np.ndarray  # (N,) on an excluded pixel (an instrument) of the reference
     neighbourhood: NeighbourhoodCheck  # of the direct estimate, over ``uv``
     fitter: FrameFitter | None = None  # the live fit (estimator 'fit')
-    mesh: MeshColouring | None = None
-    published_mesh: MeshColouring | None = None  # decimated to at most max_triangles
-    mesh_source: Literal['depth', 'sdf'] = 'depth'
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
+    # set by set_mesh before the reference is in use
+    mesh: MeshColouring = field(init=False)
+    published_mesh: MeshColouring = field(init=False)  # decimated to at most max_triangles
+    mesh_source: MeshSource = field(init=False)
 
     def set_mesh(
         self,
         vertices: np.ndarray,
         faces: np.ndarray,
         max_triangles: int,
-        source: Literal['depth', 'sdf'],
+        source: MeshSource,
     ) -> None:
         self.mesh = MeshColouring(vertices, faces, self.x_ref)
         small_vertices, small_faces = decimated(vertices, faces, max_triangles)
@@ -187,7 +189,9 @@ class DeformationSession:
             self.background = self._new_training()
         self._mesh_in_use: tuple | None = None
         self._gate = TakeoverGate(config.takeover_window_frames)
-        self._surface: tuple[object, np.ndarray] | None = None  # (query, x_ref filled by it)
+        self._surface: tuple[DeformationQuery, np.ndarray] | None = (
+            None  # (query, x_ref filled by it)
+        )
         self._last_source = 'none'
         self._last_parts = 'none'
         self._last_max_m = 0.0
@@ -207,14 +211,17 @@ class DeformationSession:
     def with_depth(self, frame: InputFrame) -> InputFrame:
         """The frame with the depth the configuration asks for (stereo matching or as given),
         its small holes filled."""
-        depth = frame.depth_m
-        if self.config.depth_source == 'stereo':
+        if self.config.depth_source != 'stereo':
+            depth = frame.depth
+        else:
             if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
                 raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
+            if frame.right_rgb is None:
+                raise InputError('right_image', 'the frame has no right image')
             depth = stereo_depth(
                 frame.rgb,
                 frame.right_rgb,
-                frame.intrinsics,
+                frame.camera,
                 frame.right_intrinsics.baseline_m,
                 self.config.stereo,
             )
@@ -234,14 +241,14 @@ class DeformationSession:
             except InputError:
                 self.reference = None
                 raise
-        reference = self.reference
+        reference = self._current
         if frame.shape != reference.shape:
             raise InputError(
                 'size_mismatch',
                 f'frame is {frame.shape[1]} x {frame.shape[0]}, '
                 f'the reference {reference.shape[1]} x {reference.shape[0]}',
             )
-        if not np.isfinite(frame.depth_m[~frame.excluded]).any():
+        if not np.isfinite(frame.depth[~frame.excluded]).any():
             if reference.fitter is None:
                 raise InputError('depth_invalid', 'depth holds no valid value on tissue')
             self.frames_without_depth += 1  # the fit goes on from the tracks alone
@@ -267,7 +274,7 @@ class DeformationSession:
         self._last_parts = '+'.join(model_parts) or 'none'
         if self.background is not None:
             self.background.add_frame(
-                frame.stamp_ns, frame.rgb, frame.depth_m, frame.excluded, frame.displacement
+                frame.stamp_ns, frame.rgb, frame.depth, frame.excluded, frame.displacement
             )
         return estimate
 
@@ -277,9 +284,10 @@ class DeformationSession:
         if self.config.ply_dir is None:
             return None
         path = self.config.ply_dir / f'mesh_{estimate.stamp_ns}.ply'
-        vertices, colours = self.reference.mesh.deformed(estimate.delta, estimate.camera_motion)
+        mesh = self._current.mesh
+        vertices, colours = mesh.deformed(estimate.delta, estimate.camera_motion)
         try:
-            export_ply(path, vertices, self.reference.mesh.faces, colours)
+            export_ply(path, vertices, mesh.faces, colours)
         except OSError as error:
             with contextlib.suppress(OSError):
                 path.unlink(missing_ok=True)  # a partial file from a full disk
@@ -287,10 +295,10 @@ class DeformationSession:
         return path
 
     def _start_reference(self, frame: InputFrame) -> None:
-        config, intrinsics = self.config, frame.intrinsics
+        config, intrinsics = self.config, frame.camera
         height, width = frame.shape
         uv = regular_query_grid(width, height, config.points_stride_px)
-        depth = frame.depth_m.copy()
+        depth = frame.depth.copy()
         depth[frame.excluded] = np.nan
         x_ref = reference_points(
             uv, depth, intrinsics, depth_radius_px=config.direct_depth_radius_px
@@ -300,7 +308,7 @@ class DeformationSession:
         vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
         column, row = nearest_pixel(uv, width, height)
         excluded_points = frame.excluded[row, column]
-        self.reference = Reference(
+        reference = Reference(
             frame.stamp_ns,
             frame.frame_id,
             frame.shape,
@@ -310,16 +318,17 @@ class DeformationSession:
             excluded_points,
             self._neighbourhood(uv),
             self._fitter(uv, x_ref, depth, excluded_points, intrinsics),
+            frame.camera_pose,
         )
-        self.reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
-        self.reference.camera_pose = frame.camera_pose
+        reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
+        self.reference = reference  # whole: the node's diagnostics read it meanwhile
         self._mesh_in_use = None
         self._gate.reset()
         self._surface = None
         self._surface_since_ns = self._deformation_since_ns = None
         if config.model_enabled:
             source = ReferenceSource(
-                config.model, intrinsics, frame.depth_m, frame.stamp_ns, frame.excluded
+                config.model, intrinsics, frame.depth, frame.stamp_ns, frame.excluded
             )
             self._train(source, config.model, intrinsics, x_ref)
 
@@ -334,13 +343,15 @@ class DeformationSession:
         model_config: TADFConfig,
         intrinsics: CameraIntrinsics,
         x_ref: np.ndarray,
-    ) -> None:
+    ) -> BackgroundTraining:
         """The trainer takes the new reference; one is started when there is none (or the
         last one gave up)."""
-        if self.background is None or not self.background.running:
+        training = self.background
+        if training is None or not training.running:
             self.stop_training(wait=False)
-            self.background = self._new_training()
-        self.background.new_reference(source, model_config, intrinsics, x_ref)
+            training = self.background = self._new_training()
+        training.new_reference(source, model_config, intrinsics, x_ref)
+        return training
 
     def _fitter(
         self,
@@ -365,22 +376,23 @@ class DeformationSession:
         the model's surface in the fit once it agrees with the measured reference depth, and
         the model's deformation once it has trained enough and agrees with the live estimate
         (and while it keeps agreeing)."""
-        reference = self.reference
+        reference = self._current
         query = self.background.query if self.background is not None else None
         fitter = reference.fitter
+        source: EstimateSource
         if fitter is not None:
             if query is not None:
                 self._adopt_surface(query, frame.stamp_ns)
-            fitted = fitter.fit(frame.displacement, frame.depth_m, frame.excluded)
+            fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded)
             live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
         else:
             live = reference.neighbourhood(
                 direct_deformation(
                     reference.uv,
                     reference.x_ref,
-                    frame.displacement,
-                    frame.depth_m,
-                    frame.intrinsics,
+                    frame.tracks,
+                    frame.depth,
+                    frame.camera,
                     frame.excluded,
                     depth_radius_px=self.config.direct_depth_radius_px,
                 )
@@ -390,7 +402,7 @@ class DeformationSession:
         if query is None:
             return live, x_live, source, sigma, parts
         x_model = x_live if fitter is not None else self._model_reference(query)
-        model = query.deformation(x_model, frame.stamp_ns, frame.displacement)
+        model = query.deformation(x_model, frame.stamp_ns, frame.tracks)
         both = np.isfinite(live).all(axis=1) & np.isfinite(model).all(axis=1)
         difference_m, off_track_px = float('inf'), None
         if both.any():
@@ -399,8 +411,8 @@ class DeformationSession:
             off_track_px = float(
                 np.nanmedian(
                     np.linalg.norm(
-                        project(x_model[both] + model[both], frame.intrinsics)
-                        - project(x_live[both] + live[both], frame.intrinsics),
+                        project(x_model[both] + model[both], frame.camera)
+                        - project(x_live[both] + live[both], frame.camera),
                         axis=1,
                     )
                 )
@@ -419,12 +431,12 @@ class DeformationSession:
         sigma = np.sqrt(sigma**2 + np.sum((model - live) ** 2, axis=1))
         return model, x_model, 'model', sigma, (*parts, 'deformation')
 
-    def _adopt_surface(self, query: object, stamp_ns: int) -> None:
+    def _adopt_surface(self, query: DeformationQuery, stamp_ns: int) -> None:
         """Once per model snapshot: where the model's reference surface agrees with the
         measured reference depth (median difference at most takeover_agreement_m on up to
         SURFACE_CHECK_POINTS measured points), the fit's points without measured depth start
         on it."""
-        reference = self.reference
+        reference = self._current
         if self._surface is not None and self._surface[0] is query:
             return
         self._surface = (query, reference.x_ref)
@@ -447,9 +459,16 @@ class DeformationSession:
             return
         filled = query.with_surface_points(reference.uv, reference.x_ref, reference.excluded_points)
         self._surface = (query, filled)
-        reference.fitter.use_surface(filled)
+        if reference.fitter is not None:
+            reference.fitter.use_surface(filled)
         if self._surface_since_ns is None and np.isfinite(filled[missing]).all(axis=1).any():
             self._surface_since_ns = stamp_ns
+
+    @property
+    def _current(self) -> Reference:
+        if self.reference is None:
+            raise RuntimeError('the session has no reference yet')
+        return self.reference
 
     @property
     def image_difference_px(self) -> float:
@@ -457,10 +476,10 @@ class DeformationSession:
         the image (px; NaN before a model)."""
         return self._gate.image_difference_px
 
-    def _model_reference(self, query: object) -> np.ndarray:
+    def _model_reference(self, query: DeformationQuery) -> np.ndarray:
         """The reference points, those without depth placed on the model's surface (once per
         model snapshot) where the configuration asks for it."""
-        reference = self.reference
+        reference = self._current
         if not self.config.fill_without_depth:
             return reference.x_ref
         if self._surface is None or self._surface[0] is not query:
@@ -477,11 +496,11 @@ class DeformationSession:
         mesh = self.background.mesh if self.background is not None else None
         if mesh is not None and self._gate.trusted and mesh is not self._mesh_in_use:
             self._mesh_in_use = mesh
-            self.reference.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
+            self._current.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
 
     # checkpoints -------------------------------------------------------------------------
     def _checkpoint_extras(self) -> dict:
-        reference = self.reference
+        reference = self._current
         return {
             'uv': reference.uv,
             'x_ref': reference.x_ref,
@@ -521,7 +540,10 @@ class DeformationSession:
         # checkpoints written before instruments were kept out of the fill have no such rows
         excluded = np.asarray(extras.get('excluded_points', np.zeros(len(uv), bool)), bool)
         depth_m = np.asarray(extras['depth_m'])
-        self.reference = Reference(
+        mesh_source = str(extras['mesh_source'])
+        if mesh_source not in ('depth', 'sdf'):
+            raise CheckpointError(f'{path} has an unknown mesh source {mesh_source!r}')
+        reference = Reference(
             int(extras['stamp_ns']),
             str(extras['frame_id']),
             tuple(extras['shape']),
@@ -532,19 +554,23 @@ class DeformationSession:
             self._neighbourhood(uv),
             self._fitter(uv, x_ref, depth_m, excluded, trainer.intrinsics),
         )
-        self.reference.set_mesh(
-            vertices, faces, self.config.mesh_max_triangles, str(extras['mesh_source'])
+        reference.set_mesh(
+            vertices,
+            faces,
+            self.config.mesh_max_triangles,
+            'sdf' if mesh_source == 'sdf' else 'depth',
         )
         if 'camera_pose' in extras:
-            self.reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
-        self._train(
+            reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
+        self.reference = reference
+        training = self._train(
             CheckpointSource(path, self.config.model.trainer.device),
             trainer.config,
             trainer.intrinsics,
             x_ref,
         )
         if trainer.iteration >= self.config.schedule.takeover_iterations:
-            self.background.query = trainer.query().frozen_copy()
+            training.query = trainer.query().frozen_copy()
         return trainer.iteration
 
     # state -------------------------------------------------------------------------------

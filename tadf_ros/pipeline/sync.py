@@ -90,6 +90,7 @@ class ApproximateTimeSync:
         if len(pivots) < self.jump_confirmations or not rising:
             return
         previous, held = self.last_emitted_ns, list(self._behind)
+        assert previous is not None  # held behind what was emitted
         self.counters.time_jumps_back += 1
         self.reset()
         if self.on_time_jump is not None:

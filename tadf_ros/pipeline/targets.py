@@ -93,7 +93,7 @@ class Targets:
 
     @staticmethod
     def _position(target: _Target, positions: np.ndarray) -> np.ndarray:
-        if target.neighbours is None:
+        if target.neighbours is None or target.weights is None or target.offsets is None:
             return np.full(3, np.nan)
         candidates = positions[target.neighbours] + target.offsets
         known = np.isfinite(candidates).all(axis=1)

@@ -33,21 +33,26 @@ class TrackingResult:
         return float(self.visible.mean()) if self.visible.size else 0.0
 
 
+@dataclass(frozen=True)
+class _GridReference:
+    densifier: Densifier
+    points: np.ndarray  # (rows * cols, 2) key points in the reference frame (px)
+    excluded: np.ndarray  # (H, W) the reference frame's excluded pixels
+
+
 class GridTracker:
     """Tracks a uniform key-point grid from the first frame (the reference) on."""
 
     def __init__(self, spec: GridSpec, backend: TrackerBackend) -> None:
         self.spec = spec
         self.backend = backend
-        self._densifier: Densifier | None = None
-        self._reference_points: np.ndarray | None = None
-        self._reference_excluded: np.ndarray | None = None
-        self._shape: tuple[int, int] | None = None
+        self._reference: _GridReference | None = None
+        self._shape: tuple[int, int] | None = None  # of the last reference, kept by reset
         self.frame_index = 0
 
     @property
     def has_reference(self) -> bool:
-        return self._reference_points is not None
+        return self._reference is not None
 
     @property
     def image_shape(self) -> tuple[int, int] | None:
@@ -55,7 +60,7 @@ class GridTracker:
 
     def reset(self) -> None:
         """The next frame becomes the reference."""
-        self._reference_points = None
+        self._reference = None
 
     def push(self, rgb: np.ndarray, excluded: np.ndarray | None = None) -> list[TrackingResult]:
         """Take a frame (the first one becomes the reference); returns the results that are
@@ -68,31 +73,36 @@ class GridTracker:
                 'size_mismatch',
                 f'mask is {excluded.shape[1]} x {excluded.shape[0]}, image is {width} x {height}',
             )
-        if self._reference_points is None:
+        reference = self._reference
+        if reference is None:
             u, v = self.spec.axes(width, height)
-            self._densifier = Densifier(u, v, width, height)
             uu, vv = np.meshgrid(u, v)
-            self._reference_points = np.stack([uu, vv], -1).reshape(-1, 2).astype(np.float32)
-            self._reference_excluded = excluded.copy()
+            reference = self._reference = _GridReference(
+                Densifier(u, v, width, height),
+                np.stack([uu, vv], -1).reshape(-1, 2).astype(np.float32),
+                excluded.copy(),
+            )
             self._shape = (height, width)
             self.frame_index = 0
-            ready = self.backend.start(rgb, self._reference_points, excluded)
+            ready = self.backend.start(rgb, reference.points, excluded)
         else:
-            if (height, width) != self._shape:
+            reference_height, reference_width = reference.excluded.shape
+            if (height, width) != (reference_height, reference_width):
                 raise InputError(
                     'size_mismatch',
                     f'image is {width} x {height}, the reference is '
-                    f'{self._shape[1]} x {self._shape[0]}',
+                    f'{reference_width} x {reference_height}',
                 )
             self.frame_index += 1
             ready = self.backend.track(rgb, excluded)
-        return [self._result(index, state) for index, state in ready]
+        return [self._result(reference, index, state) for index, state in ready]
 
     def flush(self) -> list[TrackingResult]:
         """Results of the frames a windowed backend still holds."""
-        if self._reference_points is None:
+        reference = self._reference
+        if reference is None:
             return []
-        return [self._result(index, state) for index, state in self.backend.flush()]
+        return [self._result(reference, index, state) for index, state in self.backend.flush()]
 
     def process(self, rgb: np.ndarray, excluded: np.ndarray | None = None) -> TrackingResult:
         """push() for a frame-by-frame backend: the result of this very frame."""
@@ -101,19 +111,21 @@ class GridTracker:
             raise ValueError('process() needs a frame-by-frame backend; use push()')
         return results[0]
 
-    def _result(self, frame_index: int, state: TrackState) -> TrackingResult:
+    def _result(
+        self, reference: _GridReference, frame_index: int, state: TrackState
+    ) -> TrackingResult:
         rows, cols = self.spec.rows, self.spec.cols
-        displacement = (state.points - self._reference_points).reshape(rows, cols, 2)
+        displacement = (state.points - reference.points).reshape(rows, cols, 2)
         filled, support = fill_invisible(displacement, state.visible.reshape(rows, cols))
         confidence = np.where(
             state.visible, state.confidence, FILLED_CONFIDENCE_SCALE * support.reshape(-1)
         ).astype(np.float32)
-        dense = self._densifier(filled)
-        dense[self._reference_excluded] = np.nan
-        points = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
+        dense = reference.densifier(filled)
+        dense[reference.excluded] = np.nan
+        points = reference.points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
             frame_index=frame_index,
-            reference_points=self._reference_points.copy(),
+            reference_points=reference.points.copy(),
             points=points,
             visible=state.visible.copy(),
             confidence=confidence,

@@ -48,6 +48,15 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
 
 
+@dataclass
+class _TrackingState:
+    reference_gray: np.ndarray
+    reference_points: np.ndarray  # (N, 2) px
+    previous_gray: np.ndarray
+    points: np.ndarray  # (N, 2) px in the previous frame
+    visible: np.ndarray  # (N,) in the previous frame
+
+
 class LucasKanadeTracker:
     latency_frames = 0
 
@@ -66,11 +75,7 @@ class LucasKanadeTracker:
                 0.01,
             ),
         )
-        self._reference_gray: np.ndarray | None = None
-        self._previous_gray: np.ndarray | None = None
-        self._reference_points: np.ndarray | None = None
-        self._points: np.ndarray | None = None
-        self._visible: np.ndarray | None = None
+        self._state: _TrackingState | None = None  # from start on
         self._frame = 0
 
     def _flow(
@@ -121,42 +126,45 @@ class LucasKanadeTracker:
         return ~inside | excluded[row, column]
 
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
-        self._reference_gray = self._previous_gray = _gray(rgb)
-        self._reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
-        self._points = self._reference_points.copy()
-        self._visible = ~self._excluded(excluded, self._points)
-        confidence = self._visible.astype(np.float32)
+        gray = _gray(rgb)
+        reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+        visible = ~self._excluded(excluded, reference_points)
+        self._state = _TrackingState(gray, reference_points, gray, reference_points.copy(), visible)
         self._frame = 0
-        return [(0, TrackState(self._points.copy(), self._visible.copy(), confidence))]
+        confidence = visible.astype(np.float32)
+        return [(0, TrackState(reference_points.copy(), visible.copy(), confidence))]
 
     def flush(self) -> Ready:
         return []
 
-    def _predict_hidden(self, points: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    def _predict_hidden(
+        self, points: np.ndarray, visible: np.ndarray, reference_points: np.ndarray
+    ) -> np.ndarray:
         """Positions of invisible points from their visible neighbours' displacement."""
         if self.grid_shape is None or visible.all() or not visible.any():
             return points
         rows, cols = self.grid_shape
-        displacement = (points - self._reference_points).reshape(rows, cols, 2)
+        displacement = (points - reference_points).reshape(rows, cols, 2)
         filled, _ = fill_invisible(displacement, visible.reshape(rows, cols))
-        predicted = self._reference_points + filled.reshape(-1, 2).astype(np.float32)
+        predicted = reference_points + filled.reshape(-1, 2).astype(np.float32)
         return np.where(visible[:, None], points, predicted)
 
     def track(self, rgb: np.ndarray, excluded: np.ndarray) -> Ready:
-        if self._reference_gray is None:
+        state = self._state
+        if state is None:
             raise RuntimeError('LucasKanadeTracker.track called before start')
         gray = _gray(rgb)
-        start_points = self._predict_hidden(self._points, self._visible)
+        start_points = self._predict_hidden(state.points, state.visible, state.reference_points)
         points, anchored_ok, error = self._checked_flow(
-            self._reference_gray, gray, self._reference_points, start_points
+            state.reference_gray, gray, state.reference_points, start_points
         )
         threshold = self.config.fb_threshold_px
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
-        fallback = np.flatnonzero(~anchored_ok & self._visible)
+        fallback = np.flatnonzero(~anchored_ok & state.visible)
         sequential_ok = np.zeros_like(anchored_ok)
         if fallback.size:
             moved, ok, sequential_error = self._checked_flow(
-                self._previous_gray, gray, start_points[fallback]
+                state.previous_gray, gray, start_points[fallback]
             )
             sequential_ok[fallback] = ok
             points[fallback[ok]] = moved[ok]
@@ -167,7 +175,7 @@ class LucasKanadeTracker:
         points = np.where(tracked[:, None], points, start_points).astype(np.float32)
         visible = tracked & ~self._excluded(excluded, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
-        points = self._predict_hidden(points, visible)
-        self._points, self._visible, self._previous_gray = points, visible, gray
+        points = self._predict_hidden(points, visible, state.reference_points)
+        state.points, state.visible, state.previous_gray = points, visible, gray
         self._frame += 1
         return [(self._frame, TrackState(points.copy(), visible.copy(), confidence))]

@@ -51,6 +51,8 @@ class OnlineState:
 
 
 class CoTracker3Online(nn.Module):
+    time_emb: torch.Tensor  # a buffer
+
     def __init__(
         self,
         window_len: int = 16,
@@ -205,6 +207,7 @@ class CoTracker3Online(nn.Module):
             confidence_all = torch.zeros(batch, frames, points, device=device)
         else:
             pad = min(step, frames - step)
+            assert state.visibility is not None and state.confidence is not None
             coords_all = F.pad(state.coords, (0, 0, 0, 0, 0, pad))
             visibility_all = F.pad(state.visibility, (0, 0, 0, pad))
             confidence_all = F.pad(state.confidence, (0, 0, 0, pad))
@@ -238,12 +241,12 @@ class CoTracker3Online(nn.Module):
             visibility = torch.where(carried, previous(visibility_all[..., None]), visibility)
             confidence = torch.where(carried, previous(confidence_all[..., None]), confidence)
         active = (query_frames < index + window)[:, None, :, None]
-        support = [
+        window_support = [
             (active[:, :, None] * level_support[:, None]).squeeze(1)
             for level_support in state.track_support
         ]
         coords, visibility, confidence = self._window(
-            pyramid, coords, support, visibility, confidence, iterations
+            pyramid, coords, window_support, visibility, confidence, iterations
         )
         coords_all[:, index : index + window] = coords[:, :frames] * self.stride
         visibility_all[:, index : index + window] = visibility[:, :frames]

@@ -54,10 +54,10 @@ def run_protocol(
     query = torch.from_numpy(np.asarray(queries, np.float32))[None]
     window, step = model.window_len, model.window_len // 2
     model.reset()
-    result = None
-    for start in range(0, max(len(video) - window, 0) + 1, step):
+    starts = range(0, max(len(video) - window, 0) + 1, step)
+    for start in starts:
         result = model.forward_online(frames[:, start : start + window], query, iterations=6)
-    coords, visibility, confidence = result
+    coords, visibility, confidence = result  # starts is never empty
     return {
         'tracks': coords[0].numpy(),
         'visibility': visibility[0].numpy(),
