@@ -50,6 +50,15 @@ ALLOWED = {
         'tadf_ros.ros',
         'msg_adapters',
     },
+    'tadf_ros.reports': {
+        'tadf_ros.geometry',
+        'tadf_ros.tracking',
+        'tadf_ros.model',
+        'tadf_ros.data',
+        'tadf_ros.evaluation',
+        'msg_adapters',
+        'bags',
+    },
     'tadf_ros.cli': {
         'tadf_ros.geometry',
         'tadf_ros.tracking',
@@ -57,6 +66,7 @@ ALLOWED = {
         'tadf_ros.data',
         'tadf_ros.pipeline',
         'tadf_ros.evaluation',
+        'tadf_ros.reports',
         'tadf_ros.ros',
         'msg_adapters',
         'bags',

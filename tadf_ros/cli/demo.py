@@ -21,10 +21,10 @@ from bags.recorder import ALL_SUBSCRIBED
 from tadf_ros import contract
 from tadf_ros.cli.commands import child_command
 from tadf_ros.cli.common import parse_size, run_command
-from tadf_ros.cli.demo_report import write_report
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
 from tadf_ros.errors import CommandError
+from tadf_ros.reports.demo_report import write_report
 from tadf_ros.ros.dds import use_project_profile
 from tadf_ros.ros.output_watch import count_messages
 
