@@ -30,6 +30,7 @@ ALLOWED = {
         'tadf_ros.tracking',
         'tadf_ros.model',
         'tadf_ros.data',
+        'tadf_ros.pipeline',
     },
     'msg_adapters': set(),
     'bags': {'msg_adapters', 'tadf_ros.data', 'tadf_ros.ros.dds'},

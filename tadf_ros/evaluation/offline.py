@@ -14,7 +14,7 @@ import numpy as np
 from tadf_ros.data.endonerf import EndoNerfSequence, Frame
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.errors import ConfigError, SequenceError
+from tadf_ros.errors import ConfigError, InputError, SequenceError
 from tadf_ros.evaluation.consistency import (
     consistency_scores,
     independent_depth_scores,
@@ -28,11 +28,12 @@ from tadf_ros.evaluation.track_metrics import (
 )
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
-from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
-from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
-from tadf_ros.geometry.pinhole import depth_to_points, nearest_pixel, regular_query_grid
+from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.pinhole import depth_to_points
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
+from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
@@ -283,15 +284,13 @@ def evaluate(
     ``progress(done, total, note)`` hears about training."""
     out.mkdir(parents=True, exist_ok=True)
     sequence, frames = data.sequence, data.frames
-    intrinsics = sequence.intrinsics
-    uv = (
-        options.query_uv
-        if options.query_uv is not None
-        else regular_query_grid(sequence.width, sequence.height, options.query_stride_px)
-    )
-    x_ref = reference_points(
-        uv, frames[0].depth_m, intrinsics, depth_radius_px=options.depth_radius_px
-    )
+    live = options.method in ('fit', 'direct')
+    # the deformation node's session gives the reference points and the live estimates
+    session = _live_session(options)
+    first = session.process(_input_frame(data, 0))
+    reference = session.reference
+    assert reference is not None
+    uv = reference.uv
     result: dict = {
         'sequence': str(sequence.root),
         'method': options.method,
@@ -303,52 +302,30 @@ def evaluate(
     }
     started = time.monotonic()
     sigma = None
-    if options.method == 'fit':
-        column, row = nearest_pixel(uv, sequence.width, sequence.height)
-        fitter = FrameFitter(
-            uv,
-            x_ref,
-            frames[0].depth_m,
-            frames[0].tool_mask[row, column],
-            intrinsics,
-            replace(options.fit, depth_radius_px=options.depth_radius_px),
-        )
-        fitted = [
-            fitter.fit(data.fields[i], frames[i].depth_m, frames[i].tool_mask)
-            for i in range(len(frames))
-        ]
-        x_ref = fitter.x_ref
-        delta = np.stack([result.delta for result in fitted])
-        sigma = np.stack([result.sigma for result in fitted])
+    if live:
+        delta = np.full((len(frames), len(uv), 3), np.nan)
+        sigma = np.full((len(frames), len(uv)), np.nan)
+        delta[0], sigma[0] = first.delta, first.sigma
+        skipped = 0
+        for index in range(1, len(frames)):
+            try:
+                estimate = session.process(_input_frame(data, index))
+            except InputError:  # what the node skips (a frame without depth for direct)
+                skipped += 1
+                continue
+            delta[index], sigma[index] = estimate.delta, estimate.sigma
+        result['frames_skipped'] = skipped
+        x_ref = first.x_ref
         delta[_noise_mask(options, len(frames), len(uv))] = np.nan
-        causal = True
-    elif options.method == 'direct':
-        cleared = _noise_mask(options, len(frames), len(uv))
-        check = NeighbourhoodCheck(uv, options.max_neighbour_difference_m)
-        delta = np.stack(
-            [
-                check(
-                    direct_deformation(
-                        uv,
-                        x_ref,
-                        data.fields[i],
-                        frames[i].depth_m,
-                        intrinsics,
-                        frames[i].tool_mask,
-                        depth_radius_px=options.depth_radius_px,
-                    )
-                )
-                for i in range(len(frames))
-            ]
-        )
-        delta[cleared] = np.nan
-        delta[0] = 0.0
+        if options.method == 'direct':
+            delta[0], sigma = 0.0, None
         causal = True
     else:
+        x_ref = reference.x_ref
         config = _method_config(options)
         trainer = Trainer.for_reference(
             config,
-            intrinsics,
+            sequence.intrinsics,
             frames[0].depth_m,
             int(data.stamps[0]),
             frames[0].tool_mask,
@@ -367,8 +344,7 @@ def evaluate(
         result['iterations'] = trainer.iteration
         result['train_seconds'] = time.monotonic() - started
         if options.fill_without_depth:
-            column, row = nearest_pixel(uv, sequence.width, sequence.height)
-            x_ref = trainer.query().with_surface_points(uv, x_ref, frames[0].tool_mask[row, column])
+            x_ref = trainer.query().with_surface_points(uv, x_ref, reference.excluded_points)
         delta = np.stack(
             [
                 trainer.deformation(x_ref, int(data.stamps[i]), data.fields[i])
@@ -394,6 +370,41 @@ def evaluate(
     (out / 'metrics.json').write_text(json.dumps(result, indent=2))
     _figures(data, export, out, result.get('per_frame_rmse_mm'))
     return result
+
+
+def _live_session(options: EvalOptions) -> DeformationSession:
+    """The deformation node's session for ``options``, without its model (the frames come with
+    their depth prepared by SequenceData.load)."""
+    return DeformationSession(
+        SessionConfig(
+            points_stride_px=options.query_stride_px,
+            points_uv=options.query_uv,
+            estimator='fit' if options.method == 'fit' else 'direct',
+            fit=replace(options.fit, depth_radius_px=options.depth_radius_px),
+            depth_fill_holes_px=0.0,
+            model_enabled=False,
+            direct_max_neighbour_difference_m=options.max_neighbour_difference_m,
+            direct_depth_radius_px=options.depth_radius_px,
+        ),
+        _no_training,
+    )
+
+
+def _no_training(error: Exception) -> None:
+    raise error  # the session trains nothing
+
+
+def _input_frame(data: SequenceData, index: int) -> InputFrame:
+    frame = data.frames[index]
+    return InputFrame(
+        int(data.stamps[index]),
+        'camera',
+        frame.rgb,
+        frame.tool_mask,
+        data.sequence.intrinsics,
+        frame.depth_m,
+        displacement=data.fields[index],
+    )
 
 
 def _deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:

@@ -45,6 +45,7 @@ SURFACE_CHECK_POINTS = 256
 @dataclass(frozen=True)
 class SessionConfig:
     points_stride_px: int = 8  # spacing of the sampled reference points
+    points_uv: np.ndarray | None = None  # (N, 2) their pixels instead (tadf-eval --query-uv)
     estimator: Estimator = 'fit'  # the live estimate: the per-frame fit, or direct
     fit: FitConfig = field(default_factory=FitConfig)
     mesh_stride_px: int = 4  # spacing of the depth-map mesh vertices
@@ -297,7 +298,11 @@ class DeformationSession:
     def _start_reference(self, frame: InputFrame) -> None:
         config, intrinsics = self.config, frame.camera
         height, width = frame.shape
-        uv = regular_query_grid(width, height, config.points_stride_px)
+        uv = (
+            config.points_uv
+            if config.points_uv is not None
+            else regular_query_grid(width, height, config.points_stride_px)
+        )
         depth = frame.depth.copy()
         depth[frame.excluded] = np.nan
         x_ref = reference_points(
