@@ -1,5 +1,7 @@
-"""The deformation node's work without ROS: a reference, the direct estimate, the TADF model
-trained in the background, the takeover gate, the mesh, checkpoints and statistics.
+"""The deformation node's work without ROS: depth preparation, the reference
+(pipeline/reference.py), the live estimate (the fit, or direct), the TADF model trained in the
+background (model/background.py) and its takeover gate (pipeline/takeover.py), the mesh,
+checkpoints and statistics.
 
 A node (or a test) feeds it decoded frames; it returns each frame's estimate.
 """
@@ -19,10 +21,10 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
-from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
-from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
-from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh, export_ply
-from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
+from tadf_ros.geometry.direct import direct_deformation
+from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.mesh import export_ply
+from tadf_ros.geometry.pinhole import project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.model.background import (
@@ -33,11 +35,16 @@ from tadf_ros.model.background import (
 )
 from tadf_ros.model.query import DeformationQuery, surface_search
 from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.pipeline.reference import (
+    Reference,
+    ReferenceOptions,
+    reference_from_checkpoint,
+    reference_from_frame,
+)
 from tadf_ros.pipeline.takeover import TakeoverGate
 
 EstimateSource = Literal['fit', 'direct', 'model']
 Estimator = Literal['fit', 'direct']
-MeshSource = Literal['depth', 'sdf']
 # points checked against the measured reference depth before the model's surface is used
 SURFACE_CHECK_POINTS = 256
 
@@ -78,40 +85,6 @@ class SessionConfig:
     # this of their pixel (px; 0: the pixel's own depth)
     direct_depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
-
-
-@dataclass
-class Reference:
-    stamp_ns: int
-    frame_id: str
-    shape: tuple[int, int]
-    uv: np.ndarray  # (N, 2) reference pixels of the published points
-    x_ref: np.ndarray  # (N, 3) metres, NaN without depth
-    depth_m: np.ndarray  # (H, W) reference depth, NaN on excluded pixels
-    excluded_points: np.ndarray  # (N,) on an excluded pixel (an instrument) of the reference
-    neighbourhood: NeighbourhoodCheck  # of the direct estimate, over ``uv``
-    fitter: FrameFitter | None = None  # the live fit (estimator 'fit')
-    camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- reference camera
-    # set by set_mesh before the reference is in use
-    mesh: MeshColouring = field(init=False)
-    published_mesh: MeshColouring = field(init=False)  # decimated to at most max_triangles
-    mesh_source: MeshSource = field(init=False)
-
-    def set_mesh(
-        self,
-        vertices: np.ndarray,
-        faces: np.ndarray,
-        max_triangles: int,
-        source: MeshSource,
-    ) -> None:
-        self.mesh = MeshColouring(vertices, faces, self.x_ref)
-        small_vertices, small_faces = decimated(vertices, faces, max_triangles)
-        self.published_mesh = (
-            self.mesh
-            if small_faces is faces
-            else MeshColouring(small_vertices, small_faces, self.x_ref)
-        )
-        self.mesh_source = source
 
 
 @dataclass(frozen=True)
@@ -296,36 +269,13 @@ class DeformationSession:
         return path
 
     def _start_reference(self, frame: InputFrame) -> None:
-        config, intrinsics = self.config, frame.camera
-        height, width = frame.shape
+        config, (height, width) = self.config, frame.shape
         uv = (
             config.points_uv
             if config.points_uv is not None
             else regular_query_grid(width, height, config.points_stride_px)
         )
-        depth = frame.depth.copy()
-        depth[frame.excluded] = np.nan
-        x_ref = reference_points(
-            uv, depth, intrinsics, depth_radius_px=config.direct_depth_radius_px
-        )
-        if not np.isfinite(x_ref).all(axis=1).any():
-            raise InputError('reference_invalid', 'no reference point has depth')
-        vertices, faces = depth_mesh(depth, intrinsics, config.mesh_stride_px)
-        column, row = nearest_pixel(uv, width, height)
-        excluded_points = frame.excluded[row, column]
-        reference = Reference(
-            frame.stamp_ns,
-            frame.frame_id,
-            frame.shape,
-            uv,
-            x_ref,
-            depth,
-            excluded_points,
-            self._neighbourhood(uv),
-            self._fitter(uv, x_ref, depth, excluded_points, intrinsics),
-            frame.camera_pose,
-        )
-        reference.set_mesh(vertices, faces, config.mesh_max_triangles, 'depth')
+        reference = reference_from_frame(frame, uv, self._reference_options)
         self.reference = reference  # whole: the node's diagnostics read it meanwhile
         self._mesh_in_use = None
         self._gate.reset()
@@ -333,9 +283,9 @@ class DeformationSession:
         self._surface_since_ns = self._deformation_since_ns = None
         if config.model_enabled:
             source = ReferenceSource(
-                config.model, intrinsics, frame.depth, frame.stamp_ns, frame.excluded
+                config.model, frame.camera, frame.depth, frame.stamp_ns, frame.excluded
             )
-            self._train(source, config.model, intrinsics, x_ref)
+            self._train(source, config.model, frame.camera, reference.x_ref)
 
     def _new_training(self) -> BackgroundTraining:
         return BackgroundTraining(
@@ -358,20 +308,16 @@ class DeformationSession:
         training.new_reference(source, model_config, intrinsics, x_ref)
         return training
 
-    def _fitter(
-        self,
-        uv: np.ndarray,
-        x_ref: np.ndarray,
-        depth_m: np.ndarray,
-        excluded_points: np.ndarray,
-        intrinsics: CameraIntrinsics,
-    ) -> FrameFitter | None:
-        if self.config.estimator != 'fit':
-            return None
-        return FrameFitter(uv, x_ref, depth_m, excluded_points, intrinsics, self.config.fit)
-
-    def _neighbourhood(self, uv: np.ndarray) -> NeighbourhoodCheck:
-        return NeighbourhoodCheck(uv, self.config.direct_max_neighbour_difference_m)
+    @property
+    def _reference_options(self) -> ReferenceOptions:
+        config = self.config
+        return ReferenceOptions(
+            config.direct_depth_radius_px,
+            config.mesh_stride_px,
+            config.mesh_max_triangles,
+            config.direct_max_neighbour_difference_m,
+            config.fit if config.estimator == 'fit' else None,
+        )
 
     # the estimate and its takeover gate --------------------------------------------------
     def _estimate(
@@ -504,22 +450,6 @@ class DeformationSession:
             self._current.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
 
     # checkpoints -------------------------------------------------------------------------
-    def _checkpoint_extras(self) -> dict:
-        reference = self._current
-        return {
-            'uv': reference.uv,
-            'x_ref': reference.x_ref,
-            'depth_m': reference.depth_m,
-            'excluded_points': reference.excluded_points,
-            'stamp_ns': reference.stamp_ns,
-            'frame_id': reference.frame_id,
-            'shape': list(reference.shape),
-            'mesh_vertices': reference.mesh.vertices,
-            'mesh_faces': reference.mesh.faces,
-            'mesh_source': reference.mesh_source,
-            **({'camera_pose': reference.camera_pose} if reference.camera_pose is not None else {}),
-        }
-
     @property
     def can_save(self) -> bool:
         """Whether there is a reference and a model to save."""
@@ -530,49 +460,21 @@ class DeformationSession:
         background = self.background  # the worker may start a new reference meanwhile
         if background is None or self.reference is None:
             raise CheckpointError('nothing to save yet (no reference frame)')
-        background.save(path, self._checkpoint_extras(), timeout=60)
+        background.save(path, self._current.checkpoint_extras(), timeout=60)
         return path
 
     def resume(self, path: Path) -> int:
         """Continue from a checkpoint: its reference and model; returns its iteration."""
         trainer = Trainer.load(path, device=self.config.model.trainer.device)
-        extras = trainer.extras
-        if 'uv' not in extras:
-            raise CheckpointError(f'{path} is not a deformation node checkpoint (no reference)')
-        x_ref = np.asarray(extras['x_ref'])
-        vertices, faces = np.asarray(extras['mesh_vertices']), np.asarray(extras['mesh_faces'])
-        uv = np.asarray(extras['uv'])
-        # checkpoints written before instruments were kept out of the fill have no such rows
-        excluded = np.asarray(extras.get('excluded_points', np.zeros(len(uv), bool)), bool)
-        depth_m = np.asarray(extras['depth_m'])
-        mesh_source = str(extras['mesh_source'])
-        if mesh_source not in ('depth', 'sdf'):
-            raise CheckpointError(f'{path} has an unknown mesh source {mesh_source!r}')
-        reference = Reference(
-            int(extras['stamp_ns']),
-            str(extras['frame_id']),
-            tuple(extras['shape']),
-            uv,
-            x_ref,
-            depth_m,
-            excluded,
-            self._neighbourhood(uv),
-            self._fitter(uv, x_ref, depth_m, excluded, trainer.intrinsics),
+        reference = reference_from_checkpoint(
+            trainer.extras, path, trainer.intrinsics, self._reference_options
         )
-        reference.set_mesh(
-            vertices,
-            faces,
-            self.config.mesh_max_triangles,
-            'sdf' if mesh_source == 'sdf' else 'depth',
-        )
-        if 'camera_pose' in extras:
-            reference.camera_pose = np.asarray(extras['camera_pose'], np.float64)
         self.reference = reference
         training = self._train(
             CheckpointSource(path, self.config.model.trainer.device),
             trainer.config,
             trainer.intrinsics,
-            x_ref,
+            reference.x_ref,
         )
         if trainer.iteration >= self.config.schedule.takeover_iterations:
             training.query = trainer.query().frozen_copy()
