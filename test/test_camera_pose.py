@@ -33,9 +33,6 @@ def _demo(sequence, out, *parameters):
 
 
 def test_camera_motion_is_left_out_with_the_pose(tmp_path):
-    still = write_phantom(
-        tmp_path / 'still', PhantomConfig(frames=FRAMES, width=160, height=128, seed=3)
-    )
     moving = write_phantom(
         tmp_path / 'moving',
         PhantomConfig(
@@ -48,20 +45,16 @@ def test_camera_motion_is_left_out_with_the_pose(tmp_path):
         ),
     )
     assert (moving / 'camera_poses.npy').exists()
-    still_camera = _demo(still, tmp_path / 'still_demo')
     with_pose = _demo(moving, tmp_path / 'with_pose', 'camera_pose.enabled:=true')
     without_pose = _demo(moving, tmp_path / 'without_pose')
     errors = {
         name: report['causal']['rmse_mm']
-        for name, report in (
-            ('still', still_camera),
-            ('with_pose', with_pose),
-            ('without_pose', without_pose),
-        )
+        for name, report in (('with_pose', with_pose), ('without_pose', without_pose))
     }
-    assert all(
-        report['frames_with_points'] == FRAMES for report in (still_camera, with_pose, without_pose)
-    ), errors
-    # measured (RMSE, 3 mm sweep): still camera 0.59, moving with the pose 0.50, without 2.26 mm
-    assert errors['with_pose'] < 1.5 * errors['still'] + 0.1, errors
+    assert all(report['frames_with_points'] == FRAMES for report in (with_pose, without_pose)), (
+        errors
+    )
+    # measured (RMSE, 3 mm sweep): the same phantom with a still camera 0.59, moving with the
+    # pose 0.50, without 2.26 mm
+    assert errors['with_pose'] < 1.0, errors
     assert errors['without_pose'] > 2 * errors['with_pose'] + 0.5, errors

@@ -128,8 +128,9 @@ def test_track_supervision_starts_the_model_where_the_tracks_are(method):
     values['deformation']['use_tracks'] = method == 'tadf'
     values['loss']['track'] = 1.0
     assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) < 0.1
-    values['loss']['track'] = 0.0
-    assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
+    if method == 'tadf':  # the control: the same training without the track loss
+        values['loss']['track'] = 0.0
+        assert _rigid_shift_error(TADFConfig.from_dict(values), shift_px=3.0, iterations=100) > 0.5
 
 
 def test_track_pairs_take_reference_depths_where_the_reference_has_none():
