@@ -60,7 +60,7 @@ class TrainingSchedule:
     idle_policy: bool = True
     # torch CPU threads (0: torch's default); torch has one pool per process, so this is the
     # process's setting, made by the component that does its heavy work
-    torch_threads: int = 0
+    torch_threads: int = 1
 
 
 @dataclass(frozen=True)

@@ -3,15 +3,13 @@ configuration it fills (``session_config``)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
-from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
-from tadf_ros.geometry.frame_fit import FitConfig
-from tadf_ros.geometry.stereo import StereoConfig
+from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
+from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.model import TADFConfig
-from tadf_ros.model.background import TrainingSchedule
 from tadf_ros.pipeline.session import SessionConfig
 from tadf_ros.ros.inputs import (
     DEPTH_TRANSPORT_PARAMETERS,
@@ -24,54 +22,81 @@ from tadf_ros.ros.qos import QOS_PARAMETERS
 from tadf_ros.ros.stream_node import AUTOSTART
 from tadf_ros.ros.worker import BLAS_THREADS
 
-FIT = FitConfig()
+SESSION = SessionConfig()
+
+
+def _default(target: str) -> Any:
+    value: Any = SESSION
+    for name in target.split('.'):
+        value = getattr(value, name)
+    return value
+
+
+def filling(
+    name: str,
+    fills: str | tuple[str, ...],
+    description: str,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    **options: Any,
+) -> ParameterSpec:
+    """A parameter that sets ``fills`` (SessionConfig fields, dotted for a field of a nested
+    configuration), with the default of the first."""
+    targets = (fills,) if isinstance(fills, str) else fills
+    return ParameterSpec(
+        name, _default(targets[0]), description, minimum, maximum, fills=targets, **options
+    )
+
+
 PARAMETERS = [
-    ParameterSpec('points.stride_px', 8, 'spacing of the sampled reference points (px)', 1, 64),
-    ParameterSpec(
+    filling(
+        'points.stride_px',
+        'points_stride_px',
+        'spacing of the sampled reference points (px)',
+        1,
+        64,
+    ),
+    filling(
         'estimator',
-        'fit',
+        'estimator',
         'the live estimate: each frame fitted to its tracks and '
         'depth (fit), or tracked pixels back-projected with their depth (direct)',
         choices=('fit', 'direct'),
     ),
-    ParameterSpec(
+    filling(
         'fit.node_columns',
-        FIT.node_columns,
+        'fit.node_columns',
         'control-grid nodes of the fit across '
         'the image width (the rows follow at the same spacing)',
         2,
         200,
     ),
-    ParameterSpec(
+    filling(
         'fit.track_px',
-        FIT.track_px,
+        'fit.track_px',
         'expected error of a good track (px): tracks far beyond it lose their weight',
         0.01,
         100.0,
     ),
-    ParameterSpec(
-        'fit.depth_m', FIT.depth_m, 'expected error of a good depth sample (m)', 1e-6, 0.1
-    ),
-    ParameterSpec(
+    filling('fit.depth_m', 'fit.depth_m', 'expected error of a good depth sample (m)', 1e-6, 0.1),
+    filling(
         'fit.smoothness_m',
-        FIT.smoothness_m,
+        'fit.smoothness_m',
         'expected displacement difference between neighbouring nodes (m)',
         1e-6,
         0.1,
     ),
-    ParameterSpec(
+    filling(
         'fit.temporal_m',
-        FIT.temporal_m,
+        'fit.temporal_m',
         "expected change of a node's displacement between frames (m)",
         1e-6,
         1.0,
     ),
-    ParameterSpec(
-        'fit.iterations', FIT.iterations, 'reweighting passes of the fit per frame', 1, 20
-    ),
-    ParameterSpec(
+    filling('fit.iterations', 'fit.iterations', 'reweighting passes of the fit per frame', 1, 20),
+    filling(
         'direct.max_neighbour_difference_m',
-        0.003,
+        'direct_max_neighbour_difference_m',
         'the direct estimate of a point '
         'is refused (NaN) where it differs from the median of its 8 nearest '
         "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
@@ -79,16 +104,18 @@ PARAMETERS = [
         0.0,
         1.0,
     ),
-    ParameterSpec(
+    filling(
         'direct.depth_radius_px',
-        DEFAULT_DEPTH_RADIUS_PX,
+        ('direct_depth_radius_px', 'fit.depth_radius_px'),
         'the reference points, '
         "the direct estimate and the fit's depth samples take the robust mean of the "
         "depths within this of their pixel (px; 0: the pixel's own)",
         0,
         MAX_DEPTH_RADIUS_PX,
     ),
-    ParameterSpec('mesh.stride_px', 4, 'spacing of the depth-map mesh vertices (px)', 1, 64),
+    filling(
+        'mesh.stride_px', 'mesh_stride_px', 'spacing of the depth-map mesh vertices (px)', 1, 64
+    ),
     ParameterSpec(
         'mesh.publish_rate_hz',
         2.0,
@@ -98,35 +125,47 @@ PARAMETERS = [
         1000.0,
         read_only=False,
     ),
-    ParameterSpec(
+    filling(
         'mesh.max_triangles',
-        20000,
+        'mesh_max_triangles',
         'triangles of deformation/mesh at most (vertex '
         'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
         100,
         10000000,
     ),
-    ParameterSpec('mesh.sdf_resolution', 64, 'marching-cubes grid of the SDF mesh', 16, 256),
-    ParameterSpec(
+    filling(
+        'mesh.sdf_resolution',
+        'schedule.mesh_resolution',
+        'marching-cubes grid of the SDF mesh',
+        16,
+        256,
+    ),
+    filling(
         'mesh.refresh_iterations',
-        500,
+        'schedule.mesh_every',
         'training iterations between SDF meshes; '
         'one replaces the depth-map mesh once the model is trusted (0: never)',
         0,
         1000000,
     ),
-    ParameterSpec(
+    filling(
         'depth_source',
-        'topic',
+        'depth_source',
         'depth from depth/image, or from the stereo pair '
         '(semi-global matching; baseline from right/camera_info)',
         choices=('topic', 'stereo'),
     ),
-    ParameterSpec('stereo.num_disparities', 64, 'SGBM disparity range (multiple of 16)', 16, 512),
-    ParameterSpec('stereo.block_size', 5, 'SGBM block size (odd)', 1, 31),
-    ParameterSpec(
+    filling(
+        'stereo.num_disparities',
+        'stereo.num_disparities',
+        'SGBM disparity range (multiple of 16)',
+        16,
+        512,
+    ),
+    filling('stereo.block_size', 'stereo.block_size', 'SGBM block size (odd)', 1, 31),
+    filling(
         'depth.fill_holes_px',
-        DEFAULT_MAX_HOLE_PX,
+        'depth_fill_holes_px',
         'holes in the depth (highlights, '
         'stereo mismatches) whose every pixel lies within this of valid depth are '
         'filled from their rim; wider regions stay invalid (px; 0: none)',
@@ -140,7 +179,9 @@ PARAMETERS = [
         "optical frame in a fixed frame) and leave the camera's own motion out of the "
         'deformation (outputs stay in the current camera frame)',
     ),
-    ParameterSpec('model.enabled', True, 'train the TADF model (false: the live estimate only)'),
+    filling(
+        'model.enabled', 'model_enabled', 'train the TADF model (false: the live estimate only)'
+    ),
     ParameterSpec(
         'model.use_tracks', True, 'feed P̂_t to the deformation field (false: the EndoSurf baseline)'
     ),
@@ -176,9 +217,9 @@ PARAMETERS = [
     ),
     ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
     ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
-    ParameterSpec(
+    filling(
         'model.iterations_per_frame',
-        0,
+        'schedule.iterations_per_frame',
         'training iterations allowed per received frame (0: train continuously)',
         0,
         100000,
@@ -190,16 +231,16 @@ PARAMETERS = [
         2,
         100000,
     ),
-    ParameterSpec(
+    filling(
         'model.takeover_iterations',
-        100,
+        'schedule.takeover_iterations',
         'iterations after which the model may replace the live estimate',
         1,
         10000000,
     ),
-    ParameterSpec(
+    filling(
         'model.takeover_agreement_m',
-        0.001,
+        'takeover_agreement_m',
         'the model takes over only while its '
         'median difference from the live estimate is below this (m; it hands back '
         'above twice this)',
@@ -207,9 +248,9 @@ PARAMETERS = [
         1.0,
         read_only=False,
     ),
-    ParameterSpec(
+    filling(
         'model.takeover_image_agreement_px',
-        0.6,
+        'takeover_image_agreement_px',
         'and only while its points lie '
         'within this of the tracked pixels, median over the window and in the frame '
         '(px; 0: not checked; it hands back above 1.5 x this)',
@@ -217,39 +258,45 @@ PARAMETERS = [
         1000.0,
         read_only=False,
     ),
-    ParameterSpec(
+    filling(
         'model.takeover_window_frames',
-        15,
+        'takeover_window_frames',
         'frames over which the image distance of model.takeover_image_agreement_px is taken',
         1,
         10000,
     ),
-    ParameterSpec(
+    filling(
         'model.fill_without_depth',
-        True,
+        'fill_without_depth',
         'once the model is in use, also estimate '
         'reference points without measured depth (x_ref where the pixel ray meets the '
         'model surface; not those on an excluded pixel of the reference frame)',
     ),
-    ParameterSpec(
+    filling(
         'model.training_process',
-        True,
+        'training_process',
         'train in a child process of its own, one for '
         "the node's life (false: a thread of the node, which shares the interpreter "
         'lock with its work)',
     ),
-    ParameterSpec('model.torch_threads', 1, 'CPU threads for training (0: torch default)', 0, 256),
-    ParameterSpec(
+    filling(
+        'model.torch_threads',
+        'schedule.torch_threads',
+        'CPU threads for training (0: torch default)',
+        0,
+        256,
+    ),
+    filling(
         'model.training_nice',
-        10,
+        'schedule.nice',
         'niceness of the training thread or process '
         '(0..19), so that inputs and outputs go first on a busy CPU',
         0,
         19,
     ),
-    ParameterSpec(
+    filling(
         'model.training_idle_policy',
-        True,
+        'schedule.idle_policy',
         "run the trainer process under Linux's "
         'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
         'niceness alone)',
@@ -355,42 +402,19 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
 
 
 def session_config(values: dict[str, Any]) -> SessionConfig:
-    schedule = TrainingSchedule(
-        iterations_per_frame=values['model.iterations_per_frame'],
-        takeover_iterations=values['model.takeover_iterations'],
-        mesh_every=values['mesh.refresh_iterations'],
-        mesh_resolution=values['mesh.sdf_resolution'],
-        nice=values['model.training_nice'],
-        idle_policy=values['model.training_idle_policy'],
-        torch_threads=values['model.torch_threads'],
-    )
-    fit = FitConfig(
-        node_columns=values['fit.node_columns'],
-        track_px=values['fit.track_px'],
-        depth_m=values['fit.depth_m'],
-        smoothness_m=values['fit.smoothness_m'],
-        temporal_m=values['fit.temporal_m'],
-        iterations=values['fit.iterations'],
-        depth_radius_px=values['direct.depth_radius_px'],
-    )
-    return SessionConfig(
-        points_stride_px=values['points.stride_px'],
-        estimator=values['estimator'],
-        fit=fit,
-        mesh_stride_px=values['mesh.stride_px'],
-        mesh_max_triangles=values['mesh.max_triangles'],
-        depth_source=values['depth_source'],
-        stereo=StereoConfig(values['stereo.num_disparities'], values['stereo.block_size']),
-        depth_fill_holes_px=values['depth.fill_holes_px'],
-        model_enabled=values['model.enabled'],
-        model=model_config(values),
-        schedule=schedule,
-        takeover_agreement_m=values['model.takeover_agreement_m'],
-        takeover_image_agreement_px=values['model.takeover_image_agreement_px'],
-        takeover_window_frames=values['model.takeover_window_frames'],
-        fill_without_depth=values['model.fill_without_depth'],
-        direct_max_neighbour_difference_m=values['direct.max_neighbour_difference_m'],
-        direct_depth_radius_px=values['direct.depth_radius_px'],
-        training_process=values['model.training_process'],
-        ply_dir=Path(values['export.ply_dir']) if values['export.ply_dir'] else None,
+    """The session's configuration: SESSION with every parameter in the field it fills."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for spec in PARAMETERS:
+        for target in spec.fills:
+            head, _, field_name = target.partition('.')
+            if field_name:
+                nested.setdefault(head, {})[field_name] = values[spec.name]
+            else:
+                top[head] = values[spec.name]
+    for head, fields in nested.items():
+        top[head] = replace(getattr(SESSION, head), **fields)
+    ply_dir = values['export.ply_dir']
+    return replace(
+        SESSION, **top, model=model_config(values), ply_dir=Path(ply_dir) if ply_dir else None
     )

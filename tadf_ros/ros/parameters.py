@@ -17,6 +17,8 @@ class ParameterSpec:
     maximum: float | None = None
     choices: tuple[str, ...] | None = None
     read_only: bool = True
+    # the configuration fields the parameter sets (dotted for a field of a nested one)
+    fills: tuple[str, ...] = ()
 
 
 def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
