@@ -282,7 +282,7 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     assert final['skipped.size_mismatch'] == '1'
     assert int(final['sync_dropped_unmatched']) >= 1
     assert final['estimate_source'] == 'fit' and final['model_parts'] == 'none'
-    assert deformation.returncode == 0
+    assert deformation.returncode == 0, log
     import trimesh
 
     plies = sorted((tmp_path / 'ply').glob('*.ply'))
