@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command (what .ci/run runs): install (tools/install.sh), lint (ruff check),
 # format check (ruff format --check), types of the ROS-free core (mypy, setup.cfg), the full
-# pytest suite (real nodes over DDS, real bags; under 10 minutes on 2 cores), then a user's non-editable install with a short demo
-# (tools/check_install.sh). Stops at the first failure.
+# pytest suite (real nodes over DDS, real bags; under 10 minutes on 2 cores), then a user's
+# non-editable install with a short demo (tools/check_install.sh). Stops at the first failure.
 # Fast tier while developing (about 40 s): .venv/bin/python -m pytest -m "not ros and not slow"
 set -euo pipefail
 cd "$(dirname "$0")/.."
