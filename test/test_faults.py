@@ -131,7 +131,11 @@ def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_
         'tadf-deformation', *DEFORMATION, '-p', f'checkpoint.resume_path:={broken}', timeout=60
     )
     assert result.returncode == 2
-    message = result.stderr.strip().splitlines()
+    # multiprocessing's resource tracker may add a warning about a semaphore of the trainer's
+    # queues it found removed already, at the process's end (seen once in many runs)
+    message = [
+        line for line in result.stderr.strip().splitlines() if 'resource_tracker' not in line
+    ]
     assert len(message) == 1 and str(broken) in message[0], result.stderr
     fresh = start(
         'tadf-deformation',
