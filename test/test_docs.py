@@ -106,3 +106,12 @@ def test_the_interfaces_page_names_every_topic_and_field_of_the_contract():
     assert ' '.join(contract.POINT_FIELDS) in text
     assert ' '.join(contract.KEYPOINT_FIELDS) in text
     assert len((ROOT / 'README.md').read_text().splitlines()) <= 250
+
+
+def test_the_interfaces_page_explains_every_diagnostic_value_of_the_session():
+    from tadf_ros.pipeline.session import SessionStatistics
+
+    text = (ROOT / 'docs' / 'interfaces.md').read_text()
+    keys = SessionStatistics().diagnostic_values()
+    missing = [key for key in keys if f'`{key}`' not in text]
+    assert len(keys) >= 10 and not missing, missing
