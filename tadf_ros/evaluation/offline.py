@@ -26,11 +26,11 @@ from tadf_ros.evaluation.track_metrics import (
     forward_backward,
     forward_backward_text,
 )
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.frame_fit import FitConfig
 from tadf_ros.geometry.pinhole import depth_to_points
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model import TADFConfig, Trainer
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
@@ -118,35 +118,30 @@ class SequenceData:
             )
         sequence = EndoNerfSequence(root)
         frames = list(sequence)
-        stereo = stereo or StereoConfig()
-        other = None  # the depth source the estimates do not use, where the sequence has both
-        if depth_source == 'stereo':
-            other = [frame.depth_m for frame in frames]
-            frames = [
-                replace(frame, depth_m=_stereo_depth(sequence, frame, stereo)) for frame in frames
-            ]
-        elif sequence.has_right and sequence.baseline_m > 0:
-            other = [_stereo_depth(sequence, frame, stereo) for frame in frames]
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
-            excluded = [detector.excluded(frame.rgb) for frame in frames]
             frames = [
-                _excluding(frame, pixels) for frame, pixels in zip(frames, excluded, strict=True)
-            ]
-            if other is not None:
-                other = [
-                    np.where(pixels, np.nan, depth).astype(np.float32)
-                    for depth, pixels in zip(other, excluded, strict=True)
-                ]
-        measured = [frame.depth_m for frame in frames]
-        if depth_fill_holes_px > 0:
-            frames = [
-                replace(
-                    frame,
-                    depth_m=fill_depth_holes(frame.depth_m, depth_fill_holes_px, frame.tool_mask),
-                )
+                replace(frame, tool_mask=frame.tool_mask | detector.excluded(frame.rgb))
                 for frame in frames
             ]
+        has_stereo = sequence.has_right and sequence.baseline_m > 0
+        if depth_source == 'stereo' and not has_stereo:
+            raise SequenceError(
+                f'{sequence.root}: stereo depth needs right/ images and a positive '
+                'baseline_m in calibration.yaml'
+            )
+        stereo = stereo or StereoConfig()
+        # the deformation node's depth: from its source, its small holes filled
+        used = _depth_session(depth_source == 'stereo', stereo, depth_fill_holes_px)
+        # the source the estimates do not use, where the sequence has both: to score against
+        unused = _depth_session(depth_source != 'stereo', stereo, 0.0) if has_stereo else None
+        measured, other = [], []
+        for index, frame in enumerate(frames):
+            inputs = _depth_inputs(sequence, frame)
+            measured.append(_measured_depth(used, inputs))
+            if unused is not None:
+                other.append(_measured_depth(unused, inputs))
+            frames[index] = replace(frame, depth_m=used.filled_depth(measured[-1], frame.tool_mask))
 
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(grid_shape=(grid.rows, grid.cols))
@@ -168,30 +163,44 @@ class SequenceData:
             consistency,
             measured,
             depth_source,
-            other,
+            other if unused is not None else None,
         )
 
 
-def _stereo_depth(sequence: EndoNerfSequence, frame: Frame, stereo: StereoConfig) -> np.ndarray:
-    if frame.right_rgb is None or sequence.baseline_m <= 0:
-        raise SequenceError(
-            f'{sequence.root}: stereo depth needs right/ images and a positive '
-            'baseline_m in calibration.yaml'
-        )
-    depth = stereo_depth(
-        frame.rgb, frame.right_rgb, sequence.intrinsics, sequence.baseline_m, stereo
+def _depth_session(stereo_source: bool, stereo: StereoConfig, fill_px: float) -> DeformationSession:
+    """A session that only prepares depth, as the deformation node's does."""
+    config = SessionConfig(
+        depth_source='stereo' if stereo_source else 'topic',
+        stereo=stereo,
+        depth_fill_holes_px=fill_px,
+        model_enabled=False,
     )
-    depth[frame.tool_mask] = np.nan
-    return depth
+    return DeformationSession(config, _no_training)
 
 
-def _excluding(frame: Frame, pixels: np.ndarray) -> Frame:
-    excluded = frame.tool_mask | pixels
-    return replace(
-        frame,
-        tool_mask=excluded,
-        depth_m=np.where(excluded, np.nan, frame.depth_m).astype(np.float32),
+def _depth_inputs(sequence: EndoNerfSequence, frame: Frame) -> InputFrame:
+    """What the deformation node would have of the frame for its depth."""
+    right = sequence.right_intrinsics if sequence.has_right else None
+    return InputFrame(
+        0,
+        'camera',
+        frame.rgb,
+        frame.tool_mask,
+        sequence.intrinsics,
+        frame.depth_m,
+        right_rgb=frame.right_rgb,
+        right_intrinsics=right,
     )
+
+
+def _measured_depth(session: DeformationSession, frame: InputFrame) -> np.ndarray:
+    """The frame's depth from the session's source, NaN on excluded pixels (and everywhere
+    where stereo matching finds none)."""
+    try:
+        depth = session.measured_depth(frame)
+    except InputError:
+        return np.full(frame.shape, np.nan, np.float32)
+    return np.where(frame.excluded, np.nan, depth).astype(np.float32)
 
 
 def _method_config(options: EvalOptions) -> TADFConfig:

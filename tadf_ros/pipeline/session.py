@@ -183,27 +183,36 @@ class DeformationSession:
 
     # frames ------------------------------------------------------------------------------
     def with_depth(self, frame: InputFrame) -> InputFrame:
-        """The frame with the depth the configuration asks for (stereo matching or as given),
-        its small holes filled."""
-        if self.config.depth_source != 'stereo':
-            depth = frame.depth
-        else:
-            if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
-                raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
-            if frame.right_rgb is None:
-                raise InputError('right_image', 'the frame has no right image')
-            depth = stereo_depth(
-                frame.rgb,
-                frame.right_rgb,
-                frame.camera,
-                frame.right_intrinsics.baseline_m,
-                self.config.stereo,
-            )
-            if not np.isfinite(depth[~frame.excluded]).any():
-                raise InputError('depth_invalid', 'stereo matching found no valid depth')
-        if self.config.depth_fill_holes_px > 0:
-            depth = fill_depth_holes(depth, self.config.depth_fill_holes_px, frame.excluded)
+        """The frame with the depth the configuration asks for (``measured_depth``), its small
+        holes filled."""
+        depth = self.filled_depth(self.measured_depth(frame), frame.excluded)
         return frame if depth is frame.depth_m else replace(frame, depth_m=depth)
+
+    def measured_depth(self, frame: InputFrame) -> np.ndarray:
+        """The frame's depth: matched from its stereo pair (``depth_source`` stereo; InputError
+        where it has none or matching finds no depth on tissue), or as given."""
+        if self.config.depth_source != 'stereo':
+            return frame.depth
+        if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
+            raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
+        if frame.right_rgb is None:
+            raise InputError('right_image', 'the frame has no right image')
+        depth = stereo_depth(
+            frame.rgb,
+            frame.right_rgb,
+            frame.camera,
+            frame.right_intrinsics.baseline_m,
+            self.config.stereo,
+        )
+        if not np.isfinite(depth[~frame.excluded]).any():
+            raise InputError('depth_invalid', 'stereo matching found no valid depth')
+        return depth
+
+    def filled_depth(self, depth_m: np.ndarray, excluded: np.ndarray) -> np.ndarray:
+        """``depth_m`` with its holes of at most ``depth_fill_holes_px`` filled."""
+        if self.config.depth_fill_holes_px <= 0:
+            return depth_m
+        return fill_depth_holes(depth_m, self.config.depth_fill_holes_px, excluded)
 
     def process(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
         """The estimate of one frame (with depth); it becomes the reference when there is
