@@ -36,6 +36,7 @@ class DeformationNode(StreamNode):
 
     def __init__(self, **kwargs: Any) -> None:
         self.session: DeformationSession | None = None
+        self.checkpoints: NodeCheckpoints | None = None  # from configure to close
         super().__init__('tadf_deformation', **kwargs)
 
     def _configure(self) -> None:
@@ -186,7 +187,7 @@ class DeformationNode(StreamNode):
         reference = self.session.reference
         mesh = reference.published_mesh if reference is not None else None
         tracker_ns = self._follower.latest_ns if self._follower is not None else None
-        autosave = self.checkpoints.autosave
+        autosave = self.checkpoints.autosave if self.checkpoints is not None else None
         level, message = OK, f'estimate from {statistics.source}'
         failed_at, cause = self._training_error
         if time.monotonic() - failed_at < ERROR_HOLD_S:
@@ -219,7 +220,7 @@ class DeformationNode(StreamNode):
         configured."""
         if self.session is None:
             return super().close()
-        checkpoints = getattr(self, 'checkpoints', None)  # absent where configure failed early
+        checkpoints, self.checkpoints = self.checkpoints, None  # None: configure failed early
         if checkpoints is not None:
             checkpoints.stop_autosave()
         super().close()
