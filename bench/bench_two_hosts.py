@@ -30,7 +30,7 @@ from msg_adapters import stamp_ns  # noqa: E402
 from msg_adapters.flavours import deserialize  # noqa: E402
 from node_processes import BIN, INPUTS  # noqa: E402
 from tadf_ros.data.phantom import PhantomConfig, write_phantom  # noqa: E402
-from two_hosts import TwoHosts, unavailable_reason  # noqa: E402
+from two_hosts import TwoHosts, player_arguments, unavailable_reason  # noqa: E402
 
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
@@ -92,25 +92,7 @@ def _replay(hosts: TwoHosts, bag: Path, out: Path, deformation_host: str) -> dic
             raise SystemExit(
                 'the deformation node did not find the tracker: ' + ''.join(waiter.communicate())
             )
-        player = hosts.start(
-            'a',
-            [
-                BIN / 'tadf-play',
-                bag,
-                '--topics',
-                *INPUTS,
-                '--wait-for-subscribers',
-                '60',
-                '--subscribers',
-                f'{IMAGE}:=3',
-                '/endoscope/depth/image:=1',
-                '/endoscope/mask/image:=2',
-                '/endoscope/left/camera_info:=2',
-                '--delay',
-                '3',
-            ],
-            env,
-        )
+        player = hosts.start('a', [BIN / 'tadf-play', *player_arguments(bag, INPUTS, 3)], env)
         player.communicate(timeout=600)
         time.sleep(5)
         sent = hosts.bytes_sent('a') - sent_before

@@ -14,7 +14,7 @@ from bags.reading import topic_messages
 from msg_adapters import pointcloud_to_array
 from msg_adapters.flavours import deserialize
 from ros_helpers import NODE_INPUTS, SMALL_GRID, command, node_args, stop
-from two_hosts import TwoHosts, unavailable_reason
+from two_hosts import TwoHosts, player_arguments, unavailable_reason
 
 pytestmark = pytest.mark.ros
 
@@ -59,21 +59,7 @@ def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
             sent_before = hosts.bytes_sent('a')
             player = hosts.start(
                 'a',
-                command(
-                    'tadf-play',
-                    phantom_bag,
-                    '--topics',
-                    *NODE_INPUTS,
-                    '--wait-for-subscribers',
-                    '60',
-                    '--subscribers',
-                    f'{IMAGE}:=3',
-                    '/endoscope/depth/image:=1',
-                    '/endoscope/mask/image:=2',
-                    '/endoscope/left/camera_info:=2',
-                    '--delay',
-                    '2',
-                ),
+                command('tadf-play', *player_arguments(phantom_bag, NODE_INPUTS, 2)),
                 env,
             )
             assert player.wait(timeout=120) == 0, stop(player)

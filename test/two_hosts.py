@@ -13,6 +13,31 @@ from collections.abc import Sequence
 SUBNET = '10.77.{}.{}/24'
 
 
+# what a replay on host a waits for: the subscriptions of a tracker, a deformation node and a
+# recorder of the image on host b
+PLAYED_SUBSCRIBERS = [
+    '/endoscope/left/image_rect:=3',
+    '/endoscope/depth/image:=1',
+    '/endoscope/mask/image:=2',
+    '/endoscope/left/camera_info:=2',
+]
+
+
+def player_arguments(bag: object, topics: Sequence[str], delay_s: float) -> list[str]:
+    """tadf-play's arguments for that replay of ``topics``."""
+    return [
+        str(bag),
+        '--topics',
+        *topics,
+        '--wait-for-subscribers',
+        '60',
+        '--subscribers',
+        *PLAYED_SUBSCRIBERS,
+        '--delay',
+        f'{delay_s:g}',
+    ]
+
+
 def unavailable_reason() -> str | None:
     """Why two namespaces cannot be made here (None when they can)."""
     if os.geteuid() != 0:
