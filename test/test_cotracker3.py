@@ -118,7 +118,7 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
 
     from bags.from_endonerf import convert
     from msg_adapters import deserialize, pointcloud_to_array, stamp_ns
-    from ros_helpers import Collector, spin_until, start, stop
+    from ros_helpers import Collector, node_args, spin_until, start, stop
     from tadf_ros.data.phantom import PhantomConfig, write_phantom
 
     checkpoint = tmp_path / 'weights.pth'
@@ -134,27 +134,21 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
     collector = Collector(node, {topic: 'sensor_msgs/msg/PointCloud2'})
     tracker = start(
         'tadf-tracker',
-        '--ros-args',
-        '-r',
-        '__ns:=/endoscope',
-        '-p',
-        'backend:=cotracker3',
-        '-p',
-        f'cotracker3.checkpoint:={checkpoint}',
-        '-p',
-        'cotracker3.height:=48',
-        '-p',
-        'cotracker3.width:=64',
-        '-p',
-        'grid.rows:=3',
-        '-p',
-        'grid.cols:=4',
-        '-p',
-        'qos.reliability:=reliable',
-        '-p',
-        'qos.depth:=50',
-        '-p',
-        'worker.queue_size:=50',
+        *node_args(
+            'tracker.yaml',
+            '-p',
+            'backend:=cotracker3',
+            '-p',
+            f'cotracker3.checkpoint:={checkpoint}',
+            '-p',
+            'cotracker3.height:=48',
+            '-p',
+            'cotracker3.width:=64',
+            '-p',
+            'grid.rows:=3',
+            '-p',
+            'grid.cols:=4',
+        ),
     )
     try:
         player = start(

@@ -14,7 +14,15 @@ from msg_adapters import (
     unpack_rgb,
 )
 from msg_adapters.flavours import rclpy_class
-from ros_helpers import DIAGNOSTICS, PARAMS, Collector, spin_until, start, stop
+from ros_helpers import (
+    DIAGNOSTICS,
+    SMALL_GRID,
+    Collector,
+    node_args,
+    spin_until,
+    start,
+    stop,
+)
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.ground_truth import load_ground_truth
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
@@ -29,27 +37,9 @@ OUTPUTS = {
     MESH: 'visualization_msgs/msg/Marker',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
 }
-# the params file first: what comes after it on the command line wins
-COMMON = ['-r', '__ns:=/endoscope', '-p', 'qos.reliability:=reliable', '-p', 'qos.depth:=50']
-TRACKER = [
-    '--ros-args',
-    '--params-file',
-    str(PARAMS / 'tracker.yaml'),
-    *COMMON,
-    '-p',
-    'grid.rows:=12',
-    '-p',
-    'grid.cols:=16',
-    '-p',
-    'grid.margin_px:=6.0',
-    '-p',
-    'worker.queue_size:=50',
-]
-DEFORMATION = [
-    '--ros-args',
-    '--params-file',
-    str(PARAMS / 'deformation.yaml'),
-    *COMMON,
+TRACKER = node_args('tracker.yaml', *SMALL_GRID)
+DEFORMATION = node_args(
+    'deformation.yaml',
     '-p',
     'model.width:=32',
     '-p',
@@ -67,10 +57,8 @@ DEFORMATION = [
     '-p',
     'mesh.publish_rate_hz:=0.0',  # every frame's mesh
     '-p',
-    'worker.queue_size:=50',
-    '-p',
     'diagnostics_period_s:=0.3',
-]
+)
 STAMPS = [1000 * 10**9 + round(i * 1e9 / 15) for i in range(12)]
 
 

@@ -13,32 +13,14 @@ from msg_adapters import (
     stamp_ns,
 )
 from msg_adapters.flavours import rclpy_class
-from ros_helpers import PARAMS, Collector, spin_until, start, stop
+from ros_helpers import SMALL_GRID, Collector, node_args, spin_until, start, stop
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.evaluation.track_metrics import track_accuracy
 
 pytestmark = pytest.mark.ros
 
-NODE_ARGS = [
-    '--ros-args',
-    '-r',
-    '__ns:=/endoscope',
-    '--params-file',
-    str(PARAMS / 'tracker.yaml'),
-    '-p',
-    'grid.rows:=12',
-    '-p',
-    'grid.cols:=16',
-    '-p',
-    'grid.margin_px:=6.0',
-    '-p',
-    'qos.reliability:=reliable',
-    '-p',
-    'qos.depth:=50',
-    '-p',
-    'worker.queue_size:=50',
-]
+NODE_ARGS = node_args('tracker.yaml', *SMALL_GRID)
 OUTPUTS = {
     '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
     '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',
