@@ -35,7 +35,6 @@ from two_hosts import TwoHosts, player_arguments, unavailable_reason  # noqa: E4
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
 DIAGNOSTICS = '/diagnostics'
-AWAIT_STATUS = str(Path(__file__).resolve().parents[1] / 'test' / 'await_status.py')
 NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope']
 # the counters of a node's last diagnostics that say where frames were lost
 LOSS_COUNTERS = ('received.', 'sync_dropped_', 'worker_dropped_frames', 'skipped.')
@@ -74,20 +73,7 @@ def _replay(hosts: TwoHosts, bag: Path, out: Path, deformation_host: str) -> dic
     ]
     sent_before = hosts.bytes_sent('a')
     try:
-        # as in test_two_hosts: the deformation node must have found the tracker's displacement
-        # publisher before the reference frame, or it asks for a new reference and loses frames
-        waiter = hosts.start(
-            deformation_host,
-            [
-                sys.executable,
-                AWAIT_STATUS,
-                'tadf_deformation',
-                'publishers.displacement',
-                '1',
-                '60',
-            ],
-            env,
-        )
+        waiter = hosts.await_tracker(deformation_host, env)
         if waiter.wait(timeout=90) != 0:
             raise SystemExit(
                 'the deformation node did not find the tracker: ' + ''.join(waiter.communicate())

@@ -26,6 +26,27 @@ def run(name: str, *args: str, timeout: float = 120) -> subprocess.CompletedProc
     return subprocess.run(command(name, *args), capture_output=True, text=True, timeout=timeout)
 
 
+def live_demo(sequence: Path, out: Path, *deformation_parameters: str) -> str:
+    """tadf-demo on ``sequence`` with the live estimate only (the model off) and these
+    deformation node parameters; its output, after asserting that it succeeded."""
+    options = [item for p in deformation_parameters for item in ('--deformation-param', p)]
+    result = run(
+        'tadf-demo',
+        '--input',
+        sequence,
+        '--out',
+        out,
+        '--train-after',
+        '0',
+        '--deformation-param',
+        'model.enabled:=false',
+        *options,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result.stdout
+
+
 def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from ros_helpers import run
+from ros_helpers import live_demo
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -15,20 +15,7 @@ SWEEP_M = 0.003
 
 
 def _demo(sequence, out, *parameters):
-    result = run(
-        'tadf-demo',
-        '--input',
-        sequence,
-        '--out',
-        out,
-        '--train-after',
-        '0',
-        '--deformation-param',
-        'model.enabled:=false',
-        *[item for p in parameters for item in ('--deformation-param', p)],
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
+    live_demo(sequence, out, *parameters)
     return json.loads((out / 'report.json').read_text())['summary']
 
 

@@ -9,7 +9,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from msg_adapters.flavours import TYPESTORE
-from ros_helpers import run
+from ros_helpers import live_demo, run
 from tadf_ros.data.export import DeformationExport
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -29,20 +29,7 @@ def _some_frames(clip: Path, out: Path, frames: slice) -> Path:
 def test_real_frames_without_masks_through_both_nodes(hamlyn_invivo, tmp_path):
     clip = _some_frames(hamlyn_invivo, tmp_path / 'clip', slice(FRAMES))
     out = tmp_path / 'demo'
-    result = run(
-        'tadf-demo',
-        '--input',
-        clip,
-        '--out',
-        out,
-        '--train-after',
-        '0',
-        '--deformation-param',
-        'model.enabled:=false',
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert 'no mask topic' in result.stdout
+    assert 'no mask topic' in live_demo(clip, out)
     with AnyReader([out / 'input_bag'], default_typestore=TYPESTORE) as reader:
         assert '/endoscope/mask/image' not in {c.topic for c in reader.connections}
     export = DeformationExport.load(out / 'deformation.npz')

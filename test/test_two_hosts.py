@@ -3,9 +3,7 @@ pair, DDS over UDP between them with the project's own Fast DDS profile (shared 
 within a host). The veth byte counters show that the frames really crossed the link."""
 
 import os
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +19,6 @@ pytestmark = pytest.mark.ros
 POINTS = '/endoscope/deformation/points'
 IMAGE = '/endoscope/left/image_rect'
 FRAMES = 12
-AWAIT_STATUS = str(Path(__file__).with_name('await_status.py'))
 
 
 @pytest.mark.skipif(unavailable_reason() is not None, reason=str(unavailable_reason()))
@@ -41,20 +38,7 @@ def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
             'a', command('tadf-tracker', *node_args('tracker.yaml', *SMALL_GRID)), env
         )
         try:
-            # discovery across the link may take seconds: the deformation node must have found
-            # the tracker's displacement publisher before the reference frame is tracked
-            waiter = hosts.start(
-                'b',
-                [
-                    sys.executable,
-                    AWAIT_STATUS,
-                    'tadf_deformation',
-                    'publishers.displacement',
-                    '1',
-                    '60',
-                ],
-                env,
-            )
+            waiter = hosts.await_tracker('b', env)
             assert waiter.wait(timeout=90) == 0, stop(waiter)
             sent_before = hosts.bytes_sent('a')
             player = hosts.start(

@@ -8,9 +8,12 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 SUBNET = '10.77.{}.{}/24'
+AWAIT_STATUS = str(Path(__file__).with_name('await_status.py'))
 
 
 # what a replay on host a waits for: the subscriptions of a tracker, a deformation node and a
@@ -96,6 +99,14 @@ class TwoHosts:
             text=True,
             env=env,
         )
+
+    def await_tracker(self, host: str, env: dict[str, str]) -> subprocess.Popen:
+        """A process on ``host`` that exits 0 once the deformation node there reports the
+        tracker's displacement publisher (within 60 s): discovery across the link takes seconds,
+        and a deformation node that has not found it before the reference frame asks for a new
+        reference and loses frames."""
+        argv = [sys.executable, AWAIT_STATUS, 'tadf_deformation', 'publishers.displacement']
+        return self.start(host, [*argv, '1', '60'], env)
 
     def bytes_sent(self, host: str) -> int:
         """Bytes ``host`` has sent over its veth link to the other."""
