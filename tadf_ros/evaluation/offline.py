@@ -137,7 +137,7 @@ class SequenceData:
         unused = _depth_session(depth_source != 'stereo', stereo, 0.0) if has_stereo else None
         measured, other = [], []
         for index, frame in enumerate(frames):
-            inputs = _depth_inputs(sequence, frame)
+            inputs = _input_frame(sequence, frame)
             measured.append(_measured_depth(used, inputs))
             if unused is not None:
                 other.append(_measured_depth(unused, inputs))
@@ -178,18 +178,23 @@ def _depth_session(stereo_source: bool, stereo: StereoConfig, fill_px: float) ->
     return DeformationSession(config, _no_training)
 
 
-def _depth_inputs(sequence: EndoNerfSequence, frame: Frame) -> InputFrame:
-    """What the deformation node would have of the frame for its depth."""
-    right = sequence.right_intrinsics if sequence.has_right else None
+def _input_frame(
+    sequence: EndoNerfSequence,
+    frame: Frame,
+    stamp_ns: int = 0,
+    displacement: np.ndarray | None = None,
+) -> InputFrame:
+    """The frame as the deformation node would have it."""
     return InputFrame(
-        0,
+        stamp_ns,
         'camera',
         frame.rgb,
         frame.tool_mask,
         sequence.intrinsics,
         frame.depth_m,
         right_rgb=frame.right_rgb,
-        right_intrinsics=right,
+        right_intrinsics=sequence.right_intrinsics if sequence.has_right else None,
+        displacement=displacement,
     )
 
 
@@ -296,7 +301,7 @@ def evaluate(
     live = options.method in ('fit', 'direct')
     # the deformation node's session gives the reference points and the live estimates
     session = _live_session(options)
-    first = session.process(_input_frame(data, 0))
+    first = session.process(_live_input(data, 0))
     reference = session.reference
     assert reference is not None
     uv = reference.uv
@@ -318,7 +323,7 @@ def evaluate(
         skipped = 0
         for index in range(1, len(frames)):
             try:
-                estimate = session.process(_input_frame(data, index))
+                estimate = session.process(_live_input(data, index))
             except InputError:  # what the node skips (a frame without depth for direct)
                 skipped += 1
                 continue
@@ -403,16 +408,9 @@ def _no_training(error: Exception) -> None:
     raise error  # the session trains nothing
 
 
-def _input_frame(data: SequenceData, index: int) -> InputFrame:
-    frame = data.frames[index]
-    return InputFrame(
-        int(data.stamps[index]),
-        'camera',
-        frame.rgb,
-        frame.tool_mask,
-        data.sequence.intrinsics,
-        frame.depth_m,
-        displacement=data.fields[index],
+def _live_input(data: SequenceData, index: int) -> InputFrame:
+    return _input_frame(
+        data.sequence, data.frames[index], int(data.stamps[index]), data.fields[index]
     )
 
 

@@ -22,7 +22,7 @@ from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import direct_deformation
-from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import export_ply
 from tadf_ros.geometry.pinhole import project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
@@ -342,7 +342,7 @@ class DeformationSession:
         source: EstimateSource
         if fitter is not None:
             if query is not None:
-                self._adopt_surface(query, frame.stamp_ns)
+                self._adopt_surface(fitter, query, frame.stamp_ns)
             fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded)
             live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
         else:
@@ -391,7 +391,7 @@ class DeformationSession:
         sigma = np.sqrt(sigma**2 + np.sum((model - live) ** 2, axis=1))
         return model, x_model, 'model', sigma, (*parts, 'deformation')
 
-    def _adopt_surface(self, query: DeformationQuery, stamp_ns: int) -> None:
+    def _adopt_surface(self, fitter: FrameFitter, query: DeformationQuery, stamp_ns: int) -> None:
         """Once per model snapshot: where the model's reference surface agrees with the
         measured reference depth (median difference at most takeover_agreement_m on up to
         SURFACE_CHECK_POINTS measured points), the fit's points without measured depth start
@@ -419,8 +419,7 @@ class DeformationSession:
             return
         filled = query.with_surface_points(reference.uv, reference.x_ref, reference.excluded_points)
         self._surface = (query, filled)
-        if reference.fitter is not None:
-            reference.fitter.use_surface(filled)
+        fitter.use_surface(filled)
         if self._surface_since_ns is None and np.isfinite(filled[missing]).all(axis=1).any():
             self._surface_since_ns = stamp_ns
 
