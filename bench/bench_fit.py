@@ -1,36 +1,106 @@
 """The live fit against `direct` on phantoms with ground truth, as the deformation node runs
-them (the tracker's dense fields, default parameters): RMSE from a third of the sequence on,
-on the points both estimate and over all tissue points (an unestimated point counting as zero
-motion), the points within 20 px of an instrument, the fit's time per frame, and the
-calibration table of sigma (points grouped by sigma into tenths: measured RMSE / mean sigma).
+them (the tracker's dense fields, default parameters), from a third of the sequence on:
+
+- RMSE on the points both estimate and over all tissue points (an unestimated point counting
+  as zero motion);
+- where the tissue truly moved more than 2 mm: the median published / true motion and the RMSE;
+- visible tissue within 20 px of an instrument: the RMSE and the share within 0.5 mm;
+- the key points an instrument uncovers that the tracker sees again within 5 frames;
+- the fit's time per frame, and the calibration of sigma (points grouped by sigma into tenths:
+  measured RMSE / mean sigma).
 
 Run: .venv/bin/python bench/bench_fit.py PHANTOM_DIR [PHANTOM_DIR ...]
-(make phantoms with tadf-phantom, e.g. `--depth-noise-mm 0.5 --highlights`, `--tool-sweep`)
+  or .venv/bin/python bench/bench_fit.py --family SEED [--members 8] [--cache DIR]
+The family: phantoms whose parameters are drawn from wide ranges with the family's seed (pull
+radius 2-10 mm, pull 2-8 mm, the tool from each side and corner, depth in whole mm with or
+without noise, stereo depth, poor texture, highlights); tune on one family, report another.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import time
+from dataclasses import asdict
+from multiprocessing import Pool
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
+from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, write_phantom
 from tadf_ros.evaluation.offline import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid
 from tadf_ros.tracking import GridSpec
 
+MOVED_M = 0.002
+NEAR_TOOL_PX = 20
+REACQUIRE_FRAMES = 5
+
 
 def _rmse_mm(errors: np.ndarray) -> float:
     return float(np.sqrt(np.mean(errors**2)) * 1e3) if errors.size else float('nan')
 
 
-def run(root: Path) -> None:
-    data = SequenceData.load(root, GridSpec())
+def family(seed: int, members: int) -> list[tuple[PhantomConfig, str]]:
+    """Phantom configurations (and their depth source) drawn from wide ranges."""
+    rng = np.random.default_rng(seed)
+    entries = list(TOOL_ENTRIES)
+    rng.shuffle(entries)
+    configs = []
+    for index in range(members):
+        config = PhantomConfig(
+            frames=90,
+            width=320,
+            height=256,
+            seed=int(rng.integers(1000, 10**6)),
+            pull_m=float(rng.uniform(0.002, 0.008)),
+            pull_radius_m=float(rng.uniform(0.002, 0.010)),
+            tool_entry=entries[index % len(entries)],
+            tool_radius_m=float(rng.uniform(0.0018, 0.004)),
+            grasp_at=(float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5))),
+            depth_noise_m=float(rng.choice([0.0, 0.0, 0.0005])),
+            highlights=bool(rng.random() < 0.3),
+            texture_poor=bool(rng.random() < 0.3),
+        )
+        configs.append((config, 'stereo' if rng.random() < 0.25 else 'files'))
+    return configs
+
+
+def _materialised(config: PhantomConfig, cache: Path) -> Path:
+    key = hashlib.sha1(json.dumps(asdict(config), sort_keys=True).encode()).hexdigest()[:12]
+    root = cache / key
+    if not (root / 'phantom.yaml').exists():
+        write_phantom(root, config)
+    return root
+
+
+def _reacquired(data: SequenceData, grid: GridSpec) -> tuple[int, int]:
+    """Key points uncovered by an instrument (truly visible again after frames hidden), and
+    how many of those the tracker saw within REACQUIRE_FRAMES frames."""
+    width, height = data.sequence.width, data.sequence.height
+    u, v = grid.axes(width, height)
+    uu, vv = np.meshgrid(u, v)
+    truth = ground_truth_at_pixels(data.gt, np.stack([uu.ravel(), vv.ravel()], 1)).visible
+    seen = data.keypoints_visible
+    events = found = 0
+    for t in range(1, len(truth)):
+        uncovered = truth[t] & ~truth[t - 1]
+        if t + REACQUIRE_FRAMES > len(truth):
+            break
+        stays = truth[t : t + REACQUIRE_FRAMES].all(axis=0)
+        events += int((uncovered & stays).sum())
+        found += int((uncovered & stays & seen[t : t + REACQUIRE_FRAMES].any(axis=0)).sum())
+    return events, found
+
+
+def score(root: Path, depth_source: str = 'files') -> dict:
+    grid = GridSpec()
+    data = SequenceData.load(root, grid, depth_source=depth_source)
     frames, intrinsics = data.frames, data.sequence.intrinsics
     width, height = data.sequence.width, data.sequence.height
     uv = regular_query_grid(width, height, 8)
@@ -61,8 +131,9 @@ def run(root: Path) -> None:
         fit.append(result.delta)
         sigma.append(result.sigma)
     start = len(frames) // 3
-    tissue = np.isfinite(truth[start:]).all(axis=-1)
-    motion = np.linalg.norm(np.nan_to_num(truth[start:]), axis=-1)
+    truth = truth[start:]
+    tissue = np.isfinite(truth).all(axis=-1)
+    motion = np.linalg.norm(np.nan_to_num(truth), axis=-1)
     near = np.zeros_like(tissue)
     for t in range(start, len(frames)):
         mask = frames[t].tool_mask.astype(np.uint8)
@@ -70,50 +141,132 @@ def run(root: Path) -> None:
             distance = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5)
             pixel = np.clip(np.rint(truth_at.tracks[t]).astype(int), 0, [width - 1, height - 1])
             away = distance[pixel[:, 1], pixel[:, 0]]
-            near[t - start] = (away > 0) & (away <= 20) & truth_at.visible[t]
+            near[t - start] = (away > 0) & (away <= NEAR_TOOL_PX) & truth_at.visible[t]
+    moved = tissue & (motion > MOVED_M) & truth_at.visible[start:]
     estimates = {'direct': np.stack(direct)[start:], 'fit': np.stack(fit)[start:]}
     both = tissue & np.isfinite(estimates['direct']).all(-1) & np.isfinite(estimates['fit']).all(-1)
-    print(f'\n{root.name}: {len(frames)} frames, {len(uv)} points, frames {start}- scored')
-    print(
-        '| estimate | RMSE on both (mm) | RMSE all tissue (mm) | coverage | within 20 px of '
-        'the instrument: share within 0.5 mm |'
-    )
-    print('|---|---|---|---|---|')
+    scores: dict = {'name': root.name, 'depth': depth_source, 'moved_points': int(moved.sum())}
     for name, delta in estimates.items():
-        error = np.linalg.norm(delta - truth[start:], axis=-1)
+        error = np.linalg.norm(delta - truth, axis=-1)
         known = np.isfinite(error)
-        everywhere = np.where(known, error, motion)[tissue]
-        near_ok = np.where(known, error, np.inf)[near & tissue] <= 0.5e-3
-        print(
-            f'| {name} | {_rmse_mm(error[both]):.3f} | {_rmse_mm(everywhere):.3f} | '
-            f'{known[tissue].mean():.3f} | '
-            f'{near_ok.mean() if near_ok.size else float("nan"):.3f} ({near_ok.size}) |'
-        )
+        everywhere = np.where(known, error, motion)
+        ratio = np.linalg.norm(np.nan_to_num(delta), axis=-1)[moved] / motion[moved]
+        scores[name] = {
+            'rmse_both_mm': _rmse_mm(error[both]),
+            'rmse_all_mm': _rmse_mm(everywhere[tissue]),
+            'coverage': float(known[tissue].mean()),
+            'moved_ratio': float(np.median(ratio)) if ratio.size else float('nan'),
+            'moved_rmse_mm': _rmse_mm(everywhere[moved]),
+            'near_tool_rmse_mm': _rmse_mm(everywhere[near & tissue]),
+            'near_tool_within_0_5mm': float((everywhere[near & tissue] <= 0.5e-3).mean())
+            if (near & tissue).any()
+            else float('nan'),
+        }
     times = np.array(seconds[1:]) * 1e3
-    print(f'fit: {np.median(times):.1f} ms median, {np.percentile(times, 95):.1f} ms p95 per frame')
-    error = np.linalg.norm(estimates['fit'] - truth[start:], axis=-1)[tissue]
+    scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
+    error = np.linalg.norm(estimates['fit'] - truth, axis=-1)[tissue]
     predicted = np.stack(sigma)[start:][tissue]
     order = np.argsort(predicted)
-    tenths = [
-        (_rmse_mm(error[part]), float(predicted[part].mean() * 1e3))
+    scores['sigma_ratios'] = [
+        _rmse_mm(error[part]) / float(predicted[part].mean() * 1e3)
         for part in np.array_split(order, 10)
     ]
+    scores['uncovered'], scores['reacquired'] = _reacquired(data, grid)
+    return scores
+
+
+def _print(scores: dict) -> None:
     print(
-        'sigma tenths, measured RMSE / mean sigma (mm): '
-        + ' '.join(f'{measured:.3f}/{mean:.3f}' for measured, mean in tenths)
+        f'\n{scores["name"]} ({scores["depth"]} depth): {scores["moved_points"]} point-frames '
+        f'moved > {MOVED_M * 1e3:.0f} mm'
     )
     print(
-        'ratios: '
-        + ' '.join(f'{measured / mean:.2f}' for measured, mean in tenths)
-        + f'; highest / lowest tenth RMSE {tenths[-1][0] / tenths[0][0]:.1f}'
+        '| estimate | RMSE both (mm) | RMSE all (mm) | coverage | moved > 2 mm: median '
+        'published/true, RMSE (mm) | within 20 px of the instrument: RMSE (mm), share within '
+        '0.5 mm |'
     )
+    print('|---|---|---|---|---|---|')
+    for name in ('direct', 'fit'):
+        s = scores[name]
+        print(
+            f'| {name} | {s["rmse_both_mm"]:.3f} | {s["rmse_all_mm"]:.3f} | {s["coverage"]:.3f} '
+            f'| {s["moved_ratio"]:.2f}, {s["moved_rmse_mm"]:.3f} | {s["near_tool_rmse_mm"]:.3f}'
+            f', {s["near_tool_within_0_5mm"]:.3f} |'
+        )
+    median, p95 = scores['fit_ms']
+    print(f'fit: {median:.1f} ms median, {p95:.1f} ms p95 per frame')
+    print(
+        'sigma tenths, measured RMSE / mean sigma: '
+        + ' '.join(f'{ratio:.2f}' for ratio in scores['sigma_ratios'])
+    )
+    if scores['uncovered']:
+        print(
+            f'key points uncovered: {scores["uncovered"]}, seen again within '
+            f'{REACQUIRE_FRAMES} frames: {scores["reacquired"] / scores["uncovered"]:.2f}'
+        )
+
+
+def _family_member(job: tuple[PhantomConfig, str, Path]) -> dict:
+    config, depth_source, cache = job
+    scores = score(_materialised(config, cache), depth_source)
+    scores['config'] = (
+        f'pull {config.pull_m * 1e3:.1f} mm radius {config.pull_radius_m * 1e3:.1f} mm, tool '
+        f'{config.tool_entry} r {config.tool_radius_m * 1e3:.1f} mm, noise '
+        f'{config.depth_noise_m * 1e3:.1f} mm, highlights {config.highlights}, poor texture '
+        f'{config.texture_poor}'
+    )
+    return scores
+
+
+def _summary(all_scores: list[dict]) -> None:
+    print('\nfamily (median over members; ratios fit / direct):')
+    for key in ('rmse_both_mm', 'rmse_all_mm', 'moved_rmse_mm', 'near_tool_rmse_mm'):
+        ratios = [s['fit'][key] / s['direct'][key] for s in all_scores]
+        print(
+            f'  {key}: fit {np.nanmedian([s["fit"][key] for s in all_scores]):.3f}, direct '
+            f'{np.nanmedian([s["direct"][key] for s in all_scores]):.3f}, fit/direct median '
+            f'{np.nanmedian(ratios):.2f} worst {np.nanmax(ratios):.2f}'
+        )
+    print(
+        '  moved ratio: fit '
+        + ' '.join(f'{s["fit"]["moved_ratio"]:.2f}' for s in all_scores)
+        + '; direct '
+        + ' '.join(f'{s["direct"]["moved_ratio"]:.2f}' for s in all_scores)
+    )
+    ratios = np.array([s['sigma_ratios'] for s in all_scores])
+    print(
+        f'  sigma tenths within 0.67-1.5: {int(((ratios >= 0.67) & (ratios <= 1.5)).sum())} of '
+        f'{ratios.size}; highest tenth ' + ' '.join(f'{r:.2f}' for r in ratios[:, -1])
+    )
+    uncovered = sum(s['uncovered'] for s in all_scores)
+    found = sum(s['reacquired'] for s in all_scores)
+    if uncovered:
+        print(
+            f'  uncovered key points seen again within {REACQUIRE_FRAMES} frames: '
+            f'{found} of {uncovered} ({found / uncovered:.2f})'
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('sequences', type=Path, nargs='+')
-    for root in parser.parse_args().sequences:
-        run(root)
+    parser.add_argument('sequences', type=Path, nargs='*')
+    parser.add_argument('--family', type=int, help='score a drawn family of this seed')
+    parser.add_argument('--members', type=int, default=8, help='phantoms in the family')
+    parser.add_argument(
+        '--cache', type=Path, default=Path('/tmp/tadf-family'), help='where phantoms are kept'
+    )
+    parser.add_argument('--jobs', type=int, default=2, help='phantoms scored at once')
+    args = parser.parse_args()
+    for root in args.sequences:
+        _print(score(root))
+    if args.family is not None:
+        jobs = [(config, depth, args.cache) for config, depth in family(args.family, args.members)]
+        with Pool(args.jobs) as pool:
+            all_scores = pool.map(_family_member, jobs)
+        for scores in all_scores:
+            print(f'\n{scores["config"]}', end='')
+            _print(scores)
+        _summary(all_scores)
 
 
 if __name__ == '__main__':

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tadf_ros.cli.common import parse_size, run_command
 from tadf_ros.cli.progress import ProgressBar
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, write_phantom
 from tadf_ros.errors import CommandError
 
 
@@ -35,6 +35,25 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=6.0,
         help='largest displacement of the tool pull in mm (default 6)',
+    )
+    parser.add_argument(
+        '--pull-radius-mm',
+        type=float,
+        default=8.0,
+        help='radius of the pull: it falls to exp(-1/2) of its peak this far from the grasp '
+        'point, in mm (default 8)',
+    )
+    parser.add_argument(
+        '--tool-entry',
+        choices=sorted(TOOL_ENTRIES),
+        default='top-right',
+        help='the image side or corner the grasping tool comes from (default top-right)',
+    )
+    parser.add_argument(
+        '--tool-radius-mm',
+        type=float,
+        default=2.2,
+        help='radius of the tool shaft at its tip in mm (default 2.2)',
     )
     parser.add_argument(
         '--depth-noise-mm',
@@ -74,6 +93,9 @@ def _main(argv: list[str] | None = None) -> int:
         tool=not args.no_tool,
         tool_sweep=args.tool_sweep,
         pull_m=args.pull_mm / 1000,
+        pull_radius_m=args.pull_radius_mm / 1000,
+        tool_entry=args.tool_entry,
+        tool_radius_m=args.tool_radius_mm / 1000,
         depth_noise_m=args.depth_noise_mm / 1000,
         depth_dropout=args.depth_dropout,
         highlights=args.highlights,

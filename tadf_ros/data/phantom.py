@@ -24,6 +24,17 @@ from tadf_ros.geometry.pinhole import nearest_pixel
 
 ENDONERF_FOCAL_PX = 569.47
 ENDONERF_WIDTH = 640
+# the image side or corner a grasping tool's shaft comes from, as (x, y) directions
+TOOL_ENTRIES = {
+    'top-right': (1, -1),
+    'top': (0, -1),
+    'top-left': (-1, -1),
+    'left': (-1, 0),
+    'bottom-left': (-1, 1),
+    'bottom': (0, 1),
+    'bottom-right': (1, 1),
+    'right': (1, 0),
+}
 
 
 @dataclass(frozen=True)
@@ -41,6 +52,10 @@ class PhantomConfig:
     pull_radius_m: float = 0.008
     tool: bool = True
     tool_radius_m: float = 0.0022
+    # where the grasping tool's shaft comes from: a side or a corner of the image
+    tool_entry: str = 'top-right'
+    # the grasp point, as shares of the half image (x right, y down); None: drawn from the seed
+    grasp_at: tuple[float, float] | None = None
     # the tool does not grasp: it sweeps over the tissue along the lower image border, in from
     # the left and back out, its shaft leaving the image downwards (an instrument beside tissue)
     tool_sweep: bool = False
@@ -61,6 +76,12 @@ class PhantomConfig:
             raise ConfigError(f'phantom size {self.width} x {self.height} is under 32 x 32')
         if not 0.0 <= self.depth_dropout < 1.0:
             raise ConfigError(f'depth_dropout must be in [0, 1), got {self.depth_dropout}')
+        if self.tool_entry not in TOOL_ENTRIES:
+            raise ConfigError(
+                f'tool_entry must be one of {", ".join(TOOL_ENTRIES)}, got {self.tool_entry!r}'
+            )
+        if not self.pull_radius_m > 0:
+            raise ConfigError(f'pull_radius_m must be positive, got {self.pull_radius_m}')
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -107,8 +128,19 @@ class PhantomScene:
             [rng.uniform(0.15, 0.4) * half_width, rng.uniform(-0.3, 0.3) * half_height]
         )
         direction = np.array([rng.uniform(0.3, 0.6), rng.uniform(-0.3, 0.3), -1.0])
+        direction /= np.linalg.norm(direction)
+        # a narrow pull is held to a lateral stretch of at most 0.4 (its steepest slope of
+        # pull * lateral * exp(-1/2) / radius) so that the pulled surface does not fold over
+        steepest = np.exp(-0.5) * config.pull_m * np.hypot(*direction[:2]) / config.pull_radius_m
+        if steepest > 0.4:
+            direction[:2] *= 0.4 / steepest
         self._pull_direction = direction / np.linalg.norm(direction)
-        self._tool_far = np.array([2.5 * half_width, -2.0 * half_height, 0.02])
+        if config.grasp_at is not None:
+            self.grasp = np.array(
+                [config.grasp_at[0] * half_width, config.grasp_at[1] * half_height]
+            )
+        entry_x, entry_y = TOOL_ENTRIES[config.tool_entry]
+        self._tool_far = np.array([2.5 * entry_x * half_width, 2.0 * entry_y * half_height, 0.02])
         frames = config.frames
         self.enter_frame = max(1, int(0.1 * frames))
         self.grasp_frame = max(self.enter_frame + 1, int(0.3 * frames))
@@ -183,23 +215,29 @@ class PhantomScene:
         t: float,
         camera_x: float = 0.0,
         tolerance_px: float = 1e-4,
-        iterations: int = 60,
+        iterations: int = 400,
+        full_steps: int = 60,
     ) -> np.ndarray:
-        """Material coordinates (..., 2) of the tissue seen at pixels (u, v) at frame t."""
+        """Material coordinates (..., 2) of the tissue seen at pixels (u, v) at frame t;
+        after ``full_steps`` the steps are halved (a steep pull makes full steps oscillate)."""
+        shape = np.shape(u)
+        u, v = np.ravel(u).astype(np.float64), np.ravel(v).astype(np.float64)
         a = (u - self.cx) / self.focal * self.config.distance_m + camera_x
         b = (v - self.cy) / self.focal * self.config.distance_m
-        for _ in range(iterations):
-            points = self.position(a, b, t)
+        active = np.arange(u.size)  # the pixels not converged yet
+        for step in range(iterations):
+            points = self.position(a[active], b[active], t)
             pixels = self.project(points, camera_x)
-            du, dv = u - pixels[..., 0], v - pixels[..., 1]
-            scale = points[..., 2] / self.focal
-            a = a + du * scale
-            b = b + dv * scale
-            if max(np.abs(du).max(), np.abs(dv).max()) < tolerance_px:
+            du, dv = u[active] - pixels[..., 0], v[active] - pixels[..., 1]
+            scale = points[..., 2] / self.focal * (1.0 if step < full_steps else 0.5)
+            a[active] += du * scale
+            b[active] += dv * scale
+            active = active[np.maximum(np.abs(du), np.abs(dv)) >= tolerance_px]
+            if not active.size:
                 break
         else:
             raise RuntimeError(f'phantom ray solve did not converge at frame {t}')
-        return np.stack([a, b], axis=-1)
+        return np.stack([a, b], axis=-1).reshape(shape + (2,))
 
     # appearance -----------------------------------------------------------------------------
     def albedo(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -423,7 +461,11 @@ def write_phantom(out: Path | str, config: PhantomConfig, progress=None) -> Path
     (out / 'calibration.yaml').write_text(yaml.safe_dump(calibration, sort_keys=False))
     (out / 'phantom.yaml').write_text(
         yaml.safe_dump(
-            {k: getattr(config, k) for k in config.__dataclass_fields__}, sort_keys=False
+            {
+                k: list(value) if isinstance(value, tuple) else value
+                for k, value in ((k, getattr(config, k)) for k in config.__dataclass_fields__)
+            },
+            sort_keys=False,
         )
     )
     return out

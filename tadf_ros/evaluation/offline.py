@@ -85,6 +85,7 @@ class SequenceData:
     sequence: EndoNerfSequence
     frames: list
     fields: np.ndarray  # (T, H, W, 2) P̂
+    keypoints_visible: np.ndarray  # (T, K) bool: which grid key points the tracker saw
     gt: dict[str, np.ndarray] | None
     stamps: np.ndarray
     tracks_forward_backward: ForwardBackward
@@ -158,6 +159,7 @@ class SequenceData:
             sequence,
             frames,
             fields,
+            np.stack([result.visible for result in results]),
             load_ground_truth(root),
             stamps,
             consistency,

@@ -59,13 +59,25 @@ class FitConfig:
     temporal_m: float = 0.003
     #: reweighting passes per frame
     iterations: int = 2
+    #: an observation that agrees with its neighbours still loses weight when its residual
+    #: exceeds this many times its scale (track_px, depth_m)
+    consensus_share: float = 4.0
+    #: the membrane between two nodes loosens once they differ by this many smoothness_m
+    bend_share: float = 2.0
     #: depth samples: robust mean within this radius of the tracked pixel (px)
     depth_radius_px: int = 4
 
     def __post_init__(self) -> None:
         if self.node_columns < 2:
             raise ConfigError(f'fit node_columns must be at least 2, got {self.node_columns}')
-        for name in ('track_px', 'depth_m', 'smoothness_m', 'temporal_m'):
+        for name in (
+            'track_px',
+            'depth_m',
+            'smoothness_m',
+            'temporal_m',
+            'consensus_share',
+            'bend_share',
+        ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f'fit {name} must be positive, got {getattr(self, name)}')
         if self.iterations < 1:
@@ -107,6 +119,7 @@ class ControlGrid:
                 np.stack([index[:-1].ravel(), index[1:].ravel()], 1),
             ]
         )
+        self.edges = pairs
         difference = scipy.sparse.csr_matrix(
             (
                 np.tile([1.0, -1.0], len(pairs)),
@@ -161,10 +174,10 @@ BLOCKS = ((0, 0), (1, 1), (2, 0), (2, 1), (2, 2))
 class BandedNormal:
     """The normal equations of the node translations, unknowns node-major (3 k + axis), in
     the banded storage of scipy.linalg.solveh_banded (lower form): a node couples only with
-    the nodes one grid row or column away. Where each point's terms land is worked out once,
-    so that a frame's matrix is one weighted bincount."""
+    the nodes one grid row or column away. Where each point's and each grid edge's terms land
+    is worked out once, so that a frame's matrix is one weighted bincount."""
 
-    def __init__(self, grid: ControlGrid, uv: np.ndarray, regulariser: np.ndarray) -> None:
+    def __init__(self, grid: ControlGrid, uv: np.ndarray) -> None:
         self.size = grid.size
         columns = 3 * self.size
         self._shape = (3 * (grid.shape[1] + 1) + 3, columns)
@@ -187,24 +200,35 @@ class BandedNormal:
             positions.append(flat.reshape(len(uv), 16))
         self._positions = np.stack(positions).ravel()
         self._coefficients = np.stack(coefficients)
-        regular = np.zeros(self._shape)
-        node_rows, node_cols = np.nonzero(np.tril(regulariser))
-        for axis in range(3):
-            rows, cols = 3 * node_rows + axis, 3 * node_cols + axis
-            np.add.at(
-                regular.reshape(-1),
-                (rows - cols) * columns + cols,
-                regulariser[node_rows, node_cols],
-            )
-        self._regulariser = regular.reshape(-1)
+        self._size = self._shape[0] * columns
+        # each edge (a, b), a < b, adds w to (a, a) and (b, b) and -w to (b, a), per axis
+        low, high = grid.edges.min(axis=1), grid.edges.max(axis=1)
+        axes = np.arange(3)[:, None]
+        self._edge_positions = np.concatenate(
+            [3 * low + axes, 3 * high + axes, 3 * (high - low) * columns + 3 * low + axes],
+            axis=1,
+        ).ravel()  # (axis, [diagonal a | diagonal b | off-diagonal], edge)
+        self._edge_signs = np.tile(np.repeat([1.0, 1.0, -1.0], len(low)), 3)
 
-    def solve(self, blocks: dict[tuple[int, int], np.ndarray], rhs: np.ndarray) -> np.ndarray:
-        """Solve (regulariser + sum_i B_i^T M_i B_i) g = rhs; ``blocks`` holds the per-point
-        entries ``BLOCKS`` of the symmetric 3 x 3 M_i; ``rhs`` and the result (K, 3)."""
+    def solve(
+        self,
+        blocks: dict[tuple[int, int], np.ndarray],
+        rhs: np.ndarray,
+        node_weight: float,
+        edge_weights: np.ndarray,
+    ) -> np.ndarray:
+        """Solve (R + sum_i B_i^T M_i B_i) g = rhs; ``blocks`` holds the per-point entries
+        ``BLOCKS`` of the symmetric 3 x 3 M_i; R is ``node_weight`` on every unknown plus the
+        membrane of the grid's edges, each weighted by ``edge_weights`` (E,); ``rhs`` and the
+        result (K, 3)."""
         values = self._coefficients * np.stack([blocks[key] for key in BLOCKS])[:, :, None]
-        banded = self._regulariser + np.bincount(
-            self._positions, values.ravel(), minlength=self._regulariser.size
+        banded = np.bincount(self._positions, values.ravel(), minlength=self._size)
+        banded += np.bincount(
+            self._edge_positions,
+            self._edge_signs * np.tile(np.tile(edge_weights, 3), 3),
+            minlength=self._size,
         )
+        banded[: 3 * self.size] += node_weight
         solution = scipy.linalg.solveh_banded(
             banded.reshape(self._shape), rhs.reshape(-1), lower=True, check_finite=False
         )
@@ -240,12 +264,7 @@ class FrameFitter:
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         self.nodes = np.zeros((self.grid.size, 3))
-        self._banded = BandedNormal(
-            self.grid,
-            self.uv,
-            self.grid.membrane / config.smoothness_m**2
-            + np.eye(self.grid.size) / config.temporal_m**2,
-        )
+        self._banded = BandedNormal(self.grid, self.uv)
 
     def _complete_reference(self, x_ref: np.ndarray) -> np.ndarray:
         """x_ref with the tissue points without depth on the grid's fit of the reference
@@ -296,12 +315,28 @@ class FrameFitter:
             )
             tracked &= ~excluded[row, column]
             depth_m = np.where(excluded, np.nan, depth_m)
-        observed_depth = np.full(len(self.uv), np.nan)
-        if tracked.any():
-            observed_depth[tracked] = depth_at(
-                depth_m, moved[tracked], radius_px=config.depth_radius_px
+        # a point without a track is still seen by the depth where it is predicted to be
+        # (its position in the last frame's solution): tissue beside an instrument, whose key
+        # points the instrument hides, keeps its depth
+        untracked = tissue & ~tracked
+        depth_pixel = moved.copy()
+        if untracked.any():
+            depth_pixel[untracked] = project(
+                self.x_ref[untracked] + self.basis[untracked] @ self.nodes, intrinsics
             )
-        has_depth = tracked & np.isfinite(observed_depth)
+        sampled = tissue & np.isfinite(depth_pixel).all(axis=1)
+        sampled &= (
+            (depth_pixel[:, 0] >= 0)
+            & (depth_pixel[:, 0] <= intrinsics.width - 1)
+            & (depth_pixel[:, 1] >= 0)
+            & (depth_pixel[:, 1] <= intrinsics.height - 1)
+        )
+        observed_depth = np.full(len(self.uv), np.nan)
+        if sampled.any():
+            observed_depth[sampled] = depth_at(
+                depth_m, depth_pixel[sampled], radius_px=config.depth_radius_px
+            )
+        has_depth = sampled & np.isfinite(observed_depth)
         a = np.where(tracked, (moved[:, 0] - intrinsics.cx) / intrinsics.fx, 0.0)
         b = np.where(tracked, (moved[:, 1] - intrinsics.cy) / intrinsics.fy, 0.0)
         x_ref = np.where(tissue[:, None], self.x_ref, 0.0)
@@ -313,6 +348,8 @@ class FrameFitter:
         cu = x_ref[:, 0] - a * x_ref[:, 2]
         cv = x_ref[:, 1] - b * x_ref[:, 2]
         cz = np.where(has_depth, x_ref[:, 2] - observed, 0.0)
+        track_weight, depth_weight = tracked.astype(np.float64), has_depth.astype(np.float64)
+        low, high = self.grid.edges[:, 0], self.grid.edges[:, 1]
         for _ in range(config.iterations):
             position = x_ref + basis @ nodes
             z = np.maximum(position[:, 2], 1e-4)
@@ -321,8 +358,17 @@ class FrameFitter:
             ru = su * (position[:, 0] - a * position[:, 2])
             rv = sv * (position[:, 1] - b * position[:, 2])
             rz = np.where(has_depth, position[:, 2] - observed, 0.0)
-            track_weight = tracked * _cauchy(np.hypot(ru, rv) / config.track_px)
-            depth_weight = has_depth * _cauchy(rz / config.depth_m)
+            # an observation is an outlier where it disagrees with its neighbours' (their
+            # weighted mean residual), not where the fit lags behind all of them
+            lu, lv = self._local_mean(ru, track_weight), self._local_mean(rv, track_weight)
+            lz = self._local_mean(rz, depth_weight)
+            track_weight = tracked * _cauchy(np.hypot(ru - lu, rv - lv) / config.track_px)
+            track_weight *= _cauchy(np.hypot(ru, rv) / (config.consensus_share * config.track_px))
+            depth_weight = has_depth * _cauchy((rz - lz) / config.depth_m)
+            depth_weight *= _cauchy(rz / (config.consensus_share * config.depth_m))
+            # a steep, real deformation (tissue tented by a grasp) loosens the membrane there
+            bend = np.linalg.norm(nodes[low] - nodes[high], axis=1)
+            edge_weights = _cauchy(bend / (config.bend_share * config.smoothness_m))
             wu = track_weight * su**2 / config.track_px**2
             wv = track_weight * sv**2 / config.track_px**2
             wz = depth_weight / config.depth_m**2
@@ -344,13 +390,22 @@ class FrameFitter:
                 1,
             )
             rhs += previous / config.temporal_m**2
-            nodes = self._banded.solve(blocks, rhs)
+            nodes = self._banded.solve(
+                blocks, rhs, 1.0 / config.temporal_m**2, edge_weights / config.smoothness_m**2
+            )
         self.nodes = nodes
         delta = basis @ nodes
         sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth)
         delta[self.not_tissue] = np.nan
         sigma[self.not_tissue] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
+
+    def _local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
+        """Each point's weighted mean of the residuals of the points its nodes carry."""
+        basis = self.basis
+        total = basis.T @ weight
+        node_mean = (basis.T @ (weight * residual)) / np.maximum(total, 1e-12)
+        return basis @ node_mean
 
     def _sigma(
         self,

@@ -12,13 +12,18 @@ from tadf_ros.tracking.grid import GridSpec
 from tadf_ros.tracking.interpolation import Densifier, fill_invisible
 
 FILLED_CONFIDENCE_SCALE = 0.5
+# the dense field is interpolated from the visible key points alone (their weights
+# renormalised), and unknown where their interpolation weight is under this
+MIN_SEEN_WEIGHT = 0.5
 
 
 @dataclass(frozen=True)
 class TrackingResult:
     """One frame: key points (reference and current positions, visibility, confidence), the
-    grid displacement with invisible points filled, and the dense field (H, W, 2), NaN where
-    the reference pixel is excluded (not tissue in the reference frame)."""
+    grid displacement with invisible points filled, and the dense field (H, W, 2) interpolated
+    from the visible key points only (a filled track is a guess, not an observation), NaN where
+    the reference pixel is excluded (not tissue in the reference frame) or where most of its
+    interpolation weight falls on key points not visible."""
 
     frame_index: int
     reference_points: np.ndarray  # (N, 2) u0, v0
@@ -120,7 +125,15 @@ class GridTracker:
         confidence = np.where(
             state.visible, state.confidence, FILLED_CONFIDENCE_SCALE * support.reshape(-1)
         ).astype(np.float32)
-        dense = reference.densifier(filled)
+        if state.visible.all():
+            dense = reference.densifier(filled)
+        else:
+            seen = state.visible.reshape(rows, cols, 1).astype(np.float64)
+            weighted = reference.densifier(np.concatenate([filled * seen, seen], axis=2))
+            weight = weighted[..., 2:]
+            with np.errstate(invalid='ignore', divide='ignore'):
+                dense = np.where(weight >= MIN_SEEN_WEIGHT, weighted[..., :2] / weight, np.nan)
+            dense = dense.astype(np.float32)
         dense[reference.excluded] = np.nan
         points = reference.points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
