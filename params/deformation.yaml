@@ -9,6 +9,8 @@
     fit.smoothness_m: 0.0005
     fit.temporal_m: 0.003
     fit.iterations: 2
+    fit.consensus_share: 2.0
+    fit.bend_share: 0.5
     direct.max_neighbour_difference_m: 0.003
     direct.depth_radius_px: 4
     mesh.stride_px: 4

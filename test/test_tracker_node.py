@@ -100,7 +100,10 @@ def test_replayed_bag_gives_contract_outputs_that_follow_the_tissue(
     assert accuracy.median_epe_px < 0.5 * standing.median_epe_px
     field = image_to_array(displacement[8])
     column, row = np.rint(reference[:, 0]).astype(int), np.rint(reference[:, 1]).astype(int)
-    np.testing.assert_allclose(field[row, column], tracked[8] - reference, atol=0.3)
+    seen = visible[8]
+    assert seen.mean() > 0.5
+    np.testing.assert_allclose(field[row, column][seen], (tracked[8] - reference)[seen], atol=0.3)
+    assert np.isnan(field[row, column][~seen]).all()  # a hidden key point is no track
     diagnostics = [
         deserialize(d, OUTPUTS['/diagnostics']) for d in collector.messages['/diagnostics']
     ]

@@ -92,6 +92,14 @@ def test_lucas_kanade_follows_a_shift_and_hides_points_under_the_mask():
     np.testing.assert_allclose(
         np.nanmedian(result.dense_displacement.reshape(-1, 2), axis=0), [3, -2], atol=0.05
     )
+    # the dense field is no track where the key points around are hidden: filled values are
+    # not published as observations; beside them it is interpolated from the visible ones
+    dense = result.dense_displacement
+    first_seen = result.reference_points[~hidden, 0].min()
+    last_hidden = result.reference_points[hidden, 0].max()
+    assert np.isnan(dense[:, : int(last_hidden)]).all()
+    beside = dense[:, int(np.ceil(first_seen)) :].reshape(-1, 2)
+    np.testing.assert_allclose(beside, np.tile([3.0, -2.0], (len(beside), 1)), atol=0.05)
     mask[:] = False
     back = tracker.process(_shifted(texture, 3, -2), mask)
     assert back.visible.all(), 'points must be re-acquired once the mask is gone'

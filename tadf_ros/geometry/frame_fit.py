@@ -61,9 +61,9 @@ class FitConfig:
     iterations: int = 2
     #: an observation that agrees with its neighbours still loses weight when its residual
     #: exceeds this many times its scale (track_px, depth_m)
-    consensus_share: float = 4.0
+    consensus_share: float = 2.0
     #: the membrane between two nodes loosens once they differ by this many smoothness_m
-    bend_share: float = 2.0
+    bend_share: float = 0.5
     #: depth samples: robust mean within this radius of the tracked pixel (px)
     depth_radius_px: int = 4
 

@@ -66,8 +66,8 @@ PARAMETERS = [
     filling(
         'fit.node_columns',
         'fit.node_columns',
-        'control-grid nodes of the fit across '
-        'the image width (the rows follow at the same spacing)',
+        'control-grid nodes of the fit across the image width (the rows follow at the same '
+        'spacing; at most one per two columns of sampled points)',
         2,
         200,
     ),
@@ -94,6 +94,22 @@ PARAMETERS = [
         1.0,
     ),
     filling('fit.iterations', 'fit.iterations', 'reweighting passes of the fit per frame', 1, 20),
+    filling(
+        'fit.consensus_share',
+        'fit.consensus_share',
+        'an observation that agrees with its neighbours still loses its weight once its '
+        'residual exceeds this many times its scale (track_px, depth_m)',
+        1.0,
+        1000.0,
+    ),
+    filling(
+        'fit.bend_share',
+        'fit.bend_share',
+        'the smoothness between two nodes loosens once their displacements differ by this '
+        'many smoothness_m (a steep, real deformation such as grasped tissue passes)',
+        0.1,
+        1000.0,
+    ),
     filling(
         'direct.max_neighbour_difference_m',
         'direct_max_neighbour_difference_m',
