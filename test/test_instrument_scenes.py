@@ -15,16 +15,17 @@ from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid
 from tadf_ros.tracking import GridSpec
 
 # 7 mm within a radius of 3 mm (the pull falls to 1/e within 4.2 mm), grasped left of the
-# centre by an instrument from the lower left corner: the grasp issue's scene, not a preset
+# centre by a thin instrument from the lower left corner: the grasp issue's scene, no preset
 STEEP_GRASP = PhantomConfig(
     frames=40,
-    width=240,
-    height=192,
+    width=320,
+    height=256,
     seed=11,
     pull_m=0.007,
     pull_radius_m=0.003,
     tool_entry='bottom-left',
     grasp_at=(-0.2, 0.1),
+    tool_radius_m=0.0015,
 )
 
 
@@ -61,9 +62,11 @@ def test_the_fit_follows_tissue_tented_by_a_narrow_grasp(steep_grasp):
     published = np.linalg.norm(fit, axis=-1)[moved] / motion[moved]
     fit_error = np.linalg.norm(fit - truth, axis=-1)[moved]
     direct_error = np.linalg.norm(np.nan_to_num(direct) - truth, axis=-1)[moved]
-    # measured (code of this commit): ratio 0.97, RMSE fit 0.45 mm, direct (unknown = 0) 2.0 mm;
-    # before it: ratio 0.62, fit 1.5 mm
-    assert 0.85 < np.median(published) < 1.15
+    # measured: published / true 0.92, RMSE 0.76 mm (direct, which has no track for 3 in 4 of
+    # them, 2.9 mm); before the fit judged observations against their neighbours and let its
+    # smoothness bend: 0.27 and 2.96 mm
+    assert 0.8 < np.median(published) < 1.15
+    assert np.sqrt(np.mean(fit_error**2)) < 1.2e-3
     assert np.sqrt(np.mean(fit_error**2)) < 0.8 * np.sqrt(np.mean(direct_error**2))
 
 

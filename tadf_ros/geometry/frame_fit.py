@@ -33,13 +33,19 @@ from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
 
-# sigma's terms (see FrameFitter._sigma), calibrated on four 90-frame phantoms (clean, noisy,
-# a grasping tool without pull, a sweeping tool): 31 of their 40 tenths of points by sigma
-# have a measured RMSE within 0.67-1.5 x their mean sigma (bench/bench_fit.py prints it)
-SIGMA_LOCAL_SHARE = 0.08
-SIGMA_OWN_SHARE = 0.005
-SIGMA_FLOOR_M = 5e-5
-SIGMA_UNOBSERVED_M2 = 3e-9
+# sigma's terms (see FrameFitter._sigma), calibrated on the eight 90-frame 320 x 256 phantoms
+# of `bench/bench_fit.py --family 1` (tenths of points by sigma whose measured RMSE is within
+# 0.67-1.5 x their mean sigma: 73 of 80 there; the reporting family is another, docs/RESULTS.md)
+SIGMA_LOCAL_SHARE = 0.05
+SIGMA_OWN_SHARE = 0.0034
+SIGMA_FLOOR_M = 1.15e-5
+SIGMA_UNTRACKED_M2 = 3.7e-10
+SIGMA_NO_DEPTH_M2 = 9e-10
+# shares of the squared bend at the point (its nodes' largest difference from a neighbour):
+# where the tissue deforms steeply the smooth field is least sure, most of all where the point
+# has no track of its own
+SIGMA_BEND_SHARE_TRACKED = 0.27
+SIGMA_BEND_SHARE_UNTRACKED = 0.062
 
 
 @dataclass(frozen=True)
@@ -416,8 +422,8 @@ class FrameFitter:
         has_depth: np.ndarray,
     ) -> np.ndarray:
         """Expected 3D error per point (m): shares of the mean squared residual of the
-        observed points its nodes carry and of its own, a floor, and a term for each of a
-        track and a depth it lacks."""
+        observed points its nodes carry, of its own and of the squared bend of its nodes, a
+        floor, and a term for each of a track and a depth it lacks."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = project(np.column_stack([position[:, :2], z]), intrinsics)
@@ -429,10 +435,18 @@ class FrameFitter:
         basis = self.basis
         node_count = basis.T @ observed
         node_mean = (basis.T @ ((lateral**2 + along**2) * observed)) / np.maximum(node_count, 1e-9)
+        low, high = self.grid.edges[:, 0], self.grid.edges[:, 1]
+        edge_bend = np.linalg.norm(self.nodes[low] - self.nodes[high], axis=1)
+        node_bend = np.zeros(self.grid.size)
+        np.maximum.at(node_bend, low, edge_bend)
+        np.maximum.at(node_bend, high, edge_bend)
+        bend = (basis @ node_bend) ** 2
         variance = (
             SIGMA_LOCAL_SHARE * (basis @ node_mean)
             + SIGMA_OWN_SHARE * (lateral**2 + along**2)
             + SIGMA_FLOOR_M**2
-            + SIGMA_UNOBSERVED_M2 * (~tracked + ~has_depth)
+            + SIGMA_UNTRACKED_M2 * ~tracked
+            + SIGMA_NO_DEPTH_M2 * ~has_depth
+            + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
         )
         return np.sqrt(variance)
