@@ -7,9 +7,7 @@ a visible point is tracked sequentially from the previous frame instead, with lo
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
 Points that fail both, leave the image or fall under the mask become invisible; they keep a
 position predicted from their visible neighbours and are re-acquired from the reference
-as soon as the anchored match passes again, started from that prediction or, where that fails,
-from the displacement the point had when it was last seen (tissue under an instrument moves
-with the tissue beside it, not with the distant points a prediction may come from).
+as soon as the anchored match passes again.
 """
 
 from __future__ import annotations
@@ -57,7 +55,6 @@ class _TrackingState:
     previous_gray: np.ndarray
     points: np.ndarray  # (N, 2) px in the previous frame
     visible: np.ndarray  # (N,) in the previous frame
-    last_seen: np.ndarray  # (N, 2) px: each point's displacement when it was last visible
 
 
 class LucasKanadeTracker:
@@ -132,14 +129,7 @@ class LucasKanadeTracker:
         gray = _gray(rgb)
         reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
         visible = ~self._excluded(excluded, reference_points)
-        self._state = _TrackingState(
-            gray,
-            reference_points,
-            gray,
-            reference_points.copy(),
-            visible,
-            np.zeros_like(reference_points),
-        )
+        self._state = _TrackingState(gray, reference_points, gray, reference_points.copy(), visible)
         self._frame = 0
         confidence = visible.astype(np.float32)
         return [(0, TrackState(reference_points.copy(), visible.copy(), confidence))]
@@ -169,15 +159,6 @@ class LucasKanadeTracker:
             state.reference_gray, gray, state.reference_points, start_points
         )
         threshold = self.config.fb_threshold_px
-        hidden = np.flatnonzero(~anchored_ok & ~state.visible)
-        if hidden.size:
-            held = state.reference_points[hidden] + state.last_seen[hidden]
-            moved, ok, held_error = self._checked_flow(
-                state.reference_gray, gray, state.reference_points[hidden], held
-            )
-            anchored_ok[hidden[ok]] = True
-            points[hidden[ok]] = moved[ok]
-            error[hidden[ok]] = held_error[ok]
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
         fallback = np.flatnonzero(~anchored_ok & state.visible)
         sequential_ok = np.zeros_like(anchored_ok)
@@ -194,7 +175,6 @@ class LucasKanadeTracker:
         points = np.where(tracked[:, None], points, start_points).astype(np.float32)
         visible = tracked & ~self._excluded(excluded, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
-        state.last_seen[visible] = points[visible] - state.reference_points[visible]
         points = self._predict_hidden(points, visible, state.reference_points)
         state.points, state.visible, state.previous_gray = points, visible, gray
         self._frame += 1
