@@ -129,11 +129,12 @@ class GridTracker:
             dense = reference.densifier(filled)
         else:
             seen = state.visible.reshape(rows, cols, 1).astype(np.float64)
-            weighted = reference.densifier(np.concatenate([filled * seen, seen], axis=2))
-            weight = weighted[..., 2:]
+            dense = reference.densifier(filled * seen)
+            weight = reference.densifier(seen)[..., 0]
+            unknown = weight < MIN_SEEN_WEIGHT
             with np.errstate(invalid='ignore', divide='ignore'):
-                dense = np.where(weight >= MIN_SEEN_WEIGHT, weighted[..., :2] / weight, np.nan)
-            dense = dense.astype(np.float32)
+                dense *= np.reciprocal(weight)[..., None]
+            dense[unknown] = np.nan
         dense[reference.excluded] = np.nan
         points = reference.points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
