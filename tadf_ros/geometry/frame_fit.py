@@ -228,7 +228,9 @@ class BandedNormal:
         membrane of the grid's edges, each weighted by ``edge_weights`` (E,); ``rhs`` and the
         result (K, 3)."""
         values = self._coefficients * np.stack([blocks[key] for key in BLOCKS])[:, :, None]
-        banded = np.bincount(self._positions, values.ravel(), minlength=self._size)
+        banded = np.asarray(
+            np.bincount(self._positions, values.ravel(), minlength=self._size), np.float64
+        )
         banded += np.bincount(
             self._edge_positions,
             self._edge_signs * np.tile(np.tile(edge_weights, 3), 3),
