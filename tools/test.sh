@@ -3,7 +3,7 @@
 # format check (ruff format --check), types of the ROS-free core (mypy, setup.cfg), the full
 # pytest suite (real nodes over DDS, real bags; under 10 minutes on 2 cores), then a user's
 # non-editable install with a short demo (tools/check_install.sh). Stops at the first failure.
-# Fast tier while developing (about 30 s): .venv/bin/python -m pytest -m "not ros and not slow"
+# Fast tier while developing (under a minute): .venv/bin/python -m pytest -m "not ros and not slow"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install.sh
