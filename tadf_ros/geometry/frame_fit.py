@@ -6,18 +6,21 @@ grid whose nodes carry translations only; their rotation is what neighbouring tr
 differ by). Each frame the nodes are solved for by iteratively reweighted least squares:
 
 - the track: the point, moved, projects onto its tracked pixel (image residual, px; Cauchy);
-- the depth: its depth is frame t's depth at the tracked pixel (metres; Cauchy);
-- smoothness: neighbouring nodes move alike (membrane);
+- the depth: its depth is frame t's depth at the tracked pixel, or where the last solution
+  puts it for a point without a track (metres; Cauchy);
+- smoothness: neighbouring nodes move alike (a membrane that loosens where two nodes bend
+  apart, so that tissue a grasp tents steeply is not flattened);
 - a temporal prior: the nodes stay near the previous frame's solution (warm start too).
 
 A point that has no observation (no depth at its tracked pixel, its track lost, its pixel under
 an instrument) is moved by its nodes, which its neighbours' observations place; an observation
-that disagrees with its neighbours' loses its weight instead of moving them. Reference points
+that disagrees with its neighbours' (their mean residual) loses its weight instead of moving
+them, while many that agree keep theirs even where the fit still lags. Reference points
 without measured depth start on a surface: the model's where one is given, else the same grid
 fitted to the reference depth.
 
 Each point also gets ``sigma``, its expected 3D position error (metres): from the residuals of
-the observations around it, and larger where it has fewer of its own.
+the observations around it and the bend of its nodes, and larger where it has fewer of its own.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sampl
 
 # sigma's terms (see FrameFitter._sigma), calibrated on the eight 90-frame 320 x 256 phantoms
 # of `bench/bench_fit.py --family 1` (tenths of points by sigma whose measured RMSE is within
-# 0.67-1.5 x their mean sigma: 73 of 80 there; the reporting family is another, docs/RESULTS.md)
+# 0.67-1.5 x their mean sigma: 74 of 80 there; the reporting family is another, docs/RESULTS.md)
 SIGMA_LOCAL_SHARE = 0.05
 SIGMA_OWN_SHARE = 0.0034
 SIGMA_FLOOR_M = 1.15e-5
