@@ -94,3 +94,36 @@ def test_bad_configurations_are_rejected():
         PhantomConfig(frames=1)
     with pytest.raises(ValueError, match='32 x 32'):
         PhantomConfig(width=16)
+    with pytest.raises(ValueError, match='tool_entry'):
+        PhantomConfig(tool_entry='above')
+    with pytest.raises(ValueError, match='pull_radius_m'):
+        PhantomConfig(pull_radius_m=0.0)
+
+
+@pytest.mark.parametrize('entry', ['left', 'bottom-right', 'top'])
+def test_the_tool_comes_in_over_the_side_or_corner_it_is_given(entry):
+    config = PhantomConfig(frames=20, width=96, height=80, tool_entry=entry, grasp_at=(0.0, 0.0))
+    scene = PhantomScene(config)
+    tool = render(scene, scene.grasp_frame).tool_mask
+    borders = {
+        'left': tool[:, 0].any(),
+        'right': tool[:, -1].any(),
+        'top': tool[0].any(),
+        'bottom': tool[-1].any(),
+    }
+    wanted = set(entry.split('-'))
+    opposite = {'left': 'right', 'right': 'left', 'top': 'bottom', 'bottom': 'top'}
+    touched = {side for side, hit in borders.items() if hit}
+    assert touched & wanted and not touched & {opposite[side] for side in wanted}, touched
+    middle = (config.height // 2, config.width // 2)
+    assert tool[middle[0] - 3 : middle[0] + 4, middle[1] - 3 : middle[1] + 4].any()  # the grasp
+
+
+def test_a_narrow_steep_pull_renders_and_its_ground_truth_reaches_the_pull():
+    config = PhantomConfig(
+        frames=10, width=96, height=80, pull_m=0.007, pull_radius_m=0.002, grasp_at=(-0.2, 0.1)
+    )
+    scene = PhantomScene(config)
+    a, b = scene.grasp
+    assert np.linalg.norm(scene.displacement(a, b, scene.pulled_frame)) > 0.0065
+    render(scene, scene.pulled_frame)  # the ray solve converges on the tent
