@@ -438,8 +438,6 @@ class FrameFitter:
         along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
         observed = (tracked & has_depth).astype(np.float64)
         basis = self.basis
-        node_count = basis.T @ observed
-        node_mean = (basis.T @ ((lateral**2 + along**2) * observed)) / np.maximum(node_count, 1e-9)
         low, high = self.grid.edges[:, 0], self.grid.edges[:, 1]
         edge_bend = np.linalg.norm(self.nodes[low] - self.nodes[high], axis=1)
         node_bend = np.zeros(self.grid.size)
@@ -447,7 +445,7 @@ class FrameFitter:
         np.maximum.at(node_bend, high, edge_bend)
         bend = (basis @ node_bend) ** 2
         variance = (
-            SIGMA_LOCAL_SHARE * (basis @ node_mean)
+            SIGMA_LOCAL_SHARE * self._local_mean(lateral**2 + along**2, observed)
             + SIGMA_OWN_SHARE * (lateral**2 + along**2)
             + SIGMA_FLOOR_M**2
             + SIGMA_UNTRACKED_M2 * ~tracked
