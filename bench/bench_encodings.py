@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from test_model import _rigid_scene, small_config  # noqa: E402
 
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid  # noqa: E402
-from tadf_ros.model import Trainer  # noqa: E402
+from tadf_ros.model.trainer import Trainer  # noqa: E402
 
 
 def run(encoding: str, iterations: int) -> tuple[float, float, float]:

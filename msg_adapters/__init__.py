@@ -2,7 +2,9 @@
 
 from msg_adapters.camera_info import (
     camera_info_to_intrinsics,
+    camera_info_to_raw_camera,
     intrinsics_to_camera_info,
+    raw_camera_to_camera_info,
 )
 from msg_adapters.compressed import (
     array_to_compressed_image,
@@ -44,16 +46,21 @@ from msg_adapters.poses import (
     point_stamped_to_array,
     pose_stamped_to_matrix,
 )
+from msg_adapters.transports import any_image_to_depth_m, any_image_to_mask, any_image_to_rgb8
 
 __all__ = [
     'RCLPY',
     'ROSBAGS',
     'MarkerMesh',
     'MessageConversionError',
+    'any_image_to_depth_m',
+    'any_image_to_mask',
+    'any_image_to_rgb8',
     'array_to_compressed_image',
     'array_to_image',
     'array_to_pointcloud',
     'camera_info_to_intrinsics',
+    'camera_info_to_raw_camera',
     'compressed_depth_to_depth_m',
     'compressed_image_to_mask',
     'compressed_image_to_rgb8',
@@ -75,6 +82,7 @@ __all__ = [
     'pointcloud_to_array',
     'matrix_to_pose_stamped',
     'pose_stamped_to_matrix',
+    'raw_camera_to_camera_info',
     'clear_targets_markers',
     'serialize',
     'stamp_ns',

@@ -8,7 +8,7 @@ import numpy as np
 
 from msg_adapters.errors import MessageConversionError
 from msg_adapters.flavours import ROSBAGS, Flavour, header
-from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.camera import CameraIntrinsics, RawCamera
 
 
 def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
@@ -48,6 +48,48 @@ def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
         p=p,
         d=np.asarray(msg.d, dtype=np.float64).copy(),
         distortion_model=str(msg.distortion_model),
+    )
+
+
+def camera_info_to_raw_camera(msg: Any) -> RawCamera:
+    """The calibration of a CameraInfo's raw images (K, D, R, P as given: what rectifies
+    them); the whole image only (a raw camera's ``roi`` or binning is refused)."""
+    k = np.array(msg.k, dtype=np.float64).reshape(3, 3)
+    p = np.array(msg.p, dtype=np.float64).reshape(3, 4)
+    r = np.array(msg.r, dtype=np.float64).reshape(3, 3)
+    camera = RawCamera(
+        width=int(msg.width),
+        height=int(msg.height),
+        k=k if k[0, 0] > 0 else p[:, :3].copy(),
+        d=np.asarray(msg.d, dtype=np.float64).copy(),
+        r=r if np.any(r) else np.eye(3),  # an all-zero R: the driver left it unset
+        p=p if p[0, 0] > 0 else None,
+        distortion_model=str(msg.distortion_model),
+    )
+    roi = getattr(msg, 'roi', None)
+    cropped = roi is not None and int(roi.width) > 0 and int(roi.height) > 0
+    binned = max(int(getattr(msg, 'binning_x', 0)), int(getattr(msg, 'binning_y', 0))) > 1
+    if (cropped or binned) and not camera.is_rectified:
+        raise MessageConversionError(
+            'camera_info of raw images with a roi or binning: rectifying those is not supported'
+        )
+    return camera
+
+
+def raw_camera_to_camera_info(
+    camera: RawCamera, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
+) -> Any:
+    """The CameraInfo of a raw camera's images (its K, D, R and P)."""
+    return flavour.new(
+        'sensor_msgs/msg/CameraInfo',
+        header=header(flavour, stamp_ns, frame_id),
+        height=camera.height,
+        width=camera.width,
+        distortion_model=camera.distortion_model,
+        d=np.asarray(camera.d, dtype=np.float64),
+        k=np.asarray(camera.k, np.float64).reshape(9),
+        r=np.asarray(camera.r, np.float64).reshape(9),
+        p=np.asarray(camera.rectified_matrix, np.float64).reshape(12),
     )
 
 

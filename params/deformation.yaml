@@ -57,6 +57,7 @@
     diagnostics_period_s: 1.0
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask
+    inputs.rectify: true
     instruments.max_saturation: 0.27
     transport.image: raw
     transport.mask: raw

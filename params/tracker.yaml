@@ -17,6 +17,7 @@
     lk.mask_dilation_px: 5
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask
+    inputs.rectify: true
     instruments.max_saturation: 0.27
     transport.image: raw
     transport.mask: raw

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from tadf_ros.contract import LEFT_FRAME_ID
 from tadf_ros.data.endonerf import EndoNerfSequence
-from tadf_ros.model import TADFConfig
+from tadf_ros.model.config import TADFConfig
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 

@@ -59,3 +59,69 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
 def test_demo_rejects_a_missing_input(tmp_path):
     result = run('tadf-demo', '--input', tmp_path / 'nothing', '--out', tmp_path / 'o')
     assert result.returncode != 0 and 'neither an EndoNeRF folder nor a bag' in result.stderr
+
+
+def test_demo_replays_a_recording_under_its_own_names(small_phantom, tmp_path):
+    """A bag as a recorded surgery holds it: compressed, its own topic names, no mask; mapped
+    onto the nodes' inputs with --remap, it replays and its report is complete."""
+    bag = tmp_path / 'recording'
+    result = run(
+        'tadf-bag-from-endonerf',
+        small_phantom,
+        bag,
+        '--compressed',
+        '--topic',
+        'image:=/dvrk/left/image_raw',
+        'camera_info:=/dvrk/left/camera_info',
+        'depth:=/dvrk/depth',
+        '--leave-out',
+        'mask',
+        'right_image',
+        'right_camera_info',
+    )
+    assert result.returncode == 0, result.stderr
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        topics = {c.topic for c in reader.connections}
+    assert topics == {
+        '/dvrk/left/image_raw/compressed',
+        '/dvrk/left/camera_info',
+        '/dvrk/depth/compressedDepth',
+    }
+    out = tmp_path / 'demo'
+    result = run(
+        'tadf-demo',
+        '--input',
+        bag,
+        '--out',
+        out,
+        '--train-after',
+        '0',
+        '--remap',
+        '/dvrk/left/image_raw/compressed:=left/image_rect/compressed',
+        '/dvrk/left/camera_info:=left/camera_info',
+        '/dvrk/depth/compressedDepth:=/endoscope/depth/image/compressedDepth',
+        '--deformation-param',
+        'model.enabled:=false',
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads((out / 'report.json').read_text())['summary']
+    frames = DeformationExport.load(out / 'deformation.npz').delta.shape[0]
+    assert summary['frames'] == frames and summary['frames_with_points'] == frames
+    assert 'unavailable' not in summary['consistency'], summary['consistency']
+    assert summary['consistency']['photometric_error'] < summary['consistency']['zero_motion_error']
+    assert summary['tracks_forward_backward']['within_1px'] > 0.8
+    assert 'not computed' not in (out / 'report.md').read_text()
+
+
+def test_demo_refuses_a_remap_of_a_topic_the_bag_lacks(phantom_bag, tmp_path):
+    result = run(
+        'tadf-demo',
+        '--input',
+        phantom_bag,
+        '--out',
+        tmp_path / 'o',
+        '--remap',
+        '/dvrk/left/image_raw:=left/image_rect',
+    )
+    assert result.returncode != 0 and 'has no topic /dvrk/left/image_raw' in result.stderr

@@ -214,4 +214,4 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     for node_values in values.values():
         assert int(node_values['sync_dropped_stale']) >= 3
         assert int(node_values['time_jumps_back']) == 0
-    assert deformation.returncode == 0 and tracker.returncode == 0
+    assert deformation.returncode == 0 and tracker.returncode == 0, logs

@@ -33,7 +33,7 @@ ALLOWED = {
         'tadf_ros.pipeline',
     },
     'msg_adapters': set(),
-    'bags': {'msg_adapters', 'tadf_ros.data', 'tadf_ros.ros.dds'},
+    'bags': {'msg_adapters', 'tadf_ros.geometry', 'tadf_ros.data', 'tadf_ros.ros.dds'},
     'tadf_ros.ros': {
         'tadf_ros.geometry',
         'tadf_ros.tracking',

@@ -9,9 +9,10 @@ from tadf_ros.data.export import DeformationExport
 from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
-from tadf_ros.model import TADFConfig, Trainer, endosurf_config
+from tadf_ros.model.config import TADFConfig, endosurf_config
 from tadf_ros.model.frame_buffer import training_frame
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
+from tadf_ros.model.trainer import Trainer
 from tadf_ros.torch_device import denormals_flushed
 
 

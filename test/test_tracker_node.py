@@ -213,7 +213,7 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     assert final['skipped.size_mismatch'] == '1'
     assert final['skipped.mask_all_excluded'] == '1'
     assert 'skipped input (image_encoding' in log
-    assert tracker.returncode == 0
+    assert tracker.returncode == 0, log
 
 
 def test_camera_info_is_the_latest_received_whatever_its_stamp(ros_node):

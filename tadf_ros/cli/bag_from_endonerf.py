@@ -6,9 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from bags.from_endonerf import STORAGES, convert
+from bags.from_endonerf import STORAGES, RawLens, convert
 from tadf_ros import contract
-from tadf_ros.cli.common import run_command
+from tadf_ros.cli.common import parse_remap, run_command
 from tadf_ros.cli.progress import ProgressBar
 
 
@@ -43,6 +43,40 @@ def build_parser() -> argparse.ArgumentParser:
         action='store_true',
         help='write the images, mask and depth compressed (image_transport topic names)',
     )
+    parser.add_argument(
+        '--topic',
+        action='extend',
+        nargs='+',
+        default=[],
+        metavar='STREAM:=TOPIC',
+        help=f'write STREAM ({", ".join(contract.STREAMS)}) on TOPIC (its transport suffix '
+        'added; relative to the namespace, or absolute) instead of the contract name, as a '
+        'recording names its own: image:=/dvrk/left/image_raw',
+    )
+    parser.add_argument(
+        '--leave-out',
+        action='extend',
+        nargs='+',
+        default=[],
+        metavar='STREAM',
+        help='streams not written (a recording without depth or mask): depth mask',
+    )
+    parser.add_argument(
+        '--raw-distortion',
+        type=float,
+        nargs=5,
+        metavar=('K1', 'K2', 'P1', 'P2', 'K3'),
+        help='write the images as raw cameras with this plumb_bob distortion see them (the '
+        'mask and depth too), camera_info with K, D, R and P: a recording that needs '
+        'rectifying',
+    )
+    parser.add_argument(
+        '--raw-right-rotation-deg',
+        type=float,
+        default=0.0,
+        help='with --raw-distortion: the raw right camera turned this far about its vertical '
+        'axis from the rectified one (R in its camera_info; default 0)',
+    )
     return parser
 
 
@@ -56,6 +90,13 @@ def _main(argv: list[str] | None = None) -> int:
         storage=args.storage,
         namespace=args.namespace,
         compressed=args.compressed,
+        topics=parse_remap(args.topic, option='--topic'),
+        leave_out=args.leave_out,
+        raw_lens=(
+            None
+            if args.raw_distortion is None
+            else RawLens(tuple(args.raw_distortion), args.raw_right_rotation_deg)
+        ),
         progress=ProgressBar('bag'),
     )
     print(f'{args.out}: {count} frames')

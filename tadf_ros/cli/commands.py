@@ -9,8 +9,8 @@ from __future__ import annotations
 import sys
 
 CONSOLE_SCRIPTS = {
-    'tadf-tracker': 'tadf_ros.nodes.tracker_node',
-    'tadf-deformation': 'tadf_ros.nodes.deformation_node',
+    'tadf-tracker': 'tadf_ros.nodes.tracker_main',
+    'tadf-deformation': 'tadf_ros.nodes.deformation_main',
     'tadf-bringup': 'tadf_ros.cli.bringup',
     'tadf-phantom': 'tadf_ros.cli.phantom',
     'tadf-eval': 'tadf_ros.cli.eval',

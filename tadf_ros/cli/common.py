@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Callable
 
-from tadf_ros.errors import TadfError
+from tadf_ros.errors import ConfigError, TadfError
 
 
 def run_command(main: Callable[[], int | None]) -> int:
@@ -30,3 +30,14 @@ def parse_size(text: str) -> tuple[int, int]:
     if width <= 0 or height <= 0:
         raise argparse.ArgumentTypeError(f'size must be positive, got {text!r}')
     return width, height
+
+
+def parse_remap(items: list[str], option: str = '--remap') -> dict[str, str]:
+    """['OLD:=NEW', ...] -> {OLD: NEW}."""
+    remap = {}
+    for item in items:
+        old, separator, new = item.partition(':=')
+        if not separator or not old or not new:
+            raise ConfigError(f'{option} needs OLD:=NEW, got {item!r}')
+        remap[old] = new
+    return remap

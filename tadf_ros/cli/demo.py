@@ -16,15 +16,15 @@ import time
 from pathlib import Path
 
 from bags.from_endonerf import convert
-from bags.reading import message_count
+from bags.reading import message_count, open_bag
 from bags.recorder import ALL_SUBSCRIBED
 from tadf_ros import contract
 from tadf_ros.cli.commands import child_command
-from tadf_ros.cli.common import parse_size, run_command
+from tadf_ros.cli.common import parse_remap, parse_size, run_command
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
 from tadf_ros.errors import CommandError
-from tadf_ros.reports.demo_report import write_report
+from tadf_ros.reports.demo_report import InputBag, write_report
 from tadf_ros.ros.dds import use_project_profile
 from tadf_ros.ros.output_watch import count_messages
 
@@ -66,7 +66,29 @@ def _input_bag(args: argparse.Namespace, out: Path) -> tuple[Path, Path | None]:
     return bag, source
 
 
-def _bag_transports(bag: Path, namespace: str) -> dict[str, str]:
+def _input_bag_topics(bag: Path, namespace: str, remap: list[str]) -> InputBag:
+    """The bag with ``--remap OLD:=NEW`` (NEW relative to the namespace, or absolute); every
+    OLD must be a topic of the bag."""
+    mapping = {
+        old: contract.in_namespace(namespace, new) for old, new in parse_remap(remap).items()
+    }
+    reader = open_bag(bag)
+    try:
+        topics = {connection.topic for connection in reader.connections}
+    finally:
+        reader.close()
+    missing = sorted(set(mapping) - topics)
+    if missing:
+        raise CommandError(f'--remap: {bag} has no topic {", ".join(missing)}')
+    return InputBag(bag, namespace, mapping)
+
+
+def _count(bag: InputBag, topic: str) -> int | None:
+    """Messages on the topic played as ``topic`` (None: the bag has none)."""
+    return message_count(bag.path, bag.recorded_topic(topic))
+
+
+def _bag_transports(bag: InputBag) -> dict[str, str]:
     """transport.* parameter -> the transport the bag holds its streams in (raw when both or
     neither are there)."""
     transports = {}
@@ -75,40 +97,41 @@ def _bag_transports(bag: Path, namespace: str) -> dict[str, str]:
         present = [
             transport
             for transport in contract.TRANSPORTS[parameter]
-            if message_count(
-                bag, contract.in_namespace(namespace, contract.stream_topic(stream, transport)[0])
-            )
-            is not None
+            if _count(bag, contract.stream_topic(stream, transport)[0]) is not None
         ]
         transports[parameter] = present[0] if present else 'raw'
     return transports
 
 
-def _bag_topic(namespace: str, stream: str, transports: dict[str, str]) -> str:
+def _stream_topic(stream: str, transports: dict[str, str]) -> str:
     transport = transports.get(contract.TRANSPORT_PARAMETER.get(stream, ''), 'raw')
-    return contract.in_namespace(namespace, contract.stream_topic(stream, transport)[0])
+    return contract.stream_topic(stream, transport)[0]
 
 
-def _bag_frame_count(bag: Path, namespace: str, transports: dict[str, str]) -> int:
-    image_topic = _bag_topic(namespace, 'image', transports)
-    count = message_count(bag, image_topic)
+def _bag_frame_count(bag: InputBag, transports: dict[str, str]) -> int:
+    image_topic = _stream_topic('image', transports)
+    count = _count(bag, image_topic)
     if count is None:
-        raise CommandError(f'{bag} has no {image_topic}')
+        raise CommandError(f'{bag.path} has no {bag.recorded_topic(image_topic)}')
     return count
 
 
 def _node_inputs(
-    bag: Path, namespace: str, transports: dict[str, str], deformation_parameters: list[str]
+    bag: InputBag, transports: dict[str, str], deformation_parameters: list[str]
 ) -> dict[str, int]:
-    """The bag's topics the nodes subscribe to, with how many of the two nodes do (the player
-    waits for that many subscribers on each)."""
+    """The node input topics the bag holds (by the names they are played as), with how many
+    of the two nodes subscribe to each (the player waits for that many subscribers)."""
     stereo = 'depth_source:=stereo' in deformation_parameters
     streams = {'image': 2, 'camera_info': 2, 'mask': 2}
     streams.update({'right_image': 1, 'right_camera_info': 1} if stereo else {'depth': 1})
     if 'camera_pose.enabled:=true' in deformation_parameters:
         streams['camera_pose'] = 1
-    named = {_bag_topic(namespace, stream, transports): count for stream, count in streams.items()}
-    return {topic: count for topic, count in named.items() if message_count(bag, topic) is not None}
+    named = {_stream_topic(stream, transports): count for stream, count in streams.items()}
+    return {
+        contract.in_namespace(bag.namespace, topic): count
+        for topic, count in named.items()
+        if _count(bag, topic) is not None
+    }
 
 
 def _wait_for_line(log: Path, text: str, process: subprocess.Popen, timeout_s: float) -> None:
@@ -152,17 +175,18 @@ def run_demo(args: argparse.Namespace) -> Path:
     use_project_profile()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    bag, sequence = _input_bag(args, out)
-    transports = _bag_transports(bag, args.namespace)
-    frames = _bag_frame_count(bag, args.namespace, transports)
+    bag_path, sequence = _input_bag(args, out)
+    bag = _input_bag_topics(bag_path, args.namespace, args.remap)
+    transports = _bag_transports(bag)
+    frames = _bag_frame_count(bag, transports)
     node_parameters = list(REPLAY_PARAMETERS) + [
         f'{parameter}:={transport}'
         for parameter, transport in transports.items()
         if transport != 'raw'
     ]
-    if message_count(bag, _bag_topic(args.namespace, 'mask', transports)) is None:
+    if _count(bag, _stream_topic('mask', transports)) is None:
         print(
-            f'{bag} has no mask topic: the nodes run with inputs.use_mask false and find '
+            f'{bag.path} has no mask topic: the nodes run with inputs.use_mask false and find '
             'instruments by colour',
             flush=True,
         )
@@ -199,16 +223,19 @@ def run_demo(args: argparse.Namespace) -> Path:
             ],
         )
         _wait_for_line(out / 'logs' / 'record.log', ALL_SUBSCRIBED, recorder, timeout_s=60)
-        inputs = _node_inputs(bag, args.namespace, transports, args.deformation_param)
+        inputs = _node_inputs(bag, transports, args.deformation_param)
+        recorded = {bag.recorded_topic(topic): topic for topic in inputs}
+        renamed = [f'{old}:={new}' for old, new in recorded.items() if old != new]
         player = processes.start(
             'play',
             [
                 *child_command('tadf-play'),
-                str(bag),
+                str(bag.path),
                 '--rate',
                 str(args.rate),
                 '--topics',
-                *inputs,
+                *recorded,
+                *(['--remap', *renamed] if renamed else []),
                 '--wait-for-subscribers',
                 '60',
                 '--delay',
@@ -245,7 +272,7 @@ def run_demo(args: argparse.Namespace) -> Path:
         processes.stop(recorder)
     finally:
         processes.stop_all()
-    report = write_report(out, bag, sequence, args.namespace, checkpoint)
+    report = write_report(out, bag, sequence, checkpoint, args.rate)
     print(json.dumps(report['summary'], indent=2))
     return out / 'report.md'
 
@@ -281,6 +308,16 @@ def build_parser() -> argparse.ArgumentParser:
         '--namespace',
         default=contract.DEFAULT_NAMESPACE,
         help=f'namespace of the nodes (default {contract.DEFAULT_NAMESPACE})',
+    )
+    parser.add_argument(
+        '--remap',
+        action='extend',
+        nargs='+',
+        default=[],
+        metavar='OLD:=NEW',
+        help="play the bag's topic OLD as NEW (relative to the namespace, or absolute): a "
+        "recording's own names onto the nodes' inputs, e.g. "
+        '/dvrk/left/image_raw/compressed:=left/image_rect/compressed',
     )
     parser.add_argument(
         '--deformation-param',

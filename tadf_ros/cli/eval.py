@@ -23,7 +23,7 @@ from tadf_ros.evaluation.offline import (
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
-from tadf_ros.model import TADFConfig
+from tadf_ros.model.config import TADFConfig
 from tadf_ros.tracking import GridSpec
 from tadf_ros.tracking.instruments import DETECTION_MODES
 

@@ -9,7 +9,7 @@ import threading
 from pathlib import Path
 
 from bags.player import PlayOptions, play
-from tadf_ros.cli.common import run_command
+from tadf_ros.cli.common import parse_remap, run_command
 from tadf_ros.errors import ConfigError
 
 
@@ -21,16 +21,6 @@ def parse_subscribers(items: list[str]) -> dict[str, int]:
             raise ConfigError(f'--subscribers needs TOPIC:=COUNT, got {item!r}')
         counts[topic] = int(count)
     return counts
-
-
-def parse_remap(items: list[str]) -> dict[str, str]:
-    remap = {}
-    for item in items:
-        old, separator, new = item.partition(':=')
-        if not separator or not old or not new:
-            raise ConfigError(f'--remap needs OLD:=NEW, got {item!r}')
-        remap[old] = new
-    return remap
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -31,7 +31,8 @@ from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.frame_fit import FitConfig
 from tadf_ros.geometry.pinhole import depth_to_points
 from tadf_ros.geometry.stereo import StereoConfig
-from tadf_ros.model import TADFConfig, Trainer
+from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker

@@ -27,6 +27,8 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import Protocol, cast
 
@@ -35,6 +37,7 @@ import torch
 
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
+from tadf_ros.model import trainer_process
 from tadf_ros.model.config import Device, TADFConfig
 from tadf_ros.model.frame_buffer import TrainingFrame, training_frame
 from tadf_ros.model.model import TADFModel
@@ -313,6 +316,18 @@ def run_training(
         channels.results.put(WorkerFailed(f'{type(error).__name__}: {error}'))
 
 
+def run_training_on_queues(
+    job: TrainingJob | None,
+    schedule: TrainingSchedule,
+    idle_policy: bool,
+    frames: MessageQueue,
+    commands: MessageQueue,
+    results: MessageQueue,
+) -> None:
+    """run_training in a process of its own (trainer_process.run calls it)."""
+    run_training(job, schedule, Channels(frames, commands, results), idle_policy)
+
+
 def _first_job(channels: Channels) -> TrainingJob | None:
     """Wait for the first reference (None: told to stop first, or orphaned)."""
     while not _orphaned():
@@ -553,9 +568,15 @@ class BackgroundTraining:
                 # what a stopped or dead worker never read must not hold this process at exit
                 unread.cancel_join_thread()
             channels = Channels(frames, commands, context.Queue())
-            args = (job, self.schedule, channels, self.schedule.idle_policy)
+            # the work goes pickled: the process unpickles it once SIGINT is ignored
+            work = ForkingPickler.dumps(
+                partial(run_training_on_queues, job, self.schedule, self.schedule.idle_policy)
+            )
             self._worker = context.Process(
-                target=run_training, name='tadf-trainer', daemon=True, args=args
+                target=trainer_process.run,
+                name='tadf-trainer',
+                daemon=True,
+                args=(bytes(work), channels.frames, channels.commands, channels.results),
             )
         else:
             channels = Channels(queue.Queue(FRAME_QUEUE_SIZE), queue.Queue(), queue.Queue())

@@ -232,7 +232,3 @@ class DeformationNode(StreamNode):
 
 def main() -> None:
     sys.exit(spin_node(DeformationNode))
-
-
-if __name__ == '__main__':
-    main()

@@ -278,7 +278,3 @@ class TrackerNode(StreamNode):
 
 def main() -> None:
     sys.exit(spin_node(TrackerNode))
-
-
-if __name__ == '__main__':
-    main()

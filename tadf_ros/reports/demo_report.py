@@ -4,18 +4,24 @@ report.md (errors against ground truth over time, the model's takeover, its offl
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import sys
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from bags.reading import topic_messages
 from msg_adapters import (
+    any_image_to_depth_m,
+    any_image_to_mask,
+    any_image_to_rgb8,
+    camera_info_to_intrinsics,
     deserialize,
     image_to_array,
-    image_to_depth_m,
-    image_to_mask,
     image_to_rgb8,
     mesh_from_marker_cdr,
     pointcloud_to_array,
@@ -25,29 +31,50 @@ from tadf_ros import contract
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.errors import BagError
+from tadf_ros.errors import BagError, TadfError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 from tadf_ros.evaluation.track_metrics import forward_backward_text
 from tadf_ros.tracking.instruments import InstrumentDetector
 
 
-def input_stamps(bag: Path, namespace: str) -> np.ndarray:
-    topic = contract.in_namespace(namespace, contract.LEFT_IMAGE)
-    return np.array(
-        sorted(stamp_ns(deserialize(d, t)) for _, d, t in topic_messages(bag, topic)), np.int64
-    )
+@dataclass(frozen=True)
+class InputBag:
+    """The bag a run played, and where the nodes' input topics are in it: ``remap`` maps a
+    topic of the bag to the name it was played as (none: the bag holds the nodes' names)."""
+
+    path: Path
+    namespace: str
+    remap: Mapping[str, str] = field(default_factory=dict)
+
+    def recorded_topic(self, topic: str) -> str:
+        """The bag's name of the topic played as ``topic`` (relative to the namespace)."""
+        played = contract.in_namespace(self.namespace, topic)
+        recorded = [old for old, new in self.remap.items() if new == played]
+        return recorded[0] if recorded else played
+
+    def stream(self, stream: str) -> list[Any]:
+        """The messages of an input stream (a key of contract.STREAMS) in whichever transport
+        the bag holds it (raw where it holds several), deserialised."""
+        parameter = contract.TRANSPORT_PARAMETER.get(stream)
+        for transport in contract.TRANSPORTS[parameter] if parameter else ('raw',):
+            topic = self.recorded_topic(contract.stream_topic(stream, transport)[0])
+            found = topic_messages(self.path, topic)
+            if found:
+                return [deserialize(data, msgtype) for _, data, msgtype in found]
+        return []
+
+
+def input_stamps(bag: InputBag) -> np.ndarray:
+    return np.array(sorted(stamp_ns(message) for message in bag.stream('image')), np.int64)
 
 
 def _input_arrays(
-    bag: Path, namespace: str, topic: str, stamps: np.ndarray, convert
+    bag: InputBag, stream: str, stamps: np.ndarray, convert
 ) -> list[np.ndarray | None]:
-    """``convert``ed messages of an input topic, one per stamp (None where missing)."""
-    by_stamp = {}
-    for _, data, msgtype in topic_messages(bag, contract.in_namespace(namespace, topic)):
-        message = deserialize(data, msgtype)
-        by_stamp[stamp_ns(message)] = convert(message)
-    return [by_stamp.get(int(stamp)) for stamp in stamps]
+    """``convert``ed messages of an input stream, one per stamp (None where missing)."""
+    by_stamp = {stamp_ns(message): message for message in bag.stream(stream)}
+    return [convert(by_stamp[int(stamp)]) if int(stamp) in by_stamp else None for stamp in stamps]
 
 
 @dataclass(frozen=True)
@@ -60,14 +87,14 @@ class InputFrames:
     masks: list[np.ndarray | None]
 
     @classmethod
-    def read(cls, bag: Path, namespace: str, stamps: np.ndarray) -> InputFrames:
-        images = _input_arrays(bag, namespace, contract.LEFT_IMAGE, stamps, image_to_rgb8)
-        if any(image is None for image in images):
-            raise BagError(f'{bag} lacks left images for some published stamps')
+    def read(cls, bag: InputBag, stamps: np.ndarray) -> InputFrames:
+        images = _input_arrays(bag, 'image', stamps, any_image_to_rgb8)
+        if not images or any(image is None for image in images):
+            raise BagError(f'{bag.path} lacks left images for some published stamps')
         return cls(
             images,
-            _input_arrays(bag, namespace, contract.DEPTH_IMAGE, stamps, image_to_depth_m),
-            _input_arrays(bag, namespace, contract.MASK_IMAGE, stamps, image_to_mask),
+            _input_arrays(bag, 'depth', stamps, any_image_to_depth_m),
+            _input_arrays(bag, 'mask', stamps, any_image_to_mask),
         )
 
     def excluded(self, index: int, detector: InstrumentDetector) -> np.ndarray:
@@ -106,11 +133,14 @@ def tracks_forward_backward(
     ):
         message = deserialize(data, msgtype)
         keypoints[stamp_ns(message)] = pointcloud_to_array(message)
+    # a latched reference can be delivered to the recorder more than once
     references = sorted(
-        stamp_ns(deserialize(data, msgtype))
-        for _, data, msgtype in topic_messages(
-            outputs, contract.in_namespace(namespace, contract.TRACKING_REFERENCE)
-        )
+        {
+            stamp_ns(deserialize(data, msgtype))
+            for _, data, msgtype in topic_messages(
+                outputs, contract.in_namespace(namespace, contract.TRACKING_REFERENCE)
+            )
+        }
     )
     index_of = {int(stamp): index for index, stamp in enumerate(stamps)}
     if not references or references[0] not in index_of or references[0] not in keypoints:
@@ -118,6 +148,8 @@ def tracks_forward_backward(
     first = index_of[references[0]]
     end = index_of.get(references[1], len(stamps)) if len(references) > 1 else len(stamps)
     last = max(i for i in range(first, end) if int(stamps[i]) in keypoints)
+    if last == first:
+        raise BagError(f'{outputs} holds key points of no frame after the reference frame')
     detector = InstrumentDetector()
     excluded = [inputs.excluded(i, detector) for i in range(first, last + 1)]
     ends = [keypoints[int(stamps[first])], keypoints[int(stamps[last])]]
@@ -214,7 +246,7 @@ def _offline_quality(
     """Errors of the run's final model, queried for every frame with the recorded P̂_t."""
     if not checkpoint.exists():
         return None
-    from tadf_ros.model import Trainer
+    from tadf_ros.model.trainer import Trainer
 
     trainer = Trainer.load(checkpoint)
     fields = {}
@@ -237,13 +269,10 @@ def _offline_quality(
     }
 
 
-def input_intrinsics(bag: Path, namespace: str):
-    from msg_adapters import camera_info_to_intrinsics
-
-    topic = contract.in_namespace(namespace, contract.LEFT_CAMERA_INFO)
-    for _, data, msgtype in topic_messages(bag, topic):
-        return camera_info_to_intrinsics(deserialize(data, msgtype))
-    raise BagError(f'{bag} holds no {topic}')
+def input_intrinsics(bag: InputBag) -> CameraIntrinsics:
+    for message in bag.stream('camera_info'):
+        return camera_info_to_intrinsics(message)
+    raise BagError(f'{bag.path} holds no {bag.recorded_topic(contract.LEFT_CAMERA_INFO)}')
 
 
 def _figures(
@@ -297,22 +326,54 @@ def _figures(
         pyplot.close(figure)
 
 
+def _figure(name: str, compute: Callable[[], dict]) -> dict:
+    """A figure of the report, or why it could not be computed (the run's work is done and
+    saved by then: one figure's failure must not cost the others)."""
+    try:
+        return compute()
+    except Exception as error:  # noqa: BLE001 - reported in the report and on stderr
+        print(f'tadf-demo: report: {name} not computed: {error}', file=sys.stderr)
+        if not isinstance(error, TadfError):
+            traceback.print_exc()
+        return {'unavailable': f'{type(error).__name__}: {error}'}
+
+
 def write_report(
-    out: Path, input_bag: Path, sequence: Path | None, namespace: str, checkpoint: Path
+    out: Path, input_bag: InputBag, sequence: Path | None, checkpoint: Path, rate: float = 1.0
 ) -> dict:
-    outputs = out / 'outputs'
-    stamps = input_stamps(input_bag, namespace)
+    """``rate``: how many times the recorded speed the bag was played at."""
+    outputs, namespace = out / 'outputs', input_bag.namespace
+    stamps = input_stamps(input_bag)
     export = export_from_points(outputs, namespace, stamps)
-    inputs = InputFrames.read(input_bag, namespace, stamps)
     export.save(out / 'deformation.npz')
+    try:
+        inputs: InputFrames | BagError = InputFrames.read(input_bag, stamps)
+    except BagError as error:  # each score that needs them says so
+        inputs = error
     published = int(np.isfinite(export.delta).any(axis=(1, 2)).sum())
     takeover = _takeover_frame(outputs, namespace, stamps)
+
+    def from_inputs(score: Callable[[InputFrames], dict]) -> Callable[[], dict]:
+        def compute() -> dict:
+            if isinstance(inputs, BagError):
+                raise inputs
+            return score(inputs)
+
+        return compute
+
     summary: dict = {
         'frames': len(stamps),
         'frames_with_points': published,
+        'replay_rate': rate,
         'model_takes_over_at_frame': takeover,
-        'consistency': consistency(inputs, input_intrinsics(input_bag, namespace), export),
-        'tracks_forward_backward': tracks_forward_backward(inputs, outputs, namespace, stamps),
+        'consistency': _figure(
+            'consistency',
+            from_inputs(lambda frames: consistency(frames, input_intrinsics(input_bag), export)),
+        ),
+        'tracks_forward_backward': _figure(
+            'tracks_forward_backward',
+            from_inputs(lambda frames: tracks_forward_backward(frames, outputs, namespace, stamps)),
+        ),
         'tracker': _last_diagnostics(outputs, 'tadf_tracker'),
         'deformation': _last_diagnostics(outputs, 'tadf_deformation'),
     }
@@ -342,7 +403,7 @@ def write_report(
     _figures(out, outputs, namespace, export, frame, per_frame, takeover)
     report = {'summary': summary, 'per_frame_rmse_mm': per_frame}
     (out / 'report.json').write_text(json.dumps(report, indent=2))
-    (out / 'report.md').write_text(_markdown(summary, input_bag, sequence, frame))
+    (out / 'report.md').write_text(_markdown(summary, input_bag.path, sequence, frame))
     return report
 
 
@@ -352,7 +413,8 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
         '',
         f'- input bag: `{input_bag}`' + (f' (from `{sequence}`)' if sequence else ''),
         f'- frames: {summary["frames"]}, with published deformation: '
-        f'{summary["frames_with_points"]}',
+        f'{summary["frames_with_points"]} (played at {summary["replay_rate"]:g} x the '
+        'recorded speed)',
         '- the model first used in the published estimate (its surface or its deformation) '
         f'at frame: {summary["model_takes_over_at_frame"]}',
         '',
@@ -377,24 +439,17 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
             )
         lines += ['', '![error over time](error_over_time.png)', '']
     scores = summary['consistency']
+    if 'unavailable' in scores:
+        lines += [f'- consistency not computed: {scores["unavailable"]}', '']
+    else:
+        lines += _consistency_lines(scores)
+    tracks = summary['tracks_forward_backward']
     lines += [
-        'Without ground truth (reference points moved by the published Δx and projected '
-        'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):',
-        '',
-        '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
-        '|---|---|---|---|---|',
-        f'| published | {scores["photometric_error"]:.3f} | '
-        f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
-        f'{scores["coverage"]:.3f} |',
-        f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
-        f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |',
-        '',
-        f'- {scores["points"]} textured tissue reference points scored; depth '
-        f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
-        ' mm',
+        f'- tracks forward-backward not computed: {tracks["unavailable"]}'
+        if 'unavailable' in tracks
+        else f'- {forward_backward_text(tracks)}',
         '',
     ]
-    lines += [f'- {forward_backward_text(summary["tracks_forward_backward"])}', '']
     for node in ('tracker', 'deformation'):
         values = summary[node]
         if values:
@@ -420,3 +475,23 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
         '',
     ]
     return '\n'.join(lines)
+
+
+def _consistency_lines(scores: dict) -> list[str]:
+    return [
+        'Without ground truth (reference points moved by the published Δx and projected '
+        'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):',
+        '',
+        '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
+        '|---|---|---|---|---|',
+        f'| published | {scores["photometric_error"]:.3f} | '
+        f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
+        f'{scores["coverage"]:.3f} |',
+        f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
+        f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |',
+        '',
+        f'- {scores["points"]} textured tissue reference points scored; depth '
+        f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
+        ' mm',
+        '',
+    ]

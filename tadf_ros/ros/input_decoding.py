@@ -3,26 +3,25 @@ messages alike), with a named cause for every set that must be skipped."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from msg_adapters import (
     MessageConversionError,
+    any_image_to_depth_m,
+    any_image_to_mask,
+    any_image_to_rgb8,
     camera_info_to_intrinsics,
-    compressed_depth_to_depth_m,
-    compressed_image_to_mask,
-    compressed_image_to_rgb8,
+    camera_info_to_raw_camera,
     image_to_array,
-    image_to_depth_m,
-    image_to_mask,
-    image_to_rgb8,
-    msgtype_of,
     pose_stamped_to_matrix,
     stamp_ns,
 )
-from tadf_ros.contract import COMPRESSED_IMAGE
-from tadf_ros.errors import InputError
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.errors import ConfigError, InputError
+from tadf_ros.geometry.rectification import Rectifier, Rectifiers
 from tadf_ros.pipeline.input_frame import InputFrame
 
 
@@ -36,28 +35,42 @@ def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarr
     return array
 
 
-def _compressed(message: Any) -> bool:
-    return msgtype_of(message) == COMPRESSED_IMAGE
+def _rectifier(
+    messages: dict[str, Any], key: str, rectifiers: Rectifiers | None
+) -> tuple[CameraIntrinsics | None, Rectifier | None]:
+    """The intrinsics of a camera_info stream's (rectified) images, and the rectifier of its
+    raw images (None: rectified already, or rectifying is off)."""
+    if key not in messages:
+        return None, None
+    side = 'right' if key.startswith('right') else 'left'
+    try:
+        intrinsics = camera_info_to_intrinsics(messages[key])
+        rectifier = (
+            None
+            if rectifiers is None
+            else rectifiers.for_camera(camera_info_to_raw_camera(messages[key]))
+        )
+    except (MessageConversionError, ConfigError) as error:
+        raise InputError('camera_info', f'{side} camera_info: {error}') from None
+    if rectifier is not None:
+        intrinsics = replace(intrinsics, d=np.zeros_like(intrinsics.d))
+    return intrinsics, rectifier
 
 
-def _rgb(message: Any) -> np.ndarray:
-    return compressed_image_to_rgb8(message) if _compressed(message) else image_to_rgb8(message)
-
-
-def decode(messages: dict[str, Any]) -> InputFrame:
-    """Decode a synchronised set (keys of STREAMS) into an InputFrame, or raise InputError."""
+def decode(messages: dict[str, Any], rectifiers: Rectifiers | None = None) -> InputFrame:
+    """Decode a synchronised set (keys of STREAMS) into an InputFrame, or raise InputError.
+    With ``rectifiers``, images whose camera_info says they are raw (distortion, a rotation
+    R, K other than P) are rectified with it, as image_proc does, and so are their mask and
+    depth; the rectified pixels that see outside the raw image are excluded."""
     image = messages['image']
     try:
-        rgb = _rgb(image)
+        rgb = any_image_to_rgb8(image)
     except MessageConversionError as error:
         raise InputError(f'image_{error.cause}', f'left image: {error}') from None
     shape = rgb.shape[:2]
     fields: dict[str, Any] = {}
-    if 'camera_info' in messages:
-        try:
-            intrinsics = camera_info_to_intrinsics(messages['camera_info'])
-        except MessageConversionError as error:
-            raise InputError('camera_info', f'left camera_info: {error}') from None
+    intrinsics, rectifier = _rectifier(messages, 'camera_info', rectifiers)
+    if intrinsics is not None:
         if (intrinsics.height, intrinsics.width) != shape:
             raise InputError(
                 'size_mismatch',
@@ -67,43 +80,30 @@ def decode(messages: dict[str, Any]) -> InputFrame:
         fields['intrinsics'] = intrinsics
     if 'mask' in messages:
         try:
-            excluded = _same_size(
-                'mask',
-                (compressed_image_to_mask if _compressed(messages['mask']) else image_to_mask)(
-                    messages['mask']
-                ),
-                shape,
-            )
+            excluded = _same_size('mask', any_image_to_mask(messages['mask']), shape)
         except MessageConversionError as error:
             raise InputError(f'mask_{error.cause}', f'mask: {error}') from None
     else:
         excluded = np.zeros(shape, bool)
+    if rectifier is not None:
+        rgb, excluded = rectifier.image(rgb), rectifier.mask(excluded)
     if excluded.all():
         raise InputError('mask_all_excluded', 'the mask excludes every pixel')
     if 'depth' in messages:
         try:
-            depth = _same_size(
-                'depth',
-                (
-                    compressed_depth_to_depth_m
-                    if _compressed(messages['depth'])
-                    else image_to_depth_m
-                )(messages['depth']),
-                shape,
-            )
+            depth = _same_size('depth', any_image_to_depth_m(messages['depth']), shape)
         except MessageConversionError as error:
             raise InputError(f'depth_{error.cause}', f'depth: {error}') from None
-        fields['depth_m'] = depth
+        fields['depth_m'] = depth if rectifier is None else rectifier.depth(depth)
+    right_intrinsics, right_rectifier = _rectifier(messages, 'right_camera_info', rectifiers)
+    if right_intrinsics is not None:
+        fields['right_intrinsics'] = right_intrinsics
     if 'right_image' in messages:
         try:
-            fields['right_rgb'] = _same_size('right image', _rgb(messages['right_image']), shape)
+            right = _same_size('right image', any_image_to_rgb8(messages['right_image']), shape)
         except MessageConversionError as error:
             raise InputError(f'image_{error.cause}', f'right image: {error}') from None
-    if 'right_camera_info' in messages:
-        try:
-            fields['right_intrinsics'] = camera_info_to_intrinsics(messages['right_camera_info'])
-        except MessageConversionError as error:
-            raise InputError('camera_info', f'right camera_info: {error}') from None
+        fields['right_rgb'] = right if right_rectifier is None else right_rectifier.image(right)
     if 'displacement' in messages:
         message = messages['displacement']
         if message.encoding != '32FC2':

@@ -47,6 +47,13 @@ MASK_PARAMETERS = [
         choices=DETECTION_MODES,
     ),
     ParameterSpec(
+        'inputs.rectify',
+        True,
+        'rectify images whose camera_info says they are raw (non-zero D, R not the '
+        'identity, K other than P) from its K, D, R and P as image_proc does, with their mask '
+        'and depth; false uses every image as rectified',
+    ),
+    ParameterSpec(
         'instruments.max_saturation',
         0.27,
         'HSV saturation below which a pixel counts as instrument or highlight',

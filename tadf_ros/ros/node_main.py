@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -9,6 +10,17 @@ from typing import Any
 
 from tadf_ros.errors import TadfError
 from tadf_ros.ros.dds import use_project_profile
+
+
+def _exit_quietly(signum: int, frame: object) -> None:
+    raise SystemExit(0)
+
+
+def quiet_until_spinning() -> None:
+    """SIGINT before the node spins (while its modules import, seconds on a loaded machine)
+    ends the process with status 0 and no traceback, as it does once the node spins; the
+    first thing a node's console script calls."""
+    signal.signal(signal.SIGINT, _exit_quietly)
 
 
 def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
@@ -19,10 +31,9 @@ def spin_node(factory: Callable[[], Any], argv: list[str] | None = None) -> int:
 
 
 def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
-    import signal
-
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation
 
     if '-h' in argv[1:] or '--help' in argv[1:]:
         print(
@@ -32,6 +43,7 @@ def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
         )
         return 0
     profile = use_project_profile()
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=argv)
     node = None
     try:
@@ -45,6 +57,11 @@ def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
     except TadfError as error:
         print(f'{Path(argv[0]).name}: error: {error}', file=sys.stderr)
         return 2
+    except rclpy_implementation.RCLError:
+        # SIGINT shuts the context down while the executor builds its next wait set ("the
+        # given context is not valid"): the node was asked to stop, it did not fail
+        if rclpy.ok():
+            raise
     finally:
         # rclpy ends the spin on SIGINT and Python raises KeyboardInterrupt for it too, at a
         # moment of its own: it must not cut the teardown (the trainer process, the checkpoint)

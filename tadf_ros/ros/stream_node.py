@@ -19,6 +19,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 
 from tadf_ros import contract
 from tadf_ros.errors import InputError, TadfError
+from tadf_ros.geometry.rectification import Rectifiers
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
@@ -163,6 +164,7 @@ class StreamNode(LifecycleNode):
             if detects(values['inputs.instrument_detection'], 'mask' in streams)
             else None
         )
+        self._rectifiers = Rectifiers() if values['inputs.rectify'] else None
         limit_blas_threads(values['worker.blas_threads'])
         self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
         self.inputs = SynchronisedInputs(
@@ -200,7 +202,7 @@ class StreamNode(LifecycleNode):
 
     def _decode(self, messages: dict[str, Any]) -> InputFrame:
         """The synchronised set decoded, with detected instruments excluded where asked."""
-        frame = decode(messages)
+        frame = decode(messages, self._rectifiers)
         depth = messages.get('depth')
         if depth is not None and depth.header.frame_id != frame.frame_id:
             self._warn_once(
@@ -212,7 +214,7 @@ class StreamNode(LifecycleNode):
         if frame.intrinsics is not None and np.any(frame.intrinsics.d):
             self._warn_once(
                 'distortion',
-                'left camera_info has non-zero distortion D: the '
+                'left camera_info has non-zero distortion D and inputs.rectify is false: the '
                 'images are used as rectified (image_rect), D is ignored',
             )
         if self._instruments is None:

@@ -1,0 +1,77 @@
+"""A raw, distorted stereo recording (the phantom as its raw cameras see it, no depth: stereo
+depth from the raw pair) replays through both nodes as well as the rectified one does."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ros_helpers import run
+from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.data.export import DeformationExport
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.geometry.pinhole import backproject, nearest_pixel
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _position_errors_mm(sequence_dir, out) -> tuple[float, float]:
+    """RMSE of the published positions (x_ref + Δx) and of Δx against the phantom's truth."""
+    sequence = EndoNerfSequence(sequence_dir, clean=False)
+    export = DeformationExport.load(out / 'deformation.npz')
+    true = ground_truth_at_pixels(load_ground_truth(sequence_dir), export.uv).deformation
+    column, row = nearest_pixel(export.uv, sequence.width, sequence.height)
+    reference = backproject(
+        export.uv.astype(np.float64), sequence.frame(0).depth_m[row, column], sequence.intrinsics
+    )
+    published = export.x_ref[None].astype(np.float64) + export.delta
+    position = np.linalg.norm(published - (reference[None] + true), axis=-1)
+    delta = np.linalg.norm(export.delta - true, axis=-1)
+    assert np.isfinite(position).mean() > 0.95
+    return (
+        1e3 * float(np.sqrt(np.nanmean(position**2))),
+        1e3 * float(np.sqrt(np.nanmean(delta**2))),
+    )
+
+
+def test_a_raw_distorted_stereo_recording_is_rectified_before_tracking_and_stereo(tmp_path):
+    sequence = write_phantom(
+        tmp_path / 'seq', PhantomConfig(frames=20, width=320, height=256, seed=5)
+    )
+    errors = {}
+    for name, lens in (
+        ('rectified', []),
+        (
+            'raw',
+            ['--raw-distortion', '-0.25', '0.08', '0', '0', '0', '--raw-right-rotation-deg', '1'],
+        ),
+    ):
+        bag = tmp_path / f'{name}_bag'
+        converted = run('tadf-bag-from-endonerf', sequence, bag, '--leave-out', 'depth', *lens)
+        assert converted.returncode == 0, converted.stderr
+        out = tmp_path / name
+        result = run(
+            'tadf-demo',
+            '--input',
+            bag,
+            '--out',
+            out,
+            '--train-after',
+            '0',
+            '--deformation-param',
+            'depth_source:=stereo',
+            '--deformation-param',
+            'model.enabled:=false',
+            timeout=600,
+        )
+        assert result.returncode == 0, result.stdout + result.stderr
+        summary = json.loads((out / 'report.json').read_text())['summary']
+        assert summary['frames_with_points'] == summary['frames'] == 20
+        errors[name] = _position_errors_mm(sequence, out)
+    (rectified_position, rectified_delta), (raw_position, raw_delta) = (
+        errors['rectified'],
+        errors['raw'],
+    )
+    assert raw_position <= 1.2 * rectified_position, errors
+    assert raw_delta <= 1.2 * rectified_delta, errors
