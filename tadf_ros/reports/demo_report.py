@@ -490,8 +490,12 @@ def _consistency_lines(scores: dict) -> list[str]:
         f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
         f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |',
         '',
-        f'- {scores["points"]} textured tissue reference points scored; depth '
-        f'consistency (median |z - measured depth|): {scores["depth_error_median_mm"]:.3f}'
-        ' mm',
+        f'- {scores["points"]} textured tissue reference points scored; '
+        + (
+            'depth consistency (median |z - measured depth|): '
+            f'{scores["depth_error_median_mm"]:.3f} mm'
+            if np.isfinite(scores['depth_error_median_mm'])
+            else 'no depth in the bag to check the published depth against'
+        ),
         '',
     ]
