@@ -87,6 +87,7 @@ def test_converted_bag_holds_the_contract_topics(phantom_bag, small_phantom):
 
 def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
     from tadf_ros.cli.demo import _bag_transports
+    from tadf_ros.reports.demo_report import InputBag
 
     out = tmp_path / 'compressed_bag'
     convert(small_phantom, out, compressed=True)
@@ -115,7 +116,7 @@ def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
                 )
             elif connection.topic.endswith('mask/image/compressed'):
                 np.testing.assert_array_equal(compressed_image_to_mask(message), frame.tool_mask)
-    assert _bag_transports(out, '/endoscope') == {
+    assert _bag_transports(InputBag(out, '/endoscope')) == {
         'transport.image': 'compressed',
         'transport.mask': 'compressed',
         'transport.depth': 'compressedDepth',

@@ -7,38 +7,28 @@ import numpy as np
 import pytest
 
 from ros_helpers import run
-from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
-from tadf_ros.geometry.pinhole import backproject, nearest_pixel
+from tadf_ros.data.phantom import PhantomConfig, reference_positions, write_phantom
+from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
-def _position_errors_mm(sequence_dir, out) -> tuple[float, float]:
+def _errors_mm(config: PhantomConfig, sequence_dir, out) -> tuple[float, float]:
     """RMSE of the published positions (x_ref + Δx) and of Δx against the phantom's truth."""
-    sequence = EndoNerfSequence(sequence_dir, clean=False)
     export = DeformationExport.load(out / 'deformation.npz')
     true = ground_truth_at_pixels(load_ground_truth(sequence_dir), export.uv).deformation
-    column, row = nearest_pixel(export.uv, sequence.width, sequence.height)
-    reference = backproject(
-        export.uv.astype(np.float64), sequence.frame(0).depth_m[row, column], sequence.intrinsics
-    )
+    reference = reference_positions(config, export.uv)
     published = export.x_ref[None].astype(np.float64) + export.delta
-    position = np.linalg.norm(published - (reference[None] + true), axis=-1)
-    delta = np.linalg.norm(export.delta - true, axis=-1)
-    assert np.isfinite(position).mean() > 0.95
-    return (
-        1e3 * float(np.sqrt(np.nanmean(position**2))),
-        1e3 * float(np.sqrt(np.nanmean(delta**2))),
-    )
+    positions = ground_truth_errors(published[1:], reference[None] + true[1:])
+    assert positions['points'] > 0.95 * np.isfinite(true[1:]).all(axis=-1).sum()
+    return positions['rmse_mm'], ground_truth_errors(export.delta[1:], true[1:])['rmse_mm']
 
 
 def test_a_raw_distorted_stereo_recording_is_rectified_before_tracking_and_stereo(tmp_path):
-    sequence = write_phantom(
-        tmp_path / 'seq', PhantomConfig(frames=20, width=320, height=256, seed=5)
-    )
+    config = PhantomConfig(frames=20, width=320, height=256, seed=5)
+    sequence = write_phantom(tmp_path / 'seq', config)
     errors = {}
     for name, lens in (
         ('rectified', []),
@@ -68,7 +58,7 @@ def test_a_raw_distorted_stereo_recording_is_rectified_before_tracking_and_stere
         assert result.returncode == 0, result.stdout + result.stderr
         summary = json.loads((out / 'report.json').read_text())['summary']
         assert summary['frames_with_points'] == summary['frames'] == 20
-        errors[name] = _position_errors_mm(sequence, out)
+        errors[name] = _errors_mm(config, sequence, out)
     (rectified_position, rectified_delta), (raw_position, raw_delta) = (
         errors['rectified'],
         errors['raw'],

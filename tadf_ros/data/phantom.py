@@ -378,6 +378,18 @@ def camera_offset(config: PhantomConfig, t: float) -> float:
     )
 
 
+def reference_positions(config: PhantomConfig, uv: np.ndarray) -> np.ndarray:
+    """The exact reference-frame position (N, 3, metres, the reference camera's frame) of the
+    tissue seen at pixels ``uv`` (N, 2) of frame 0, under the tool too: what a published
+    position x_ref + Δx is scored against at frame 0 (the depth files hold whole mm)."""
+    scene = PhantomScene(config)
+    camera_x = camera_offset(config, 0)
+    uv = np.asarray(uv, np.float64)
+    material = scene.solve_material(uv[:, 0], uv[:, 1], 0, camera_x)
+    points = scene.position(material[:, 0], material[:, 1], 0)
+    return points - np.array([camera_x, 0.0, 0.0])
+
+
 def _frame_name(index: int, kind: str) -> str:
     return f'frame-{index:06d}.{kind}.png'
 
