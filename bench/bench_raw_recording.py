@@ -1,9 +1,9 @@
 """Raw recordings against rectified ones, through both nodes: each phantom of a family
 (`bench_fit.family`, shortened to --frames) written twice as a stereo bag without depth, once
 rectified and once as raw cameras with a drawn plumb_bob distortion and a drawn rotation of the
-right camera see it; `tadf-demo --train-after 0` (model off, stereo depth) on each, with
---code-path for the code that ran the raw bag instead (an older checkout: PYTHONPATH); prints
-the published positions' (x_ref + Δx) and the displacements' RMSE against the truth.
+right camera see it; `tadf-demo --train-after 0` (model off, stereo depth) on each, and with
+--code-path the raw bag again under other code (an older checkout, as PYTHONPATH); prints the
+published positions' (x_ref + Δx) and the displacements' RMSE against the truth.
 
 Run: .venv/bin/python bench/bench_raw_recording.py --family SEED [--members 4] [--frames 30]
      [--code-path /tmp/old]
@@ -64,8 +64,9 @@ def main() -> None:
     parser.add_argument('--code-path', help='PYTHONPATH of the code that runs the raw bags')
     options = parser.parse_args()
     rng = np.random.default_rng(options.family + 1000)
-    print('member | lens k1 k2, right R | positions RMSE (median), mm, rectified / raw | '
-          'Δx RMSE (mm) rectified / raw | frames published rectified / raw')  # fmt: skip
+    runs = ['rectified', 'raw'] + (['raw, other code'] if options.code_path else [])
+    print(f'member | lens k1 k2, right R | positions RMSE (median), mm | Δx RMSE (mm) | '
+          f'frames published; each {" / ".join(runs)}')  # fmt: skip
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
         for index, (config, _) in enumerate(family(options.family, options.members)):
@@ -73,27 +74,30 @@ def main() -> None:
             sequence = write_phantom(root / f'seq{index}', config)
             lens = [f'{rng.uniform(-0.3, -0.1):.3f}', f'{rng.uniform(0.0, 0.1):.3f}', '0', '0']
             rotation = f'{rng.choice([-1, 1]) * rng.uniform(0.3, 2.0):.2f}'
-            runs = {}
-            for name, extra in (
-                ('rectified', []),
-                ('raw', ['--raw-distortion', *lens, '0', '--raw-right-rotation-deg', rotation]),
-            ):
-                bag = root / f'{name}{index}'
-                subprocess.run(
-                    [sys.executable, '-m', 'tadf_ros.cli.bag_from_endonerf', str(sequence),
-                     str(bag), '--leave-out', 'depth', *extra],
-                    check=True, capture_output=True,
-                )  # fmt: skip
-                out = root / f'out_{name}{index}'
-                _demo(bag, out, options.code_path if name == 'raw' else None)
-                runs[name] = _errors_mm(config, sequence, out)
-            (rp, rd, rf), (wp, wd, wf) = runs['rectified'], runs['raw']
+            lens_options = ['--raw-distortion', *lens, '0', '--raw-right-rotation-deg', rotation]
+            results = []
+            for name in runs:
+                bag = root / f'{name.split(",")[0]}{index}'
+                if not bag.exists():
+                    subprocess.run(
+                        [sys.executable, '-m', 'tadf_ros.cli.bag_from_endonerf', str(sequence),
+                         str(bag), '--leave-out', 'depth',
+                         *(lens_options if name != 'rectified' else [])],
+                        check=True, capture_output=True,
+                    )  # fmt: skip
+                out = root / f'out{len(results)}_{index}'
+                _demo(bag, out, options.code_path if name == 'raw, other code' else None)
+                results.append(_errors_mm(config, sequence, out))
             print(
                 f'{index} ({config.tool_entry}, pull {config.pull_m * 1e3:.1f}/'
                 f'{config.pull_radius_m * 1e3:.1f} mm) | {lens[0]} {lens[1]}, {rotation} deg | '
-                f'{rp} / {wp} | {rd:.3f} / {wd:.3f} | {rf:.2f} / {wf:.2f}',
+                + ' | '.join(
+                    ' / '.join(str(r[column]) if column == 0 else f'{r[column]:.3f}' if column == 1
+                               else f'{r[column]:.2f}' for r in results)
+                    for column in range(3)
+                ),
                 flush=True,
-            )
+            )  # fmt: skip
 
 
 if __name__ == '__main__':

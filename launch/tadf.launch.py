@@ -8,14 +8,21 @@ Each input topic can be remapped from an argument (its image_transport topics fo
 """
 
 import os
+from pathlib import Path
 
-from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from ament_index_python.packages import (
+    PackageNotFoundError,
+    get_package_prefix,
+    get_package_share_directory,
+)
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
+from launch.logging import get_logger
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from launch import LaunchDescription
+from tadf_ros.nodes.launch_parameters import node_parameters
 
 NODES = (
     ('tadf-tracker', 'tadf_tracker', 'tracker.yaml'),
@@ -38,12 +45,55 @@ def _true(value: str) -> bool:
     return value.strip().lower() in ('true', '1', 'yes')
 
 
+def _executable(name: str) -> dict:
+    """Where the node's executable is: lib/tadf_ros/ of the package's prefix (colcon, a
+    ROS install), else bin/ (pip install into a venv)."""
+    prefix = get_package_prefix('tadf_ros')
+    if os.access(os.path.join(prefix, 'lib', 'tadf_ros', name), os.X_OK):
+        return {'package': 'tadf_ros', 'executable': name}
+    in_bin = os.path.join(prefix, 'bin', name)
+    if os.access(in_bin, os.X_OK):
+        return {'executable': in_bin}
+    raise RuntimeError(
+        f'{name} is neither in {prefix}/lib/tadf_ros (colcon build) nor in {prefix}/bin '
+        '(pip install .): install the package as the README says'
+    )
+
+
+def _log_levels(namespace: str, name: str, level: str) -> list[str]:
+    """--log-level arguments: the node's own logger at ``level``; rcl and the middleware at
+    it too, but never below info (their debug is thousands of wait-set lines a minute)."""
+    logger = '.'.join([*filter(None, namespace.strip('/').split('/')), name])
+    overall = 'info' if level.lower() == 'debug' else level
+    return ['--log-level', overall, '--log-level', f'{logger}:={level}']
+
+
+def _rviz_available() -> bool:
+    try:
+        get_package_prefix('rviz2')
+    except PackageNotFoundError:
+        return False
+    return True
+
+
 def _nodes(context):
     share = get_package_share_directory('tadf_ros')
     namespace = LaunchConfiguration('namespace').perform(context)
     extra = LaunchConfiguration('params_file').perform(context)
-    sim_time = _true(LaunchConfiguration('use_sim_time').perform(context))
-    autostart = _true(LaunchConfiguration('autostart').perform(context))
+    rviz = _true(LaunchConfiguration('rviz').perform(context))
+    if rviz and not _rviz_available():
+        # checked before anything starts: no node outlives a launch that fails on RViz
+        get_logger('tadf.launch').warning('rviz:=true, but rviz2 is not installed: left out')
+        rviz = False
+    # what the command line gives wins over the params file; what it leaves out, the file sets
+    explicit = {
+        parameter: _true(value)
+        for parameter, value in (
+            ('use_sim_time', LaunchConfiguration('use_sim_time').perform(context)),
+            ('lifecycle.autostart', LaunchConfiguration('autostart').perform(context)),
+        )
+        if value
+    }
     remappings = []
     for argument, topic in INPUTS.items():
         target = LaunchConfiguration(argument).perform(context)
@@ -57,32 +107,34 @@ def _nodes(context):
         if profile == 'project'
         else {'FASTDDS_DEFAULT_PROFILES_FILE': profile}
     )
+    respawn = _true(LaunchConfiguration('respawn').perform(context))
+    log_level = LaunchConfiguration('log_level').perform(context)
     actions = [
         Node(
-            package='tadf_ros',
-            executable=executable,
+            **_executable(executable),
             name=name,
             namespace=namespace,
             parameters=[
                 os.path.join(share, 'params', defaults),
-                {'use_sim_time': sim_time, 'lifecycle.autostart': autostart},
-                *([extra] if extra else []),
+                *([node_parameters(Path(extra), name, namespace)] if extra else []),
+                explicit,
             ],
             remappings=remappings,
             additional_env=environment,
-            respawn=_true(LaunchConfiguration('respawn').perform(context)),
-            ros_arguments=['--log-level', LaunchConfiguration('log_level').perform(context)],
+            respawn=respawn,
+            ros_arguments=_log_levels(namespace, name, log_level),
             output='screen',
         )
         for executable, name, defaults in NODES
     ]
-    # one node ending with an error ends the pair (a tracker without its deformation node, or
-    # the reverse, is no use to anyone)
-    actions += [
-        RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_stop_on_error))
-        for node in list(actions)
-    ]
-    if _true(LaunchConfiguration('rviz').perform(context)):
+    if not respawn:
+        # one node ending with an error ends the pair (a tracker without its deformation node,
+        # or the reverse, is no use to anyone), and the launch with a non-zero status
+        actions += [
+            RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_stop_on_error))
+            for node in list(actions)
+        ]
+    if rviz:
         actions.append(
             Node(
                 package='rviz2',
@@ -90,16 +142,20 @@ def _nodes(context):
                 name='rviz2',
                 namespace=namespace,
                 arguments=['-d', os.path.join(share, 'rviz', 'tadf.rviz')],
-                parameters=[{'use_sim_time': sim_time}],
+                parameters=[{'use_sim_time': explicit.get('use_sim_time', False)}],
                 output='screen',
             )
         )
     return actions
 
 
+class NodeExitError(RuntimeError):
+    """A node exited with an error: raised in the launch, which then shuts down and exits 1."""
+
+
 def _stop_on_error(event, context):
-    if event.returncode not in (0, None):
-        return [Shutdown(reason=f'{event.action.name} exited with status {event.returncode}')]
+    if event.returncode not in (0, None) and not context.is_shutdown:
+        raise NodeExitError(f'{event.action.name} exited with status {event.returncode}')
     return []
 
 
@@ -115,19 +171,22 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 'params_file',
                 default_value='',
-                description='a parameters YAML applied to both nodes after the '
-                'installed defaults (keys under /** or the node names)',
+                description='a parameters YAML applied to both nodes after the installed '
+                'defaults (keys /**, /**/NODE, NAMESPACE/NODE or NODE), checked against '
+                'the nodes before they start',
             ),
             DeclareLaunchArgument(
                 'use_sim_time',
-                default_value='false',
-                description='use /clock (tadf-play --clock) instead of wall time',
+                default_value='',
+                description='use /clock (tadf-play --clock) instead of wall time (empty: '
+                'the params file decides, else false); wins over the params file',
             ),
             DeclareLaunchArgument(
                 'autostart',
-                default_value='true',
-                description='the nodes configure and activate themselves (false: '
-                'they wait unconfigured for a lifecycle manager)',
+                default_value='',
+                description='the nodes configure and activate themselves (false: they '
+                'wait unconfigured for a lifecycle manager; empty: the params file decides, '
+                'else true); wins over the params file',
             ),
             DeclareLaunchArgument(
                 'rviz',
@@ -140,7 +199,10 @@ def generate_launch_description():
                 description='log level of both nodes (debug, info, warn, error)',
             ),
             DeclareLaunchArgument(
-                'respawn', default_value='false', description='start a node again when it exits'
+                'respawn',
+                default_value='false',
+                description='start a node again when it exits (else a node that exits with '
+                'an error ends the launch, with status 1)',
             ),
             DeclareLaunchArgument(
                 'dds_profile',

@@ -178,6 +178,14 @@ class DeformationNode(StreamNode):
                 )
             )
         self.output_rate.record(time.monotonic() - arrival)
+        known = np.isfinite(estimate.delta).all(axis=1)
+        self.get_logger().debug(
+            f'frame {stamp_ns / 1e9:.3f} s: estimate from {estimate.source}'
+            f'{" (model: " + ", ".join(estimate.model_parts) + ")" if estimate.model_parts else ""}'
+            f', {int(known.sum())} of {len(known)} points, largest |dx| '
+            f'{estimate.max_displacement_m * 1e3:.2f} mm, '
+            f'{(time.monotonic() - arrival) * 1e3:.0f} ms after its inputs were complete'
+        )
 
     def _diagnose(self) -> None:
         statistics = self.session.statistics()

@@ -225,7 +225,12 @@ class TrackerNode(StreamNode):
             self._publish_reference(stamp_ns, frame.frame_id)
         self._pending[self.tracker.frame_index] = (stamp_ns, frame.frame_id, frame.rgb, arrival)
         for result in results:
-            self._publish(result, *self._pending.pop(result.frame_index))
+            pending = self._pending.pop(result.frame_index)
+            self._publish(result, *pending)
+            self.get_logger().debug(
+                f'frame {pending[0] / 1e9:.3f} s: {result.visible_fraction:.0%} of the key '
+                f'points visible, {(time.monotonic() - started) * 1e3:.0f} ms'
+            )
         self.processing_time.record(time.monotonic() - started)
 
     def _publish_reference(self, stamp_ns: int, frame_id: str) -> None:

@@ -20,6 +20,30 @@ class ParameterSpec:
     # the configuration fields the parameter sets (dotted for a field of a nested one)
     fills: tuple[str, ...] = ()
 
+    def check(self, value: Any) -> Any:
+        """``value`` as the parameter takes it (an integer for a float parameter as a float),
+        or ConfigError naming the parameter: what declare() refuses, found before a node
+        starts."""
+        kind = type(self.default)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if type(value) is not kind:
+            raise ConfigError(
+                f'parameter {self.name} must be of type {kind.__name__} (e.g. '
+                f'{self.default!r}), got {value!r} ({type(value).__name__})'
+            )
+        bounded = self.minimum is not None and self.maximum is not None and kind in (int, float)
+        if bounded and not self.minimum <= value <= self.maximum:
+            raise ConfigError(
+                f'parameter {self.name} must be within {self.minimum} .. {self.maximum}, '
+                f'got {value!r}'
+            )
+        if self.choices and value not in self.choices:
+            raise ConfigError(
+                f'parameter {self.name} must be one of {", ".join(self.choices)}, got {value!r}'
+            )
+        return value
+
 
 def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
     """Declare every parameter on ``node`` (values from --params-file or overrides win) and
