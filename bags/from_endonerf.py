@@ -110,7 +110,7 @@ def convert(
         raise ConfigError('the left image and its camera_info cannot be left out')
     if out.exists():
         raise BagError(f'{out} exists already')
-    sequence = EndoNerfSequence(sequence_dir, clean=False)
+    sequence = EndoNerfSequence(sequence_dir)
     streams = (
         ['image', 'camera_info', 'depth']
         + (['mask'] if sequence.has_masks else [])

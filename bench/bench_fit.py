@@ -7,9 +7,11 @@ them (the tracker's dense fields, default parameters), from a third of the seque
 - visible tissue within 20 px of an instrument: the RMSE and the share within 0.5 mm;
 - the key points an instrument uncovers that the tracker sees again within 5 frames;
 - the fit's time per frame, and the calibration of sigma (points grouped by sigma into tenths:
-  measured RMSE / mean sigma).
+  measured RMSE / mean sigma);
+- on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
+  and the reference points as measured and as fused by the last frame.
 
-Run: .venv/bin/python bench/bench_fit.py PHANTOM_DIR [PHANTOM_DIR ...]
+Run: .venv/bin/python bench/bench_fit.py PHANTOM_DIR [PHANTOM_DIR ...] [--fit FIELD=VALUE ...]
   or .venv/bin/python bench/bench_fit.py --family SEED [--members 8] [--cache DIR]
 The family: phantoms whose parameters are drawn from wide ranges with the family's seed (pull
 radius 2-10 mm, pull 2-8 mm, the tool from each side and corner, depth in whole mm with or
@@ -19,6 +21,7 @@ without noise, stereo depth, poor texture, highlights); tune on one family, repo
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import time
@@ -28,12 +31,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
-from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, write_phantom
+from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, reference_positions, write_phantom
 from tadf_ros.evaluation.offline import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
-from tadf_ros.geometry.frame_fit import FrameFitter
+from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid
 from tadf_ros.tracking import GridSpec
 
@@ -98,7 +102,7 @@ def _reacquired(data: SequenceData, grid: GridSpec) -> tuple[int, int]:
     return events, found
 
 
-def score(root: Path, depth_source: str = 'files') -> dict:
+def score(root: Path, depth_source: str = 'files', fit_config: FitConfig | None = None) -> dict:
     grid = GridSpec()
     data = SequenceData.load(root, grid, depth_source=depth_source)
     frames, intrinsics = data.frames, data.sequence.intrinsics
@@ -106,11 +110,13 @@ def score(root: Path, depth_source: str = 'files') -> dict:
     uv = regular_query_grid(width, height, 8)
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
-    fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column], intrinsics)
+    fitter = FrameFitter(
+        uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column], intrinsics, fit_config
+    )
     check = NeighbourhoodCheck(uv, 0.003)
     truth_at = ground_truth_at_pixels(data.gt, uv)
     truth = truth_at.deformation
-    direct, fit, sigma, seconds = [], [], [], []
+    direct, fit, sigma, seconds, canonical = [], [], [], [], []
     for index, frame in enumerate(frames):
         direct.append(
             check(
@@ -130,6 +136,7 @@ def score(root: Path, depth_source: str = 'files') -> dict:
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         sigma.append(result.sigma)
+        canonical.append(fitter.x_ref)
     start = len(frames) // 3
     truth = truth[start:]
     tissue = np.isfinite(truth).all(axis=-1)
@@ -162,6 +169,21 @@ def score(root: Path, depth_source: str = 'files') -> dict:
             if (near & tissue).any()
             else float('nan'),
         }
+    # positions (x y z as published) against the phantom's exact surface, where it is known
+    config = _phantom_config(root)
+    if config is not None:
+        reference = reference_positions(config, uv)
+        published = {
+            'direct': x_ref[None] + estimates['direct'],
+            'fit': np.stack(canonical)[start:] + estimates['fit'],
+        }
+        for name, position in published.items():
+            error = np.linalg.norm(position - (reference[None] + truth), axis=-1)
+            scores[name]['positions_rmse_mm'] = _rmse_mm(error[np.isfinite(error) & tissue])
+        for name, start_of in (('reference', x_ref), ('canonical', canonical[-1])):
+            error = np.linalg.norm(start_of - reference, axis=-1)
+            measured = np.isfinite(error) & np.isfinite(truth).all(-1).all(0)
+            scores[f'{name}_rmse_mm'] = _rmse_mm(error[measured])
     times = np.array(seconds[1:]) * 1e3
     scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
     error = np.linalg.norm(estimates['fit'] - truth, axis=-1)[tissue]
@@ -173,6 +195,16 @@ def score(root: Path, depth_source: str = 'files') -> dict:
     ]
     scores['uncovered'], scores['reacquired'] = _reacquired(data, grid)
     return scores
+
+
+def _phantom_config(root: Path) -> PhantomConfig | None:
+    """The configuration a phantom was written with (its phantom.yaml), None for another
+    sequence."""
+    path = root / 'phantom.yaml'
+    if not path.exists():
+        return None
+    values = yaml.safe_load(path.read_text())
+    return PhantomConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
 def _print(scores: dict) -> None:
@@ -193,6 +225,13 @@ def _print(scores: dict) -> None:
             f'| {s["moved_ratio"]:.2f}, {s["moved_rmse_mm"]:.3f} | {s["near_tool_rmse_mm"]:.3f}'
             f', {s["near_tool_within_0_5mm"]:.3f} |'
         )
+    if 'canonical_rmse_mm' in scores:
+        print(
+            f'positions (x y z) RMSE: direct {scores["direct"]["positions_rmse_mm"]:.3f}, fit '
+            f'{scores["fit"]["positions_rmse_mm"]:.3f} mm; reference points off the surface: '
+            f'{scores["reference_rmse_mm"]:.3f} mm as measured, {scores["canonical_rmse_mm"]:.3f}'
+            ' mm fused at the last frame'
+        )
     median, p95 = scores['fit_ms']
     print(f'fit: {median:.1f} ms median, {p95:.1f} ms p95 per frame')
     print(
@@ -206,9 +245,9 @@ def _print(scores: dict) -> None:
         )
 
 
-def _family_member(job: tuple[PhantomConfig, str, Path]) -> dict:
-    config, depth_source, cache = job
-    scores = score(_materialised(config, cache), depth_source)
+def _family_member(job: tuple[PhantomConfig, str, Path, FitConfig]) -> dict:
+    config, depth_source, cache, fit_config = job
+    scores = score(_materialised(config, cache), depth_source, fit_config)
     scores['config'] = (
         f'pull {config.pull_m * 1e3:.1f} mm radius {config.pull_radius_m * 1e3:.1f} mm, tool '
         f'{config.tool_entry} r {config.tool_radius_m * 1e3:.1f} mm, noise '
@@ -233,6 +272,15 @@ def _summary(all_scores: list[dict]) -> None:
         + '; direct '
         + ' '.join(f'{s["direct"]["moved_ratio"]:.2f}' for s in all_scores)
     )
+    if all('canonical_rmse_mm' in s for s in all_scores):
+        for key in ('reference_rmse_mm', 'canonical_rmse_mm'):
+            print(f'  {key}: ' + ' '.join(f'{s[key]:.3f}' for s in all_scores))
+        print(
+            '  positions_rmse_mm: fit '
+            + ' '.join(f'{s["fit"]["positions_rmse_mm"]:.3f}' for s in all_scores)
+            + '; direct '
+            + ' '.join(f'{s["direct"]["positions_rmse_mm"]:.3f}' for s in all_scores)
+        )
     ratios = np.array([s['sigma_ratios'] for s in all_scores])
     print(
         f'  sigma tenths within 0.67-1.5: {int(((ratios >= 0.67) & (ratios <= 1.5)).sum())} of '
@@ -256,11 +304,23 @@ def main() -> None:
         '--cache', type=Path, default=Path('/tmp/tadf-family'), help='where phantoms are kept'
     )
     parser.add_argument('--jobs', type=int, default=2, help='phantoms scored at once')
+    parser.add_argument(
+        '--fit', nargs='+', default=[], metavar='FIELD=VALUE', help='FitConfig fields to change'
+    )
     args = parser.parse_args()
+    fields = {field.name: field.type for field in dataclasses.fields(FitConfig)}
+    changes = {}
+    for item in args.fit:
+        name, _, value = item.partition('=')
+        changes[name] = int(value) if fields[name] in (int, 'int') else float(value)
+    fit_config = FitConfig(**changes)
     for root in args.sequences:
-        _print(score(root))
+        _print(score(root, fit_config=fit_config))
     if args.family is not None:
-        jobs = [(config, depth, args.cache) for config, depth in family(args.family, args.members)]
+        jobs = [
+            (config, depth, args.cache, fit_config)
+            for config, depth in family(args.family, args.members)
+        ]
         with Pool(args.jobs) as pool:
             all_scores = pool.map(_family_member, jobs)
         for scores in all_scores:

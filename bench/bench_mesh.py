@@ -30,7 +30,6 @@ def main() -> None:
             write_phantom(
                 Path(folder) / 'seq', PhantomConfig(frames=2, width=640, height=512, seed=0)
             ),
-            clean=False,
         )
         frame = sequence.frame(0)
     depth = frame.depth_m.astype(np.float64)

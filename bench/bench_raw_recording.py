@@ -3,7 +3,7 @@
 rectified and once as raw cameras with a drawn plumb_bob distortion and a drawn rotation of the
 right camera see it; `tadf-demo --train-after 0` (model off, stereo depth) on each, and with
 --code-path the raw bag again under other code (an older checkout, as PYTHONPATH); prints the
-published positions' (x_ref + Δx) and the displacements' RMSE against the truth.
+published positions' (`x y z`) and the displacements' RMSE against the truth.
 
 Run: .venv/bin/python bench/bench_raw_recording.py --family SEED [--members 4] [--frames 30]
      [--code-path /tmp/old]
@@ -32,7 +32,7 @@ from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 def _errors_mm(config: PhantomConfig, sequence: Path, out: Path) -> tuple[str, float, float]:
     export = DeformationExport.load(out / 'deformation.npz')
     true = ground_truth_at_pixels(load_ground_truth(sequence), export.uv).deformation
-    published = export.x_ref[None].astype(np.float64) + export.delta
+    published = export.positions
     truth = reference_positions(config, export.uv)[None] + true
     positions = ground_truth_errors(published[1:], truth[1:])
     delta = ground_truth_errors(export.delta[1:], true[1:])

@@ -55,7 +55,7 @@ def _bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
 
 
 def test_converted_bag_holds_the_contract_topics(phantom_bag, small_phantom):
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     with AnyReader([phantom_bag], default_typestore=TYPESTORE) as reader:
         assert sorted(c.topic for c in reader.connections) == sorted(TOPICS)
         assert all(c.msgcount == 12 for c in reader.connections)
@@ -91,7 +91,7 @@ def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
 
     out = tmp_path / 'compressed_bag'
     convert(small_phantom, out, compressed=True)
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics == {

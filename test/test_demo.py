@@ -33,6 +33,9 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     export = DeformationExport.load(out / 'deformation.npz')
     assert export.causal and export.method == 'tadf' and export.delta.shape[0] == 10
     assert np.isfinite(export.delta).any(axis=(1, 2)).all()
+    # the published x y z, as recorded (the contract's optional position)
+    assert export.position is not None
+    assert np.isfinite(export.position).any(axis=(1, 2)).all()
     with AnyReader([out / 'outputs'], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     for topic in (

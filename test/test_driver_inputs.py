@@ -63,7 +63,7 @@ def test_compressed_inputs_latched_camera_info_and_late_depth(small_phantom, ros
     from rclpy.qos import QoSProfile
 
     node, executor = ros_node
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     frames = list(sequence)
     stamps = [frame_stamp_ns(frame.index, 15.0, 1000.0) for frame in frames]
     camera_info = _latched_camera_info(node, sequence)

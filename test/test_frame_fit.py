@@ -215,3 +215,38 @@ def test_the_session_goes_on_through_a_frame_without_depth(scene):
     assert estimates[3].model_parts == ()
     column, row = nearest_pixel(session.reference.uv, WIDTH, HEIGHT)
     np.testing.assert_allclose(session.reference.x_ref[:, 2], depth[row, column], atol=1e-3)
+
+
+def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(scene):
+    """Depth in whole mm (EndoNeRF, 16UC1 drivers) puts the reference points up to 0.5 mm
+    off; the tissue moving through the steps, each frame's depth taken back through its
+    displacement averages the steps away."""
+    uv, _, truth, _ = scene
+    quantised = [(f, np.rint(d * 1000) / 1000, t) for f, d, t in
+                 (_frame(amount) for amount in np.linspace(0.0, 0.004, 10))]  # fmt: skip
+    reference = reference_points(uv, quantised[0][1].astype(np.float32), INTRINSICS)
+    inside = _inside(uv)
+
+    def canonical_error(fusion_frames: int) -> tuple[float, float]:
+        fitter = FrameFitter(
+            uv,
+            reference,
+            quantised[0][1],
+            np.zeros(len(uv), bool),
+            INTRINSICS,
+            FitConfig(node_columns=11, fusion_frames=fusion_frames),
+        )
+        errors = []
+        for field, depth, motion in quantised:
+            result = fitter.fit(field, depth)
+            errors.append(_errors(fitter.x_ref + result.delta, truth + motion)[inside])
+        rmse = float(np.sqrt(np.mean(_errors(fitter.x_ref, truth)[inside] ** 2)))
+        return rmse, float(np.sqrt(np.mean(np.concatenate(errors[-4:]) ** 2)))
+
+    measured = float(np.sqrt(np.mean(_errors(reference, truth)[inside] ** 2)))
+    kept, kept_published = canonical_error(0)
+    fused, fused_published = canonical_error(30)
+    assert kept == pytest.approx(measured)  # without fusion the reference stays as measured
+    assert measured > 1.5e-4  # the steps are there
+    assert fused < 0.6 * measured, (fused, measured)
+    assert fused_published < 0.7 * kept_published, (fused_published, kept_published)

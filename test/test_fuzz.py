@@ -133,7 +133,7 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     from rclpy.qos import QoSProfile
 
     node, executor = ros_node
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     frames = list(sequence)
     good_stamps = [5000 * SECOND + i * SECOND // 15 for i in range(len(frames))]
     collector = Collector(

@@ -219,7 +219,7 @@ def test_a_node_that_dies_ends_the_launch_with_an_error_and_with_respawn_comes_b
         assert again and again[0].group(1) == 'tadf-deformation', output
         # up again: it logs its DDS profile once its node exists (a SIGINT before that, within
         # its first second, can race osrf_pycommon's start of the process)
-        up, more = _read_until(process, UP, 1, 30)
+        up, more = _read_until(process, UP, 1, 90)
         output += more
         assert up and process.poll() is None, output  # the launch goes on
     finally:

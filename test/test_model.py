@@ -281,6 +281,15 @@ def test_export_follows_the_contract(tmp_path):
         assert data['frame_index'].dtype == np.int32 and data['stamp_ns'].dtype == np.int64
         assert str(data['method']) == 'direct' and bool(data['causal'])
     assert loaded.method == 'direct' and loaded.causal and loaded.delta.shape == (3, 5, 3)
+    assert loaded.position is None and 'position' not in np.load(tmp_path / 'deformation.npz')
+    np.testing.assert_array_equal(loaded.positions, np.full((3, 5, 3), np.nan))
+    published = np.arange(45, dtype=np.float32).reshape(3, 5, 3)
+    with_position = DeformationExport(**{**vars(export), 'position': published})
+    again = DeformationExport.load(with_position.save(tmp_path / 'with_position.npz'))
+    assert again.position.dtype == np.float32
+    np.testing.assert_array_equal(again.positions, published)  # not x_ref + delta
+    with pytest.raises(ValueError, match='position'):
+        DeformationExport(**{**vars(export), 'position': np.zeros((3, 4, 3))})
     with pytest.raises(ValueError, match='delta'):
         DeformationExport(
             uv=np.zeros((5, 2)),

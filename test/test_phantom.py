@@ -12,7 +12,7 @@ EXACT = PhantomConfig(frames=10, width=160, height=128, seed=5, lighting=False)
 @pytest.fixture(scope='module')
 def exact_phantom(tmp_path_factory):
     root = write_phantom(tmp_path_factory.mktemp('exact') / 'seq', EXACT)
-    return root, EndoNerfSequence(root, clean=False), load_ground_truth(root)
+    return root, EndoNerfSequence(root), load_ground_truth(root)
 
 
 def _sample(image: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -16,11 +16,11 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def _errors_mm(config: PhantomConfig, sequence_dir, out) -> tuple[float, float]:
-    """RMSE of the published positions (x_ref + Δx) and of Δx against the phantom's truth."""
+    """RMSE of the published positions (`x y z`) and of Δx against the phantom's truth."""
     export = DeformationExport.load(out / 'deformation.npz')
     true = ground_truth_at_pixels(load_ground_truth(sequence_dir), export.uv).deformation
     reference = reference_positions(config, export.uv)
-    published = export.x_ref[None].astype(np.float64) + export.delta
+    published = export.positions
     positions = ground_truth_errors(published[1:], reference[None] + true[1:])
     assert positions['points'] > 0.95 * np.isfinite(true[1:]).all(axis=-1).sum()
     return positions['rmse_mm'], ground_truth_errors(export.delta[1:], true[1:])['rmse_mm']

@@ -26,7 +26,7 @@ def _rotation_y(degrees: float) -> np.ndarray:
 
 @pytest.fixture(scope='module')
 def sequence(small_phantom):
-    return EndoNerfSequence(small_phantom, clean=False)
+    return EndoNerfSequence(small_phantom)
 
 
 def _raw_left(sequence) -> RawCamera:

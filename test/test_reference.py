@@ -124,7 +124,7 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
     assert by_phase[2].tolist() and by_phase[2][0] == references[2], logs
     assert by_phase[3].tolist() == stamps[10:12] and by_phase[4].tolist() == stamps[:4], logs
     assert by_phase[5].tolist() == stamps[:4], logs
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     p = sequence.intrinsics.p
     phase_of = np.searchsorted(
         [clouds_seen for _, clouds_seen in phases], np.arange(len(clouds)), side='right'

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tadf_ros.data.endonerf import EndoNerfSequence, SequenceError, clean_depth
+from tadf_ros.data.endonerf import EndoNerfSequence, SequenceError
 
 
 def test_reads_frames_in_numeric_order_with_metres_and_masks(small_phantom):
@@ -86,17 +86,3 @@ def test_missing_folder_and_intrinsics_are_reported(small_phantom, tmp_path):
     )
     with pytest.raises(SequenceError, match='poses_bounds.npy'):
         EndoNerfSequence(copy)
-
-
-def test_cleaning_drops_tool_pixels_and_outliers():
-    depth = np.random.default_rng(0).uniform(0.05, 0.1, (40, 100)).astype(np.float32)
-    depth[0, 0] = 5.0
-    depth[1, 0] = np.nan
-    tool = np.zeros_like(depth, bool)
-    tool[5, 5] = True
-    cleaned = clean_depth(depth, tool)
-    assert np.isnan(cleaned[0, 0]) and np.isnan(cleaned[5, 5]) and np.isnan(cleaned[1, 0])
-    dropped = np.isnan(cleaned).mean()
-    assert 0.03 < dropped < 0.035
-    kept = np.isfinite(cleaned)
-    np.testing.assert_array_equal(cleaned[kept], depth[kept])

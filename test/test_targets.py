@@ -84,7 +84,7 @@ def test_targets_follow_the_tissue_and_the_mesh_is_limited(small_phantom, ros_no
     from std_srvs.srv import Trigger
 
     node, executor = ros_node
-    sequence = EndoNerfSequence(small_phantom, clean=False)
+    sequence = EndoNerfSequence(small_phantom)
     frames = list(sequence)
     stamps = [frame_stamp_ns(frame.index, 15.0, 1000.0) for frame in frames]
     gt = load_ground_truth(small_phantom)

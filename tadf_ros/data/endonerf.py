@@ -110,31 +110,13 @@ def _read_baseline(root: Path) -> float:
     return float((yaml.safe_load(calibration.read_text()) or {}).get('baseline_m', 0.0))
 
 
-def clean_depth(
-    depth_m: np.ndarray,
-    tool_mask: np.ndarray,
-    low_percentile: float = 3.0,
-    high_percentile: float = 99.9,
-) -> np.ndarray:
-    """EndoSurf-style cleaning: outside the percentile range and under the tool -> NaN."""
-    depth = depth_m.astype(np.float32, copy=True)
-    depth[tool_mask] = np.nan
-    valid = np.isfinite(depth) & (depth > 0)
-    if valid.any():
-        low, high = np.percentile(depth[valid], [low_percentile, high_percentile])
-        valid &= (depth >= low) & (depth <= high)
-    depth[~valid] = np.nan
-    return depth
-
-
 class EndoNerfSequence:
     """An EndoNeRF-format folder; frames are read lazily, in numeric order of their names."""
 
-    def __init__(self, root: Path | str, *, clean: bool = True) -> None:
+    def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise SequenceError(f'{self.root} is not a folder')
-        self._clean = clean
         self._images = _frame_files(self.root / 'images')
         self._depths = _frame_files(self.root / 'depth')
         _check_same_frames(self._images, self._depths, self.root / 'depth')
@@ -201,8 +183,6 @@ class EndoNerfSequence:
         tool_mask = self._tool_mask(key)
         depth_m = depth_raw.astype(np.float32) / 1000.0
         depth_m[depth_raw == 0] = np.nan
-        if self._clean:
-            depth_m = clean_depth(depth_m, tool_mask)
         right = self._rgb(self._rights[key]) if self._rights is not None else None
         pose = self.camera_poses[position] if self.camera_poses is not None else None
         return Frame(

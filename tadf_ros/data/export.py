@@ -20,6 +20,8 @@ class DeformationExport:
     method: str
     causal: bool
     sigma: np.ndarray | None = None  # float32 (T, N) expected position error (m), NaN unknown
+    # float32 (T, N, 3) the published positions (m), where they are not x_ref + delta
+    position: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         count, frames = len(self.uv), len(self.frame_index)
@@ -31,6 +33,8 @@ class DeformationExport:
         }
         if self.sigma is not None:
             shapes['sigma'] = (self.sigma.shape, (frames, count))
+        if self.position is not None:
+            shapes['position'] = (self.position.shape, (frames, count, 3))
         for name, (actual, expected) in shapes.items():
             if tuple(actual) != expected:
                 raise SequenceError(
@@ -51,6 +55,8 @@ class DeformationExport:
         }
         if self.sigma is not None:
             arrays['sigma'] = self.sigma.astype(np.float32)
+        if self.position is not None:
+            arrays['position'] = self.position.astype(np.float32)
         np.savez(path, allow_pickle=False, **arrays)
         return path
 
@@ -66,4 +72,13 @@ class DeformationExport:
                 method=str(data['method']),
                 causal=bool(data['causal']),
                 sigma=data['sigma'] if 'sigma' in data.files else None,
+                position=data['position'] if 'position' in data.files else None,
             )
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(T, N, 3) each point's published position: ``position`` where given, else
+        x_ref + delta."""
+        if self.position is not None:
+            return self.position.astype(np.float64)
+        return self.x_ref[None].astype(np.float64) + self.delta

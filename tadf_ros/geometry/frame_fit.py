@@ -75,6 +75,10 @@ class FitConfig:
     bend_share: float = 0.5
     #: depth samples: robust mean within this radius of the tracked pixel (px)
     depth_radius_px: int = 4
+    #: canonical positions: each point's reference depth is the running mean of at most this
+    #: many frames' measurements of it (its depth at its tracked pixel, taken back through
+    #: the frame's fitted displacement); 0 keeps the reference frame's depth
+    fusion_frames: int = 30
 
     def __post_init__(self) -> None:
         if self.node_columns < 2:
@@ -91,6 +95,8 @@ class FitConfig:
                 raise ConfigError(f'fit {name} must be positive, got {getattr(self, name)}')
         if self.iterations < 1:
             raise ConfigError(f'fit iterations must be at least 1, got {self.iterations}')
+        if self.fusion_frames < 0:
+            raise ConfigError(f'fit fusion_frames must be at least 0, got {self.fusion_frames}')
 
 
 @dataclass(frozen=True)
@@ -274,6 +280,8 @@ class FrameFitter:
         self.basis = self.grid.basis(self.uv)
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
+        # how many frames' measurements each canonical depth holds (the reference frame's: 1)
+        self.fused_frames = self.measured_reference.astype(np.float64)
         self.nodes = np.zeros((self.grid.size, 3))
         self._banded = BandedNormal(self.grid, self.uv)
 
@@ -407,9 +415,36 @@ class FrameFitter:
         self.nodes = nodes
         delta = basis @ nodes
         sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth)
+        if config.fusion_frames > 0:
+            well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
+            self._fuse(moved, observed_depth, delta, well_observed & tissue)
         delta[self.not_tissue] = np.nan
         sigma[self.not_tissue] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
+
+    def _fuse(
+        self, moved: np.ndarray, depth: np.ndarray, delta: np.ndarray, use: np.ndarray
+    ) -> None:
+        """Each well-observed point's depth at its tracked pixel, taken back through this
+        frame's displacement, is a measurement of its canonical depth (along its reference
+        pixel's ray): averaged into it, robustly (a Cauchy weight on its difference from the
+        canonical depth, scale consensus_share x depth_m), up to fusion_frames frames."""
+        if not use.any():
+            return
+        config = self.config
+        measured = backproject(moved[use], depth[use], self.intrinsics)[:, 2] - delta[use, 2]
+        current = self.x_ref[use, 2]
+        held = self.fused_frames[use]
+        weight = np.where(
+            held > 0,
+            _cauchy((measured - current) / (config.consensus_share * config.depth_m)),
+            1.0,
+        )
+        fused = (held * current + weight * measured) / np.maximum(held + weight, 1e-12)
+        self.fused_frames[use] = np.minimum(held + weight, config.fusion_frames)
+        x_ref = self.x_ref.copy()  # a new array: estimates already returned keep theirs
+        x_ref[use] = backproject(self.uv[use], fused, self.intrinsics)
+        self.x_ref = x_ref
 
     def _local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """Each point's weighted mean of the residuals of the points its nodes carry."""

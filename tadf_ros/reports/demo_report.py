@@ -182,11 +182,13 @@ def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> Def
     x_ref = np.full((len(uv), 3), np.nan, np.float32)
     delta = np.full((len(stamps), len(uv), 3), np.nan, np.float32)
     sigma = np.full((len(stamps), len(uv)), np.nan, np.float32)
+    position = np.full((len(stamps), len(uv), 3), np.nan, np.float32)
     for index, stamp in enumerate(stamps):
         cloud = clouds.get(int(stamp))
         if cloud is not None and len(cloud) == len(uv):
             delta[index] = np.stack([cloud['dx'], cloud['dy'], cloud['dz']], -1)
             sigma[index] = cloud['sigma']
+            position[index] = np.stack([cloud['x'], cloud['y'], cloud['z']], -1)
             start = np.stack([cloud[n] - cloud['d' + n] for n in 'xyz'], -1)
             unset = ~np.isfinite(x_ref).all(axis=1)
             x_ref[unset] = start[unset]
@@ -199,6 +201,7 @@ def export_from_points(outputs: Path, namespace: str, stamps: np.ndarray) -> Def
         method='tadf',
         causal=True,
         sigma=sigma,
+        position=position,
     )
 
 
