@@ -38,7 +38,8 @@ from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, reference_positio
 from tadf_ros.evaluation.offline import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
-from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid
+from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
+from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.tracking import GridSpec
 
 MOVED_M = 0.002
@@ -180,10 +181,21 @@ def score(root: Path, depth_source: str = 'files', fit_config: FitConfig | None 
         for name, position in published.items():
             error = np.linalg.norm(position - (reference[None] + truth), axis=-1)
             scores[name]['positions_rmse_mm'] = _rmse_mm(error[np.isfinite(error) & tissue])
+        # on the points the reference frame measured (the others start on a fitted surface)
+        measured = np.isfinite(x_ref).all(-1) & np.isfinite(truth).all(-1).all(0)
         for name, start_of in (('reference', x_ref), ('canonical', canonical[-1])):
             error = np.linalg.norm(start_of - reference, axis=-1)
-            measured = np.isfinite(error) & np.isfinite(truth).all(-1).all(0)
             scores[f'{name}_rmse_mm'] = _rmse_mm(error[measured])
+        # the reference mesh (the nodes' depth-map mesh) as built and on the fused surface
+        depth = np.where(frames[0].tool_mask, np.nan, frames[0].depth_m)
+        mesh = MeshColouring(*depth_mesh(depth, intrinsics, 4), x_ref)
+        vertex_pixels = project(mesh.built_vertices, intrinsics)
+        surface = reference_positions(config, vertex_pixels)[:, 2]
+        built = np.abs(mesh.built_vertices[:, 2] - surface)
+        mesh.follow_surface(canonical[-1])
+        followed = np.abs(mesh.vertices[:, 2] - surface)
+        inner = np.isfinite(built) & np.isfinite(followed)
+        scores['mesh_rmse_mm'] = (_rmse_mm(built[inner]), _rmse_mm(followed[inner]))
     times = np.array(seconds[1:]) * 1e3
     scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
     error = np.linalg.norm(estimates['fit'] - truth, axis=-1)[tissue]
@@ -275,6 +287,10 @@ def _summary(all_scores: list[dict]) -> None:
     if all('canonical_rmse_mm' in s for s in all_scores):
         for key in ('reference_rmse_mm', 'canonical_rmse_mm'):
             print(f'  {key}: ' + ' '.join(f'{s[key]:.3f}' for s in all_scores))
+        print(
+            '  mesh depth RMSE (mm), built / on the fused surface: '
+            + ' '.join(f'{s["mesh_rmse_mm"][0]:.3f}/{s["mesh_rmse_mm"][1]:.3f}' for s in all_scores)
+        )
         print(
             '  positions_rmse_mm: fit '
             + ' '.join(f'{s["fit"]["positions_rmse_mm"]:.3f}' for s in all_scores)

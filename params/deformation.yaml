@@ -11,6 +11,7 @@
     fit.iterations: 2
     fit.consensus_share: 2.0
     fit.bend_share: 0.5
+    fit.fusion_frames: 30
     direct.max_neighbour_difference_m: 0.003
     direct.depth_radius_px: 4
     mesh.stride_px: 4

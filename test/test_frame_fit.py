@@ -217,13 +217,23 @@ def test_the_session_goes_on_through_a_frame_without_depth(scene):
     np.testing.assert_allclose(session.reference.x_ref[:, 2], depth[row, column], atol=1e-3)
 
 
-def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(scene):
+@pytest.fixture(scope='module')
+def whole_millimetre_frames():
+    """The scene moving through 4 mm, its depth in whole millimetres."""
+    return [
+        (field, np.rint(depth * 1000) / 1000, motion)
+        for field, depth, motion in (_frame(amount) for amount in np.linspace(0.0, 0.004, 10))
+    ]
+
+
+def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(
+    scene, whole_millimetre_frames
+):
     """Depth in whole mm (EndoNeRF, 16UC1 drivers) puts the reference points up to 0.5 mm
     off; the tissue moving through the steps, each frame's depth taken back through its
     displacement averages the steps away."""
     uv, _, truth, _ = scene
-    quantised = [(f, np.rint(d * 1000) / 1000, t) for f, d, t in
-                 (_frame(amount) for amount in np.linspace(0.0, 0.004, 10))]  # fmt: skip
+    quantised = whole_millimetre_frames
     reference = reference_points(uv, quantised[0][1].astype(np.float32), INTRINSICS)
     inside = _inside(uv)
 
@@ -250,3 +260,38 @@ def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(sc
     assert measured > 1.5e-4  # the steps are there
     assert fused < 0.6 * measured, (fused, measured)
     assert fused_published < 0.7 * kept_published, (fused_published, kept_published)
+
+
+def test_the_depth_mesh_follows_the_fused_surface(scene, whole_millimetre_frames):
+    """The depth-map mesh moves with the fit's canonical surface: along the rays it was built
+    on, to the depth its nearest points now have (`bench/bench_fit.py` measures what that
+    gains on phantoms: the whole-millimetre terraces go)."""
+    uv, _, truth, _ = scene
+    session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
+    rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    for index, (field, depth, _) in enumerate(whole_millimetre_frames):
+        session.process(
+            InputFrame(
+                stamp_ns=10**9 * (index + 1),
+                frame_id='camera',
+                rgb=rgb,
+                excluded=np.zeros((HEIGHT, WIDTH), bool),
+                intrinsics=INTRINSICS,
+                depth_m=depth.astype(np.float32),
+                displacement=field,
+            )
+        )
+    mesh, fitter = session.reference.mesh, session.reference.fitter
+    np.testing.assert_allclose(
+        project(mesh.vertices, INTRINSICS), project(mesh.built_vertices, INTRINSICS), atol=1e-6
+    )
+    moved = np.abs(mesh.vertices[:, 2] - mesh.built_vertices[:, 2])
+    assert np.median(moved) > 5e-5  # it followed the fusion
+    # each vertex is where the canonical points around it are
+    pixels = project(mesh.vertices, INTRINSICS)
+    near = np.linalg.norm(pixels[:, None] - uv[None], axis=-1) < STRIDE
+    nearest_depths = np.where(near, fitter.x_ref[None, :, 2], np.nan)
+    inside = near.any(axis=1)
+    low, high = np.nanmin(nearest_depths[inside], 1), np.nanmax(nearest_depths[inside], 1)
+    z = mesh.vertices[inside, 2]
+    assert ((z >= low - 1e-9) & (z <= high + 1e-9)).mean() > 0.9

@@ -15,8 +15,9 @@ def test_reads_frames_in_numeric_order_with_metres_and_masks(small_phantom):
     assert frame.tool_mask.dtype == bool
     valid = np.isfinite(frame.depth_m)
     assert np.nanmin(frame.depth_m) > 0.04 and np.nanmax(frame.depth_m) < 0.12
-    assert not valid[frame.tool_mask].any()
     raw = cv2.imread(str(small_phantom / 'depth' / 'frame-000005.depth.png'), cv2.IMREAD_UNCHANGED)
+    # the depth as the file holds it (0 invalid), under the tool too: as the nodes get it
+    np.testing.assert_array_equal(valid, raw > 0)
     np.testing.assert_allclose(frame.depth_m[valid], raw[valid] / 1000.0, rtol=1e-6)
     assert sequence.intrinsics.fx == pytest.approx(569.47 / 4)
     assert sequence.baseline_m == pytest.approx(0.005)

@@ -19,6 +19,12 @@ them, while many that agree keep theirs even where the fit still lags. Reference
 without measured depth start on a surface: the model's where one is given, else the same grid
 fitted to the reference depth.
 
+After each frame, the canonical (reference) positions are refined: a well-observed point's
+depth at its tracked pixel, taken back through the frame's displacement, is one more
+measurement of its canonical depth, averaged in robustly over up to ``fusion_frames`` frames
+(depth in whole millimetres, stereo blobs and noise average out as the tissue moves through
+them; a point the reference depth missed gets its depth from the first frame that sees it).
+
 Each point also gets ``sigma``, its expected 3D position error (metres): from the residuals of
 the observations around it and the bend of its nodes, and larger where it has fewer of its own.
 """

@@ -93,17 +93,41 @@ def deformed_mesh_colours(
     return deformed, viridis(magnitude, vmax)
 
 
+# the points a vertex's depth on the canonical surface is interpolated from
+SURFACE_POINTS = 4
+
+
 class MeshColouring:
     """A reference mesh whose vertices take the displacement of their nearest query point
     (KD-tree built once per mesh, queried on all cores)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, x_ref: np.ndarray) -> None:
         self.vertices, self.faces = vertices, faces
+        self.built_vertices = vertices
         known = np.flatnonzero(np.isfinite(x_ref).all(axis=1))
         self._nearest = None
-        if len(known) and len(vertices):
+        self._surface: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        if len(known) >= SURFACE_POINTS and len(vertices):
+            distance, nearest = cKDTree(x_ref[known]).query(vertices, k=SURFACE_POINTS, workers=-1)
+            self._nearest = known[nearest[:, 0]]
+            weights = 1.0 / np.maximum(distance, 1e-6)
+            rays = vertices / np.maximum(vertices[:, 2:3], 1e-9)
+            self._surface = (known[nearest], weights / weights.sum(1, keepdims=True), rays)
+        elif len(known) and len(vertices):
             _, nearest = cKDTree(x_ref[known]).query(vertices, workers=-1)
             self._nearest = known[nearest]
+
+    def follow_surface(self, x_ref: np.ndarray) -> None:
+        """Move the vertices onto the query points' canonical surface ``x_ref`` as it is refined
+        (the fit's fusion): each along its ray (vertices are in the reference camera), at the
+        inverse-distance mean depth of its nearest points; a vertex whose points are unknown
+        keeps where it was built."""
+        if self._surface is None:
+            return
+        points, weights, rays = self._surface
+        depth = (weights * x_ref[points, 2]).sum(axis=1)
+        known = np.isfinite(depth)
+        self.vertices = np.where(known[:, None], rays * depth[:, None], self.built_vertices)
 
     def deformed(
         self, delta: np.ndarray, camera_motion: np.ndarray | None = None

@@ -111,6 +111,15 @@ PARAMETERS = [
         1000.0,
     ),
     filling(
+        'fit.fusion_frames',
+        'fit.fusion_frames',
+        "each point's canonical depth is the running mean of at most this many frames' "
+        'measurements (its depth at its tracked pixel, back through the fitted displacement); '
+        "0 keeps the reference frame's depth",
+        0,
+        10000,
+    ),
+    filling(
         'direct.max_neighbour_difference_m',
         'direct_max_neighbour_difference_m',
         'the direct estimate of a point '

@@ -126,6 +126,8 @@ class SessionStatistics:
     model_deformation_since_ns: int | None = None
     frames_without_depth: int = 0  # estimated from the tracks alone
     training_frames_left_out: int = 0  # the trainer's queue was full
+    # the frames fused into the canonical positions: median over the points (the fit's)
+    fused_frames: float = 0.0
 
     def diagnostic_values(self) -> dict[str, str | int]:
         """The statistics as the deformation node's diagnostic values (mm, s)."""
@@ -135,6 +137,7 @@ class SessionStatistics:
             'model_surface_since_stamp': _stamp_text(self.model_surface_since_ns),
             'model_deformation_since_stamp': _stamp_text(self.model_deformation_since_ns),
             'frames_without_depth': self.frames_without_depth,
+            'fused_frames_median': f'{self.fused_frames:.1f}',
             'max_displacement_mm': f'{self.max_displacement_m * 1e3:.2f}',
             'model_direct_difference_mm': f'{self.model_direct_difference_m * 1e3:.2f}',
             'model_track_difference_px': f'{self.model_track_difference_px:.2f}',
@@ -452,11 +455,18 @@ class DeformationSession:
     def _refresh_mesh(self) -> None:
         """The model's surface replaces the depth-map mesh once the model is trusted (an
         untrusted model's surface can be in pieces: on a real clip 38 triangles after 200
-        iterations); the last one adopted stays after a hand-back."""
+        iterations); the last one adopted stays after a hand-back. Until then the depth-map
+        mesh follows the fit's canonical surface."""
         mesh = self.background.mesh if self.background is not None else None
         if mesh is not None and self._gate.trusted and mesh is not self._mesh_in_use:
             self._mesh_in_use = mesh
             self._current.set_mesh(mesh[0], mesh[1], self.config.mesh_max_triangles, 'sdf')
+        reference = self._current
+        if reference.mesh_source == 'depth' and reference.fitter is not None:
+            # the depth-map mesh follows the fused canonical surface (no depth terraces)
+            reference.mesh.follow_surface(reference.fitter.x_ref)
+            if reference.published_mesh is not reference.mesh:
+                reference.published_mesh.follow_surface(reference.fitter.x_ref)
 
     # checkpoints -------------------------------------------------------------------------
     @property
@@ -503,6 +513,9 @@ class DeformationSession:
             model_deformation_since_ns=self._deformation_since_ns,
             frames_without_depth=self.frames_without_depth,
         )
+        fitter = self.reference.fitter if self.reference is not None else None
+        if fitter is not None:
+            statistics.fused_frames = float(np.median(fitter.fused_frames))
         if background is not None:
             statistics.training_frames_left_out = background.frames_left_out
             progress = background.progress
