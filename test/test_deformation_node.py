@@ -149,7 +149,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(
         np.testing.assert_array_equal(cloud['v0'], points[0]['v0'])
     x_ref = [np.stack([p[n] - p['d' + n] for n in 'xyz'], -1) for p in points]
     # the resumed node kept the reference (a new one would start from where the tissue is
-    # now, mm away); its canonical positions are refined frame by frame (fit.fusion_frames)
+    # now, mm away) and its canonical positions as fused (fit.fusion_frames) by the checkpoint
     assert np.nanmax(np.abs(x_ref[7] - x_ref[0])) < 1e-3
     for mesh in meshes:
         assert len(mesh.points) == len(mesh.colors) > 0 and (mesh.colors[:, 3] == 1).all()

@@ -31,8 +31,15 @@ pytestmark = pytest.mark.ros
 
 POINTS = '/endoscope/deformation/points'
 TRACKER = node_args('tracker.yaml', *SMALL_GRID)
+# fusion off: a resumed node's reference points are compared exactly with the first node's
 DEFORMATION = node_args(
-    'deformation.yaml', '-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256'
+    'deformation.yaml',
+    '-p',
+    'model.width:=32',
+    '-p',
+    'model.rays_per_batch:=256',
+    '-p',
+    'fit.fusion_frames:=0',
 )
 
 

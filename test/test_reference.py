@@ -25,8 +25,15 @@ POINTS = '/endoscope/deformation/points'
 REFERENCE = '/endoscope/tracking/reference'
 DIAGNOSTICS = '/diagnostics'
 TRACKER = node_args('tracker.yaml', *SMALL_GRID, '-p', 'diagnostics_period_s:=0.3')
+# fusion off: each cloud's reference points are compared exactly with its reference frame's
 DEFORMATION = node_args(
-    'deformation.yaml', '-p', 'diagnostics_period_s:=0.3', '-p', 'model.enabled:=false'
+    'deformation.yaml',
+    '-p',
+    'diagnostics_period_s:=0.3',
+    '-p',
+    'model.enabled:=false',
+    '-p',
+    'fit.fusion_frames:=0',
 )
 FRAME_S = 1 / 15
 

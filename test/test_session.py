@@ -357,6 +357,11 @@ def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
         assert resumed.resume(path) >= iteration
         assert resumed.reference.stamp_ns == session.reference.stamp_ns
         np.testing.assert_array_equal(resumed.reference.x_ref, session.reference.x_ref)
+        # and the canonical positions as the fit had fused them
+        fitter, again = session.reference.fitter, resumed.reference.fitter
+        assert fitter.fused_frames.max() > 1
+        np.testing.assert_array_equal(again.x_ref, fitter.x_ref)
+        np.testing.assert_array_equal(again.fused_frames, fitter.fused_frames)
         estimate = resumed.process(frames[6])
         assert not estimate.new_reference and estimate.source == 'model'
     finally:

@@ -75,6 +75,14 @@ class Reference:
             'mesh_faces': self.mesh.faces,
             'mesh_source': self.mesh_source,
             **({'camera_pose': self.camera_pose} if self.camera_pose is not None else {}),
+            **(
+                {
+                    'canonical_x_ref': self.fitter.x_ref,
+                    'fused_frames': self.fitter.fused_frames,
+                }
+                if self.fitter is not None
+                else {}
+            ),
         }
 
 
@@ -151,4 +159,11 @@ def reference_from_checkpoint(
         options.max_triangles,
         'sdf' if mesh_source == 'sdf' else 'depth',
     )
+    # the canonical positions as fused so far (checkpoints from before fusion have none)
+    if reference.fitter is not None and 'canonical_x_ref' in extras:
+        canonical = np.asarray(extras['canonical_x_ref'], np.float64)
+        fused = np.asarray(extras['fused_frames'], np.float64)
+        if canonical.shape != (len(uv), 3) or fused.shape != (len(uv),):
+            raise CheckpointError(f'{path}: its canonical positions do not match its points')
+        reference.fitter.x_ref, reference.fitter.fused_frames = canonical, fused
     return reference
