@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 from collections.abc import Callable
@@ -42,6 +43,8 @@ def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
             'documented in docs/interfaces.md.'
         )
         return 0
+    # a crash in native code (rcl, the middleware) prints the Python stacks that led to it
+    faulthandler.enable()
     profile = use_project_profile()
     signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=argv)
