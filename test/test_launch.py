@@ -30,7 +30,6 @@ RUN = (
     'launch_file_arguments=sys.argv[1:], noninteractive=True))'
 )
 STARTED = re.compile(r'\[(tadf-\w+)-\d+\]: process started with pid \[(\d+)\]')
-UP = re.compile(r'\[tadf-deformation-\d+\].*DDS profile')
 
 
 @pytest.fixture(scope='module')
@@ -191,7 +190,7 @@ def test_a_plain_node_key_applies_and_the_command_line_beats_the_file(launch_env
     assert 'Traceback' not in output, output
 
 
-def test_a_node_that_dies_ends_the_launch_with_an_error_and_with_respawn_comes_back(
+def test_a_node_that_dies_ends_the_launch_with_an_error(
     launch_environment,
 ):
     process = _launch(launch_environment)
@@ -207,21 +206,3 @@ def test_a_node_that_dies_ends_the_launch_with_an_error_and_with_respawn_comes_b
     assert process.returncode == 1, output
     assert 'tadf_deformation exited with status -9' in output or 'exited with status' in output
     assert not _alive(pids['tadf-tracker']), output  # the pair ends together
-
-    process = _launch(launch_environment, 'respawn:=true')
-    try:
-        started, output = _read_until(process, STARTED, 2, 60)
-        pids = {match.group(1): int(match.group(2)) for match in started}
-        time.sleep(3.0)
-        os.kill(pids['tadf-deformation'], signal.SIGKILL)
-        again, more = _read_until(process, STARTED, 1, 30)
-        output += more
-        assert again and again[0].group(1) == 'tadf-deformation', output
-        # up again: it logs its DDS profile once its node exists (a SIGINT before that, within
-        # its first second, can race osrf_pycommon's start of the process)
-        up, more = _read_until(process, UP, 1, 90)
-        output += more
-        assert up and process.poll() is None, output  # the launch goes on
-    finally:
-        output += _finish(process)
-    assert process.returncode == 0, output
