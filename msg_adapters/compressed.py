@@ -78,7 +78,9 @@ def compressed_image_to_rgb8(msg: Any) -> np.ndarray:
     """An (H, W, 3) uint8 RGB array of a jpeg or png CompressedImage (grey is repeated)."""
     import cv2
 
-    return np.ascontiguousarray(_decode(msg.data, cv2.IMREAD_COLOR, 'compressed image')[..., ::-1])
+    if hasattr(cv2, 'IMREAD_COLOR_RGB'):  # OpenCV 4.10 on: decoded straight into RGB order
+        return _decode(msg.data, cv2.IMREAD_COLOR_RGB, 'compressed image')
+    return cv2.cvtColor(_decode(msg.data, cv2.IMREAD_COLOR, 'compressed image'), cv2.COLOR_BGR2RGB)
 
 
 def compressed_image_to_mask(msg: Any) -> np.ndarray:

@@ -33,6 +33,7 @@
     model.samples_uniform: 4
     model.width: 64
     model.rays_per_batch: 1024
+    model.frame_rate_hz: 15.0
     model.iterations_per_frame: 0
     model.buffer_frames: 200
     model.takeover_iterations: 100

@@ -23,6 +23,7 @@
     transport.mask: raw
     inputs.use_camera_info: true
     publish_heatmap: true
+    heatmap.publish_rate_hz: 10.0
     worker.queue_size: 4
     worker.blas_threads: 1
     diagnostics_period_s: 1.0

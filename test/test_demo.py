@@ -38,13 +38,10 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
     assert np.isfinite(export.position).any(axis=(1, 2)).all()
     with AnyReader([out / 'outputs'], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    for topic in (
-        'tracking/displacement',
-        'tracking/keypoints',
-        'tracking/heatmap',
-        'deformation/points',
-    ):
+    for topic in ('tracking/displacement', 'tracking/keypoints', 'deformation/points'):
         assert counts[f'/endoscope/{topic}'] == 10, counts
+    # at most heatmap.publish_rate_hz (10) by the stamps of a 15 Hz stream: two of three
+    assert 6 <= counts['/endoscope/tracking/heatmap'] <= 8, counts
     assert 1 <= counts['/endoscope/deformation/mesh'] <= 10  # at most mesh.publish_rate_hz
     assert counts['/diagnostics'] > 0 and counts['/endoscope/tracking/reference'] == 1
     report = json.loads((out / 'report.json').read_text())['summary']

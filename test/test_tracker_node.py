@@ -20,7 +20,7 @@ from tadf_ros.evaluation.track_metrics import track_accuracy
 
 pytestmark = pytest.mark.ros
 
-NODE_ARGS = node_args('tracker.yaml', *SMALL_GRID)
+NODE_ARGS = node_args('tracker.yaml', *SMALL_GRID, '-p', 'heatmap.publish_rate_hz:=0.0')
 OUTPUTS = {
     '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
     '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',

@@ -53,6 +53,9 @@ WORKER_RESTARTS = 3  # after which training stops for good
 @dataclass(frozen=True)
 class TrainingSchedule:
     iterations_per_frame: int = 0  # 0: train continuously
+    # frames offered to training at most at this rate by their stamps (Hz; 0: every frame):
+    # reducing a frame costs the live worker 5-8 ms of a 640 x 512 frame
+    frame_rate_hz: float = 15.0
     snapshot_every: int = 25
     takeover_iterations: int = 100
     mesh_every: int = 500

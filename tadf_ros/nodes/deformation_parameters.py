@@ -243,6 +243,14 @@ PARAMETERS = [
     ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
     ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
     filling(
+        'model.frame_rate_hz',
+        'schedule.frame_rate_hz',
+        'largest rate, by their stamps, of the frames offered to training (Hz; 0: every '
+        'frame): reducing one costs the live worker 5-8 ms at 640 x 512',
+        0.0,
+        1000.0,
+    ),
+    filling(
         'model.iterations_per_frame',
         'schedule.iterations_per_frame',
         'training iterations allowed per received frame (0: train continuously)',

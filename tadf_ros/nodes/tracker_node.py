@@ -8,6 +8,7 @@ from typing import Any
 
 from tadf_ros import contract
 from tadf_ros.errors import ConfigError, InputError
+from tadf_ros.pipeline.rate_limit import StampRateLimit
 from tadf_ros.ros.health import OK, WARN, RateMeter
 from tadf_ros.ros.inputs import (
     IMAGE_TRANSPORT_PARAMETERS,
@@ -62,7 +63,14 @@ PARAMETERS = [
         1.0,
     ),
     ParameterSpec('lk.window_px', 21, 'Lucas-Kanade window size (odd, px)', 5, 101),
-    ParameterSpec('lk.pyramid_levels', 2, 'Lucas-Kanade pyramid levels above the image', 0, 8),
+    ParameterSpec(
+        'lk.pyramid_levels',
+        2,
+        'Lucas-Kanade pyramid levels above the image of the sequential match (the anchored '
+        'match and the checks start from a prediction, at full resolution)',
+        0,
+        8,
+    ),
     ParameterSpec('lk.iterations', 10, 'Lucas-Kanade iterations per level', 1, 100),
     ParameterSpec(
         'lk.fb_threshold_px',
@@ -86,6 +94,15 @@ PARAMETERS = [
         'publish_heatmap',
         True,
         'publish tracking/heatmap and tracking/heatmap/compressed (jpeg)',
+        read_only=False,
+    ),
+    ParameterSpec(
+        'heatmap.publish_rate_hz',
+        10.0,
+        'largest rate of the heatmaps, by their stamps (Hz; 0: every frame); the '
+        'displacement and the key points come every frame',
+        0.0,
+        1000.0,
         read_only=False,
     ),
     ParameterSpec(
@@ -125,6 +142,7 @@ class TrackerNode(StreamNode):
         self._pending: dict[int, tuple] = {}
         self.processing_time = RateMeter()
         self._last_visible_fraction = 0.0
+        self._heatmap_rate = StampRateLimit()
         image_msg = 'sensor_msgs/msg/Image'
         from msg_adapters.flavours import rclpy_class
 
@@ -253,9 +271,13 @@ class TrackerNode(StreamNode):
             self._outputs[topic]
             for topic in (contract.TRACKING_HEATMAP, contract.TRACKING_HEATMAP_COMPRESSED)
         ]
-        # drawn only while someone subscribes (12 ms of a 640 x 512 frame), as image_transport
-        if self.get_parameter('publish_heatmap').value and any(
-            publisher.get_subscription_count() for publisher in heatmaps
+        # drawn only while someone subscribes (10 ms of a 640 x 512 frame), as image_transport
+        if (
+            self.get_parameter('publish_heatmap').value
+            and any(publisher.get_subscription_count() for publisher in heatmaps)
+            and self._heatmap_rate.passes(
+                stamp_ns, self.get_parameter('heatmap.publish_rate_hz').value
+            )
         ):
             for publisher, data in zip(
                 heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id), strict=True

@@ -36,6 +36,7 @@ from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.query import DeformationQuery, surface_search
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.pipeline.rate_limit import StampRateLimit
 from tadf_ros.pipeline.reference import (
     Reference,
     ReferenceOptions,
@@ -176,6 +177,7 @@ class DeformationSession:
         self._surface_since_ns: int | None = None  # stamps since which the model is in use
         self.frames_without_depth = 0
         self._deformation_since_ns: int | None = None
+        self._training_rate = StampRateLimit()
 
     def wait_for_trainer(self, timeout_s: float) -> bool:
         """Wait until the trainer is up (a process's start takes a core for a second or two on
@@ -259,7 +261,9 @@ class DeformationSession:
         )
         self._last_source, self._last_max_m = source, estimate.max_displacement_m
         self._last_parts = '+'.join(model_parts) or 'none'
-        if self.background is not None:
+        if self.background is not None and self._training_rate.passes(
+            frame.stamp_ns, self.config.schedule.frame_rate_hz
+        ):
             self.background.add_frame(
                 frame.stamp_ns, frame.rgb, frame.depth, frame.excluded, frame.displacement
             )

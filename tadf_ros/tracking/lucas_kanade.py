@@ -5,6 +5,10 @@ reference frame, starting at its position in the previous frame, so that it is m
 its reference appearance and cannot drift. Where that fails (the appearance changed too much),
 a visible point is tracked sequentially from the previous frame instead, with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
+The anchored match and every backward check start from a prediction (the point's previous
+position; its start point) and search at full resolution only; the sequential match, which
+has no prediction, searches the pyramid. That is half the cost of four pyramid searches at
+the same accuracy (docs/RESULTS.md, "Keeps up").
 Points that fail both, leave the image or fall under the mask become invisible; they keep a
 position predicted from their visible neighbours and are re-acquired from the reference
 as soon as the anchored match passes again.
@@ -68,7 +72,6 @@ class LucasKanadeTracker:
         window = (self.config.window_px, self.config.window_px)
         self._lk = dict(
             winSize=window,
-            maxLevel=self.config.pyramid_levels,
             criteria=(
                 cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
                 self.config.iterations,
@@ -85,13 +88,20 @@ class LucasKanadeTracker:
         points: np.ndarray,
         guess: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        flags = cv2.OPTFLOW_USE_INITIAL_FLOW if guess is not None else 0
+        """Track ``points`` from source to target: from ``guess`` at full resolution, or
+        without one through the pyramid."""
+        if guess is None:
+            flags, levels, initial = 0, self.config.pyramid_levels, None
+        else:
+            flags, levels = cv2.OPTFLOW_USE_INITIAL_FLOW, 0
+            initial = guess.reshape(-1, 1, 2).copy()
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
             source,
             target,
             points.reshape(-1, 1, 2),
-            None if guess is None else guess.reshape(-1, 1, 2).copy(),
+            initial,
             flags=flags,
+            maxLevel=levels,
             **self._lk,
         )
         return moved.reshape(-1, 2), status.reshape(-1).astype(bool)

@@ -1,0 +1,283 @@
+"""Keeping up with an endoscope: both nodes (`tadf-bringup`, defaults) fed as a camera driver
+feeds them, at --rate Hz, with a recorder of every output topic beside them on the same cores.
+
+The feed: jpeg left images, compressedDepth (16UC1 png) published --depth-lag frames after its
+image (as from a separate stereo node), one camera_info latched before the stream, no mask
+(so the nodes run with `inputs.use_mask:=false` and the compressed transports; nothing else is
+set). A sequence shorter than --frames is played forwards and backwards (the motion stays
+continuous) with fresh stamps, --rate apart.
+
+Prints the share of frames published on deformation/points; the latency the nodes add (from
+the frame's last input published here, its depth, to its cloud received here) and from its
+image, median and p95; each node's drops by cause and work per frame (its /diagnostics); the
+CPU time per frame of both nodes, the trainer, the recorder and this feeder.
+
+Run: .venv/bin/python bench/bench_rate.py [SEQUENCE_DIR] [--rate 30] [--frames 300]
+     [--no-recorder] [--tracker-param NAME:=VALUE] [--deformation-param NAME:=VALUE]
+(without a sequence, the default 640 x 512 phantom is generated first)
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import struct
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from node_processes import BIN, node_pids
+
+NAMESPACE = '/endoscope'
+OUTPUTS = (
+    'tracking/displacement',
+    'tracking/keypoints',
+    'tracking/heatmap',
+    'tracking/heatmap/compressed',
+    'tracking/reference',
+    'deformation/points',
+    'deformation/mesh',
+    'deformation/targets',
+    '/diagnostics',
+)
+TRANSPORTS = ['inputs.use_mask:=false', 'transport.image:=compressed']
+
+
+def _frames(bag: Path) -> tuple[list[dict[str, tuple[bytes, str, str]]], tuple[bytes, str, str]]:
+    """Per frame, stream -> (CDR, type, topic) for the image and the depth; the first
+    camera_info."""
+    from bags.reading import open_bag
+
+    reader = open_bag(bag)
+    by_stamp: dict[int, dict[str, tuple[bytes, str, str]]] = {}
+    camera_info = None
+    try:
+        for connection, timestamp, data in reader.messages():
+            topic = connection.topic
+            entry = (bytes(data), connection.msgtype, topic)
+            if topic.endswith('left/camera_info'):
+                camera_info = camera_info or entry
+            elif topic.endswith('left/image_rect/compressed'):
+                by_stamp.setdefault(timestamp, {})['image'] = entry
+            elif topic.endswith('depth/image/compressedDepth'):
+                by_stamp.setdefault(timestamp, {})['depth'] = entry
+    finally:
+        reader.close()
+    if camera_info is None:
+        raise SystemExit(f'{bag} has no left/camera_info')
+    return [by_stamp[stamp] for stamp in sorted(by_stamp)], camera_info
+
+
+def _restamped(data: bytes, stamp_ns: int) -> bytes:
+    """The CDR message with its header stamp replaced (the header leads every message fed)."""
+    seconds, nanoseconds = divmod(stamp_ns, 10**9)
+    return data[:4] + struct.pack('<iI', seconds, nanoseconds) + data[12:]
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process (its threads, not its children)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return sum(int(value) for value in fields[11:13]) / os.sysconf('SC_CLK_TCK')
+
+
+def _processes(bringup: int, recorder: int | None) -> dict[str, int]:
+    """The processes whose CPU time is counted: both nodes, the trainer (the deformation
+    node's child), the recorder and this feeder."""
+    pids = node_pids(bringup)
+    listed = subprocess.run(['pgrep', '-P', str(pids['tadf-deformation'])], capture_output=True)
+    for child in map(int, listed.stdout.split()):
+        pids['trainer'] = child
+    if recorder is not None:
+        pids['recorder'] = recorder
+    pids['feeder'] = os.getpid()
+    return pids
+
+
+def _percentiles(values: list[float]) -> str:
+    if not values:
+        return 'none'
+    return f'median {np.median(values):.0f} ms, p95 {np.percentile(values, 95):.0f} ms'
+
+
+def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from msg_adapters import deserialize, stamp_ns
+    from msg_adapters.flavours import rclpy_class
+    from tadf_ros.ros.dds import use_project_profile
+
+    frames, camera_info = _frames(bag)
+    order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
+    use_project_profile()  # as a driver run with the project's profile (large messages)
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_rate', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    arrived: dict[int, float] = {}
+    active: set[str] = set()
+    status: dict[str, dict] = {}
+
+    def on_points(data: bytes) -> None:
+        arrived.setdefault(
+            stamp_ns(deserialize(data, 'sensor_msgs/msg/PointCloud2')), time.monotonic()
+        )
+
+    def on_diagnostics(data: bytes) -> None:
+        for entry in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
+            values = {kv.key: kv.value for kv in entry.values}
+            status[entry.name] = values
+            if values.get('lifecycle_state') == 'active':
+                active.add(entry.name)
+
+    node.create_subscription(
+        rclpy_class('sensor_msgs/msg/PointCloud2'),
+        f'{NAMESPACE}/deformation/points',
+        on_points,
+        QoSProfile(depth=50),
+        raw=True,
+    )
+    node.create_subscription(
+        rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
+        '/diagnostics',
+        on_diagnostics,
+        QoSProfile(depth=50),
+        raw=True,
+    )
+    latched = QoSProfile(
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+    info_data, info_type, info_topic = camera_info
+    info_publisher = node.create_publisher(rclpy_class(info_type), info_topic, latched)
+    info_publisher.publish(_restamped(info_data, 0))
+    first = frames[0]
+    publishers = {
+        stream: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=5))
+        for stream, (_, msgtype, topic) in first.items()
+    }
+    tracker = [f'--tracker-param={value}' for value in TRANSPORTS + args.tracker_param]
+    deformation = [
+        f'--deformation-param={value}'
+        for value in TRANSPORTS + ['transport.depth:=compressedDepth'] + args.deformation_param
+    ]
+    bringup = subprocess.Popen(
+        [str(BIN / 'tadf-bringup'), *tracker, *deformation],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    recorder = None
+    published_image: dict[int, float] = {}
+    published_depth: dict[int, float] = {}
+    try:
+        started = time.monotonic()
+        while len(active) < 2 and time.monotonic() - started < 120:
+            executor.spin_once(timeout_sec=0.05)
+        if len(active) < 2:
+            raise SystemExit('the nodes did not become active within 120 s')
+        if not args.no_recorder:
+            recorder = subprocess.Popen(
+                [
+                    str(BIN / 'tadf-record'),
+                    str(out / 'outputs'),
+                    *(
+                        topic if topic.startswith('/') else f'{NAMESPACE}/{topic}'
+                        for topic in OUTPUTS
+                    ),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        until = time.monotonic() + 2.0
+        while time.monotonic() < until:
+            executor.spin_once(timeout_sec=0.05)
+        pids = _processes(bringup.pid, recorder.pid if recorder is not None else None)
+        cpu_before = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        period, lag = 1.0 / args.rate, args.depth_lag
+        stamps = [int(2000e9 + k * period * 1e9) for k in range(args.frames)]
+        start = time.monotonic()
+        for tick in range(args.frames + lag):
+            while time.monotonic() - start < tick * period:
+                executor.spin_once(timeout_sec=min(0.002, period / 4))
+            if tick < args.frames:
+                data = frames[order[tick % len(order)]]['image'][0]
+                publishers['image'].publish(_restamped(data, stamps[tick]))
+                published_image[stamps[tick]] = time.monotonic()
+            if tick >= lag:
+                index = tick - lag
+                data = frames[order[index % len(order)]]['depth'][0]
+                publishers['depth'].publish(_restamped(data, stamps[index]))
+                published_depth[stamps[index]] = time.monotonic()
+        until = time.monotonic() + 3.0
+        while time.monotonic() < until:
+            executor.spin_once(timeout_sec=0.05)
+        cpu = {}
+        for name, pid in pids.items():
+            with contextlib.suppress(OSError):  # a process that ended meanwhile
+                cpu[name] = (_cpu_seconds(pid) - cpu_before[name]) / args.frames * 1e3
+    finally:
+        if recorder is not None:
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(timeout=60)
+        bringup.send_signal(signal.SIGINT)
+        bringup.wait(timeout=90)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    out_stamps = [stamp for stamp in stamps if stamp in arrived]
+    from_depth = [1e3 * (arrived[s] - published_depth[s]) for s in out_stamps]
+    from_image = [1e3 * (arrived[s] - published_image[s]) for s in out_stamps]
+    print(
+        f'{args.rate:g} Hz, {args.frames} frames, recorder {"off" if args.no_recorder else "on"}: '
+        f'{len(out_stamps)} published ({100 * len(out_stamps) / args.frames:.1f} %); '
+        f'latency the nodes add (from the depth) {_percentiles(from_depth)}; '
+        f'from the image {_percentiles(from_image)}'
+    )
+    nodes = cpu.get('tadf-tracker', 0.0) + cpu.get('tadf-deformation', 0.0)
+    print(
+        f'  CPU ms per frame fed: both nodes {nodes:.1f} ('
+        + ', '.join(f'{name} {value:.1f}' for name, value in cpu.items())
+        + f'); available {os.cpu_count() * 1e3 / args.rate:.0f} on {os.cpu_count()} cores'
+    )
+    for name, values in sorted(status.items()):
+        short = name.split('/')[-1].split(':')[0]
+        shown = {
+            key: value
+            for key, value in values.items()
+            if key.endswith(
+                ('work_median_ms', 'work_p95_ms', 'latency_median_ms', 'latency_p95_ms')
+            )
+            or (key.startswith(('skipped.', 'sync_dropped', 'worker_dropped')) and value != '0')
+        }
+        print(f'  {short}: {shown}')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('sequence', type=Path, nargs='?')
+    parser.add_argument('--rate', type=float, default=30.0, help='frames per second fed')
+    parser.add_argument('--frames', type=int, default=300, help='frames fed')
+    parser.add_argument('--depth-lag', type=int, default=2, help='frames the depth comes late')
+    parser.add_argument('--no-recorder', action='store_true', help='no recorder beside the nodes')
+    parser.add_argument('--tracker-param', action='append', default=[], metavar='NAME:=VALUE')
+    parser.add_argument('--deformation-param', action='append', default=[], metavar='NAME:=VALUE')
+    args = parser.parse_args()
+    from bags.from_endonerf import convert
+    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+
+    with tempfile.TemporaryDirectory() as folder:
+        sequence = args.sequence or write_phantom(Path(folder) / 'phantom', PhantomConfig())
+        bag = Path(folder) / 'bag'
+        convert(sequence, bag, fps=args.rate, start_stamp_s=1000.0, compressed=True)
+        run(args, bag, Path(folder))
+
+
+if __name__ == '__main__':
+    main()
