@@ -55,6 +55,7 @@
     reference.follow_tracker: true
     reference.tracker_reset_service: tadf_tracker/reset_reference
     worker.queue_size: 8
+    worker.max_wait_s: 0.1
     worker.blas_threads: 1
     diagnostics_period_s: 1.0
     inputs.use_mask: true

@@ -25,6 +25,7 @@
     publish_heatmap: true
     heatmap.publish_rate_hz: 10.0
     worker.queue_size: 4
+    worker.max_wait_s: 0.1
     worker.blas_threads: 1
     diagnostics_period_s: 1.0
     qos.reliability: best_effort

@@ -126,7 +126,8 @@ SMALL_GRID = ['-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_p
 
 def node_args(params_file: str, *overrides: str) -> list[str]:
     """--ros-args of a node in /endoscope: the project's params file first (what comes after it
-    on the command line wins), reliable inputs with deep queues, then ``overrides``."""
+    on the command line wins), reliable inputs with deep queues whose frames wait however long
+    they must, then ``overrides``."""
     return [
         '--ros-args',
         '--params-file',
@@ -139,5 +140,7 @@ def node_args(params_file: str, *overrides: str) -> list[str]:
         'qos.depth:=50',
         '-p',
         'worker.queue_size:=50',
+        '-p',
+        'worker.max_wait_s:=0.0',
         *overrides,
     ]

@@ -33,6 +33,7 @@ REPLAY_PARAMETERS = [
     'qos.reliability:=reliable',
     'qos.depth:=30',
     'worker.queue_size:=30',
+    'worker.max_wait_s:=0.0',
     'sync.queue_size:=30',
 ]
 OUTPUT_TOPICS = [

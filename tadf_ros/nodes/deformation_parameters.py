@@ -20,7 +20,7 @@ from tadf_ros.ros.inputs import (
 from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS
 from tadf_ros.ros.stream_node import AUTOSTART
-from tadf_ros.ros.worker import BLAS_THREADS
+from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
 
 SESSION = SessionConfig()
 
@@ -390,6 +390,7 @@ PARAMETERS = [
         1,
         100,
     ),
+    MAX_WAIT,
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *MASK_PARAMETERS,

@@ -21,7 +21,7 @@ from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
-from tadf_ros.ros.worker import BLAS_THREADS
+from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 
 PARAMETERS = [
@@ -66,8 +66,8 @@ PARAMETERS = [
     ParameterSpec(
         'lk.pyramid_levels',
         2,
-        'Lucas-Kanade pyramid levels above the image of the sequential match (the anchored '
-        'match and the checks start from a prediction, at full resolution)',
+        'Lucas-Kanade pyramid levels above the image, searched by the sequential match and the '
+        'backward checks (the anchored match starts from its prediction, at full resolution)',
         0,
         8,
     ),
@@ -112,6 +112,7 @@ PARAMETERS = [
         1,
         100,
     ),
+    MAX_WAIT,
     BLAS_THREADS,
     ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
     *QOS_PARAMETERS,

@@ -461,6 +461,7 @@ def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int)
                 'latency_median_ms',
                 'latency_p95_ms',
                 'worker_dropped_frames',
+                'worker_dropped_stale',
                 'skipped_inputs',
                 'model_iterations',
                 'training_iterations_per_s',

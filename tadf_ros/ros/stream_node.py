@@ -26,7 +26,7 @@ from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import InputSet, SynchronisedInputs
 from tadf_ros.ros.parameters import ParameterSpec, declare
 from tadf_ros.ros.qos import input_qos
-from tadf_ros.ros.worker import LatestWorker, limit_blas_threads
+from tadf_ros.ros.worker import LatestWorker, limit_blas_threads, limit_opencv_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
 AUTOSTART = ParameterSpec(
@@ -166,7 +166,10 @@ class StreamNode(LifecycleNode):
         )
         self._rectifiers = Rectifiers() if values['inputs.rectify'] else None
         limit_blas_threads(values['worker.blas_threads'])
-        self.worker = LatestWorker(self._process, values['worker.queue_size'], self._failed)
+        limit_opencv_threads(values['worker.blas_threads'])
+        self.worker = LatestWorker(
+            self._process, values['worker.queue_size'], self._failed, values['worker.max_wait_s']
+        )
         self.inputs = SynchronisedInputs(
             self, streams, input_qos(values), values, self._queue, self.drops, self._time_jumped
         )
@@ -256,7 +259,7 @@ class StreamNode(LifecycleNode):
         if not self._active:
             self.frames_while_inactive += 1
             return
-        self.worker.put(item)
+        self.worker.put(item, item.arrival)
 
     def _time_jumped(self, previous_ns: int, stamp_ns: int) -> None:
         self._reset_requested = True
@@ -297,6 +300,7 @@ class StreamNode(LifecycleNode):
             'work_p95_ms': f'{work_p95 * 1e3:.1f}',
             'frames_published': self.output_rate.count,
             'worker_dropped_frames': self.worker.dropped,
+            'worker_dropped_stale': self.worker.dropped_stale,
             'sync_sets': counters.emitted,
             'sync_dropped_queue_full': counters.dropped_queue_full,
             'sync_dropped_unmatched': counters.dropped_unmatched,

@@ -5,10 +5,10 @@ reference frame, starting at its position in the previous frame, so that it is m
 its reference appearance and cannot drift. Where that fails (the appearance changed too much),
 a visible point is tracked sequentially from the previous frame instead, with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
-The anchored match and every backward check start from a prediction (the point's previous
-position; its start point) and search at full resolution only; the sequential match, which
-has no prediction, searches the pyramid. That is half the cost of four pyramid searches at
-the same accuracy (docs/RESULTS.md, "Keeps up").
+The anchored match starts from its prediction (the point's previous position) and searches
+at full resolution only; the sequential match, which has none, and the backward checks search
+the pyramid (a check at full resolution from the start point passes wrong matches in poor
+texture: docs/RESULTS.md, "Keeps up").
 Points that fail both, leave the image or fall under the mask become invisible; they keep a
 position predicted from their visible neighbours and are re-acquired from the reference
 as soon as the anchored match passes again.
@@ -86,21 +86,17 @@ class LucasKanadeTracker:
         source: np.ndarray,
         target: np.ndarray,
         points: np.ndarray,
-        guess: np.ndarray | None = None,
+        guess: np.ndarray | None,
+        levels: int,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Track ``points`` from source to target: from ``guess`` at full resolution, or
-        without one through the pyramid."""
-        if guess is None:
-            flags, levels, initial = 0, self.config.pyramid_levels, None
-        else:
-            flags, levels = cv2.OPTFLOW_USE_INITIAL_FLOW, 0
-            initial = guess.reshape(-1, 1, 2).copy()
+        """Track ``points`` from source to target, from ``guess`` where given, searching
+        ``levels`` pyramid levels above the image."""
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
             source,
             target,
             points.reshape(-1, 1, 2),
-            initial,
-            flags=flags,
+            None if guess is None else guess.reshape(-1, 1, 2).copy(),
+            flags=0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW,
             maxLevel=levels,
             **self._lk,
         )
@@ -111,11 +107,13 @@ class LucasKanadeTracker:
         source: np.ndarray,
         target: np.ndarray,
         points: np.ndarray,
-        guess: np.ndarray | None = None,
+        guess: np.ndarray | None,
+        levels: int,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Track source -> target and back; returns positions, pass flags and the FB error."""
-        moved, forward_ok = self._flow(source, target, points, guess)
-        back, backward_ok = self._flow(target, source, moved, points)
+        """Track source -> target (searching ``levels`` pyramid levels) and back (from the start
+        points, through the pyramid); returns positions, pass flags and the FB error."""
+        moved, forward_ok = self._flow(source, target, points, guess, levels)
+        back, backward_ok = self._flow(target, source, moved, points, self.config.pyramid_levels)
         error = np.linalg.norm(back - points, axis=1)
         ok = forward_ok & backward_ok & (error < self.config.fb_threshold_px)
         return moved, ok, error
@@ -165,8 +163,9 @@ class LucasKanadeTracker:
             raise RuntimeError('LucasKanadeTracker.track called before start')
         gray = _gray(rgb)
         start_points = self._predict_hidden(state.points, state.visible, state.reference_points)
+        reference_gray, reference_points = state.reference_gray, state.reference_points
         points, anchored_ok, error = self._checked_flow(
-            state.reference_gray, gray, state.reference_points, start_points
+            reference_gray, gray, reference_points, start_points, 0
         )
         threshold = self.config.fb_threshold_px
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
@@ -174,7 +173,7 @@ class LucasKanadeTracker:
         sequential_ok = np.zeros_like(anchored_ok)
         if fallback.size:
             moved, ok, sequential_error = self._checked_flow(
-                state.previous_gray, gray, start_points[fallback]
+                state.previous_gray, gray, start_points[fallback], None, self.config.pyramid_levels
             )
             sequential_ok[fallback] = ok
             points[fallback[ok]] = moved[ok]
