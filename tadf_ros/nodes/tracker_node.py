@@ -66,8 +66,8 @@ PARAMETERS = [
     ParameterSpec(
         'lk.pyramid_levels',
         2,
-        'Lucas-Kanade pyramid levels above the image, searched by the sequential match and the '
-        'backward checks (the anchored match starts from its prediction, at full resolution)',
+        'Lucas-Kanade pyramid levels above the image, searched by the sequential match, the '
+        'backward checks and an anchored match whose prediction fails at full resolution',
         0,
         8,
     ),

@@ -6,9 +6,9 @@ its reference appearance and cannot drift. Where that fails (the appearance chan
 a visible point is tracked sequentially from the previous frame instead, with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
 The anchored match starts from its prediction (the point's previous position) and searches
-at full resolution only; the sequential match, which has none, and the backward checks search
-the pyramid (a check at full resolution from the start point passes wrong matches in poor
-texture: docs/RESULTS.md, "Keeps up").
+at full resolution, through the pyramid only where that fails; the sequential match, which
+has no prediction, and the backward checks search the pyramid (a check at full resolution
+from the start point passes wrong matches in poor texture: docs/RESULTS.md, "Keeps up").
 Points that fail both, leave the image or fall under the mask become invisible; they keep a
 position predicted from their visible neighbours and are re-acquired from the reference
 as soon as the anchored match passes again.
@@ -167,6 +167,17 @@ class LucasKanadeTracker:
         points, anchored_ok, error = self._checked_flow(
             reference_gray, gray, reference_points, start_points, 0
         )
+        retry = np.flatnonzero(~anchored_ok)  # predictions too far off: through the pyramid
+        if retry.size:
+            moved, ok, retry_error = self._checked_flow(
+                reference_gray,
+                gray,
+                reference_points[retry],
+                start_points[retry],
+                self.config.pyramid_levels,
+            )
+            points[retry[ok]], anchored_ok[retry[ok]] = moved[ok], True
+            error[retry[ok]] = retry_error[ok]
         threshold = self.config.fb_threshold_px
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
         fallback = np.flatnonzero(~anchored_ok & state.visible)
