@@ -13,7 +13,7 @@ image, median and p95; each node's drops by cause and work per frame (its /diagn
 CPU time per frame of both nodes, the trainer, the recorder and this feeder.
 
 Run: .venv/bin/python bench/bench_rate.py [SEQUENCE_DIR] [--rate 30] [--frames 300]
-     [--no-recorder] [--tracker-param NAME:=VALUE] [--deformation-param NAME:=VALUE]
+     [--no-recorder] [--json FILE] [--tracker-param NAME:=VALUE] [--deformation-param NAME:=VALUE]
 (without a sequence, the default 640 x 512 phantom is generated first)
 """
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import signal
 import struct
@@ -246,6 +247,22 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         + ', '.join(f'{name} {value:.1f}' for name, value in cpu.items())
         + f'); available {os.cpu_count() * 1e3 / args.rate:.0f} on {os.cpu_count()} cores'
     )
+    if args.json is not None:
+        deformation = next((v for k, v in status.items() if 'tadf_deformation' in k), {})
+        args.json.write_text(
+            json.dumps(
+                {
+                    'fed': args.frames,
+                    'published': [stamps.index(stamp) for stamp in out_stamps],
+                    'from_depth_ms': from_depth,
+                    'deformation_drops': {
+                        key: int(value)
+                        for key, value in deformation.items()
+                        if key.startswith(('skipped.', 'sync_dropped', 'worker_dropped'))
+                    },
+                }
+            )
+        )
     for name, values in sorted(status.items()):
         short = name.split('/')[-1].split(':')[0]
         shown = {
@@ -266,6 +283,9 @@ def main() -> None:
     parser.add_argument('--frames', type=int, default=300, help='frames fed')
     parser.add_argument('--depth-lag', type=int, default=2, help='frames the depth comes late')
     parser.add_argument('--no-recorder', action='store_true', help='no recorder beside the nodes')
+    parser.add_argument(
+        '--json', type=Path, help='also write the published frames, latencies and drops here'
+    )
     parser.add_argument('--tracker-param', action='append', default=[], metavar='NAME:=VALUE')
     parser.add_argument('--deformation-param', action='append', default=[], metavar='NAME:=VALUE')
     args = parser.parse_args()
