@@ -423,14 +423,12 @@ class FrameFitter:
         sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth)
         if config.fusion_frames > 0:
             well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
-            self._fuse(moved, observed_depth, delta, well_observed & tissue)
+            self._fuse(observed_depth, delta, well_observed & tissue)
         delta[self.not_tissue] = np.nan
         sigma[self.not_tissue] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
 
-    def _fuse(
-        self, moved: np.ndarray, depth: np.ndarray, delta: np.ndarray, use: np.ndarray
-    ) -> None:
+    def _fuse(self, depth: np.ndarray, delta: np.ndarray, use: np.ndarray) -> None:
         """Each well-observed point's depth at its tracked pixel, taken back through this
         frame's displacement, is a measurement of its canonical depth (along its reference
         pixel's ray): averaged into it, robustly (a Cauchy weight on its difference from the
@@ -438,7 +436,7 @@ class FrameFitter:
         if not use.any():
             return
         config = self.config
-        measured = backproject(moved[use], depth[use], self.intrinsics)[:, 2] - delta[use, 2]
+        measured = depth[use] - delta[use, 2]
         current = self.x_ref[use, 2]
         held = self.fused_frames[use]
         weight = np.where(
