@@ -76,20 +76,44 @@ def camera_info_to_raw_camera(msg: Any) -> RawCamera:
     return camera
 
 
+def _camera_info(
+    flavour: Flavour,
+    stamp_ns: int,
+    frame_id: str,
+    size: tuple[int, int],
+    distortion: tuple[str, np.ndarray],
+    k: np.ndarray,
+    r: np.ndarray,
+    p: np.ndarray,
+) -> Any:
+    width, height = size
+    model, d = distortion
+    return flavour.new(
+        'sensor_msgs/msg/CameraInfo',
+        header=header(flavour, stamp_ns, frame_id),
+        height=height,
+        width=width,
+        distortion_model=model,
+        d=np.asarray(d, dtype=np.float64),
+        k=np.asarray(k, np.float64).reshape(9),
+        r=np.asarray(r, np.float64).reshape(9),
+        p=np.asarray(p, np.float64).reshape(12),
+    )
+
+
 def raw_camera_to_camera_info(
     camera: RawCamera, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
 ) -> Any:
     """The CameraInfo of a raw camera's images (its K, D, R and P)."""
-    return flavour.new(
-        'sensor_msgs/msg/CameraInfo',
-        header=header(flavour, stamp_ns, frame_id),
-        height=camera.height,
-        width=camera.width,
-        distortion_model=camera.distortion_model,
-        d=np.asarray(camera.d, dtype=np.float64),
-        k=np.asarray(camera.k, np.float64).reshape(9),
-        r=np.asarray(camera.r, np.float64).reshape(9),
-        p=np.asarray(camera.rectified_matrix, np.float64).reshape(12),
+    return _camera_info(
+        flavour,
+        stamp_ns,
+        frame_id,
+        (camera.width, camera.height),
+        (camera.distortion_model, camera.d),
+        camera.k,
+        camera.r,
+        camera.rectified_matrix,
     )
 
 
@@ -97,14 +121,13 @@ def intrinsics_to_camera_info(
     intrinsics: CameraIntrinsics, *, stamp_ns: int, frame_id: str, flavour: Flavour = ROSBAGS
 ) -> Any:
     """A CameraInfo of rectified images (R = identity) for ``intrinsics``."""
-    return flavour.new(
-        'sensor_msgs/msg/CameraInfo',
-        header=header(flavour, stamp_ns, frame_id),
-        height=intrinsics.height,
-        width=intrinsics.width,
-        distortion_model=intrinsics.distortion_model,
-        d=np.asarray(intrinsics.d, dtype=np.float64),
-        k=intrinsics.k.astype(np.float64).reshape(9),
-        r=np.eye(3).reshape(9),
-        p=intrinsics.p.astype(np.float64).reshape(12),
+    return _camera_info(
+        flavour,
+        stamp_ns,
+        frame_id,
+        (intrinsics.width, intrinsics.height),
+        (intrinsics.distortion_model, intrinsics.d),
+        intrinsics.k,
+        np.eye(3),
+        intrinsics.p,
     )

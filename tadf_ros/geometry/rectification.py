@@ -10,7 +10,37 @@ import numpy as np
 from tadf_ros.camera import FISHEYE_MODEL, RawCamera
 
 
-class Rectifier:
+class _Remapping:
+    """Images moved through per-pixel maps (``map_u``, ``map_v``: where each output pixel lies
+    in the input image): colour bilinearly, masks and depth by their nearest pixel, depth
+    rescaled by ``depth_scale`` to the output camera's axis."""
+
+    map_u: np.ndarray
+    map_v: np.ndarray
+    depth_scale: np.ndarray
+
+    def image(self, image: np.ndarray) -> np.ndarray:
+        return cv2.remap(
+            image, self.map_u, self.map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+        )
+
+    def _nearest(self, values: np.ndarray, outside_value: float) -> np.ndarray:
+        return cv2.remap(
+            values,
+            self.map_u,
+            self.map_v,
+            cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=outside_value,
+        )
+
+    def depth(self, depth_m: np.ndarray) -> np.ndarray:
+        """A depth map (m, NaN invalid) moved: each pixel the depth of its nearest input
+        pixel, along the output camera's axis."""
+        return self._nearest(depth_m.astype(np.float32), float('nan')) * self.depth_scale
+
+
+class Rectifier(_Remapping):
     """One raw camera's images rectified: colour images bilinearly, masks and depth by their
     nearest raw pixel. Rectified pixels that see outside the raw image are ``outside``."""
 
@@ -34,35 +64,11 @@ class Rectifier:
         # the raw camera, whose depth is the rectified one times (R^T r)_z
         u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
         rays = np.stack([u, v, np.ones_like(u)], -1).astype(np.float64) @ np.linalg.inv(p[:, :3]).T
-        self._depth_scale = (1.0 / (rays @ r)[..., 2]).astype(np.float32)
-
-    def image(self, image: np.ndarray) -> np.ndarray:
-        return cv2.remap(image, self.map_u, self.map_v, cv2.INTER_LINEAR, cv2.BORDER_CONSTANT)
+        self.depth_scale = (1.0 / (rays @ r)[..., 2]).astype(np.float32)
 
     def mask(self, excluded: np.ndarray) -> np.ndarray:
         """A bool mask (True excluded) rectified; pixels outside the raw image are excluded."""
-        moved = cv2.remap(
-            excluded.astype(np.uint8),
-            self.map_u,
-            self.map_v,
-            cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=1,
-        )
-        return moved.astype(bool) | self.outside
-
-    def depth(self, depth_m: np.ndarray) -> np.ndarray:
-        """A depth map registered to the raw image (m, NaN invalid), rectified: each pixel
-        the depth of its nearest raw pixel, along the rectified camera's axis."""
-        moved = cv2.remap(
-            depth_m.astype(np.float32),
-            self.map_u,
-            self.map_v,
-            cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=float('nan'),
-        )
-        return moved * self._depth_scale
+        return self._nearest(excluded.astype(np.uint8), 1).astype(bool) | self.outside
 
 
 class Rectifiers:
@@ -84,7 +90,7 @@ class Rectifiers:
         return self._built[key]
 
 
-class RawView:
+class RawView(_Remapping):
     """Rectified images as ``camera`` saw them raw (what writes a raw recording of a
     rectified sequence): for each raw pixel, where it lies in the rectified image."""
 
@@ -105,21 +111,8 @@ class RawView:
         # rectified one over (R ray)_z
         normalised = undistort(pixels, k, d).reshape(shape)
         rays = np.concatenate([normalised, np.ones(shape[:2] + (1,))], -1)
-        self._depth_scale = (1.0 / (rays @ r.T)[..., 2]).astype(np.float32)
-
-    def image(self, rectified: np.ndarray) -> np.ndarray:
-        return cv2.remap(rectified, self.map_u, self.map_v, cv2.INTER_LINEAR, cv2.BORDER_CONSTANT)
+        self.depth_scale = (1.0 / (rays @ r.T)[..., 2]).astype(np.float32)
 
     def mask(self, rectified: np.ndarray) -> np.ndarray:
-        return cv2.remap(rectified, self.map_u, self.map_v, cv2.INTER_NEAREST, cv2.BORDER_CONSTANT)
-
-    def depth(self, rectified_m: np.ndarray) -> np.ndarray:
-        moved = cv2.remap(
-            rectified_m.astype(np.float32),
-            self.map_u,
-            self.map_v,
-            cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=float('nan'),
-        )
-        return moved * self._depth_scale
+        """A uint8 mask as the raw camera saw it (0 outside the rectified image)."""
+        return self._nearest(rectified, 0)
