@@ -88,16 +88,17 @@ def _camera_info(
 ) -> Any:
     width, height = size
     model, d = distortion
+    # copies: the message must not share its arrays with the camera it describes
     return flavour.new(
         'sensor_msgs/msg/CameraInfo',
         header=header(flavour, stamp_ns, frame_id),
         height=height,
         width=width,
         distortion_model=model,
-        d=np.asarray(d, dtype=np.float64),
-        k=np.asarray(k, np.float64).reshape(9),
-        r=np.asarray(r, np.float64).reshape(9),
-        p=np.asarray(p, np.float64).reshape(12),
+        d=np.array(d, dtype=np.float64),
+        k=np.array(k, np.float64).reshape(9),
+        r=np.array(r, np.float64).reshape(9),
+        p=np.array(p, np.float64).reshape(12),
     )
 
 

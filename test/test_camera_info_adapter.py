@@ -27,6 +27,14 @@ def test_round_trip_keeps_k_p_and_baseline(flavour):
     assert (decoded.width, decoded.height) == (640, 512)
 
 
+def test_a_message_does_not_share_its_arrays_with_the_camera():
+    camera = CameraIntrinsics.pinhole(640, 512, 569.47, 570.0, 319.5, 255.5)
+    message = intrinsics_to_camera_info(camera, stamp_ns=5, frame_id='left')
+    message.k[:] = 0  # what a test of uncalibrated input does to the message
+    message.p[:] = 0
+    assert camera.fx == 569.47 and camera.p[0, 0] == 569.47
+
+
 def test_rectified_intrinsics_come_from_p_not_k():
     raw = CameraIntrinsics.pinhole(640, 512, 600.0, 600.0, 320.0, 256.0)
     rectified = CameraIntrinsics.pinhole(640, 512, 550.0, 550.0, 310.0, 250.0)
