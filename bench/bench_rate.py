@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from node_processes import BIN, node_pids
+from node_processes import BIN, NodeDiagnostics, bag_messages, node_pids
 
 NAMESPACE = '/endoscope'
 OUTPUTS = (
@@ -52,23 +52,16 @@ TRANSPORTS = ['inputs.use_mask:=false', 'transport.image:=compressed']
 def _frames(bag: Path) -> tuple[list[dict[str, tuple[bytes, str, str]]], tuple[bytes, str, str]]:
     """Per frame, stream -> (CDR, type, topic) for the image and the depth; the first
     camera_info."""
-    from bags.reading import open_bag
-
-    reader = open_bag(bag)
     by_stamp: dict[int, dict[str, tuple[bytes, str, str]]] = {}
     camera_info = None
-    try:
-        for connection, timestamp, data in reader.messages():
-            topic = connection.topic
-            entry = (bytes(data), connection.msgtype, topic)
-            if topic.endswith('left/camera_info'):
-                camera_info = camera_info or entry
-            elif topic.endswith('left/image_rect/compressed'):
-                by_stamp.setdefault(timestamp, {})['image'] = entry
-            elif topic.endswith('depth/image/compressedDepth'):
-                by_stamp.setdefault(timestamp, {})['depth'] = entry
-    finally:
-        reader.close()
+    for timestamp, data, msgtype, topic in bag_messages(bag):
+        entry = (data, msgtype, topic)
+        if topic.endswith('left/camera_info'):
+            camera_info = camera_info or entry
+        elif topic.endswith('left/image_rect/compressed'):
+            by_stamp.setdefault(timestamp, {})['image'] = entry
+        elif topic.endswith('depth/image/compressedDepth'):
+            by_stamp.setdefault(timestamp, {})['depth'] = entry
     if camera_info is None:
         raise SystemExit(f'{bag} has no left/camera_info')
     return [by_stamp[stamp] for stamp in sorted(by_stamp)], camera_info
@@ -123,20 +116,11 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     arrived: dict[int, float] = {}
-    active: set[str] = set()
-    status: dict[str, dict] = {}
 
     def on_points(data: bytes) -> None:
         arrived.setdefault(
             stamp_ns(deserialize(data, 'sensor_msgs/msg/PointCloud2')), time.monotonic()
         )
-
-    def on_diagnostics(data: bytes) -> None:
-        for entry in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
-            values = {kv.key: kv.value for kv in entry.values}
-            status[entry.name] = values
-            if values.get('lifecycle_state') == 'active':
-                active.add(entry.name)
 
     node.create_subscription(
         rclpy_class('sensor_msgs/msg/PointCloud2'),
@@ -145,13 +129,7 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         QoSProfile(depth=50),
         raw=True,
     )
-    node.create_subscription(
-        rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
-        '/diagnostics',
-        on_diagnostics,
-        QoSProfile(depth=50),
-        raw=True,
-    )
+    diagnostics = NodeDiagnostics(node)
     latched = QoSProfile(
         depth=1,
         reliability=ReliabilityPolicy.RELIABLE,
@@ -180,9 +158,9 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
     published_depth: dict[int, float] = {}
     try:
         started = time.monotonic()
-        while len(active) < 2 and time.monotonic() - started < 120:
+        while len(diagnostics.active) < 2 and time.monotonic() - started < 120:
             executor.spin_once(timeout_sec=0.05)
-        if len(active) < 2:
+        if len(diagnostics.active) < 2:
             raise SystemExit('the nodes did not become active within 120 s')
         if not args.no_recorder:
             recorder = subprocess.Popen(
@@ -248,32 +226,20 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         + f'); available {os.cpu_count() * 1e3 / args.rate:.0f} on {os.cpu_count()} cores'
     )
     if args.json is not None:
-        deformation = next((v for k, v in status.items() if 'tadf_deformation' in k), {})
+        deformation = diagnostics.shown(()).get('tadf_deformation', {})  # its drops
         args.json.write_text(
             json.dumps(
                 {
                     'fed': args.frames,
                     'published': [stamps.index(stamp) for stamp in out_stamps],
                     'from_depth_ms': from_depth,
-                    'deformation_drops': {
-                        key: int(value)
-                        for key, value in deformation.items()
-                        if key.startswith(('skipped.', 'sync_dropped', 'worker_dropped'))
-                    },
+                    'deformation_drops': {key: int(value) for key, value in deformation.items()},
                 }
             )
         )
-    for name, values in sorted(status.items()):
-        short = name.split('/')[-1].split(':')[0]
-        shown = {
-            key: value
-            for key, value in values.items()
-            if key.endswith(
-                ('work_median_ms', 'work_p95_ms', 'latency_median_ms', 'latency_p95_ms')
-            )
-            or (key.startswith(('skipped.', 'sync_dropped', 'worker_dropped')) and value != '0')
-        }
-        print(f'  {short}: {shown}')
+    timings = ('work_median_ms', 'work_p95_ms', 'latency_median_ms', 'latency_p95_ms')
+    for name, shown in diagnostics.shown(timings).items():
+        print(f'  {name}: {shown}')
 
 
 def main() -> None:

@@ -16,26 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from node_processes import BIN
+from node_processes import BIN, NodeDiagnostics, bag_messages
 
 POINTS = '/endoscope/deformation/points'
-
-
-def _bag_messages(bag: Path) -> list[tuple[int, bytes, str, str]]:
-    """(bag time, CDR, message type, topic) of every message, in time order."""
-    from bags.reading import open_bag
-
-    reader = open_bag(bag)
-    try:
-        return sorted(
-            (
-                (timestamp, bytes(data), connection.msgtype, connection.topic)
-                for connection, timestamp, data in reader.messages()
-            ),
-            key=lambda entry: entry[0],
-        )
-    finally:
-        reader.close()
 
 
 def _run(
@@ -66,18 +49,9 @@ def _run(
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     seen: list[int] = []
-    active: set[str] = set()
-    status: dict[str, dict] = {}
 
     def on_points(data: bytes) -> None:
         seen.append(stamp_ns(deserialize(data, 'sensor_msgs/msg/PointCloud2')))
-
-    def on_diagnostics(data: bytes) -> None:
-        for entry in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
-            values = {kv.key: kv.value for kv in entry.values}
-            status[entry.name] = values
-            if values.get('lifecycle_state') == 'active':
-                active.add(entry.name)
 
     node.create_subscription(
         rclpy_class('sensor_msgs/msg/PointCloud2'),
@@ -86,13 +60,7 @@ def _run(
         QoSProfile(depth=200),
         raw=True,
     )
-    node.create_subscription(
-        rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
-        contract.DIAGNOSTICS,
-        on_diagnostics,
-        QoSProfile(depth=50),
-        raw=True,
-    )
+    diagnostics = NodeDiagnostics(node)
     # the driver's publishers exist before the nodes start (as a running robot's do); it
     # streams from 1 s after both nodes report active, at the bag's 15 Hz
     publishers = {
@@ -113,7 +81,7 @@ def _run(
         stderr=subprocess.DEVNULL,
     )
     try:
-        while len(active) < 2 and time.monotonic() - started < 120:
+        while len(diagnostics.active) < 2 and time.monotonic() - started < 120:
             executor.spin_once(timeout_sec=0.05)
         ready = time.monotonic() - started
         until = time.monotonic() + 1.0
@@ -135,15 +103,10 @@ def _run(
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     out = [stamps.index(s) for s in seen if s in stamps]
-    summary = {'ready_s': round(ready, 1)}
-    for name, values in status.items():
-        short = name.split('/')[-1].split(':')[0]
-        summary[short] = {
-            key: value
-            for key, value in values.items()
-            if key in ('work_median_ms', 'work_p95_ms', 'latency_p95_ms')
-            or (key.startswith(('skipped.', 'sync_dropped', 'worker_dropped')) and value != '0')
-        }
+    summary = {
+        'ready_s': round(ready, 1),
+        **diagnostics.shown(('work_median_ms', 'work_p95_ms', 'latency_p95_ms')),
+    }
     return out, summary
 
 
@@ -159,7 +122,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'bag'
         convert(args.sequence, bag, fps=15.0, start_stamp_s=1000.0, compressed=not args.raw)
-        messages = _bag_messages(bag)
+        messages = bag_messages(bag)
         for run in range(args.runs):
             out, summary = _run(messages, args.frames, not args.raw)
             lost = sorted(set(range(args.frames)) - set(out))

@@ -1,6 +1,7 @@
 """What the benches share about the processes they start: where the console scripts are, the
 deformation node's input topics, the nodes' process ids under tadf-bringup and their memory
-(with their children's)."""
+(with their children's), what the nodes report on /diagnostics, and a bag's messages to feed
+them."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import contextlib
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 from tadf_ros.cli.commands import CONSOLE_SCRIPTS
 
@@ -42,3 +44,66 @@ def node_pids(parent: int) -> dict[str, int]:
         command = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
         pids.update({name: pid for name in NODES if CONSOLE_SCRIPTS[name] in command})
     return pids
+
+
+# the counters a bench shows: those of frames not published, where not zero
+DROP_COUNTERS = ('skipped.', 'sync_dropped', 'worker_dropped')
+
+
+class NodeDiagnostics:
+    """The latest /diagnostics values of each node (by status name) and the nodes that
+    report ``lifecycle_state: active``, subscribed raw on ``node``."""
+
+    def __init__(self, node: Any) -> None:
+        from rclpy.qos import QoSProfile
+
+        from msg_adapters.flavours import rclpy_class
+        from tadf_ros import contract
+
+        self.values: dict[str, dict[str, str]] = {}
+        self.active: set[str] = set()
+        node.create_subscription(
+            rclpy_class('diagnostic_msgs/msg/DiagnosticArray'),
+            contract.DIAGNOSTICS,
+            self._received,
+            QoSProfile(depth=50),
+            raw=True,
+        )
+
+    def _received(self, data: bytes) -> None:
+        from msg_adapters import deserialize
+
+        for entry in deserialize(data, 'diagnostic_msgs/msg/DiagnosticArray').status:
+            values = {kv.key: kv.value for kv in entry.values}
+            self.values[entry.name] = values
+            if values.get('lifecycle_state') == 'active':
+                self.active.add(entry.name)
+
+    def shown(self, timings: tuple[str, ...]) -> dict[str, dict[str, str]]:
+        """Per node (its short name): the values named in ``timings`` and the drop counters
+        that are not zero."""
+        return {
+            name.split('/')[-1].split(':')[0]: {
+                key: value
+                for key, value in values.items()
+                if key in timings or (key.startswith(DROP_COUNTERS) and value != '0')
+            }
+            for name, values in sorted(self.values.items())
+        }
+
+
+def bag_messages(bag: Path) -> list[tuple[int, bytes, str, str]]:
+    """(bag time, CDR, message type, topic) of every message, in time order."""
+    from bags.reading import open_bag
+
+    reader = open_bag(bag)
+    try:
+        return sorted(
+            (
+                (timestamp, bytes(data), connection.msgtype, connection.topic)
+                for connection, timestamp, data in reader.messages()
+            ),
+            key=lambda entry: entry[0],
+        )
+    finally:
+        reader.close()

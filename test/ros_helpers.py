@@ -122,6 +122,8 @@ NODE_INPUTS = [
 ]
 NODE_SUBSCRIBERS = [f'{topic}:={1 if "depth" in topic else 2}' for topic in NODE_INPUTS]
 SMALL_GRID = ['-p', 'grid.rows:=12', '-p', 'grid.cols:=16', '-p', 'grid.margin_px:=6.0']
+# a TADF model small enough to train beside the tests on two cores
+SMALL_MODEL = ['-p', 'model.width:=32', '-p', 'model.rays_per_batch:=256']
 
 
 def node_args(params_file: str, *overrides: str) -> list[str]:

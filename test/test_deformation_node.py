@@ -17,6 +17,7 @@ from msg_adapters.flavours import rclpy_class
 from ros_helpers import (
     DIAGNOSTICS,
     SMALL_GRID,
+    SMALL_MODEL,
     Collector,
     node_args,
     spin_until,
@@ -40,10 +41,7 @@ OUTPUTS = {
 TRACKER = node_args('tracker.yaml', *SMALL_GRID)
 DEFORMATION = node_args(
     'deformation.yaml',
-    '-p',
-    'model.width:=32',
-    '-p',
-    'model.rays_per_batch:=256',
+    *SMALL_MODEL,
     '-p',
     'model.takeover_iterations:=3',
     '-p',

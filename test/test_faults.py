@@ -19,6 +19,7 @@ from ros_helpers import (
     NODE_INPUTS,
     NODE_SUBSCRIBERS,
     SMALL_GRID,
+    SMALL_MODEL,
     Collector,
     node_args,
     run,
@@ -34,10 +35,7 @@ TRACKER = node_args('tracker.yaml', *SMALL_GRID)
 # fusion off: a resumed node's reference points are compared exactly with the first node's
 DEFORMATION = node_args(
     'deformation.yaml',
-    '-p',
-    'model.width:=32',
-    '-p',
-    'model.rays_per_batch:=256',
+    *SMALL_MODEL,
     '-p',
     'fit.fusion_frames:=0',
 )

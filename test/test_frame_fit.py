@@ -161,6 +161,19 @@ def test_points_without_depth_or_with_wrong_depth_follow_their_neighbours(scene,
     assert np.median(result.sigma[inside]) > 1.5 * np.median(result.sigma[outside])
 
 
+def _session_frame(index: int, depth: np.ndarray, field: np.ndarray) -> InputFrame:
+    """Frame ``index`` of the scene for a DeformationSession (one second apart, no tool)."""
+    return InputFrame(
+        stamp_ns=10**9 * (index + 1),
+        frame_id='camera',
+        rgb=np.zeros((HEIGHT, WIDTH, 3), np.uint8),
+        excluded=np.zeros((HEIGHT, WIDTH), bool),
+        intrinsics=INTRINSICS,
+        depth_m=depth,
+        displacement=field,
+    )
+
+
 def test_a_frame_without_depth_is_estimated_from_its_tracks(scene):
     uv, _, _, frames = scene
     fitter = _fitter(scene)
@@ -191,24 +204,12 @@ def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
 def test_the_session_goes_on_through_a_frame_without_depth(scene):
     uv, depth, _, frames = scene
     session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
-    rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     estimates = []
     for index, (field, depth_t, _) in enumerate(frames):
         if index == 2:
             depth_t = np.full_like(depth_t, np.nan)
-        estimates.append(
-            session.process(
-                InputFrame(
-                    stamp_ns=10**9 * (index + 1),
-                    frame_id='camera',
-                    rgb=rgb,
-                    excluded=np.zeros((HEIGHT, WIDTH), bool),
-                    intrinsics=INTRINSICS,
-                    depth_m=depth if index == 0 else depth_t,
-                    displacement=field,
-                )
-            )
-        )
+        frame = _session_frame(index, depth if index == 0 else depth_t, field)
+        estimates.append(session.process(frame))
     assert session.frames_without_depth == 1
     assert [e.source for e in estimates] == ['fit'] * 4
     assert np.isfinite(estimates[2].delta).all() and np.isfinite(estimates[2].sigma).all()
@@ -268,19 +269,8 @@ def test_the_depth_mesh_follows_the_fused_surface(scene, whole_millimetre_frames
     gains on phantoms: the whole-millimetre terraces go)."""
     uv, _, truth, _ = scene
     session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
-    rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     for index, (field, depth, _) in enumerate(whole_millimetre_frames):
-        session.process(
-            InputFrame(
-                stamp_ns=10**9 * (index + 1),
-                frame_id='camera',
-                rgb=rgb,
-                excluded=np.zeros((HEIGHT, WIDTH), bool),
-                intrinsics=INTRINSICS,
-                depth_m=depth.astype(np.float32),
-                displacement=field,
-            )
-        )
+        session.process(_session_frame(index, depth.astype(np.float32), field))
     mesh, fitter = session.reference.mesh, session.reference.fitter
     np.testing.assert_allclose(
         project(mesh.vertices, INTRINSICS), project(mesh.built_vertices, INTRINSICS), atol=1e-6
