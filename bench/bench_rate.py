@@ -1,11 +1,11 @@
 """Keeping up with an endoscope: both nodes (`tadf-bringup`, defaults) fed as a camera driver
 feeds them, at --rate Hz, with a recorder of every output topic beside them on the same cores.
 
-The feed: jpeg left images, compressedDepth (16UC1 png) published --depth-lag frames after its
-image (as from a separate stereo node), one camera_info latched before the stream, no mask
-(so the nodes run with `inputs.use_mask:=false` and the compressed transports; nothing else is
-set). A sequence shorter than --frames is played forwards and backwards (the motion stays
-continuous) with fresh stamps, --rate apart.
+The feed (driver_feed.py): jpeg left images, compressedDepth (16UC1 png) published
+--depth-lag frames after its image (as from a separate stereo node), one camera_info latched
+before the stream, no mask (so the nodes run with `inputs.use_mask:=false` and the compressed
+transports; nothing else is set). A sequence shorter than --frames is played forwards and
+backwards (the motion stays continuous) with fresh stamps, --rate apart.
 
 Prints the share of frames published on deformation/points; the latency the nodes add (from
 the frame's last input published here, its depth, to its cloud received here) and from its
@@ -24,7 +24,6 @@ import contextlib
 import json
 import os
 import signal
-import struct
 import subprocess
 import tempfile
 import time
@@ -32,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from node_processes import BIN, NodeDiagnostics, bag_messages, node_pids
+from driver_feed import DEFORMATION_PARAMETERS, TRACKER_PARAMETERS, DriverFeed
+from node_processes import BIN, NodeDiagnostics, node_pids
 
 NAMESPACE = '/endoscope'
 OUTPUTS = (
@@ -46,31 +46,6 @@ OUTPUTS = (
     'deformation/targets',
     '/diagnostics',
 )
-TRANSPORTS = ['inputs.use_mask:=false', 'transport.image:=compressed']
-
-
-def _frames(bag: Path) -> tuple[list[dict[str, tuple[bytes, str, str]]], tuple[bytes, str, str]]:
-    """Per frame, stream -> (CDR, type, topic) for the image and the depth; the first
-    camera_info."""
-    by_stamp: dict[int, dict[str, tuple[bytes, str, str]]] = {}
-    camera_info = None
-    for timestamp, data, msgtype, topic in bag_messages(bag):
-        entry = (data, msgtype, topic)
-        if topic.endswith('left/camera_info'):
-            camera_info = camera_info or entry
-        elif topic.endswith('left/image_rect/compressed'):
-            by_stamp.setdefault(timestamp, {})['image'] = entry
-        elif topic.endswith('depth/image/compressedDepth'):
-            by_stamp.setdefault(timestamp, {})['depth'] = entry
-    if camera_info is None:
-        raise SystemExit(f'{bag} has no left/camera_info')
-    return [by_stamp[stamp] for stamp in sorted(by_stamp)], camera_info
-
-
-def _restamped(data: bytes, stamp_ns: int) -> bytes:
-    """The CDR message with its header stamp replaced (the header leads every message fed)."""
-    seconds, nanoseconds = divmod(stamp_ns, 10**9)
-    return data[:4] + struct.pack('<iI', seconds, nanoseconds) + data[12:]
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -101,14 +76,12 @@ def _percentiles(values: list[float]) -> str:
 def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import QoSProfile
 
     from msg_adapters import deserialize, stamp_ns
     from msg_adapters.flavours import rclpy_class
     from tadf_ros.ros.dds import use_project_profile
 
-    frames, camera_info = _frames(bag)
-    order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
     use_project_profile()  # as a driver run with the project's profile (large messages)
     context = rclpy.context.Context()
     rclpy.init(context=context)
@@ -130,23 +103,10 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         raw=True,
     )
     diagnostics = NodeDiagnostics(node)
-    latched = QoSProfile(
-        depth=1,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
-    info_data, info_type, info_topic = camera_info
-    info_publisher = node.create_publisher(rclpy_class(info_type), info_topic, latched)
-    info_publisher.publish(_restamped(info_data, 0))
-    first = frames[0]
-    publishers = {
-        stream: node.create_publisher(rclpy_class(msgtype), topic, QoSProfile(depth=5))
-        for stream, (_, msgtype, topic) in first.items()
-    }
-    tracker = [f'--tracker-param={value}' for value in TRANSPORTS + args.tracker_param]
+    feed = DriverFeed(node, bag)
+    tracker = [f'--tracker-param={value}' for value in TRACKER_PARAMETERS + args.tracker_param]
     deformation = [
-        f'--deformation-param={value}'
-        for value in TRANSPORTS + ['transport.depth:=compressedDepth'] + args.deformation_param
+        f'--deformation-param={value}' for value in DEFORMATION_PARAMETERS + args.deformation_param
     ]
     bringup = subprocess.Popen(
         [str(BIN / 'tadf-bringup'), *tracker, *deformation],
@@ -154,8 +114,6 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         stderr=subprocess.DEVNULL,
     )
     recorder = None
-    published_image: dict[int, float] = {}
-    published_depth: dict[int, float] = {}
     try:
         started = time.monotonic()
         while len(diagnostics.active) < 2 and time.monotonic() - started < 120:
@@ -180,21 +138,14 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
             executor.spin_once(timeout_sec=0.05)
         pids = _processes(bringup.pid, recorder.pid if recorder is not None else None)
         cpu_before = {name: _cpu_seconds(pid) for name, pid in pids.items()}
-        period, lag = 1.0 / args.rate, args.depth_lag
-        stamps = [int(2000e9 + k * period * 1e9) for k in range(args.frames)]
-        start = time.monotonic()
-        for tick in range(args.frames + lag):
-            while time.monotonic() - start < tick * period:
-                executor.spin_once(timeout_sec=min(0.002, period / 4))
-            if tick < args.frames:
-                data = frames[order[tick % len(order)]]['image'][0]
-                publishers['image'].publish(_restamped(data, stamps[tick]))
-                published_image[stamps[tick]] = time.monotonic()
-            if tick >= lag:
-                index = tick - lag
-                data = frames[order[index % len(order)]]['depth'][0]
-                publishers['depth'].publish(_restamped(data, stamps[index]))
-                published_depth[stamps[index]] = time.monotonic()
+        period = 1.0 / args.rate
+        stamps = feed.feed(
+            executor,
+            args.rate,
+            args.frames,
+            args.depth_lag,
+            lambda k: int(2000e9 + k * period * 1e9),
+        )
         until = time.monotonic() + 3.0
         while time.monotonic() < until:
             executor.spin_once(timeout_sec=0.05)
@@ -211,8 +162,8 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     out_stamps = [stamp for stamp in stamps if stamp in arrived]
-    from_depth = [1e3 * (arrived[s] - published_depth[s]) for s in out_stamps]
-    from_image = [1e3 * (arrived[s] - published_image[s]) for s in out_stamps]
+    from_depth = [1e3 * (arrived[s] - feed.published_depth[s]) for s in out_stamps]
+    from_image = [1e3 * (arrived[s] - feed.published_image[s]) for s in out_stamps]
     print(
         f'{args.rate:g} Hz, {args.frames} frames, recorder {"off" if args.no_recorder else "on"}: '
         f'{len(out_stamps)} published ({100 * len(out_stamps) / args.frames:.1f} %); '

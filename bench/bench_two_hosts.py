@@ -1,5 +1,5 @@
 """Latency and drops of the two nodes on one host and on two (network namespaces joined by a
-veth pair, DDS over UDP between them; see test/two_hosts.py), as deployed: default parameters
+veth pair, DDS over UDP between them; see test/network_hosts.py), as deployed: default parameters
 (sensor-data QoS inputs), the project's Fast DDS profile, a 640 x 512 phantom bag at 15 Hz.
 
 Host a (endoscope PC): the player and the tracker. Host b (GPU box): the deformation node and a
@@ -28,9 +28,9 @@ from bags.from_endonerf import convert  # noqa: E402
 from bags.reading import topic_messages  # noqa: E402
 from msg_adapters import stamp_ns  # noqa: E402
 from msg_adapters.flavours import deserialize  # noqa: E402
+from network_hosts import NetworkHosts, player_arguments, unavailable_reason  # noqa: E402
 from node_processes import BIN, INPUTS  # noqa: E402
 from tadf_ros.data.phantom import PhantomConfig, write_phantom  # noqa: E402
-from two_hosts import TwoHosts, player_arguments, unavailable_reason  # noqa: E402
 
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
@@ -64,7 +64,7 @@ def _losses(bag: Path) -> str:
     )
 
 
-def _replay(hosts: TwoHosts, bag: Path, out: Path, deformation_host: str) -> dict[str, float]:
+def _replay(hosts: NetworkHosts, bag: Path, out: Path, deformation_host: str) -> dict[str, float]:
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     processes = [
         hosts.start(deformation_host, [BIN / 'tadf-deformation', *NODE_ARGS], env),
@@ -111,7 +111,7 @@ def main() -> None:
     bag = folder / 'bag'
     convert(write_phantom(folder / 'seq', PhantomConfig(frames=args.frames)), bag)
     rows = []
-    with TwoHosts(f'tadfb{os.getpid() % 10000}', subnet=1) as hosts:
+    with NetworkHosts(f'tadfb{os.getpid() % 10000}', subnet=1) as hosts:
         for label, host in (('one host', 'a'), ('two hosts (UDP over veth)', 'b')):
             rows.append((label, _replay(hosts, bag, folder / f'out_{host}', host)))
     print(f'{args.frames} frames of 640 x 512 at 15 Hz, default parameters\n')

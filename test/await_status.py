@@ -1,5 +1,5 @@
 """Wait until a node's /diagnostics status has a value of at least some number, from wherever
-this runs (e.g. inside one of two_hosts' namespaces):
+this runs (e.g. inside one of network_hosts. namespaces):
 ``await_status.py NAME KEY MINIMUM TIMEOUT_S``; exit 0 when it does, 1 (printing the last
 values) when it did not in time."""
 

@@ -11,8 +11,8 @@ import pytest
 from bags.reading import topic_messages
 from msg_adapters import pointcloud_to_array
 from msg_adapters.flavours import deserialize
+from network_hosts import NetworkHosts, player_arguments, unavailable_reason
 from ros_helpers import NODE_INPUTS, SMALL_GRID, command, node_args, stop
-from two_hosts import TwoHosts, player_arguments, unavailable_reason
 
 pytestmark = pytest.mark.ros
 
@@ -25,7 +25,7 @@ FRAMES = 12
 def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     recorded = tmp_path / 'outputs'
-    with TwoHosts(f'tadf{os.getpid() % 10000}') as hosts:
+    with NetworkHosts(f'tadf{os.getpid() % 10000}') as hosts:
         deformation = hosts.start(
             'b',
             command(

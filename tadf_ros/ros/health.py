@@ -61,6 +61,28 @@ class RateMeter:
         )
 
 
+class LossMeter:
+    """The share of input frames that made no synchronised set over a sliding window: of the
+    frames the most complete stream delivered, those for which another stream's message was
+    lost, late or dropped."""
+
+    def __init__(self, window_s: float = 5.0) -> None:
+        self.window_s = window_s
+        self._snapshots: deque[tuple[float, int, int]] = deque()
+
+    def percent(self, now: float, sets: int, frames_received: int) -> float:
+        """The share (%) over the window ending at ``now``, given the running counts of sets
+        made and frames received by the most complete stream."""
+        self._snapshots.append((now, sets, frames_received))
+        while len(self._snapshots) > 1 and self._snapshots[1][0] <= now - self.window_s:
+            self._snapshots.popleft()
+        _, sets_before, frames_before = self._snapshots[0]
+        frames = frames_received - frames_before
+        if frames <= 0:
+            return 0.0
+        return 100.0 * max(0, frames - (sets - sets_before)) / frames
+
+
 def diagnostic_array(node: Any, name: str, level: int, message: str, values: dict[str, Any]) -> Any:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 

@@ -11,7 +11,7 @@ from msg_adapters import deserialize, stamp_ns
 from msg_adapters.flavours import rclpy_class
 from tadf_ros.contract import TRANSPORT_PARAMETER, TRANSPORTS, stream_topic
 from tadf_ros.pipeline.sync import ApproximateTimeSync
-from tadf_ros.ros.health import DropCounter
+from tadf_ros.ros.health import DropCounter, LossMeter, RateMeter
 from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import latched_qos, overridable
 from tadf_ros.tracking.instruments import DETECTION_MODES
@@ -138,6 +138,14 @@ class SynchronisedInputs:
         self._on_set = on_set
         self._drops = drops
         self.received = dict.fromkeys(streams, 0)
+        # a set's age when it is complete: the node's clock minus its stamp (what
+        # `ros2 topic delay` shows; the camera-to-node time where the stamps come from a clock
+        # synchronised with this host's)
+        self.delay = RateMeter()
+        self.loss = LossMeter()
+        # frames the most complete stream had delivered when the last set was made (those
+        # after it may still find their match)
+        self._frames_at_last_set = 0
         self._last_set_wall = time.monotonic()
         self._last_warning_wall = 0.0
         self._warn_after_s = float(values['sync.warn_after_s'])
@@ -237,6 +245,8 @@ class SynchronisedInputs:
 
     def _emit(self, stamp: int, messages: dict[str, Any]) -> None:
         self._last_set_wall = time.monotonic()
+        self.delay.record((self.node.get_clock().now().nanoseconds - stamp) / 1e9)
+        self._frames_at_last_set = max(self.received[name] for name in self.sync.streams)
         missing = [name for name in self._latest_streams if name not in self._latest]
         if missing:
             if len(self._before_latest) == self._queue_size:
@@ -249,6 +259,17 @@ class SynchronisedInputs:
             self._before_latest.append(InputSet(stamp, messages, time.monotonic()))
             return
         self._on_set(InputSet(stamp, {**messages, **self._latest}, time.monotonic()))
+
+    def loss_percent(self) -> float:
+        """The share of the most complete stream's frames that made no set over the last
+        seconds (a message of another stream lost on the way, late or dropped), counted up
+        to the last set."""
+        return self.loss.percent(
+            time.monotonic(), self.sync.counters.emitted, self._frames_at_last_set
+        )
+
+    def since_last_set_s(self) -> float:
+        return time.monotonic() - self._last_set_wall
 
     def waiting_for(self) -> list[str]:
         """Topics a set is waiting for (never received, or nothing queued to match)."""

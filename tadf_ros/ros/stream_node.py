@@ -289,6 +289,7 @@ class StreamNode(LifecycleNode):
         rate, latency, latency_p95 = self.output_rate.summary()
         _, work, work_p95 = self.worker.work.summary()
         counters = self.inputs.sync.counters
+        _, delay, delay_p95 = self.inputs.delay.summary()
         values = {
             **values,
             'lifecycle_state': self.lifecycle_state,
@@ -299,6 +300,10 @@ class StreamNode(LifecycleNode):
             'work_median_ms': f'{work * 1e3:.1f}',
             'work_p95_ms': f'{work_p95 * 1e3:.1f}',
             'frames_published': self.output_rate.count,
+            'input_delay_median_ms': f'{delay * 1e3:.1f}',
+            'input_delay_p95_ms': f'{delay_p95 * 1e3:.1f}',
+            'input_loss_percent': f'{self.inputs.loss_percent():.1f}',
+            'since_last_set_s': f'{self.inputs.since_last_set_s():.1f}',
             'worker_dropped_frames': self.worker.dropped,
             'worker_dropped_stale': self.worker.dropped_stale,
             'sync_sets': counters.emitted,

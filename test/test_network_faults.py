@@ -1,0 +1,51 @@
+"""The link between the two hosts loses packets, then parts, then heals: the nodes get stuck
+nowhere, their diagnostics show the loss while it lasts, the points come again within 2 s of
+the heal, and no published stamp goes backwards. Runs bench/bench_network_faults.py."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from network_hosts import unavailable_reason
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+UNAVAILABLE = unavailable_reason(faults=True)
+BENCH = Path(__file__).resolve().parents[1] / 'bench' / 'bench_network_faults.py'
+
+
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=str(UNAVAILABLE))
+def test_a_failing_link_is_shown_and_the_points_come_again_after_it(small_phantom, tmp_path):
+    summary_path = tmp_path / 'summary.json'
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(BENCH),
+            str(small_phantom),
+            '--phases',
+            '5',
+            '6',
+            '4',
+            '5',
+            '--loss',
+            '20',
+            '--json',
+            str(summary_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads(summary_path.read_text())
+    phases = summary['phases']
+    report = result.stdout + result.stderr[-3000:]
+    assert phases['clean']['published'] >= 0.8 * phases['clean']['fed'], report
+    assert phases['loss']['diagnostics']['input_loss_percent'][1] > 0, report
+    assert phases['partition']['published'] <= 0.2 * phases['partition']['fed'], report
+    assert phases['partition']['diagnostics']['since_last_set_s'][1] >= 2, report
+    assert summary['resumed_after_s'] is not None and summary['resumed_after_s'] <= 2.0, report
+    assert phases['healed']['published'] >= 0.6 * phases['healed']['fed'], report
+    assert summary['stamps_backwards'] == 0, report
