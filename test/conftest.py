@@ -2,12 +2,27 @@ import os
 import random
 from pathlib import Path
 
-import pytest
+# two pytest-xdist workers share the two cores: a test's torch, OpenMP and OpenBLAS pools (its
+# own and its processes') take one thread each instead of one per core, never four on two
+if int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')) > 1:
+    for _pool in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+        os.environ.setdefault(_pool, '1')
+
+import pytest  # noqa: E402
 
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
 from tadf_ros.ros.dds import project_profile_environment
 
 SMALL = PhantomConfig(frames=12, width=160, height=128, seed=3)
+
+
+def _domain_of_this_run() -> int:
+    """A DDS domain in 1-100 drawn for this run; under pytest-xdist one per worker, the workers
+    of one run never sharing one."""
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    worker = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:])
+    run = os.environ.get('PYTEST_XDIST_TESTRUNUID', str(os.getpid()))
+    return 1 + random.Random(run).randrange(100 // workers) * workers + worker
 
 
 @pytest.fixture(scope='session', autouse=True)
@@ -16,7 +31,7 @@ def isolated_dds():
     discovery on this host, the project's Fast DDS profile; undone after the session."""
     with pytest.MonkeyPatch.context() as patch:
         if not os.environ.get('ROS_DOMAIN_ID'):
-            patch.setenv('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
+            patch.setenv('ROS_DOMAIN_ID', str(_domain_of_this_run()))
         if not os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'):
             patch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         for name, value in project_profile_environment(os.environ).items():

@@ -11,7 +11,7 @@ import pytest
 
 from network_hosts import unavailable_reason
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.serial]
 UNAVAILABLE = unavailable_reason(faults=True)
 BENCH = Path(__file__).resolve().parents[1] / 'bench' / 'bench_network_faults.py'
 

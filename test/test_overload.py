@@ -11,7 +11,7 @@ import pytest
 
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.serial]
 BENCH = Path(__file__).resolve().parents[1] / 'bench' / 'bench_rate.py'
 RATE_HZ, FRAMES = 90, 360
 

@@ -10,5 +10,7 @@ bash tools/install.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-.venv/bin/python -m pytest -q test "$@"
+# two workers (pytest-xdist), then alone the tests that assert latency or drops under load
+.venv/bin/python -m pytest -q -n 2 -m "not serial" test "$@"
+.venv/bin/python -m pytest -q -m serial test "$@"
 bash tools/check_install.sh
