@@ -39,6 +39,10 @@ INPUTS = {
     'camera_pose': 'camera/pose',
 }
 TRANSPORT_SUFFIXES = ('', '/compressed', '/compressedDepth')
+# with respawn:=true, the wait before a node that exited starts again: its orphaned trainer
+# process ends first (it sees its parent gone within a second or a training step), and a node
+# that fails as it starts is not restarted in a tight loop
+RESPAWN_DELAY_S = 3.0
 
 
 def _true(value: str) -> bool:
@@ -122,6 +126,7 @@ def _nodes(context):
             remappings=remappings,
             additional_env=environment,
             respawn=respawn,
+            respawn_delay=RESPAWN_DELAY_S,
             ros_arguments=_log_levels(namespace, name, log_level),
             output='screen',
         )
@@ -201,8 +206,8 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 'respawn',
                 default_value='false',
-                description='start a node again when it exits (else a node that exits with '
-                'an error ends the launch, with status 1)',
+                description='start a node again 3 s after it exits (else a node that exits '
+                'with an error ends the launch, with status 1)',
             ),
             DeclareLaunchArgument(
                 'dds_profile',

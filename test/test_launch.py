@@ -6,11 +6,13 @@ in bin/)."""
 from __future__ import annotations
 
 import os
+import queue
 import re
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -30,6 +32,8 @@ RUN = (
     'launch_file_arguments=sys.argv[1:], noninteractive=True))'
 )
 STARTED = re.compile(r'\[(tadf-\w+)-\d+\]: process started with pid \[(\d+)\]')
+# a deformation node configured and active: it logs its DDS profile once autostart is done
+UP = re.compile(r'\[tadf-deformation-\d+\].*DDS profile')
 
 
 @pytest.fixture(scope='module')
@@ -66,48 +70,62 @@ def launch_environment(tmp_path_factory) -> dict[str, str]:
     return environment
 
 
-def _launch(environment: dict[str, str], *arguments: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, '-c', RUN, *arguments],
-        env=environment,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+class LaunchRun:
+    """A running `ros2 launch` whose output a thread reads line by line (select() on the pipe
+    under a buffered readline misses lines that came in one read with the one before)."""
 
+    def __init__(self, environment: dict[str, str], *arguments: str) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, '-c', RUN, *arguments],
+            env=environment,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
 
-def _read_until(process: subprocess.Popen, pattern: re.Pattern, count: int, timeout_s: float):
-    """Lines of the launch's output until ``count`` lines matched ``pattern`` (the matches)."""
-    import selectors
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self._lines.put(line)
+        self._lines.put(None)
 
-    selector = selectors.DefaultSelector()
-    selector.register(process.stdout, selectors.EVENT_READ)
-    matches, lines = [], []
-    deadline = time.monotonic() + timeout_s
-    while len(matches) < count and time.monotonic() < deadline:
-        if not selector.select(timeout=0.5):
-            continue
-        line = process.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        found = pattern.search(line)
-        if found:
-            matches.append(found)
-    return matches, ''.join(lines)
+    def read_until(self, pattern: re.Pattern, count: int, timeout_s: float):
+        """Lines of the output until ``count`` lines matched ``pattern`` (the matches)."""
+        matches, lines = [], []
+        deadline = time.monotonic() + timeout_s
+        while len(matches) < count and time.monotonic() < deadline:
+            try:
+                line = self._lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if line is None:
+                self._lines.put(None)  # the end stays the end
+                break
+            lines.append(line)
+            found = pattern.search(line)
+            if found:
+                matches.append(found)
+        return matches, ''.join(lines)
 
+    def finish(self, timeout_s: float = 60) -> str:
+        """SIGINT the launch (a terminal's Ctrl-C) unless it ended; what it printed since."""
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGINT)
+        try:
+            self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.process.pid, signal.SIGKILL)
+            self.process.wait()
+        self._reader.join(timeout=10)
+        _, rest = self.read_until(re.compile(r'(?!)'), 1, 0.5)
+        return rest
 
-def _finish(process: subprocess.Popen, timeout_s: float = 60) -> str:
-    """SIGINT the launch (a terminal's Ctrl-C) unless it ended, and what it printed after."""
-    if process.poll() is None:
-        os.killpg(process.pid, signal.SIGINT)
-    try:
-        output, _ = process.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        output, _ = process.communicate()
-    return output
+    @property
+    def returncode(self) -> int | None:
+        return self.process.returncode
 
 
 def _alive(pid: int) -> bool:
@@ -130,12 +148,12 @@ def test_a_params_file_the_nodes_would_refuse_stops_the_launch_before_any_node(
         (misspelt, 'tadf_tracker has no parameter grid.rowz'),
         (tmp_path / 'missing.yaml', 'does not exist'),
     ):
-        process = _launch(launch_environment, f'params_file:={path}')
+        run = LaunchRun(launch_environment, f'params_file:={path}')
         try:
-            output, _ = process.communicate(timeout=90)
+            run.process.wait(timeout=90)
         finally:
-            _finish(process)
-        assert process.returncode == 1, output
+            output = run.finish()
+        assert run.returncode == 1, output
         assert expected in output and str(path) in output, output
         assert 'process started' not in output, output
 
@@ -146,11 +164,9 @@ def test_a_plain_node_key_applies_and_the_command_line_beats_the_file(launch_env
         'tadf_deformation:\n  ros__parameters:\n    lifecycle.autostart: true\n'
         '/**:\n  ros__parameters:\n    grid.rows: 12\n    grid.cols: 16\n'
     )
-    process = _launch(
-        launch_environment, f'params_file:={params}', 'autostart:=false', 'rviz:=true'
-    )
+    run = LaunchRun(launch_environment, f'params_file:={params}', 'autostart:=false', 'rviz:=true')
     try:
-        started, output = _read_until(process, STARTED, 2, 60)
+        started, output = run.read_until(STARTED, 2, 60)
         assert len(started) == 2, output
         assert 'rviz2 is not installed: left out' in output, output
         import rclpy
@@ -185,24 +201,46 @@ def test_a_plain_node_key_applies_and_the_command_line_beats_the_file(launch_env
         assert answers == {'tadf_tracker': 'unconfigured', 'tadf_deformation': 'unconfigured'}
         assert rows == 12
     finally:
-        output += _finish(process)
-    assert process.returncode == 0, output
+        output += run.finish()
+    assert run.returncode == 0, output
     assert 'Traceback' not in output, output
 
 
 def test_a_node_that_dies_ends_the_launch_with_an_error(
     launch_environment,
 ):
-    process = _launch(launch_environment)
+    run = LaunchRun(launch_environment)
     try:
-        started, output = _read_until(process, STARTED, 2, 60)
+        started, output = run.read_until(STARTED, 2, 60)
         pids = {match.group(1): int(match.group(2)) for match in started}
         assert set(pids) == {'tadf-tracker', 'tadf-deformation'}, output
         time.sleep(3.0)
         os.kill(pids['tadf-deformation'], signal.SIGKILL)
-        process.wait(timeout=60)
+        run.process.wait(timeout=60)
     finally:
-        output += _finish(process)
-    assert process.returncode == 1, output
+        output += run.finish()
+    assert run.returncode == 1, output
     assert 'tadf_deformation exited with status -9' in output or 'exited with status' in output
     assert not _alive(pids['tadf-tracker']), output  # the pair ends together
+
+
+def test_with_respawn_a_killed_node_comes_back_and_the_launch_goes_on(launch_environment):
+    run = LaunchRun(launch_environment, 'respawn:=true')
+    try:
+        started, output = run.read_until(STARTED, 2, 60)
+        pids = {match.group(1): int(match.group(2)) for match in started}
+        up, more = run.read_until(UP, 1, 90)
+        output += more
+        assert up, output
+        os.kill(pids['tadf-deformation'], signal.SIGKILL)
+        killed = time.monotonic()
+        again, more = run.read_until(STARTED, 1, 30)
+        output += more
+        assert again and again[0].group(1) == 'tadf-deformation', output
+        up, more = run.read_until(UP, 1, 90)
+        output += more
+        assert up and run.process.poll() is None, output  # the launch goes on
+        print(f'killed deformation node active again after {time.monotonic() - killed:.1f} s')
+    finally:
+        output += run.finish()
+    assert run.returncode == 0, output
