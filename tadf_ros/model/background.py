@@ -528,6 +528,8 @@ class BackgroundTraining:
         self._on_error = on_error
         self._in_process = in_process
         self._context = multiprocessing.get_context('spawn')
+        if in_process:
+            self._context.set_executable(trainer_process.interpreter_ignoring_sigint())
         self.frames_left_out = 0
         self._saves: dict[int, tuple[threading.Event, list[str | None], Path]] = {}
         self._next_request = 0
