@@ -27,7 +27,7 @@ def interpreter_ignoring_sigint() -> str:
     atexit.register(shutil.rmtree, folder, True)
     launcher = os.path.join(folder, 'python')
     with open(launcher, 'w') as script:
-        script.write(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n")
+        script.write(f'#!/bin/sh\ntrap \'\' INT\nexec {shlex.quote(sys.executable)} "$@"\n')
     os.chmod(launcher, 0o700)
     return launcher
 
