@@ -34,13 +34,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 
-from driver_feed import DEFORMATION_PARAMETERS, TRACKER_PARAMETERS  # noqa: E402
+from driver_feed import DEFORMATION_PARAMETERS, TRACKER_PARAMETERS, feed_bag  # noqa: E402
 from network_hosts import NetworkHosts, unavailable_reason  # noqa: E402
-from node_processes import BIN, bag_messages, rss_mb  # noqa: E402
+from node_processes import BIN, NODE_ARGS, bag_messages, rss_mb  # noqa: E402
 
 POINTS = '/endoscope/deformation/points'
 DIAGNOSTICS = '/diagnostics'
-NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope']
 FEED = Path(__file__).with_name('driver_feed.py')
 PHASES = ('clean', 'loss', 'partition', 'healed')
 # the feed starts once the tracker and the deformation node take its images and depth
@@ -225,13 +224,8 @@ def main() -> None:
     reason = unavailable_reason(faults=True)
     if reason is not None:
         raise SystemExit(reason)
-    from bags.from_endonerf import convert
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
-
     with tempfile.TemporaryDirectory() as folder:
-        sequence = args.sequence or write_phantom(Path(folder) / 'phantom', PhantomConfig())
-        bag = Path(folder) / 'bag'
-        convert(sequence, bag, fps=args.rate, start_stamp_s=1000.0, compressed=True)
+        bag = feed_bag(args.sequence, Path(folder), args.rate)
         summary = run(args, bag, Path(folder) / 'outputs')
     _print(args, summary)
     if args.json is not None:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from driver_feed import DEFORMATION_PARAMETERS, TRACKER_PARAMETERS, DriverFeed
+from driver_feed import DEFORMATION_PARAMETERS, TRACKER_PARAMETERS, DriverFeed, feed_bag
 from node_processes import BIN, NodeDiagnostics, node_pids
 
 NAMESPACE = '/endoscope'
@@ -206,13 +206,8 @@ def main() -> None:
     parser.add_argument('--tracker-param', action='append', default=[], metavar='NAME:=VALUE')
     parser.add_argument('--deformation-param', action='append', default=[], metavar='NAME:=VALUE')
     args = parser.parse_args()
-    from bags.from_endonerf import convert
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
-
     with tempfile.TemporaryDirectory() as folder:
-        sequence = args.sequence or write_phantom(Path(folder) / 'phantom', PhantomConfig())
-        bag = Path(folder) / 'bag'
-        convert(sequence, bag, fps=args.rate, start_stamp_s=1000.0, compressed=True)
+        bag = feed_bag(args.sequence, Path(folder), args.rate)
         run(args, bag, Path(folder))
 
 

@@ -29,13 +29,12 @@ from bags.reading import topic_messages  # noqa: E402
 from msg_adapters import stamp_ns  # noqa: E402
 from msg_adapters.flavours import deserialize  # noqa: E402
 from network_hosts import NetworkHosts, player_arguments, unavailable_reason  # noqa: E402
-from node_processes import BIN, INPUTS  # noqa: E402
+from node_processes import BIN, INPUTS, NODE_ARGS  # noqa: E402
 from tadf_ros.data.phantom import PhantomConfig, write_phantom  # noqa: E402
 
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'
 DIAGNOSTICS = '/diagnostics'
-NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope']
 # the counters of a node's last diagnostics that say where frames were lost
 LOSS_COUNTERS = ('received.', 'sync_dropped_', 'worker_dropped_frames', 'skipped.')
 

@@ -44,6 +44,18 @@ def _frames(bag: Path) -> tuple[list[dict[str, tuple[bytes, str, str]]], tuple[b
     return [by_stamp[stamp] for stamp in sorted(by_stamp)], camera_info
 
 
+def feed_bag(sequence: Path | None, folder: Path, rate_hz: float) -> Path:
+    """The compressed bag a feed plays, in ``folder``: ``sequence`` (an EndoNeRF folder; None:
+    the default 640 x 512 phantom, generated first) at ``rate_hz``."""
+    from bags.from_endonerf import convert
+    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+
+    sequence = sequence or write_phantom(folder / 'phantom', PhantomConfig())
+    bag = folder / 'bag'
+    convert(sequence, bag, fps=rate_hz, start_stamp_s=1000.0, compressed=True)
+    return bag
+
+
 def restamped(data: bytes, stamp_ns: int) -> bytes:
     """The CDR message with its header stamp replaced (the header leads every message fed)."""
     seconds, nanoseconds = divmod(stamp_ns, 10**9)

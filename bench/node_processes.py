@@ -15,6 +15,8 @@ from tadf_ros.cli.commands import CONSOLE_SCRIPTS
 
 BIN = Path(sys.executable).parent
 NODES = ('tadf-tracker', 'tadf-deformation')
+# a node started alone, in the namespace of the contract's topics
+NODE_ARGS = ['--ros-args', '-r', '__ns:=/endoscope']
 INPUTS = [
     f'/endoscope/{topic}'
     for topic in ('left/image_rect', 'left/camera_info', 'depth/image', 'mask/image')

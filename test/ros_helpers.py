@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -10,6 +11,7 @@ from pathlib import Path
 
 BIN = Path(sys.executable).parent
 PARAMS = Path(__file__).resolve().parents[1] / 'params'
+BENCH = Path(__file__).resolve().parents[1] / 'bench'
 
 
 def command(name: str, *args: str) -> list[str]:
@@ -24,6 +26,21 @@ def start(name: str, *args: str) -> subprocess.Popen:
 
 def run(name: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(command(name, *args), capture_output=True, text=True, timeout=timeout)
+
+
+def bench_summary(script: str, *args: str, out: Path) -> tuple[dict, str]:
+    """Run ``bench/<script>`` with ``args`` and ``--json``: its summary and what it printed
+    (the end of its errors included)."""
+    summary_path = out / f'{Path(script).stem}.json'
+    result = subprocess.run(
+        [sys.executable, str(BENCH / script), *args, '--json', str(summary_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    printed = result.stdout + result.stderr[-3000:]
+    assert result.returncode == 0, printed
+    return json.loads(summary_path.read_text()), printed
 
 
 def live_demo(sequence: Path, out: Path, *deformation_parameters: str) -> str:

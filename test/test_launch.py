@@ -33,6 +33,7 @@ RUN = (
 )
 STARTED = re.compile(r'\[(tadf-\w+)-\d+\]: process started with pid \[(\d+)\]')
 # a deformation node configured and active: it logs its DDS profile once autostart is done
+NO_LINE = re.compile(r'(?!)')  # a pattern no line matches
 UP = re.compile(r'\[tadf-deformation-\d+\].*DDS profile')
 
 
@@ -120,7 +121,7 @@ class LaunchRun:
             os.killpg(self.process.pid, signal.SIGKILL)
             self.process.wait()
         self._reader.join(timeout=10)
-        _, rest = self.read_until(re.compile(r'(?!)'), 1, 0.5)
+        _, rest = self.read_until(NO_LINE, 1, 0.5)  # to the end
         return rest
 
     @property

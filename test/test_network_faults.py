@@ -2,46 +2,30 @@
 nowhere, their diagnostics show the loss while it lasts, the points come again within 2 s of
 the heal, and no published stamp goes backwards. Runs bench/bench_network_faults.py."""
 
-import json
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 
 from network_hosts import unavailable_reason
+from ros_helpers import bench_summary
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.serial]
 UNAVAILABLE = unavailable_reason(faults=True)
-BENCH = Path(__file__).resolve().parents[1] / 'bench' / 'bench_network_faults.py'
 
 
 @pytest.mark.skipif(UNAVAILABLE is not None, reason=str(UNAVAILABLE))
 def test_a_failing_link_is_shown_and_the_points_come_again_after_it(small_phantom, tmp_path):
-    summary_path = tmp_path / 'summary.json'
-    result = subprocess.run(
-        [
-            sys.executable,
-            str(BENCH),
-            str(small_phantom),
-            '--phases',
-            '5',
-            '6',
-            '4',
-            '5',
-            '--loss',
-            '20',
-            '--json',
-            str(summary_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    summary, report = bench_summary(
+        'bench_network_faults.py',
+        str(small_phantom),
+        '--phases',
+        '5',
+        '6',
+        '4',
+        '5',
+        '--loss',
+        '20',
+        out=tmp_path,
     )
-    assert result.returncode == 0, result.stdout + result.stderr
-    summary = json.loads(summary_path.read_text())
     phases = summary['phases']
-    report = result.stdout + result.stderr[-3000:]
     assert phases['clean']['published'] >= 0.8 * phases['clean']['fed'], report
     assert phases['loss']['diagnostics']['input_loss_percent'][1] > 0, report
     assert phases['partition']['published'] <= 0.2 * phases['partition']['fed'], report
