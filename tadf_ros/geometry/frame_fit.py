@@ -284,6 +284,7 @@ class FrameFitter:
             intrinsics.width, intrinsics.height, (intrinsics.width - 1) / (columns - 1)
         )
         self.basis = self.grid.basis(self.uv)
+        self._basis_t = self.basis.T.tocsr()  # B^T, built once: a frame applies it ~10 times
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         # how many frames' measurements each canonical depth holds (the reference frame's: 1)
@@ -365,7 +366,7 @@ class FrameFitter:
         a = np.where(tracked, (moved[:, 0] - intrinsics.cx) / intrinsics.fx, 0.0)
         b = np.where(tracked, (moved[:, 1] - intrinsics.cy) / intrinsics.fy, 0.0)
         x_ref = np.where(tissue[:, None], self.x_ref, 0.0)
-        basis = self.basis
+        basis, basis_t = self.basis, self._basis_t
         previous = self.nodes
         nodes = previous.copy()
         observed = np.nan_to_num(observed_depth)
@@ -408,9 +409,9 @@ class FrameFitter:
             }
             rhs = np.stack(
                 [
-                    -(basis.T @ (wu * cu)),
-                    -(basis.T @ (wv * cv)),
-                    basis.T @ (wu * a * cu + wv * b * cv - wz * cz),
+                    -(basis_t @ (wu * cu)),
+                    -(basis_t @ (wv * cv)),
+                    basis_t @ (wu * a * cu + wv * b * cv - wz * cz),
                 ],
                 1,
             )
@@ -452,10 +453,9 @@ class FrameFitter:
 
     def _local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """Each point's weighted mean of the residuals of the points its nodes carry."""
-        basis = self.basis
-        total = basis.T @ weight
-        node_mean = (basis.T @ (weight * residual)) / np.maximum(total, 1e-12)
-        return basis @ node_mean
+        total = self._basis_t @ weight
+        node_mean = (self._basis_t @ (weight * residual)) / np.maximum(total, 1e-12)
+        return self.basis @ node_mean
 
     def _sigma(
         self,

@@ -58,22 +58,33 @@ def sampled_depth_to_points(
     return backproject(uv, sampled_depth_m.reshape(-1), intrinsics).reshape(rows, cols, 3)
 
 
-def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear samples of (H, W) or (H, W, C) at (N, 2) pixels, ignoring NaN neighbours.
-
-    A sample is NaN when it falls outside the image or all four neighbours are NaN.
-    """
-    image = np.asarray(image, dtype=np.float64)
-    planar = image.ndim == 2
-    values = image[..., None] if planar else image
-    height, width = values.shape[:2]
+def bilinear_corners(
+    shape: tuple[int, int], uv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where bilinear samples of an image of ``shape`` (H, W) at (N, 2) pixels read:
+    (inside, u0, v0, fu, fv), the top-left neighbour (int) and the fractions toward the
+    other three; the neighbours of a sample outside the image are pixel 0."""
+    height, width = shape
     u, v = np.asarray(uv[:, 0], np.float64), np.asarray(uv[:, 1], np.float64)
     inside = (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1) & np.isfinite(u + v)
     u0 = np.clip(np.floor(np.where(inside, u, 0)), 0, max(width - 2, 0)).astype(int)
     v0 = np.clip(np.floor(np.where(inside, v, 0)), 0, max(height - 2, 0)).astype(int)
-    fu, fv = np.where(inside, u, 0) - u0, np.where(inside, v, 0) - v0
-    total = np.zeros((len(u), values.shape[2]))
-    weight_sum = np.zeros((len(u), values.shape[2]))
+    return inside, u0, v0, np.where(inside, u, 0) - u0, np.where(inside, v, 0) - v0
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear samples (float64) of (H, W) or (H, W, C) at (N, 2) pixels, ignoring NaN
+    neighbours.
+
+    A sample is NaN when it falls outside the image or all four neighbours are NaN.
+    """
+    image = np.asarray(image)
+    planar = image.ndim == 2
+    values = image[..., None] if planar else image
+    height, width = values.shape[:2]
+    inside, u0, v0, fu, fv = bilinear_corners((height, width), uv)
+    total = np.zeros((len(u0), values.shape[2]))
+    weight_sum = np.zeros((len(u0), values.shape[2]))
     for du, dv, weight in (
         (0, 0, (1 - fu) * (1 - fv)),
         (1, 0, fu * (1 - fv)),
@@ -81,6 +92,7 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
         (1, 1, fu * fv),
     ):
         sample = values[np.minimum(v0 + dv, height - 1), np.minimum(u0 + du, width - 1)]
+        sample = sample.astype(np.float64)
         valid = np.isfinite(sample)
         total += np.where(valid, sample, 0.0) * weight[:, None]
         weight_sum += valid * weight[:, None]
