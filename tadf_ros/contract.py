@@ -42,7 +42,7 @@ STREAMS = {
     'mask': (MASK_IMAGE, 'sensor_msgs/msg/Image'),
     'right_image': (RIGHT_IMAGE, 'sensor_msgs/msg/Image'),
     'right_camera_info': (RIGHT_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo'),
-    'displacement': (TRACKING_DISPLACEMENT, 'sensor_msgs/msg/Image'),
+    'keypoints': (TRACKING_KEYPOINTS, 'sensor_msgs/msg/PointCloud2'),
     'camera_pose': (CAMERA_POSE, 'geometry_msgs/msg/PoseStamped'),
 }
 

@@ -115,10 +115,10 @@ class NetworkHosts:
 
     def await_tracker(self, host: str, env: dict[str, str]) -> subprocess.Popen:
         """A process on ``host`` that exits 0 once the deformation node there reports the
-        tracker's displacement publisher (within 60 s): discovery across the link takes seconds,
+        tracker's key-point publisher (within 60 s): discovery across the link takes seconds,
         and a deformation node that has not found it before the reference frame asks for a new
         reference and loses frames."""
-        argv = [sys.executable, AWAIT_STATUS, 'tadf_deformation', 'publishers.displacement']
+        argv = [sys.executable, AWAIT_STATUS, 'tadf_deformation', 'publishers.keypoints']
         return self.start(host, [*argv, '1', '60'], env)
 
     def lose(self, percent: int) -> None:

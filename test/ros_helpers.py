@@ -112,10 +112,10 @@ class Collector:
         return values
 
     def deformation_sees_tracker(self) -> bool:
-        """Whether the deformation node reports the tracker's displacement publisher matched:
+        """Whether the deformation node reports the tracker's key-point publisher matched:
         before that, a reference frame can be lost to discovery (this collector must subscribe
         to /diagnostics)."""
-        return int(self.last_status('tadf_deformation').get('publishers.displacement', 0)) >= 1
+        return int(self.last_status('tadf_deformation').get('publishers.keypoints', 0)) >= 1
 
 
 def stop(process: subprocess.Popen, timeout: float = 15) -> str:

@@ -4,6 +4,7 @@ import pytest
 from msg_adapters import (
     ROSBAGS,
     array_to_image,
+    array_to_pointcloud,
     deserialize,
     header,
     intrinsics_to_camera_info,
@@ -28,6 +29,8 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.ground_truth import load_ground_truth
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 from tadf_ros.ros.qos import latched_qos
+from tadf_ros.ros.tracker_outputs import KEYPOINT_DTYPE
+from tadf_ros.tracking.grid import GridSpec, grid_points
 
 pytestmark = pytest.mark.ros
 
@@ -77,7 +80,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(
     deformation = start('tadf-deformation', *DEFORMATION, *save)
     logs = []
     try:
-        _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
+        _wait_subscribed(node, executor, '/endoscope/tracking/keypoints', deformation)
         _wait_subscribed(node, executor, '/endoscope/left/image_rect', tracker, count=2)
         first = start(
             'tadf-play',
@@ -103,7 +106,7 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(
         deformation = start(
             'tadf-deformation', *DEFORMATION, *save, '-p', f'checkpoint.resume_path:={checkpoint}'
         )
-        _wait_subscribed(node, executor, '/endoscope/tracking/displacement', deformation)
+        _wait_subscribed(node, executor, '/endoscope/tracking/keypoints', deformation)
         second = start(
             'tadf-play',
             phantom_bag,
@@ -178,7 +181,19 @@ def test_replay_restart_from_checkpoint_and_contract_layouts(
     assert 'resumed from' in logs[-1]
 
 
+def _keypoints(displacement, width, height, stamp):
+    """The tracker's key points (4 x 4) of a uniform ``displacement`` (du, dv) px."""
+    reference = grid_points(width, height, GridSpec(4, 4))
+    points = np.zeros(len(reference), KEYPOINT_DTYPE)
+    points['u0'], points['v0'] = reference[:, 0], reference[:, 1]
+    points['u'], points['v'] = reference[:, 0] + displacement[0], reference[:, 1] + displacement[1]
+    points['visibility'] = points['confidence'] = 1.0
+    return array_to_pointcloud(points, stamp_ns=stamp, frame_id='cam', flavour=ROSBAGS)
+
+
 def _frame(stamp, rgb, depth, mask, displacement):
+    """The deformation node's inputs, the tracker's uniform (du, dv) px ``displacement`` among
+    them unless None."""
     height, width = rgb.shape[:2]
     intrinsics = CameraIntrinsics.pinhole(
         width, height, 140.0, 140.0, (width - 1) / 2, (height - 1) / 2
@@ -192,9 +207,7 @@ def _frame(stamp, rgb, depth, mask, displacement):
         '/endoscope/mask/image': array_to_image(mask, 'mono8', stamp_ns=stamp, frame_id='cam'),
     }
     if displacement is not None:
-        messages['/endoscope/tracking/displacement'] = array_to_image(
-            displacement, '32FC2', stamp_ns=stamp, frame_id='cam'
-        )
+        messages['/endoscope/tracking/keypoints'] = _keypoints(displacement, width, height, stamp)
     return {topic: serialize(message) for topic, message in messages.items()}
 
 
@@ -208,7 +221,7 @@ def _input_publishers(node):
         '/endoscope/left/camera_info': 'sensor_msgs/msg/CameraInfo',
         '/endoscope/depth/image': 'sensor_msgs/msg/Image',
         '/endoscope/mask/image': 'sensor_msgs/msg/Image',
-        '/endoscope/tracking/displacement': 'sensor_msgs/msg/Image',
+        '/endoscope/tracking/keypoints': 'sensor_msgs/msg/PointCloud2',
     }
     publishers = {
         topic: node.create_publisher(rclpy_class(t), topic, QoSProfile(depth=50))
@@ -237,7 +250,7 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
     depth = np.full((48, 64), 0.08, np.float32)
     mask = np.zeros((48, 64), np.uint8)
-    field = np.zeros((48, 64, 2), np.float32)
+    still = np.zeros(2, np.float32)
     try:
         assert spin_until(
             executor,
@@ -246,11 +259,11 @@ def test_bad_inputs_are_counted_and_the_node_keeps_publishing(ros_node, tmp_path
         ), stop(deformation)
         executor.spin_once(timeout_sec=0.5)
         frames = [
-            _frame(1 * 10**9, rgb, depth, mask, field),
-            _frame(2 * 10**9, rgb, np.full_like(depth, np.nan), mask, field),
+            _frame(1 * 10**9, rgb, depth, mask, still),
+            _frame(2 * 10**9, rgb, np.full_like(depth, np.nan), mask, still),
             _frame(3 * 10**9, rgb, depth, mask, None),
-            _frame(4 * 10**9, rgb[:40], depth[:40], mask[:40], field[:40]),
-            _frame(5 * 10**9, rgb, depth, mask, field + np.float32([1.0, 0.0])),
+            _frame(4 * 10**9, rgb[:40], depth[:40], mask[:40], still),
+            _frame(5 * 10**9, rgb, depth, mask, still + np.float32([1.0, 0.0])),
         ]
         for messages in frames:
             for topic, data in messages.items():
@@ -304,8 +317,8 @@ def test_an_unwritable_export_folder_is_reported_and_the_topics_go_on(ros_node, 
         )
         executor.spin_once(timeout_sec=0.5)
         for second in (1, 2, 3):
-            field = np.full((48, 64, 2), 0.5 * (second - 1), np.float32)
-            for topic, data in _frame(second * 10**9, rgb, depth, mask, field).items():
+            shift = np.full(2, 0.5 * (second - 1), np.float32)
+            for topic, data in _frame(second * 10**9, rgb, depth, mask, shift).items():
                 publishers[topic].publish(data)
             spin_until(executor, lambda: False, 0.2)
         spin_until(executor, lambda: collector.count(POINTS) >= 3, 10)

@@ -152,7 +152,7 @@ def test_an_unreadable_checkpoint_stops_the_node_unless_told_to_start_fresh(tmp_
     )
     try:
         assert spin_until(
-            executor, lambda: node.count_subscribers('/endoscope/tracking/displacement') >= 1, 30
+            executor, lambda: node.count_subscribers('/endoscope/tracking/keypoints') >= 1, 30
         ), stop(fresh)
     finally:
         log = stop(fresh)

@@ -201,7 +201,7 @@ def test_bad_input_is_named_and_counted_and_every_good_frame_comes_out(small_pha
     ]
     assert references == [good_stamps[0]], logs  # no glitching stamp reset it
     values = {name: collector.last_status(name) for name in ('tadf_tracker', 'tadf_deformation')}
-    # a set the tracker skips never reaches the deformation node (it lacks a displacement)
+    # a set the tracker skips never reaches the deformation node (it lacks key points)
     for kind, cause in expected.items():
         key = {'stale': 'sync_dropped_stale', WITHOUT_DEPTH: WITHOUT_DEPTH}.get(
             cause, f'skipped.{cause}'

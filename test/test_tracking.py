@@ -1,9 +1,14 @@
 import numpy as np
 import pytest
 
+from msg_adapters import array_to_image, array_to_pointcloud, deserialize, intrinsics_to_camera_info
+from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.errors import InputError
 from tadf_ros.evaluation.track_metrics import forward_backward, track_accuracy
+from tadf_ros.ros.input_decoding import decode
+from tadf_ros.ros.tracker_outputs import KEYPOINT_DTYPE, keypoints_cdr
 from tadf_ros.tracking import (
     GridSpec,
     GridTracker,
@@ -14,6 +19,8 @@ from tadf_ros.tracking import (
     grid_points,
 )
 from tadf_ros.tracking.backend import TrackState
+
+POINTCLOUD = 'sensor_msgs/msg/PointCloud2'
 
 
 def test_grid_is_uniform_inside_the_margin():
@@ -156,3 +163,48 @@ def test_forward_backward_round_trip_is_small_for_the_tracks_and_shows_a_wrong_e
     shifted = TrackState(last.points + np.float32([4.0, 0.0]), last.visible, last.confidence)
     wrong = forward_backward(images, masks, first, shifted, LucasKanadeTracker(grid_shape=(12, 16)))
     assert wrong.median_px > 2.5 and wrong.within_1px < 0.2
+
+
+def test_the_field_from_the_key_points_is_the_trackers_field(small_phantom):
+    """The deformation node takes tracking/keypoints and interpolates P̂_t as the tracker does
+    for tracking/displacement: the same values wherever the tracker's field is known (it is
+    also NaN on the pixels its reference frame excluded), hidden key points included."""
+    sequence = EndoNerfSequence(small_phantom)
+    tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
+    intrinsics = sequence.intrinsics
+    hidden, reference_excluded = 0, None
+    for frame in sequence:
+        result = tracker.process(frame.rgb, frame.tool_mask)
+        if reference_excluded is None:
+            reference_excluded = frame.tool_mask
+        hidden += int((~result.visible).sum())
+        messages = {
+            'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=1, frame_id='cam'),
+            'camera_info': intrinsics_to_camera_info(intrinsics, stamp_ns=1, frame_id='cam'),
+            'keypoints': deserialize(keypoints_cdr(result, 1, 'cam'), POINTCLOUD),
+        }
+        field = decode(messages).tracks
+        known = np.isfinite(result.dense_displacement).all(axis=-1)
+        np.testing.assert_array_equal(field[known], result.dense_displacement[known])
+        np.testing.assert_array_equal(np.isnan(field).any(axis=-1), ~known & ~reference_excluded)
+    assert hidden > 0
+
+
+def test_key_points_that_are_no_grid_are_refused():
+    reference = grid_points(64, 48, GridSpec(4, 4))
+    points = np.zeros(len(reference), KEYPOINT_DTYPE)
+    points['u0'], points['v0'] = reference[:, 0], reference[:, 1]
+    points['u'], points['v'], points['visibility'] = points['u0'], points['v0'], 1.0
+    shuffled = points[np.random.default_rng(0).permutation(len(points))]
+    intrinsics = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+    for bad in (shuffled, points[:5]):
+        messages = {
+            'image': array_to_image(
+                np.zeros((48, 64, 3), np.uint8), 'rgb8', stamp_ns=1, frame_id='c'
+            ),
+            'camera_info': intrinsics_to_camera_info(intrinsics, stamp_ns=1, frame_id='c'),
+            'keypoints': array_to_pointcloud(bad, stamp_ns=1, frame_id='c'),
+        }
+        with pytest.raises(InputError) as error:
+            decode(messages)
+        assert error.value.cause == 'keypoints_layout'

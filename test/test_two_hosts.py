@@ -58,14 +58,13 @@ def test_nodes_on_two_hosts_talk_over_udp(phantom_bag, tmp_path):
     for _, data, msgtype in clouds:
         points = pointcloud_to_array(deserialize(data, msgtype))
         assert np.isfinite(points['dx']).mean() > 0.5
-    # every input of the deformation node and every displacement field crossed the link
+    # every input of the deformation node from the bag crossed the link (and the tracker's key
+    # points did: no frame's points without them)
     needed = sum(
         len(data) for topic in NODE_INPUTS for _, data, _ in topic_messages(phantom_bag, topic)
     )
-    image = deserialize(images[0][1], images[0][2])
-    needed += FRAMES * image.height * image.width * 2 * 4  # 32FC2
     assert sent > needed, (sent, needed, logs)
     print(
         f'{sent / 1e6:.1f} MB crossed the veth link, {needed / 1e6:.1f} MB of them the '
-        f"deformation node's inputs and displacement fields ({FRAMES} frames)"
+        f"deformation node's inputs from the bag ({FRAMES} frames)"
     )

@@ -67,7 +67,7 @@ class DeformationNode(StreamNode):
         self._mesh_published_at = -float('inf')
         self.export_failures = 0
         self.targets = TargetTopics(self, self._reference_frame_id)
-        streams = ['image', 'camera_info', 'displacement'] + (
+        streams = ['image', 'camera_info', 'keypoints'] + (
             ['mask'] if values['inputs.use_mask'] else []
         )
         streams += (
@@ -92,7 +92,7 @@ class DeformationNode(StreamNode):
             self.runtime_handlers[f'model.{name}'] = functools.partial(self._set_gate, name)
         model = self.session.config.model.trainer.device if values['model.enabled'] else None
         self.get_logger().info(
-            f'deformation from {self.inputs.topic("displacement")} with depth from '
+            f'deformation from {self.inputs.topic("keypoints")} with depth from '
             f'{values["depth_source"]}; model {"on " + model if model else "off"}'
         )
 

@@ -262,9 +262,11 @@ class TrackerNode(StreamNode):
         )
 
     def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any, arrival: float) -> None:
-        self._outputs[contract.TRACKING_DISPLACEMENT].publish(
-            displacement_cdr(result, stamp_ns, frame_id)
-        )
+        # the dense field is interpolated only while someone subscribes (the deformation node
+        # interpolates its own from the key points)
+        displacement = self._outputs[contract.TRACKING_DISPLACEMENT]
+        if displacement.get_subscription_count():
+            displacement.publish(displacement_cdr(result, stamp_ns, frame_id))
         self._outputs[contract.TRACKING_KEYPOINTS].publish(
             keypoints_cdr(result, stamp_ns, frame_id)
         )

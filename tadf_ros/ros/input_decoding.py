@@ -15,7 +15,7 @@ from msg_adapters import (
     any_image_to_rgb8,
     camera_info_to_intrinsics,
     camera_info_to_raw_camera,
-    image_to_array,
+    pointcloud_to_array,
     pose_stamped_to_matrix,
     stamp_ns,
 )
@@ -23,6 +23,7 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.geometry.rectification import Rectifier, Rectifiers
 from tadf_ros.pipeline.input_frame import InputFrame
+from tadf_ros.tracking.interpolation import keypoint_field
 
 
 def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -33,6 +34,29 @@ def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarr
             f'left image is {shape[1]} x {shape[0]}',
         )
     return array
+
+
+def _keypoint_field(message: Any, shape: tuple[int, int]) -> np.ndarray:
+    """P̂_t (H, W, 2) from the tracker's key points, interpolated as the tracker interpolates
+    tracking/displacement (which is 100 times the size: 2.6 MB a 640 x 512 frame)."""
+    try:
+        points = pointcloud_to_array(message).reshape(-1)
+    except MessageConversionError as error:
+        raise InputError('keypoints_layout', f'keypoints: {error}') from None
+    names = points.dtype.names or ()
+    missing = [name for name in ('u0', 'v0', 'u', 'v', 'visibility') if name not in names]
+    if missing:
+        raise InputError('keypoints_layout', f'keypoints lack the fields {", ".join(missing)}')
+    try:
+        return keypoint_field(
+            np.stack([points['u0'], points['v0']], -1),
+            np.stack([points['u'], points['v']], -1),
+            points['visibility'] > 0.5,
+            shape[1],
+            shape[0],
+        )
+    except ValueError as error:
+        raise InputError('keypoints_layout', f'keypoints: {error}') from None
 
 
 def _rectifier(
@@ -104,13 +128,8 @@ def decode(messages: dict[str, Any], rectifiers: Rectifiers | None = None) -> In
         except MessageConversionError as error:
             raise InputError(f'image_{error.cause}', f'right image: {error}') from None
         fields['right_rgb'] = right if right_rectifier is None else right_rectifier.image(right)
-    if 'displacement' in messages:
-        message = messages['displacement']
-        if message.encoding != '32FC2':
-            raise InputError(
-                'displacement_encoding', f'displacement must be 32FC2, got {message.encoding!r}'
-            )
-        fields['displacement'] = _same_size('displacement', image_to_array(message), shape)
+    if 'keypoints' in messages:
+        fields['displacement'] = _keypoint_field(messages['keypoints'], shape)
     if 'camera_pose' in messages:
         try:
             fields['camera_pose'] = pose_stamped_to_matrix(messages['camera_pose'])

@@ -3,27 +3,29 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from tadf_ros.errors import InputError
 from tadf_ros.tracking.backend import TrackerBackend, TrackState
 from tadf_ros.tracking.grid import GridSpec
-from tadf_ros.tracking.interpolation import Densifier, fill_invisible
+from tadf_ros.tracking.interpolation import Densifier, fill_invisible, visible_field
 
 FILLED_CONFIDENCE_SCALE = 0.5
-# the dense field is interpolated from the visible key points alone (their weights
-# renormalised), and unknown where their interpolation weight is under this
-MIN_SEEN_WEIGHT = 0.5
+
+
+@dataclass(frozen=True)
+class GridReference:
+    densifier: Densifier
+    points: np.ndarray  # (rows * cols, 2) key points in the reference frame (px)
+    excluded: np.ndarray  # (H, W) the reference frame's excluded pixels
 
 
 @dataclass(frozen=True)
 class TrackingResult:
-    """One frame: key points (reference and current positions, visibility, confidence), the
-    grid displacement with invisible points filled, and the dense field (H, W, 2) interpolated
-    from the visible key points only (a filled track is a guess, not an observation), NaN where
-    the reference pixel is excluded (not tissue in the reference frame) or where most of its
-    interpolation weight falls on key points not visible."""
+    """One frame: key points (reference and current positions, visibility, confidence) and
+    the grid displacement with invisible points filled."""
 
     frame_index: int
     reference_points: np.ndarray  # (N, 2) u0, v0
@@ -31,18 +33,22 @@ class TrackingResult:
     visible: np.ndarray  # (N,) bool
     confidence: np.ndarray  # (N,) float32
     grid_displacement: np.ndarray  # (rows, cols, 2)
-    dense_displacement: np.ndarray  # (H, W, 2) float32
+    reference: GridReference
 
     @property
     def visible_fraction(self) -> float:
         return float(self.visible.mean()) if self.visible.size else 0.0
 
-
-@dataclass(frozen=True)
-class _GridReference:
-    densifier: Densifier
-    points: np.ndarray  # (rows * cols, 2) key points in the reference frame (px)
-    excluded: np.ndarray  # (H, W) the reference frame's excluded pixels
+    @cached_property
+    def dense_displacement(self) -> np.ndarray:
+        """(H, W, 2) float32, computed when first asked for: interpolated from the visible key
+        points only (a filled track is a guess, not an observation), NaN where the reference
+        pixel is excluded (not tissue in the reference frame) or where most of its
+        interpolation weight falls on key points not visible."""
+        visible = self.visible.reshape(self.grid_displacement.shape[:2])
+        dense = visible_field(self.reference.densifier, self.grid_displacement, visible)
+        dense[self.reference.excluded] = np.nan
+        return dense
 
 
 class GridTracker:
@@ -51,7 +57,7 @@ class GridTracker:
     def __init__(self, spec: GridSpec, backend: TrackerBackend) -> None:
         self.spec = spec
         self.backend = backend
-        self._reference: _GridReference | None = None
+        self._reference: GridReference | None = None
         self._shape: tuple[int, int] | None = None  # of the last reference, kept by reset
         self.frame_index = 0
 
@@ -82,7 +88,7 @@ class GridTracker:
         if reference is None:
             u, v = self.spec.axes(width, height)
             uu, vv = np.meshgrid(u, v)
-            reference = self._reference = _GridReference(
+            reference = self._reference = GridReference(
                 Densifier(u, v, width, height),
                 np.stack([uu, vv], -1).reshape(-1, 2).astype(np.float32),
                 excluded.copy(),
@@ -117,7 +123,7 @@ class GridTracker:
         return results[0]
 
     def _result(
-        self, reference: _GridReference, frame_index: int, state: TrackState
+        self, reference: GridReference, frame_index: int, state: TrackState
     ) -> TrackingResult:
         rows, cols = self.spec.rows, self.spec.cols
         displacement = (state.points - reference.points).reshape(rows, cols, 2)
@@ -125,17 +131,6 @@ class GridTracker:
         confidence = np.where(
             state.visible, state.confidence, FILLED_CONFIDENCE_SCALE * support.reshape(-1)
         ).astype(np.float32)
-        if state.visible.all():
-            dense = reference.densifier(filled)
-        else:
-            seen = state.visible.reshape(rows, cols, 1).astype(np.float64)
-            dense = reference.densifier(filled * seen)
-            weight = reference.densifier(seen)[..., 0]
-            unknown = weight < MIN_SEEN_WEIGHT
-            with np.errstate(invalid='ignore', divide='ignore'):
-                dense *= np.reciprocal(weight)[..., None]
-            dense[unknown] = np.nan
-        dense[reference.excluded] = np.nan
         points = reference.points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
             frame_index=frame_index,
@@ -144,5 +139,5 @@ class GridTracker:
             visible=state.visible.copy(),
             confidence=confidence,
             grid_displacement=filled.astype(np.float32),
-            dense_displacement=dense,
+            reference=reference,
         )

@@ -12,6 +12,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+# the dense field is interpolated from the visible key points alone (their weights
+# renormalised), and unknown where their interpolation weight is under this
+MIN_SEEN_WEIGHT = 0.5
+
 
 def interpolation_matrix(positions: np.ndarray, samples: np.ndarray) -> np.ndarray:
     """(len(positions), len(samples)) linear interpolation weights on a uniform sample axis."""
@@ -51,6 +55,58 @@ def densify(
 ) -> np.ndarray:
     """One-off form of Densifier: (rows, cols, C) -> (height, width, C) float32."""
     return Densifier(grid_u, grid_v, width, height)(grid_values)
+
+
+def visible_field(
+    densifier: Densifier, displacement: np.ndarray, visible: np.ndarray
+) -> np.ndarray:
+    """(H, W, 2) float32: the displacement (rows, cols, 2) of the key points ``visible``
+    (rows, cols) interpolated (a hidden key point's value is a guess, not an observation), NaN
+    where less than MIN_SEEN_WEIGHT of a pixel's interpolation weight is on visible ones."""
+    if visible.all():
+        return densifier(displacement)
+    seen = visible[..., None]
+    dense = densifier(np.where(seen, displacement, 0.0))
+    weight = densifier(seen.astype(np.float64))[..., 0]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        dense *= np.reciprocal(weight)[..., None]
+    dense[weight < MIN_SEEN_WEIGHT] = np.nan
+    return dense
+
+
+def keypoint_field(
+    reference_points: np.ndarray,
+    points: np.ndarray,
+    visible: np.ndarray,
+    width: int,
+    height: int,
+) -> np.ndarray:
+    """The dense field of a key-point grid's tracks (the layout of tracking/keypoints: (N, 2)
+    reference and current positions of a uniform grid, row-major, and (N,) visibility) as the
+    tracker interpolates it, for an image of ``width`` x ``height``; ValueError where the
+    reference points are no such grid."""
+    reference_points = np.asarray(reference_points, np.float32)
+    count = len(reference_points)
+    if count < 4 or reference_points.shape != (count, 2):
+        raise ValueError(f'{count} key points are no grid')
+    cols = int(np.argmax(reference_points[:, 1] != reference_points[0, 1])) or count
+    rows = count // cols
+    grid = reference_points.reshape(rows, cols, 2) if rows * cols == count else None
+    if (
+        grid is None
+        or rows < 2
+        or cols < 2
+        or not (grid[:, :, 0] == grid[:1, :, 0]).all()
+        or not (grid[:, :, 1] == grid[:, :1, 1]).all()
+        or not (np.diff(grid[0, :, 0]) > 0).all()
+        or not (np.diff(grid[:, 0, 1]) > 0).all()
+    ):
+        raise ValueError(f'{count} key points are no row-major uniform grid')
+    densifier = Densifier(
+        grid[0, :, 0].astype(np.float64), grid[:, 0, 1].astype(np.float64), width, height
+    )
+    displacement = (np.asarray(points, np.float32) - reference_points).reshape(rows, cols, 2)
+    return visible_field(densifier, displacement, np.asarray(visible, bool).reshape(rows, cols))
 
 
 def fill_invisible(
