@@ -1,0 +1,113 @@
+"""Where the tissue is, through both nodes: phantoms of a drawn family (bench_fit.py's
+generator: nothing was tuned on a family you have not used before) replayed at 15 Hz through
+`tadf-demo --train-after 0` with default parameters (stereo members with
+`depth_source:=stereo`), scored from a third of the sequence on against the phantom's exact
+surface (`data.phantom.reference_positions` and `gt/`):
+
+- the canonical positions (a published position minus its Δx) at the last frame, on the
+  points the reference frame measured, against the true reference surface;
+- the published positions `x y z` against where the tissue is, and their RMSE over the
+  displacement's (both on the points and frames where both are published);
+- the displacement Δx against the truth.
+
+Run: .venv/bin/python bench/bench_positions.py --family SEED [--members 4] [--first 0]
+     [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bench_fit import _materialised, _phantom_config, family
+from tadf_ros.data.export import DeformationExport
+from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
+from tadf_ros.data.phantom import reference_positions
+
+
+def _rmse_mm(errors: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(errors**2)) * 1e3) if errors.size else float('nan')
+
+
+def _demo(sequence: Path, out: Path, depth_source: str) -> DeformationExport:
+    command = [
+        sys.executable,
+        '-m',
+        'tadf_ros.cli.demo',
+        '--input',
+        str(sequence),
+        '--out',
+        str(out),
+        '--train-after',
+        '0',
+    ]
+    if depth_source == 'stereo':
+        command += ['--deformation-param', 'depth_source:=stereo']
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+    return DeformationExport.load(out / 'deformation.npz')
+
+
+def score(sequence: Path, export: DeformationExport) -> dict:
+    config = _phantom_config(sequence)
+    uv = export.uv.astype(np.float64)
+    truth = ground_truth_at_pixels(load_ground_truth(sequence), uv).deformation
+    frames = np.asarray(export.frame_index)
+    start = len(truth) // 3
+    later = frames >= start
+    true_delta = truth[frames[later]].astype(np.float64)
+    delta = export.delta[later].astype(np.float64)
+    positions = export.positions[later]
+    reference = reference_positions(config, uv)
+    both = np.isfinite(delta).all(-1) & np.isfinite(true_delta).all(-1)
+    delta_error = np.linalg.norm(delta - true_delta, axis=-1)[both]
+    position_error = np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)[both]
+    measured = np.isfinite(export.x_ref).all(-1) & np.isfinite(export.delta[-1]).all(-1)
+    canonical = export.positions[-1] - export.delta[-1]
+    return {
+        'published': f'{int(later.sum())} of {len(truth) - start}',
+        'reference_mm': _rmse_mm(np.linalg.norm(export.x_ref - reference, axis=-1)[measured]),
+        'canonical_mm': _rmse_mm(np.linalg.norm(canonical - reference, axis=-1)[measured]),
+        'positions_mm': _rmse_mm(position_error),
+        'delta_mm': _rmse_mm(delta_error),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--family', type=int, required=True, help='the drawn family')
+    parser.add_argument('--members', type=int, default=4, help='members scored')
+    parser.add_argument('--first', type=int, default=0, help='index of the first one scored')
+    parser.add_argument(
+        '--cache', type=Path, default=Path('/tmp/tadf-family'), help='where phantoms are kept'
+    )
+    args = parser.parse_args()
+    print(
+        '| phantom (pull / radius, tool, depth) | frames published | reference points, '
+        'as measured -> canonical at the last frame (mm) | positions x y z (mm) | Δx (mm) | '
+        'positions / Δx |'
+    )
+    print('|---|---|---|---|---|---|')
+    for config, depth_source in family(args.family, args.first + args.members)[args.first :]:
+        sequence = _materialised(config, args.cache)
+        with tempfile.TemporaryDirectory() as folder:
+            scores = score(sequence, _demo(sequence, Path(folder) / 'demo', depth_source))
+        depth = 'stereo' if depth_source == 'stereo' else 'whole mm'
+        if depth_source != 'stereo' and config.depth_noise_m > 0:
+            depth += f', {config.depth_noise_m * 1e3:.1f} mm noise'
+        print(
+            f'| {config.pull_m * 1e3:.1f} / {config.pull_radius_m * 1e3:.1f} mm, '
+            f'{config.tool_entry}, {depth} | {scores["published"]} | '
+            f'{scores["reference_mm"]:.3f} -> {scores["canonical_mm"]:.3f} | '
+            f'{scores["positions_mm"]:.3f} | {scores["delta_mm"]:.3f} | '
+            f'{scores["positions_mm"] / scores["delta_mm"]:.2f} |',
+            flush=True,
+        )
+
+
+if __name__ == '__main__':
+    main()
