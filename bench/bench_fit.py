@@ -40,6 +40,7 @@ from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, ref
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
+from tadf_ros.geometry.stereo import stereo_depth_error_m
 from tadf_ros.tracking import GridSpec
 
 MOVED_M = 0.002
@@ -136,7 +137,15 @@ def score(root: Path, depth_source: str = 'files', fit_config: FitConfig | None 
         result = fitter.fit(data.fields[index], frame.depth_m, frame.tool_mask)
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
-        sigma.append(result.sigma)
+        if depth_source == 'stereo':  # as the deformation node's session adds it
+            z = (fitter.x_ref + result.delta)[:, 2]
+            sigma.append(
+                np.hypot(
+                    result.sigma, stereo_depth_error_m(z, intrinsics, data.sequence.baseline_m)
+                )
+            )
+        else:
+            sigma.append(result.sigma)
         canonical.append(fitter.x_ref)
     start = len(frames) // 3
     truth = truth[start:]

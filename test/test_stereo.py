@@ -3,7 +3,7 @@ import pytest
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
 from tadf_ros.evaluation.offline import SequenceData
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_depth_error_m
 from tadf_ros.tracking import GridSpec
 
 
@@ -24,6 +24,20 @@ def test_stereo_depth_matches_the_phantom_depth():
     assert valid.mean() > 0.7
     error = np.abs(depth - left.depth_m)[valid]
     assert np.median(error) < 0.001
+
+
+def test_the_stated_stereo_depth_error_is_the_phantoms():
+    """sigma adds stereo_depth_error_m for stereo depth (its disparity error was calibrated on
+    the positions of another family's phantom): the depth's own error is that size."""
+    config, left, depth = _phantom_stereo_depth()
+    valid = np.isfinite(depth)
+    measured = np.sqrt(np.mean((depth - left.depth_m)[valid] ** 2))
+    stated = np.sqrt(
+        np.mean(
+            stereo_depth_error_m(left.depth_m[valid], config.intrinsics, config.baseline_m) ** 2
+        )
+    )
+    assert 0.5 < measured / stated < 2, (measured, stated)  # measured 1.16
 
 
 def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():

@@ -10,6 +10,18 @@ import numpy as np
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError, InputError
 
+# the expected error of a matched disparity (px), what a stereo depth's error follows:
+# calibrated in sigma on `bench/bench_fit.py --family 1`'s stereo phantom (docs/RESULTS.md)
+DISPARITY_ERROR_PX = 0.12
+
+
+def stereo_depth_error_m(
+    depth_m: np.ndarray, left: CameraIntrinsics, baseline_m: float
+) -> np.ndarray:
+    """The expected error (m) of stereo depths ``depth_m``: z² dd / (fx b) for a disparity
+    error dd of DISPARITY_ERROR_PX."""
+    return DISPARITY_ERROR_PX * np.square(depth_m) / (left.fx * baseline_m)
+
 
 @dataclass(frozen=True)
 class StereoConfig:

@@ -25,7 +25,7 @@ from tadf_ros.geometry.direct import direct_deformation
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import export_ply
 from tadf_ros.geometry.pinhole import project, regular_query_grid
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
+from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_depth_error_m
 from tadf_ros.model.background import (
     BackgroundTraining,
     CheckpointSource,
@@ -353,6 +353,13 @@ class DeformationSession:
                 self._adopt_surface(fitter, query, frame.stamp_ns)
             fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded)
             live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
+            if self.config.depth_source == 'stereo' and frame.right_intrinsics is not None:
+                # the fit follows a stereo depth's errors (coherent blobs): its residuals
+                # cannot show them
+                error = stereo_depth_error_m(
+                    (x_live + live)[:, 2], frame.camera, frame.right_intrinsics.baseline_m
+                )
+                sigma = np.hypot(sigma, error)
         else:
             live = reference.neighbourhood(
                 direct_deformation(
