@@ -234,3 +234,32 @@ def test_qos_is_overridden_per_topic_the_ros_way(ros_node):
     finally:
         log = stop(tracker)
     assert tracker.returncode == 0 and 'unknown parameter' not in log, log
+
+
+def test_a_bug_in_the_work_is_counted_and_its_traceback_logged_once(ros_context, capfd):
+    """What no input can cause (bad input raises InputError, counted by its cause) is a bug:
+    the node goes on, counts it as internal_error and logs its traceback, once per place."""
+    import time
+
+    from rclpy.parameter import Parameter
+
+    from tadf_ros.nodes.tracker_node import TrackerNode
+
+    node = TrackerNode(
+        context=ros_context,
+        parameter_overrides=[Parameter('grid.rows', value=4), Parameter('grid.cols', value=4)],
+    )
+    try:
+        for stamp in (1, 2, 3):
+            node.worker.put((stamp, {}, time.monotonic()))  # a set without its image
+            time.sleep(0.2)
+        deadline = time.monotonic() + 10
+        while node.drops.counts['internal_error'] < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.drops.counts['internal_error'] == 3
+    finally:
+        node.finish()
+        node.destroy_node()
+    log = capfd.readouterr().err
+    assert log.count('Traceback (most recent call last)') == 1, log
+    assert "KeyError: 'image'" in log and 'skipped.internal_error' in log

@@ -10,6 +10,7 @@ activates itself at start.
 
 from __future__ import annotations
 
+import traceback
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -53,6 +54,7 @@ class StreamNode(LifecycleNode):
         self.output_rate = RateMeter()
         self._reset_requested = False
         self._warned: set[str] = set()
+        self._failures_logged: set[tuple] = set()  # (exception type, where it was raised)
         # parameter -> what applies a new value at run time (others are read-only or read
         # where they are used)
         self.runtime_handlers: dict[str, Callable[[Any], None]] = {}
@@ -278,6 +280,17 @@ class StreamNode(LifecycleNode):
         return requested
 
     def _failed(self, error: Exception) -> None:
+        """A bug in the work or in a report (bad input raises InputError instead): counted as
+        internal_error, and its traceback logged once per place it was raised from."""
+        raised_at = traceback.extract_tb(error.__traceback__)[-1:]
+        place = (type(error).__name__, *[(f.filename, f.lineno) for f in raised_at])
+        if place not in self._failures_logged:
+            self._failures_logged.add(place)
+            self.get_logger().error(
+                'internal error (a bug: please report it with this traceback; the frame is '
+                'skipped and counted as skipped.internal_error, and this traceback is not '
+                'logged again):\n' + ''.join(traceback.format_exception(error)).rstrip()
+            )
         self.drops.drop('internal_error', f'{type(error).__name__}: {error}')
 
     def _publish_status(self, level: int, message: str, values: dict[str, Any]) -> None:
