@@ -184,7 +184,8 @@ def play(bag: Path, options: PlayOptions, stop: threading.Event | None = None) -
     from rclpy.signals import SignalHandlerOptions
 
     use_project_profile()
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    # sys.argv is not ROS arguments: a NAME:=VALUE of it would be taken as a remap
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('tadf_player')
     player = None
     try:

@@ -150,7 +150,8 @@ def record(
     from rclpy.signals import SignalHandlerOptions
 
     use_project_profile()
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    # sys.argv is not ROS arguments: a NAME:=VALUE of it would be taken as a remap
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('tadf_recorder')
     recorder = None
     try:

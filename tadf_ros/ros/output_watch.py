@@ -27,7 +27,7 @@ def count_messages(
     from rclpy.qos import QoSProfile
 
     context = rclpy.context.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)  # sys.argv is not ROS arguments
     node = rclpy.create_node('tadf_output_watch', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
