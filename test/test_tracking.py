@@ -190,14 +190,20 @@ def test_the_field_from_the_key_points_is_the_trackers_field(small_phantom):
     assert hidden > 0
 
 
-def test_key_points_that_are_no_grid_are_refused():
+def test_key_points_of_no_grid_or_of_another_image_size_are_refused():
     reference = grid_points(64, 48, GridSpec(4, 4))
     points = np.zeros(len(reference), KEYPOINT_DTYPE)
     points['u0'], points['v0'] = reference[:, 0], reference[:, 1]
     points['u'], points['v'], points['visibility'] = points['u0'], points['v0'], 1.0
     shuffled = points[np.random.default_rng(0).permutation(len(points))]
     intrinsics = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
-    for bad in (shuffled, points[:5]):
+    elsewhere = points.copy()
+    elsewhere['u0'] = elsewhere['u'] = points['u0'] * 2  # a grid of an image twice as wide
+    for bad, cause in (
+        (shuffled, 'keypoints_layout'),
+        (points[:5], 'keypoints_layout'),
+        (elsewhere, 'size_mismatch'),
+    ):
         messages = {
             'image': array_to_image(
                 np.zeros((48, 64, 3), np.uint8), 'rgb8', stamp_ns=1, frame_id='c'
@@ -207,4 +213,4 @@ def test_key_points_that_are_no_grid_are_refused():
         }
         with pytest.raises(InputError) as error:
             decode(messages)
-        assert error.value.cause == 'keypoints_layout'
+        assert error.value.cause == cause

@@ -47,13 +47,20 @@ def _keypoint_field(message: Any, shape: tuple[int, int]) -> np.ndarray:
     missing = [name for name in ('u0', 'v0', 'u', 'v', 'visibility') if name not in names]
     if missing:
         raise InputError('keypoints_layout', f'keypoints lack the fields {", ".join(missing)}')
+    height, width = shape
+    if len(points) and (points['u0'].max() > width - 1 or points['v0'].max() > height - 1):
+        raise InputError(
+            'size_mismatch',
+            f'the key points reach ({points["u0"].max():.0f}, {points["v0"].max():.0f}), '
+            f'outside the left image of {width} x {height}',
+        )
     try:
         return keypoint_field(
             np.stack([points['u0'], points['v0']], -1),
             np.stack([points['u'], points['v']], -1),
             points['visibility'] > 0.5,
-            shape[1],
-            shape[0],
+            width,
+            height,
         )
     except ValueError as error:
         raise InputError('keypoints_layout', f'keypoints: {error}') from None

@@ -17,6 +17,8 @@ FILLED_CONFIDENCE_SCALE = 0.5
 
 @dataclass(frozen=True)
 class GridReference:
+    """What every result of one reference shares: its interpolation, key points and mask."""
+
     densifier: Densifier
     points: np.ndarray  # (rows * cols, 2) key points in the reference frame (px)
     excluded: np.ndarray  # (H, W) the reference frame's excluded pixels
