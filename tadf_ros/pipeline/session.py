@@ -49,6 +49,9 @@ EstimateSource = Literal['fit', 'direct', 'model']
 Estimator = Literal['fit', 'direct']
 # points checked against the measured reference depth before the model's surface is used
 SURFACE_CHECK_POINTS = 256
+# points (every k-th) on which the model's deformation is compared with the live estimate
+# each frame for the takeover gate
+GATE_CHECK_POINTS = 512
 
 
 @dataclass(frozen=True)
@@ -377,17 +380,23 @@ class DeformationSession:
         if query is None:
             return live, x_live, source, sigma, parts
         x_model = x_live if fitter is not None else self._model_reference(query)
-        model = query.deformation(x_model, frame.stamp_ns, frame.tracks)
-        both = np.isfinite(live).all(axis=1) & np.isfinite(model).all(axis=1)
+        # the gate's agreement from a spread sample of the points: the model's query costs
+        # about 15 us of CPU a point (80 ms for 5120), all of them only while it is trusted
+        sample = slice(None, None, max(1, len(x_model) // GATE_CHECK_POINTS))
+        checked = query.deformation(x_model[sample], frame.stamp_ns, frame.tracks)
+        live_checked, x_checked, x_live_checked = live[sample], x_model[sample], x_live[sample]
+        both = np.isfinite(live_checked).all(axis=1) & np.isfinite(checked).all(axis=1)
         difference_m, off_track_px = float('inf'), None
         if both.any():
-            difference_m = float(np.median(np.linalg.norm(model[both] - live[both], axis=1)))
+            difference_m = float(
+                np.median(np.linalg.norm(checked[both] - live_checked[both], axis=1))
+            )
             # the live estimate's points project onto the tracked pixels
             off_track_px = float(
                 np.nanmedian(
                     np.linalg.norm(
-                        project(x_model[both] + model[both], frame.camera)
-                        - project(x_live[both] + live[both], frame.camera),
+                        project(x_checked[both] + checked[both], frame.camera)
+                        - project(x_live_checked[both] + live_checked[both], frame.camera),
                         axis=1,
                     )
                 )
@@ -403,6 +412,7 @@ class DeformationSession:
             return live, x_live, source, sigma, parts
         if self._deformation_since_ns is None:
             self._deformation_since_ns = frame.stamp_ns
+        model = query.deformation(x_model, frame.stamp_ns, frame.tracks)
         sigma = np.sqrt(sigma**2 + np.sum((model - live) ** 2, axis=1))
         return model, x_model, 'model', sigma, (*parts, 'deformation')
 
