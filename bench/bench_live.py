@@ -30,7 +30,9 @@ from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 FPS = 15.0
 
 
-def _demo(sequence: Path, out: Path, parameters: list[str]) -> dict:
+def demo_summary(sequence: Path, out: Path, parameters: list[str]) -> dict:
+    """`tadf-demo --train-after 0` on ``sequence`` into ``out`` with these deformation node
+    parameters (NAME:=VALUE); its report's summary."""
     command = [
         sys.executable,
         '-m',
@@ -104,8 +106,8 @@ def main() -> None:
             sequence, PhantomConfig(frames=args.frames, width=args.size[0], height=args.size[1])
         )
     runs = {
-        'model': _demo(sequence, out / 'model', args.deformation_param),
-        'direct only': _demo(
+        'model': demo_summary(sequence, out / 'model', args.deformation_param),
+        'direct only': demo_summary(
             sequence, out / 'direct', [*args.deformation_param, 'model.enabled:=false']
         ),
     }

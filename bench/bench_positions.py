@@ -17,39 +17,16 @@ Run: .venv/bin/python bench/bench_positions.py --family SEED [--members 4] [--fi
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from bench_fit import _materialised, _phantom_config, family
+from bench_fit import _materialised, _phantom_config, _rmse_mm, family
+from bench_live import demo_summary
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.data.phantom import reference_positions
-
-
-def _rmse_mm(errors: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(errors**2)) * 1e3) if errors.size else float('nan')
-
-
-def _demo(sequence: Path, out: Path, depth_source: str) -> DeformationExport:
-    command = [
-        sys.executable,
-        '-m',
-        'tadf_ros.cli.demo',
-        '--input',
-        str(sequence),
-        '--out',
-        str(out),
-        '--train-after',
-        '0',
-    ]
-    if depth_source == 'stereo':
-        command += ['--deformation-param', 'depth_source:=stereo']
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-    return DeformationExport.load(out / 'deformation.npz')
 
 
 def score(sequence: Path, export: DeformationExport) -> dict:
@@ -95,7 +72,11 @@ def main() -> None:
     for config, depth_source in family(args.family, args.first + args.members)[args.first :]:
         sequence = _materialised(config, args.cache)
         with tempfile.TemporaryDirectory() as folder:
-            scores = score(sequence, _demo(sequence, Path(folder) / 'demo', depth_source))
+            out = Path(folder) / 'demo'
+            demo_summary(
+                sequence, out, ['depth_source:=stereo'] if depth_source == 'stereo' else []
+            )
+            scores = score(sequence, DeformationExport.load(out / 'deformation.npz'))
         depth = 'stereo' if depth_source == 'stereo' else 'whole mm'
         if depth_source != 'stereo' and config.depth_noise_m > 0:
             depth += f', {config.depth_noise_m * 1e3:.1f} mm noise'
