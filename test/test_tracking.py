@@ -197,11 +197,15 @@ def test_key_points_of_no_grid_or_of_another_image_size_are_refused():
     points['u'], points['v'], points['visibility'] = points['u0'], points['v0'], 1.0
     shuffled = points[np.random.default_rng(0).permutation(len(points))]
     intrinsics = CameraIntrinsics.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+    uneven = points.copy()
+    uneven['u0'][reference[:, 0] == reference[:, 0].max()] += 3.0  # the last column moved out
+    uneven['u'] = uneven['u0']
     elsewhere = points.copy()
     elsewhere['u0'] = elsewhere['u'] = points['u0'] * 2  # a grid of an image twice as wide
     for bad, cause in (
         (shuffled, 'keypoints_layout'),
         (points[:5], 'keypoints_layout'),
+        (uneven, 'keypoints_layout'),
         (elsewhere, 'size_mismatch'),
     ):
         messages = {

@@ -91,22 +91,26 @@ def keypoint_field(
         raise ValueError(f'{count} key points are no grid')
     cols = int(np.argmax(reference_points[:, 1] != reference_points[0, 1])) or count
     rows = count // cols
-    grid = reference_points.reshape(rows, cols, 2) if rows * cols == count else None
+    if rows < 2 or cols < 2 or rows * cols != count:
+        raise ValueError(f'{count} key points are no row-major uniform grid')
+    grid = reference_points.reshape(rows, cols, 2)
+    u_axis, v_axis = grid[0, :, 0].astype(np.float64), grid[:, 0, 1].astype(np.float64)
     if (
-        grid is None
-        or rows < 2
-        or cols < 2
-        or not (grid[:, :, 0] == grid[:1, :, 0]).all()
+        not (grid[:, :, 0] == grid[:1, :, 0]).all()
         or not (grid[:, :, 1] == grid[:, :1, 1]).all()
-        or not (np.diff(grid[0, :, 0]) > 0).all()
-        or not (np.diff(grid[:, 0, 1]) > 0).all()
+        or not _uniform(u_axis)
+        or not _uniform(v_axis)
     ):
         raise ValueError(f'{count} key points are no row-major uniform grid')
-    densifier = Densifier(
-        grid[0, :, 0].astype(np.float64), grid[:, 0, 1].astype(np.float64), width, height
-    )
+    densifier = Densifier(u_axis, v_axis, width, height)
     displacement = (np.asarray(points, np.float32) - reference_points).reshape(rows, cols, 2)
     return visible_field(densifier, displacement, np.asarray(visible, bool).reshape(rows, cols))
+
+
+def _uniform(axis: np.ndarray) -> bool:
+    """Rising with one spacing (to float32 rounding): what Densifier's interpolation assumes."""
+    steps = np.diff(axis)
+    return bool((steps > 0).all() and np.allclose(steps, steps.mean(), rtol=0, atol=1e-3))
 
 
 def fill_invisible(
