@@ -30,12 +30,16 @@ class TrackingResult:
     the grid displacement with invisible points filled."""
 
     frame_index: int
-    reference_points: np.ndarray  # (N, 2) u0, v0
     points: np.ndarray  # (N, 2) u, v (filled where invisible)
     visible: np.ndarray  # (N,) bool
     confidence: np.ndarray  # (N,) float32
     grid_displacement: np.ndarray  # (rows, cols, 2)
     reference: GridReference
+
+    @property
+    def reference_points(self) -> np.ndarray:
+        """(N, 2) u0, v0: the key points in the reference frame."""
+        return self.reference.points
 
     @property
     def visible_fraction(self) -> float:
@@ -136,7 +140,6 @@ class GridTracker:
         points = reference.points + filled.reshape(-1, 2).astype(np.float32)
         return TrackingResult(
             frame_index=frame_index,
-            reference_points=reference.points.copy(),
             points=points,
             visible=state.visible.copy(),
             confidence=confidence,
