@@ -12,6 +12,7 @@ them (the tracker's dense fields, default parameters), from a third of the seque
   and the reference points as measured and as fused by the last frame.
 
 Run: .venv/bin/python bench/bench_fit.py PHANTOM_DIR [PHANTOM_DIR ...] [--fit FIELD=VALUE ...]
+  [--lk FIELD=VALUE ...]
   or .venv/bin/python bench/bench_fit.py --family SEED [--members 8] [--cache DIR]
 The family: phantoms whose parameters are drawn from wide ranges with the family's seed (pull
 radius 2-10 mm, pull 2-8 mm, the tool from each side and corner, depth in whole mm with or
@@ -41,7 +42,7 @@ from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import stereo_depth_error_m
-from tadf_ros.tracking import GridSpec
+from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 
 MOVED_M = 0.002
 NEAR_TOOL_PX = 20
@@ -104,9 +105,14 @@ def _reacquired(data: SequenceData, grid: GridSpec) -> tuple[int, int]:
     return events, found
 
 
-def score(root: Path, depth_source: str = 'files', fit_config: FitConfig | None = None) -> dict:
+def score(
+    root: Path,
+    depth_source: str = 'files',
+    fit_config: FitConfig | None = None,
+    tracker_config: LucasKanadeConfig | None = None,
+) -> dict:
     grid = GridSpec()
-    data = SequenceData.load(root, grid, depth_source=depth_source)
+    data = SequenceData.load(root, grid, depth_source=depth_source, tracker_config=tracker_config)
     frames, intrinsics = data.frames, data.sequence.intrinsics
     width, height = data.sequence.width, data.sequence.height
     uv = regular_query_grid(width, height, 8)
@@ -266,9 +272,11 @@ def _print(scores: dict) -> None:
         )
 
 
-def _family_member(job: tuple[PhantomConfig, str, Path, FitConfig]) -> dict:
-    config, depth_source, cache, fit_config = job
-    scores = score(_materialised(config, cache), depth_source, fit_config)
+def _family_member(
+    job: tuple[PhantomConfig, str, Path, FitConfig, LucasKanadeConfig],
+) -> dict:
+    config, depth_source, cache, fit_config, tracker_config = job
+    scores = score(_materialised(config, cache), depth_source, fit_config, tracker_config)
     scores['config'] = (
         f'pull {config.pull_m * 1e3:.1f} mm radius {config.pull_radius_m * 1e3:.1f} mm, tool '
         f'{config.tool_entry} r {config.tool_radius_m * 1e3:.1f} mm, noise '
@@ -320,6 +328,16 @@ def _summary(all_scores: list[dict]) -> None:
         )
 
 
+def _changed(config_type: type, items: list[str]):
+    """The dataclass ``config_type`` with the FIELD=VALUE changes of ``items``."""
+    fields = {field.name: field.type for field in dataclasses.fields(config_type)}
+    changes = {}
+    for item in items:
+        name, _, value = item.partition('=')
+        changes[name] = int(value) if fields[name] in (int, 'int') else float(value)
+    return config_type(**changes)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('sequences', type=Path, nargs='*')
@@ -332,18 +350,21 @@ def main() -> None:
     parser.add_argument(
         '--fit', nargs='+', default=[], metavar='FIELD=VALUE', help='FitConfig fields to change'
     )
+    parser.add_argument(
+        '--lk',
+        nargs='+',
+        default=[],
+        metavar='FIELD=VALUE',
+        help='LucasKanadeConfig fields to change',
+    )
     args = parser.parse_args()
-    fields = {field.name: field.type for field in dataclasses.fields(FitConfig)}
-    changes = {}
-    for item in args.fit:
-        name, _, value = item.partition('=')
-        changes[name] = int(value) if fields[name] in (int, 'int') else float(value)
-    fit_config = FitConfig(**changes)
+    fit_config = _changed(FitConfig, args.fit)
+    tracker_config = _changed(LucasKanadeConfig, args.lk)
     for root in args.sequences:
-        _print(score(root, fit_config=fit_config))
+        _print(score(root, fit_config=fit_config, tracker_config=tracker_config))
     if args.family is not None:
         jobs = [
-            (config, depth, args.cache, fit_config)
+            (config, depth, args.cache, fit_config, tracker_config)
             for config, depth in family(args.family, args.members)
         ]
         with Pool(args.jobs) as pool:

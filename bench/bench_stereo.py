@@ -18,6 +18,9 @@ from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
 
 SCARED_CONFIGS = [
+    StereoConfig(64, 5, 10, refine_radius_px=0),
+    StereoConfig(64, 5, 10, refine_radius_px=3),
+    StereoConfig(64, 5, 10, refine_radius_px=11),
     StereoConfig(32, 5, 10),
     StereoConfig(64, 5, 10),
     StereoConfig(128, 5, 10),
@@ -40,8 +43,8 @@ def scared(folder: Path) -> None:
     print(
         f'\nSCARED {folder.name} ({left.shape[1]} x {left.shape[0]}, {scored.sum()} '
         'non-occluded ground-truth pixels)\n\n'
-        '| disparities | block | uniqueness | valid share | EPE (px) | > 1 px | > 3 px | ms |\n'
-        '|---|---|---|---|---|---|---|---|'
+        '| disparities | block | uniqueness | refinement radius | valid share | EPE (px) | median '
+        '(px) | > 1 px | > 3 px | ms |\n|---|---|---|---|---|---|---|---|---|---|'
     )
     for config in SCARED_CONFIGS:
         start = time.perf_counter()
@@ -51,7 +54,8 @@ def scared(folder: Path) -> None:
         error = np.abs(disparity[scored] - truth[scored])[found]
         print(
             f'| {config.num_disparities} | {config.block_size} | {config.uniqueness_ratio} | '
-            f'{found.mean():.3f} | {error.mean():.3f} | {(error > 1).mean():.3f} | '
+            f'{config.refine_radius_px} | {found.mean():.3f} | {error.mean():.3f} | '
+            f'{np.median(error):.3f} | {(error > 1).mean():.3f} | '
             f'{(error > 3).mean():.3f} | {elapsed:.0f} |'
         )
     print(

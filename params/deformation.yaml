@@ -22,6 +22,7 @@
     depth_source: topic
     stereo.num_disparities: 64
     stereo.block_size: 5
+    stereo.refine_radius_px: 7
     depth.fill_holes_px: 8.0
     camera_pose.enabled: false
     model.enabled: true

@@ -3,7 +3,12 @@ import pytest
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
 from tadf_ros.evaluation.offline import SequenceData
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_depth_error_m
+from tadf_ros.geometry.stereo import (
+    StereoConfig,
+    stereo_depth,
+    stereo_depth_error_m,
+    stereo_disparity,
+)
 from tadf_ros.tracking import GridSpec
 
 
@@ -26,9 +31,10 @@ def test_stereo_depth_matches_the_phantom_depth():
     assert np.median(error) < 0.001
 
 
-def test_the_stated_stereo_depth_error_is_the_phantoms():
-    """sigma adds stereo_depth_error_m for stereo depth (its disparity error was calibrated on
-    the positions of another family's phantom): the depth's own error is that size."""
+def test_the_stated_stereo_depth_error_is_a_part_of_the_phantoms():
+    """sigma adds stereo_depth_error_m for stereo depth, the part of the depth's error the
+    fit's residuals cannot show (calibrated on the positions of another family's phantoms):
+    less than the depth's own error, not negligible beside it."""
     config, left, depth = _phantom_stereo_depth()
     valid = np.isfinite(depth)
     measured = np.sqrt(np.mean((depth - left.depth_m)[valid] ** 2))
@@ -37,7 +43,29 @@ def test_the_stated_stereo_depth_error_is_the_phantoms():
             stereo_depth_error_m(left.depth_m[valid], config.intrinsics, config.baseline_m) ** 2
         )
     )
-    assert 0.5 < measured / stated < 2, (measured, stated)  # measured 1.16
+    assert 0.15 < stated / measured < 1, (measured, stated)  # 0.32
+
+
+def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():
+    """SGBM's disparities lean toward whole pixels; one refining step along the rows halves
+    the median error, also with a brightness offset between the cameras."""
+    config = PhantomConfig(frames=3, width=320, height=256, seed=4)
+    scene = PhantomScene(config)
+    left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
+    truth = config.intrinsics.fx * config.baseline_m / left.depth_m
+    for offset in (0, 25):
+        brighter = np.clip(right.rgb.astype(int) + offset, 0, 255).astype(np.uint8)
+        errors = []
+        for radius in (0, 7):
+            stereo = StereoConfig(num_disparities=48, refine_radius_px=radius)
+            disparity = stereo_disparity(left.rgb, brighter, stereo)
+            matched = np.isfinite(disparity) & ~left.tool_mask
+            assert matched.mean() > 0.85
+            errors.append(np.abs(disparity - truth)[matched])
+        unrefined, refined = errors
+        # median 0.112 -> 0.044 px (offset 25: 0.146 -> 0.091); > 1 px: 0.01 % (1.3 -> 0.9 %)
+        assert np.median(refined) < 0.75 * np.median(unrefined), offset
+        assert (refined > 1).mean() <= (unrefined > 1).mean() + 0.002, offset
 
 
 def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():

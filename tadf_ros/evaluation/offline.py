@@ -35,7 +35,7 @@ from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
-from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
+from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
@@ -108,6 +108,7 @@ class SequenceData:
         depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX,
         depth_source: str = 'files',
         stereo: StereoConfig | None = None,
+        tracker_config: LucasKanadeConfig | None = None,
     ) -> SequenceData:
         """The sequence tracked; instruments are found by colour where ``instrument_detection``
         (one of DETECTION_MODES) says so, and depth holes are filled up to
@@ -146,7 +147,7 @@ class SequenceData:
             frames[index] = replace(frame, depth_m=used.filled_depth(measured[-1], frame.tool_mask))
 
         def backend() -> LucasKanadeTracker:
-            return LucasKanadeTracker(grid_shape=(grid.rows, grid.cols))
+            return LucasKanadeTracker(tracker_config, grid_shape=(grid.rows, grid.cols))
 
         tracker = GridTracker(grid, backend())
         results = [tracker.process(f.rgb, f.tool_mask) for f in frames]

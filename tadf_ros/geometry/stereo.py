@@ -1,4 +1,5 @@
-"""Depth from a rectified stereo pair by OpenCV semi-global matching."""
+"""Depth from a rectified stereo pair by OpenCV semi-global matching, refined to sub-pixel
+disparities by one Lucas-Kanade step along the rows."""
 
 from __future__ import annotations
 
@@ -10,15 +11,21 @@ import numpy as np
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError, InputError
 
-# the expected error of a matched disparity (px), what a stereo depth's error follows:
-# calibrated in sigma on `bench/bench_fit.py --family 1`'s stereo phantom (docs/RESULTS.md)
-DISPARITY_ERROR_PX = 0.12
+# the part of a matched disparity's error (px) that sigma adds for stereo depth: the fit
+# follows a stereo depth's coherent errors, so its residuals cannot show them (the refined
+# disparities' own error is larger, 0.09 px RMS on the phantom of test/test_stereo.py; the
+# rest reaches sigma through the residuals); calibrated in sigma on `bench/bench_fit.py
+# --family 8`'s stereo phantoms (docs/RESULTS.md)
+DISPARITY_ERROR_PX = 0.03
+# a refinement step longer than this (px) is outside the linearisation: the pixel keeps
+# SGBM's disparity
+REFINE_MAX_STEP_PX = 0.5
 
 
 def stereo_depth_error_m(
     depth_m: np.ndarray, left: CameraIntrinsics, baseline_m: float
 ) -> np.ndarray:
-    """The expected error (m) of stereo depths ``depth_m``: z² dd / (fx b) for a disparity
+    """The error (m) sigma adds for stereo depths ``depth_m``: z² dd / (fx b) for a disparity
     error dd of DISPARITY_ERROR_PX."""
     return DISPARITY_ERROR_PX * np.square(depth_m) / (left.fx * baseline_m)
 
@@ -28,6 +35,7 @@ class StereoConfig:
     num_disparities: int = 64  # multiple of 16
     block_size: int = 5
     uniqueness_ratio: int = 10
+    refine_radius_px: int = 7  # 0: SGBM's disparities as they are
 
     def __post_init__(self) -> None:
         if self.num_disparities <= 0 or self.num_disparities % 16:
@@ -36,6 +44,8 @@ class StereoConfig:
             )
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise ConfigError(f'block_size must be odd, got {self.block_size}')
+        if self.refine_radius_px < 0:
+            raise ConfigError(f'refine_radius_px must be >= 0, got {self.refine_radius_px}')
 
 
 def stereo_depth(
@@ -72,7 +82,8 @@ def stereo_disparity(
     sees every left pixel whose disparity is smaller than its column. Both images are padded
     on the left by that many columns, so those pixels are matched too; a match that falls in
     the padding, or left of the frame's smallest disparities (its 5th percentile: what the
-    right camera cannot see), is refused."""
+    right camera cannot see), is refused. The matches are then refined (``refine_disparity``)
+    within ``refine_radius_px``."""
     config = config or StereoConfig()
     channels, pad = 3, config.num_disparities
     matcher = cv2.StereoSGBM_create(
@@ -94,7 +105,58 @@ def stereo_disparity(
     disparity = matcher.compute(left, right)[:, pad:].astype(np.float32) / 16.0
     column = np.arange(disparity.shape[1], dtype=np.float32)
     disparity = np.where((disparity > 0.5) & (disparity <= column), disparity, np.nan)
+    if config.refine_radius_px > 0:
+        disparity = refine_disparity(left_rgb, right_rgb, disparity, config.refine_radius_px)
     found = np.isfinite(disparity)
     if found.any():
         disparity[:, : int(np.percentile(disparity[found], 5))] = np.nan
     return disparity.astype(np.float32)
+
+
+def _zero_mean(image: np.ndarray, window: tuple[int, int]) -> np.ndarray:
+    """``image`` less its mean over ``window`` (a brightness offset between the cameras
+    cancels)."""
+    return image - cv2.boxFilter(image, -1, window)
+
+
+def refine_disparity(
+    left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
+) -> np.ndarray:
+    """``disparity`` (H, W, NaN unmatched) moved by one Gauss-Newton step of the zero-mean
+    difference between the left image and the right image shifted by it, summed over a
+    (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its parabola fit of
+    the matching cost), which this step undoes. Pixels without texture, or whose step
+    exceeds REFINE_MAX_STEP_PX, keep their disparity."""
+    left, right = (
+        cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        if image.ndim == 3
+        else image.astype(np.float32)
+        for image in (left_rgb, right_rgb)
+    )
+    height, width = left.shape
+    window = (2 * radius_px + 1, 2 * radius_px + 1)
+    matched = np.isfinite(disparity)
+    shift = np.where(matched, disparity, 0.0).astype(np.float32)
+    columns = np.arange(width, dtype=np.float32)[None, :] - shift
+    rows = np.broadcast_to(np.arange(height, dtype=np.float32)[:, None], (height, width))
+    gradient = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    # the right image at x - d, and its gradient there
+    shifted, shifted_gradient = (
+        cv2.remap(
+            image,
+            columns,
+            np.ascontiguousarray(rows),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        for image in (right, gradient)
+    )
+    residual = _zero_mean(left, window) - _zero_mean(shifted, window)
+    slope = _zero_mean(shifted_gradient, window)
+    # L(x) = R(x - d - s) ~ R(x - d) - R'(x - d) s: the least-squares s over the window
+    numerator = cv2.boxFilter(slope * residual, -1, window, normalize=False)
+    denominator = cv2.boxFilter(slope * slope, -1, window, normalize=False)
+    textured = denominator > 1e-3
+    step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
+    step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
+    return np.where(matched, disparity + step, np.nan).astype(np.float32)

@@ -189,6 +189,14 @@ PARAMETERS = [
     ),
     filling('stereo.block_size', 'stereo.block_size', 'SGBM block size (odd)', 1, 31),
     filling(
+        'stereo.refine_radius_px',
+        'stereo.refine_radius_px',
+        "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
+        'Lucas-Kanade step along the rows (px; 0: not refined)',
+        0,
+        31,
+    ),
+    filling(
         'depth.fill_holes_px',
         'depth_fill_holes_px',
         'holes in the depth (highlights, '
