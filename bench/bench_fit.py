@@ -196,6 +196,7 @@ def score(
         for name, position in published.items():
             error = np.linalg.norm(position - (reference[None] + truth), axis=-1)
             scores[name]['positions_rmse_mm'] = _rmse_mm(error[np.isfinite(error) & tissue])
+            scores[name]['positions_both_rmse_mm'] = _rmse_mm(error[both & np.isfinite(error)])
         # on the points the reference frame measured (the others start on a fitted surface)
         measured = np.isfinite(x_ref).all(-1) & np.isfinite(truth).all(-1).all(0)
         for name, start_of in (('reference', x_ref), ('canonical', canonical[-1])):
@@ -254,7 +255,10 @@ def _print(scores: dict) -> None:
         )
     if 'canonical_rmse_mm' in scores:
         print(
-            f'positions (x y z) RMSE: direct {scores["direct"]["positions_rmse_mm"]:.3f}, fit '
+            'positions (x y z) RMSE on the points both estimate: direct '
+            f'{scores["direct"]["positions_both_rmse_mm"]:.3f}, fit '
+            f'{scores["fit"]["positions_both_rmse_mm"]:.3f} mm; on all each estimates: direct '
+            f'{scores["direct"]["positions_rmse_mm"]:.3f}, fit '
             f'{scores["fit"]["positions_rmse_mm"]:.3f} mm; reference points off the surface: '
             f'{scores["reference_rmse_mm"]:.3f} mm as measured, {scores["canonical_rmse_mm"]:.3f}'
             ' mm fused at the last frame'
@@ -308,12 +312,13 @@ def _summary(all_scores: list[dict]) -> None:
             '  mesh depth RMSE (mm), built / on the fused surface: '
             + ' '.join(f'{s["mesh_rmse_mm"][0]:.3f}/{s["mesh_rmse_mm"][1]:.3f}' for s in all_scores)
         )
-        print(
-            '  positions_rmse_mm: fit '
-            + ' '.join(f'{s["fit"]["positions_rmse_mm"]:.3f}' for s in all_scores)
-            + '; direct '
-            + ' '.join(f'{s["direct"]["positions_rmse_mm"]:.3f}' for s in all_scores)
-        )
+        for key in ('positions_both_rmse_mm', 'positions_rmse_mm'):
+            print(
+                f'  {key}: fit '
+                + ' '.join(f'{s["fit"][key]:.3f}' for s in all_scores)
+                + '; direct '
+                + ' '.join(f'{s["direct"][key]:.3f}' for s in all_scores)
+            )
     ratios = np.array([s['sigma_ratios'] for s in all_scores])
     print(
         f'  sigma tenths within 0.67-1.5: {int(((ratios >= 0.67) & (ratios <= 1.5)).sum())} of '

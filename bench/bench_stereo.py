@@ -17,18 +17,20 @@ from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
 from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
 
+# the SCARED frame has no calibration: its disparity ranges are given in pixels (24-31 px
+# there), with the matcher's other settings
 SCARED_CONFIGS = [
-    StereoConfig(64, 5, 10, refine_radius_px=0),
-    StereoConfig(64, 5, 10, refine_radius_px=3),
-    StereoConfig(64, 5, 10, refine_radius_px=11),
-    StereoConfig(32, 5, 10),
-    StereoConfig(64, 5, 10),
-    StereoConfig(128, 5, 10),
-    StereoConfig(64, 7, 10),
-    StereoConfig(64, 9, 10),
-    StereoConfig(64, 5, 5),
-    StereoConfig(64, 9, 5),
-    StereoConfig(64, 11, 5),
+    (64, StereoConfig(block_size=5, uniqueness_ratio=10, refine_radius_px=0)),
+    (64, StereoConfig(block_size=5, uniqueness_ratio=10, refine_radius_px=3)),
+    (64, StereoConfig(block_size=5, uniqueness_ratio=10, refine_radius_px=11)),
+    (32, StereoConfig(block_size=5, uniqueness_ratio=10)),
+    (64, StereoConfig(block_size=5, uniqueness_ratio=10)),
+    (128, StereoConfig(block_size=5, uniqueness_ratio=10)),
+    (64, StereoConfig(block_size=7, uniqueness_ratio=10)),
+    (64, StereoConfig(block_size=9, uniqueness_ratio=10)),
+    (64, StereoConfig(block_size=5, uniqueness_ratio=5)),
+    (64, StereoConfig(block_size=9, uniqueness_ratio=5)),
+    (64, StereoConfig(block_size=11, uniqueness_ratio=5)),
 ]
 
 
@@ -46,14 +48,14 @@ def scared(folder: Path) -> None:
         '| disparities | block | uniqueness | refinement radius | valid share | EPE (px) | median '
         '(px) | > 1 px | > 3 px | ms |\n|---|---|---|---|---|---|---|---|---|---|'
     )
-    for config in SCARED_CONFIGS:
+    for disparities, config in SCARED_CONFIGS:
         start = time.perf_counter()
-        disparity = stereo_disparity(left, right, config)
+        disparity = stereo_disparity(left, right, disparities, config)
         elapsed = 1000 * (time.perf_counter() - start)
         found = np.isfinite(disparity[scored])
         error = np.abs(disparity[scored] - truth[scored])[found]
         print(
-            f'| {config.num_disparities} | {config.block_size} | {config.uniqueness_ratio} | '
+            f'| {disparities} | {config.block_size} | {config.uniqueness_ratio} | '
             f'{config.refine_radius_px} | {found.mean():.3f} | {error.mean():.3f} | '
             f'{np.median(error):.3f} | {(error > 1).mean():.3f} | '
             f'{(error > 3).mean():.3f} | {elapsed:.0f} |'
@@ -70,7 +72,7 @@ def depth_radius(
 ) -> None:
     """The robust local mean that `direct.depth_radius_px` takes of the depth, here of the
     disparity (locally the same within its 5 % band), against the ground truth."""
-    disparity = stereo_disparity(left, right, StereoConfig())
+    disparity = stereo_disparity(left, right, 64)
     rows, columns = np.nonzero(scored & np.isfinite(disparity))
     chosen = np.random.default_rng(0).choice(len(rows), min(samples, len(rows)), replace=False)
     rows, columns = rows[chosen], columns[chosen]

@@ -20,7 +20,7 @@
     mesh.sdf_resolution: 64
     mesh.refresh_iterations: 500
     depth_source: topic
-    stereo.num_disparities: 64
+    stereo.min_depth_m: 0.03
     stereo.block_size: 5
     stereo.refine_radius_px: 7
     depth.fill_holes_px: 8.0

@@ -57,8 +57,6 @@ def _other_value(spec):
         return next(choice for choice in spec.choices if choice != spec.default)
     if isinstance(spec.default, bool):
         return not spec.default
-    if spec.name == 'stereo.num_disparities':
-        return spec.default + 16  # a multiple of 16
     if spec.name == 'stereo.block_size':
         return spec.default + 2  # odd
     return spec.maximum if spec.maximum != spec.default else spec.minimum

@@ -126,12 +126,12 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
         small_phantom,
         '--depth-source',
         'stereo',
-        '--stereo-disparities',
-        '50',
+        '--stereo-min-depth',
+        '0',
         '--out',
         tmp_path / 'o',
     )
-    assert result.returncode != 0 and 'multiple of 16' in result.stderr
+    assert result.returncode != 0 and 'min_depth_m must be positive' in result.stderr
 
 
 @pytest.mark.slow

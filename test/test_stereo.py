@@ -17,9 +17,7 @@ def _phantom_stereo_depth():
     config = PhantomConfig(frames=3, width=320, height=256, seed=4)
     scene = PhantomScene(config)
     left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
-    depth = stereo_depth(
-        left.rgb, right.rgb, config.intrinsics, config.baseline_m, StereoConfig(num_disparities=48)
-    )
+    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m)
     return config, left, depth
 
 
@@ -57,8 +55,8 @@ def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():
         brighter = np.clip(right.rgb.astype(int) + offset, 0, 255).astype(np.uint8)
         errors = []
         for radius in (0, 7):
-            stereo = StereoConfig(num_disparities=48, refine_radius_px=radius)
-            disparity = stereo_disparity(left.rgb, brighter, stereo)
+            stereo = StereoConfig(refine_radius_px=radius)
+            disparity = stereo_disparity(left.rgb, brighter, 48, stereo)
             matched = np.isfinite(disparity) & ~left.tool_mask
             assert matched.mean() > 0.85
             errors.append(np.abs(disparity - truth)[matched])
@@ -85,7 +83,36 @@ def test_stereo_needs_a_baseline_and_matching_sizes():
     with pytest.raises(ValueError, match='right image'):
         stereo_depth(image, image[:16], intrinsics, 0.005)
     with pytest.raises(ValueError, match='multiple of 16'):
-        StereoConfig(num_disparities=20)
+        stereo_disparity(image, image, 20)
+    with pytest.raises(ValueError, match='min_depth_m'):
+        StereoConfig(min_depth_m=0.0)
+    with pytest.raises(ValueError, match='raise stereo.min_depth_m'):
+        stereo_depth(image, image, intrinsics, 0.005, StereoConfig(min_depth_m=0.0001))
+
+
+def test_the_disparity_range_follows_the_camera_and_the_nearest_tissue():
+    """A real stereo endoscope sees tissue at 40-50 mm 70-90 px apart (the Hamlyn clip): the
+    range comes from fx x baseline over stereo.min_depth_m, so the default matches it; a
+    range it exceeds (64 disparities, the default before) matches the wrong texture."""
+    config = PhantomConfig(
+        frames=3, width=320, height=256, seed=5, distance_m=0.04, baseline_m=0.01
+    )
+    scene = PhantomScene(config)
+    left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
+    tissue = ~left.tool_mask
+    assert (config.intrinsics.fx * config.baseline_m / left.depth_m)[tissue].max() > 80
+    errors = {}
+    for nearest in (StereoConfig.min_depth_m, 0.045):
+        stereo = StereoConfig(min_depth_m=nearest)
+        depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m, stereo)
+        matched = np.isfinite(depth) & tissue
+        errors[stereo.num_disparities(config.intrinsics, config.baseline_m)] = (
+            matched.mean(),
+            np.median(np.abs(depth - left.depth_m)[matched]),
+        )
+    assert set(errors) == {96, 64}
+    assert errors[96][0] > 0.6 and errors[96][1] < 0.0005  # 0.74, 0.04 mm
+    assert errors[64][1] > 0.01  # 133 mm
 
 
 def test_offline_evaluation_can_take_its_depth_from_stereo(small_phantom):

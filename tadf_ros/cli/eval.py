@@ -137,15 +137,13 @@ def build_parser() -> argparse.ArgumentParser:
         "node's depth_source: stereo (default files)",
     )
     parser.add_argument(
-        '--stereo-disparities',
-        type=int,
-        default=StereoConfig.num_disparities,
-        metavar='N',
-        help='disparity range of the stereo matcher, for '
-        '--depth-source stereo and for the score against the depth source not '
-        'used (a multiple of 16; default '
-        f"{StereoConfig.num_disparities}, the node's stereo.num_disparities; "
-        'the Hamlyn clip needs 128)',
+        '--stereo-min-depth',
+        type=float,
+        default=StereoConfig.min_depth_m,
+        metavar='M',
+        help='the nearest tissue the stereo matcher must find (m), for --depth-source stereo '
+        'and for the score against the depth source not used: its disparity sets the '
+        f"matcher's range (default {StereoConfig.min_depth_m}, the node's stereo.min_depth_m)",
     )
     parser.add_argument(
         '--fill-without-depth',
@@ -185,9 +183,9 @@ def _main(argv: list[str] | None = None) -> int:
             f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got {args.depth_radius}'
         )
     try:
-        stereo = StereoConfig(num_disparities=args.stereo_disparities)
+        stereo = StereoConfig(min_depth_m=args.stereo_min_depth)
     except ConfigError as error:
-        raise CommandError(f'--stereo-disparities: {error}') from None
+        raise CommandError(f'--stereo-min-depth: {error}') from None
     data = SequenceData.load(
         args.data_dir,
         GridSpec(),

@@ -20,6 +20,8 @@ DISPARITY_ERROR_PX = 0.03
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
+# SGBM's widest disparity range here (its cost and memory grow with it)
+MAX_DISPARITIES = 512
 
 
 def stereo_depth_error_m(
@@ -32,20 +34,33 @@ def stereo_depth_error_m(
 
 @dataclass(frozen=True)
 class StereoConfig:
-    num_disparities: int = 64  # multiple of 16
+    #: the nearest tissue the matcher must find (m): its disparity, fx x baseline over this
+    #: depth, sets SGBM's range (a nearer surface is matched at a wrong disparity)
+    min_depth_m: float = 0.03
     block_size: int = 5
     uniqueness_ratio: int = 10
     refine_radius_px: int = 7  # 0: SGBM's disparities as they are
 
     def __post_init__(self) -> None:
-        if self.num_disparities <= 0 or self.num_disparities % 16:
-            raise ConfigError(
-                f'num_disparities must be a positive multiple of 16, got {self.num_disparities}'
-            )
+        if not self.min_depth_m > 0:
+            raise ConfigError(f'min_depth_m must be positive, got {self.min_depth_m}')
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise ConfigError(f'block_size must be odd, got {self.block_size}')
         if self.refine_radius_px < 0:
             raise ConfigError(f'refine_radius_px must be >= 0, got {self.refine_radius_px}')
+
+    def num_disparities(self, left: CameraIntrinsics, baseline_m: float) -> int:
+        """SGBM's disparity range for this camera pair: up to the disparity of min_depth_m,
+        rounded up to a multiple of 16."""
+        largest = left.fx * baseline_m / self.min_depth_m
+        disparities = 16 * max(1, int(np.ceil(largest / 16)))
+        if disparities > MAX_DISPARITIES:
+            raise ConfigError(
+                f'tissue at {self.min_depth_m} m is {largest:.0f} px of disparity away with '
+                f'fx {left.fx:g} px and a {baseline_m} m baseline (at most {MAX_DISPARITIES}): '
+                'raise stereo.min_depth_m'
+            )
+        return disparities
 
 
 def stereo_depth(
@@ -66,7 +81,10 @@ def stereo_depth(
         raise InputError(
             'size_mismatch', f'left image is {left_rgb.shape}, right image {right_rgb.shape}'
         )
-    disparity = stereo_disparity(left_rgb, right_rgb, config)
+    config = config or StereoConfig()
+    disparity = stereo_disparity(
+        left_rgb, right_rgb, config.num_disparities(left, baseline_m), config
+    )
     depth = np.full(disparity.shape, np.nan, np.float32)
     valid = np.isfinite(disparity)
     depth[valid] = left.fx * baseline_m / disparity[valid]
@@ -74,9 +92,13 @@ def stereo_depth(
 
 
 def stereo_disparity(
-    left_rgb: np.ndarray, right_rgb: np.ndarray, config: StereoConfig | None = None
+    left_rgb: np.ndarray,
+    right_rgb: np.ndarray,
+    num_disparities: int,
+    config: StereoConfig | None = None,
 ) -> np.ndarray:
-    """Disparity (H, W) float32 pixels of the left view, NaN where matching failed.
+    """Disparity (H, W) float32 pixels of the left view in 0..``num_disparities`` (a multiple
+    of 16), NaN where matching failed.
 
     SGBM leaves the first ``num_disparities`` columns unmatched, although the right camera
     sees every left pixel whose disparity is smaller than its column. Both images are padded
@@ -84,11 +106,15 @@ def stereo_disparity(
     the padding, or left of the frame's smallest disparities (its 5th percentile: what the
     right camera cannot see), is refused. The matches are then refined (``refine_disparity``)
     within ``refine_radius_px``."""
+    if num_disparities <= 0 or num_disparities % 16:
+        raise ConfigError(
+            f'num_disparities must be a positive multiple of 16, got {num_disparities}'
+        )
     config = config or StereoConfig()
-    channels, pad = 3, config.num_disparities
+    channels, pad = 3, num_disparities
     matcher = cv2.StereoSGBM_create(
         minDisparity=0,
-        numDisparities=config.num_disparities,
+        numDisparities=num_disparities,
         blockSize=config.block_size,
         P1=8 * channels * config.block_size**2,
         P2=32 * channels * config.block_size**2,

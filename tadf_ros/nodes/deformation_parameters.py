@@ -181,11 +181,12 @@ PARAMETERS = [
         choices=('topic', 'stereo'),
     ),
     filling(
-        'stereo.num_disparities',
-        'stereo.num_disparities',
-        'SGBM disparity range (multiple of 16)',
-        16,
-        512,
+        'stereo.min_depth_m',
+        'stereo.min_depth_m',
+        'the nearest tissue the stereo matcher must find; its disparity '
+        '(fx x baseline / depth) sets the SGBM disparity range (m)',
+        0.005,
+        1.0,
     ),
     filling('stereo.block_size', 'stereo.block_size', 'SGBM block size (odd)', 1, 31),
     filling(
