@@ -12,6 +12,7 @@ BASE = {
     'tadf_ros.camera',
     'tadf_ros.torch_device',
     'tadf_ros.resources',
+    'tadf_ros.allocator',
 }
 # layer -> the layers it may import (besides BASE and itself)
 ALLOWED = {

@@ -7,10 +7,12 @@ import argparse
 import sys
 from collections.abc import Callable
 
+from tadf_ros.allocator import keep_freed_memory
 from tadf_ros.errors import ConfigError, TadfError
 
 
 def run_command(main: Callable[[], int | None]) -> int:
+    keep_freed_memory()
     try:
         return int(main() or 0)
     except TadfError as error:

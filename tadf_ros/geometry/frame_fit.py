@@ -196,7 +196,7 @@ class BandedNormal:
     """The normal equations of the node translations, unknowns node-major (3 k + axis), in
     the banded storage of scipy.linalg.solveh_banded (lower form): a node couples only with
     the nodes one grid row or column away. Where each point's and each grid edge's terms land
-    is worked out once, so that a frame's matrix is one weighted bincount."""
+    is worked out once, so that a frame's matrix is one sparse product and one bincount."""
 
     def __init__(self, grid: ControlGrid, uv: np.ndarray) -> None:
         self.size = grid.size
@@ -219,9 +219,13 @@ class BandedNormal:
             rows, cols = np.broadcast_arrays(rows, cols)
             flat = np.where(rows >= cols, (rows - cols) * columns + cols, 0)
             positions.append(flat.reshape(len(uv), 16))
-        self._positions = np.stack(positions).ravel()
-        self._coefficients = np.stack(coefficients)
         self._size = self._shape[0] * columns
+        # banded storage = this map @ the per-point entries (BLOCKS, point-major within each)
+        entries = np.repeat(np.arange(len(BLOCKS) * len(uv)), 16)
+        self._points_to_banded = scipy.sparse.csr_matrix(
+            (np.stack(coefficients).ravel(), (np.stack(positions).ravel(), entries)),
+            shape=(self._size, len(BLOCKS) * len(uv)),
+        )
         # each edge (a, b), a < b, adds w to (a, a) and (b, b) and -w to (b, a), per axis
         low, high = grid.edges.min(axis=1), grid.edges.max(axis=1)
         axes = np.arange(3)[:, None]
@@ -242,10 +246,7 @@ class BandedNormal:
         ``BLOCKS`` of the symmetric 3 x 3 M_i; R is ``node_weight`` on every unknown plus the
         membrane of the grid's edges, each weighted by ``edge_weights`` (E,); ``rhs`` and the
         result (K, 3)."""
-        values = self._coefficients * np.stack([blocks[key] for key in BLOCKS])[:, :, None]
-        banded = np.asarray(
-            np.bincount(self._positions, values.ravel(), minlength=self._size), np.float64
-        )
+        banded = self._points_to_banded @ np.concatenate([blocks[key] for key in BLOCKS])
         banded += np.bincount(
             self._edge_positions,
             self._edge_signs * np.tile(np.tile(edge_weights, 3), 3),

@@ -18,6 +18,8 @@ import sys
 import tempfile
 from typing import Any
 
+from tadf_ros.allocator import keep_freed_memory
+
 
 @functools.cache
 def interpreter_ignoring_sigint() -> str:
@@ -35,4 +37,5 @@ def interpreter_ignoring_sigint() -> str:
 def run(work: bytes, *queues: Any) -> None:
     """Call the pickled callable ``work`` with the process's queues."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()
     pickle.loads(work)(*queues)  # noqa: S301 - pickled by the owner process

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from tadf_ros.allocator import keep_freed_memory
 from tadf_ros.errors import TadfError
 from tadf_ros.ros.dds import use_project_profile
 
@@ -45,6 +46,7 @@ def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
         return 0
     # a crash in native code (rcl, the middleware) prints the Python stacks that led to it
     faulthandler.enable()
+    keep_freed_memory()
     profile = use_project_profile()
     signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=argv)

@@ -67,10 +67,10 @@ def visible_field(
         return densifier(displacement)
     seen = visible[..., None]
     dense = densifier(np.where(seen, displacement, 0.0))
-    weight = densifier(seen.astype(np.float64))[..., 0]
-    with np.errstate(invalid='ignore', divide='ignore'):
-        dense *= np.reciprocal(weight)[..., None]
-    dense[weight < MIN_SEEN_WEIGHT] = np.nan
+    weight = densifier(seen.astype(np.float32))[..., 0]
+    with np.errstate(divide='ignore'):
+        scale = np.where(weight >= MIN_SEEN_WEIGHT, np.reciprocal(weight), np.float32(np.nan))
+    dense *= scale[..., None]
     return dense
 
 
