@@ -27,28 +27,62 @@ def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
     return np.squeeze(np.where(count > 0, 0.5 * (low + high), np.nan), axis=axis)
 
 
+def _windows(
+    depth_m: np.ndarray,
+    rows: np.ndarray,
+    columns: np.ndarray,
+    radius_px: int,
+    replicate_border: bool = False,
+) -> np.ndarray:
+    """(pixels, (2 r + 1)²) the depths of each pixel's square of radius ``radius_px``; outside
+    the image NaN, or the nearest border pixel's with ``replicate_border``."""
+    padded = (
+        np.pad(depth_m, radius_px, mode='edge')
+        if replicate_border
+        else np.pad(depth_m, radius_px, constant_values=np.nan)
+    )
+    side = 2 * radius_px + 1
+    offsets = np.arange(side)
+    window = (offsets[:, None] * padded.shape[1] + offsets[None, :]).reshape(-1)
+    corners = (np.asarray(rows) * padded.shape[1] + np.asarray(columns)).reshape(-1)
+    return padded.reshape(-1)[corners[:, None] + window]
+
+
+def local_median(
+    depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray, radius_px: int = CENTRE_RADIUS_PX
+) -> np.ndarray:
+    """Per pixel (rows, columns: int arrays of one shape) the median of the valid depths within
+    ``radius_px`` (a square, the image's border pixels repeated beyond it), NaN where fewer
+    than half of them are valid."""
+    values = _windows(depth_m, rows, columns, radius_px, replicate_border=True)
+    median = nan_median(values, axis=-1)
+    enough = 2 * np.isfinite(values).sum(axis=-1) >= values.shape[1]
+    return np.where(enough, median, np.nan).reshape(np.shape(rows))
+
+
 def robust_local_depth(
     depth_m: np.ndarray,
     rows: np.ndarray,
     columns: np.ndarray,
     radius_px: int,
     max_deviation: float = 0.05,
+    centre_median: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
     ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the smaller
     square within ``CENTRE_RADIUS_PX`` (the whole square's median would sort (2 r + 1)² values
-    per pixel); NaN where the pixel's own depth is NaN."""
-    padded = np.pad(depth_m, radius_px, constant_values=np.nan)
-    side = 2 * radius_px + 1
-    offsets = np.arange(side)
-    window = (offsets[:, None] * padded.shape[1] + offsets[None, :]).reshape(-1)
-    corners = (np.asarray(rows) * padded.shape[1] + np.asarray(columns)).reshape(-1)
-    values = padded.reshape(-1)[corners[:, None] + window]  # (pixels, side²)
-    centre = min(radius_px, CENTRE_RADIUS_PX)
-    inner = values.reshape(-1, side, side)[
-        :, radius_px - centre : radius_px + centre + 1, radius_px - centre : radius_px + centre + 1
-    ]
-    median = nan_median(inner.reshape(len(corners), -1), axis=-1)[:, None]
+    per pixel; ``centre_median`` where the caller has it); NaN where the pixel's own depth is
+    NaN."""
+    values = _windows(depth_m, rows, columns, radius_px)
+    if centre_median is None:
+        side, centre = 2 * radius_px + 1, min(radius_px, CENTRE_RADIUS_PX)
+        inner = values.reshape(-1, side, side)[
+            :,
+            radius_px - centre : radius_px + centre + 1,
+            radius_px - centre : radius_px + centre + 1,
+        ]
+        centre_median = nan_median(inner.reshape(len(values), -1), axis=-1)
+    median = np.asarray(centre_median).reshape(-1, 1)
     near = np.abs(values - median) <= max_deviation * median  # False for NaN
     mean = values.sum(axis=-1, where=near) / np.maximum(near.sum(axis=-1), 1)
     own = depth_m[rows, columns].reshape(-1)

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.geometry.depth_smoothing import nan_median, robust_local_depth
+from tadf_ros.geometry.depth_smoothing import (
+    CENTRE_RADIUS_PX,
+    local_median,
+    nan_median,
+    robust_local_depth,
+)
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, sample_bilinear
 
 
@@ -27,28 +31,21 @@ def reference_points(
 def depth_at(
     depth_m: np.ndarray, uv: np.ndarray, speckle_fraction: float = 0.1, radius_px: int = 0
 ) -> np.ndarray:
-    """Bilinear depth at ``uv``, NaN where it differs from its 5 x 5 neighbourhood's median by
-    more than ``speckle_fraction`` of it (a stereo speckle would throw the point far); with
-    ``radius_px``, where it is valid, the robust mean of the depths within that of its nearest
-    pixel instead."""
+    """Bilinear depth at ``uv``, NaN where it differs from the median of the valid depths of
+    its nearest pixel's 5 x 5 neighbourhood by more than ``speckle_fraction`` of it (a stereo
+    speckle would throw the point far) or where fewer than half of those are valid; with
+    ``radius_px``, where it is valid, the robust mean of the depths within that of its
+    nearest pixel instead."""
     depth = sample_bilinear(depth_m, uv)
-    local = sample_bilinear(_local_median(depth_m), uv)
+    column, row = nearest_pixel(uv, depth_m.shape[1], depth_m.shape[0])
+    local = local_median(depth_m, row, column)
     with np.errstate(invalid='ignore'):
         depth[~(np.abs(depth - local) <= speckle_fraction * local)] = np.nan
     if radius_px > 0:
-        column, row = nearest_pixel(uv, depth_m.shape[1], depth_m.shape[0])
-        smoothed = robust_local_depth(depth_m, row, column, radius_px)
+        centre = local if radius_px >= CENTRE_RADIUS_PX else None
+        smoothed = robust_local_depth(depth_m, row, column, radius_px, centre_median=centre)
         depth = np.where(np.isfinite(depth), smoothed, np.nan)
     return depth
-
-
-def _local_median(depth_m: np.ndarray) -> np.ndarray:
-    """5 x 5 median of the valid depths (NaN where fewer than half of them are valid)."""
-    valid = np.isfinite(depth_m)
-    filled = np.where(valid, depth_m, 0.0).astype(np.float32)
-    median = cv2.medianBlur(filled, 5)
-    share = cv2.blur(valid.astype(np.float32), (5, 5))
-    return np.where((share >= 0.5) & (median > 0), median, np.nan)
 
 
 def direct_deformation(
