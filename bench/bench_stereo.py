@@ -70,14 +70,14 @@ def scared(folder: Path) -> None:
 def depth_radius(
     left: np.ndarray, right: np.ndarray, truth: np.ndarray, scored: np.ndarray, samples: int = 20000
 ) -> None:
-    """The robust local mean that `direct.depth_radius_px` takes of the depth, here of the
+    """The robust local mean that `depth.radius_px` takes of the depth, here of the
     disparity (locally the same within its 5 % band), against the ground truth."""
     disparity = stereo_disparity(left, right, 64)
     rows, columns = np.nonzero(scored & np.isfinite(disparity))
     chosen = np.random.default_rng(0).choice(len(rows), min(samples, len(rows)), replace=False)
     rows, columns = rows[chosen], columns[chosen]
     print(
-        f'\nRobust local mean of the disparity (direct.depth_radius_px), {len(rows)} matched '
+        f'\nRobust local mean of the disparity (depth.radius_px), {len(rows)} matched '
         'non-occluded pixels\n\n| radius (px) | EPE (px) | median (px) | > 1 px |\n'
         '|---|---|---|---|'
     )

@@ -13,7 +13,7 @@
     fit.bend_share: 0.5
     fit.fusion_frames: 30
     direct.max_neighbour_difference_m: 0.003
-    direct.depth_radius_px: 4
+    depth.radius_px: 4
     mesh.stride_px: 4
     mesh.publish_rate_hz: 2.0
     mesh.max_triangles: 20000

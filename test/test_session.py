@@ -195,8 +195,9 @@ def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_
     holed = [
         replace(f, depth_m=np.where(hole, np.nan, f.depth_m).astype(np.float32)) for f in frames
     ]
-    for agreement_m in (1.0, 0.0):
-        session, errors = _session(agreement_m=agreement_m)
+    # agreeing, not agreeing, and agreeing with model.fill_without_depth off
+    for agreement_m, fill in ((1.0, True), (0.0, True), (1.0, False)):
+        session, errors = _session(agreement_m=agreement_m, fill_without_depth=fill)
         try:
             _feed_until_model_ready(session, holed)
             deadline = time.monotonic() + 120
@@ -210,7 +211,7 @@ def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_
         without_depth = ~np.isfinite(session.reference.x_ref).all(axis=1)
         assert without_depth.mean() > 0.15
         moved = np.abs(session.reference.fitter.x_ref - grid_fill)[without_depth].max()
-        if agreement_m:  # the surface agrees: its points replace the grid's fill
+        if agreement_m and fill:  # the surface agrees: its points replace the grid's fill
             assert later.model_parts[0] == 'surface' and moved > 0
             assert session.statistics().model_surface_since_ns == later.stamp_ns
         else:

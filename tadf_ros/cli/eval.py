@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar='PX',
         help='direct and the reference points take the robust mean of the '
         "depths within PX of their pixel, as the deformation node's "
-        f'direct.depth_radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
+        f'depth.radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
         "pixel's own depth)",
     )
     parser.add_argument(

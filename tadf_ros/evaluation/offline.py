@@ -402,7 +402,7 @@ def _live_session(options: EvalOptions) -> DeformationSession:
             depth_fill_holes_px=0.0,
             model_enabled=False,
             direct_max_neighbour_difference_m=options.max_neighbour_difference_m,
-            direct_depth_radius_px=options.depth_radius_px,
+            depth_radius_px=options.depth_radius_px,
         ),
         _no_training,
     )

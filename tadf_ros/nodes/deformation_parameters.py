@@ -130,8 +130,8 @@ PARAMETERS = [
         1.0,
     ),
     filling(
-        'direct.depth_radius_px',
-        ('direct_depth_radius_px', 'fit.depth_radius_px'),
+        'depth.radius_px',
+        ('depth_radius_px', 'fit.depth_radius_px'),
         'the reference points, '
         "the direct estimate and the fit's depth samples take the robust mean of the "
         "depths within this of their pixel (px; 0: the pixel's own)",
@@ -310,9 +310,11 @@ PARAMETERS = [
     filling(
         'model.fill_without_depth',
         'fill_without_depth',
-        'once the model is in use, also estimate '
-        'reference points without measured depth (x_ref where the pixel ray meets the '
-        'model surface; not those on an excluded pixel of the reference frame)',
+        'reference points without measured depth are placed where their pixel ray meets '
+        "the model's surface (not those on an excluded pixel of the reference frame): with "
+        'the fit once that surface agrees with the measured reference depth (else they stay '
+        "on the fit's own surface through it), with direct once the model is in use (else "
+        'they are not estimated)',
     ),
     filling(
         'model.training_process',

@@ -80,15 +80,15 @@ class SessionConfig:
     # 1.5 x this
     takeover_image_agreement_px: float = 0.6
     takeover_window_frames: int = 15
-    # once trusted, the model also estimates reference points without measured depth (their
-    # x_ref where the pixel's ray meets the model's surface)
+    # reference points without measured depth placed on the model's surface (the fit: once it
+    # agrees with the measured reference depth; direct: once the model is trusted)
     fill_without_depth: bool = True
     # the direct estimate of a point is refused where it differs from the median of its 8
     # nearest neighbours' by more than this (m; 0: never)
     direct_max_neighbour_difference_m: float = 0.003
     # the direct estimate and the reference points take the robust mean of the depths within
     # this of their pixel (px; 0: the pixel's own depth)
-    direct_depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
+    depth_radius_px: int = DEFAULT_DEPTH_RADIUS_PX
     ply_dir: Path | None = None  # every estimate's mesh as PLY here
 
 
@@ -332,7 +332,7 @@ class DeformationSession:
     def _reference_options(self) -> ReferenceOptions:
         config = self.config
         return ReferenceOptions(
-            config.direct_depth_radius_px,
+            config.depth_radius_px,
             config.mesh_stride_px,
             config.mesh_max_triangles,
             config.direct_max_neighbour_difference_m,
@@ -372,7 +372,7 @@ class DeformationSession:
                     frame.depth,
                     frame.camera,
                     frame.excluded,
-                    depth_radius_px=self.config.direct_depth_radius_px,
+                    depth_radius_px=self.config.depth_radius_px,
                 )
             )
             sigma, x_live, source = np.full(len(live), np.nan), reference.x_ref, 'direct'
@@ -420,9 +420,11 @@ class DeformationSession:
         """Once per model snapshot: where the model's reference surface agrees with the
         measured reference depth (median difference at most takeover_agreement_m on up to
         SURFACE_CHECK_POINTS measured points), the fit's points without measured depth start
-        on it."""
+        on it (with ``fill_without_depth``; else they stay on the fit's own surface)."""
         reference = self._current
-        if self._surface is not None and self._surface[0] is query:
+        if not self.config.fill_without_depth or (
+            self._surface is not None and self._surface[0] is query
+        ):
             return
         self._surface = (query, reference.x_ref)
         known = np.isfinite(reference.x_ref).all(axis=1)

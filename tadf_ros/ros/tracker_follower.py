@@ -68,11 +68,13 @@ class TrackerFollower:
         )
         return response
 
-    def starts_reference(self, stamp_ns: int, own_ns: int | None, stamps_jumped: bool) -> bool:
+    def starts_reference(self, stamp_ns: int, own_ns: int | None, reset_requested: bool) -> bool:
         """Whether this frame starts this node's reference (it is the tracker's reference
         frame); InputError while this node has no frame of the reference the frame's
-        displacement refers to (the tracker is asked for a new one)."""
-        if stamps_jumped:
+        displacement refers to (the tracker is asked for a new one). ``reset_requested``:
+        this node was asked for a new reference (its reset service, or its input stamps jumped
+        back), so the tracker's references seen so far no longer count."""
+        if reset_requested:
             self._references.restart()
         decision = self._references.decide(stamp_ns, own_ns)
         if decision.ask_tracker_for is not None:
