@@ -41,7 +41,7 @@ def at_pixel_centres(
         0,
         intrinsics.height - 1,
     ).astype(int)
-    return array[v[:, None], u[None, :]]
+    return array.take(v, axis=0).take(u, axis=1)
 
 
 @dataclass
