@@ -185,8 +185,10 @@ def score(
             if (near & tissue).any()
             else float('nan'),
         }
-    # positions (x y z as published) against the phantom's exact surface, where it is known
+    # positions (x y z as published) against the phantom's exact surface, where it is known;
+    # sigma is the expected error of that position (the contract), else of Δx
     config = _phantom_config(root)
+    sigma_error = np.linalg.norm(estimates['fit'] - truth, axis=-1)
     if config is not None:
         reference = reference_positions(config, uv)
         published = {
@@ -197,6 +199,7 @@ def score(
             error = np.linalg.norm(position - (reference[None] + truth), axis=-1)
             scores[name]['positions_rmse_mm'] = _rmse_mm(error[np.isfinite(error) & tissue])
             scores[name]['positions_both_rmse_mm'] = _rmse_mm(error[both & np.isfinite(error)])
+        sigma_error = np.linalg.norm(published['fit'] - (reference[None] + truth), axis=-1)
         # on the points the reference frame measured (the others start on a fitted surface)
         measured = np.isfinite(x_ref).all(-1) & np.isfinite(truth).all(-1).all(0)
         for name, start_of in (('reference', x_ref), ('canonical', canonical[-1])):
@@ -214,7 +217,8 @@ def score(
         scores['mesh_rmse_mm'] = (_rmse_mm(built[inner]), _rmse_mm(followed[inner]))
     times = np.array(seconds[1:]) * 1e3
     scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
-    error = np.linalg.norm(estimates['fit'] - truth, axis=-1)[tissue]
+    scores['sigma_against'] = 'position' if config is not None else 'displacement'
+    error = sigma_error[tissue]
     predicted = np.stack(sigma)[start:][tissue]
     order = np.argsort(predicted)
     scores['sigma_ratios'] = [
@@ -266,7 +270,7 @@ def _print(scores: dict) -> None:
     median, p95 = scores['fit_ms']
     print(f'fit: {median:.1f} ms median, {p95:.1f} ms p95 per frame')
     print(
-        'sigma tenths, measured RMSE / mean sigma: '
+        f'sigma tenths, measured RMSE of the {scores["sigma_against"]} / mean sigma: '
         + ' '.join(f'{ratio:.2f}' for ratio in scores['sigma_ratios'])
     )
     if scores['uncovered']:

@@ -8,7 +8,9 @@ surface (`data.phantom.reference_positions` and `gt/`):
   points the reference frame measured, against the true reference surface;
 - the published positions `x y z` against where the tissue is, and their RMSE over the
   displacement's (both on the points and frames where both are published);
-- the displacement Δx against the truth.
+- the displacement Δx against the truth;
+- the last two again on the points the reference frame measured (the others, in stereo holes
+  and where the right camera never looks, start on a surface fitted through them).
 
 Run: .venv/bin/python bench/bench_positions.py --family SEED [--members 4] [--first 0]
      [--cache DIR]
@@ -27,9 +29,27 @@ from bench_live import demo_summary
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.data.phantom import reference_positions
+from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
+from tadf_ros.geometry.direct import reference_points
+from tadf_ros.tracking import GridSpec
 
 
-def score(sequence: Path, export: DeformationExport) -> dict:
+def _measured(sequence: Path, depth_source: str, uv: np.ndarray) -> np.ndarray:
+    """(N,) the points whose reference depth the deformation node measured: its depth of the
+    first frame (`tadf-eval`'s, the same code) valid at their pixels; the others it fills from
+    a surface."""
+    data = SequenceData.load(sequence, GridSpec(), depth_source=depth_source)
+    x_ref = reference_points(
+        uv,
+        data.frames[0].depth_m,
+        data.sequence.intrinsics,
+        depth_radius_px=DEFAULT_DEPTH_RADIUS_PX,
+    )
+    return np.isfinite(x_ref).all(-1)
+
+
+def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
     config = _phantom_config(sequence)
     uv = export.uv.astype(np.float64)
     truth = ground_truth_at_pixels(load_ground_truth(sequence), uv).deformation
@@ -43,13 +63,18 @@ def score(sequence: Path, export: DeformationExport) -> dict:
     both = np.isfinite(delta).all(-1) & np.isfinite(true_delta).all(-1)
     delta_error = np.linalg.norm(delta - true_delta, axis=-1)[both]
     position_error = np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)[both]
-    measured = np.isfinite(export.x_ref).all(-1) & np.isfinite(export.delta[-1]).all(-1)
+    measured = _measured(sequence, depth_source, uv) & np.isfinite(export.delta[-1]).all(-1)
     canonical = export.positions[-1] - export.delta[-1]
+    on_measured = both & measured[None]
     return {
         'published': f'{int(later.sum())} of {len(truth) - start}',
         'reference_mm': _rmse_mm(np.linalg.norm(export.x_ref - reference, axis=-1)[measured]),
         'canonical_mm': _rmse_mm(np.linalg.norm(canonical - reference, axis=-1)[measured]),
         'positions_mm': _rmse_mm(position_error),
+        'measured_positions_mm': _rmse_mm(
+            np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)[on_measured]
+        ),
+        'measured_delta_mm': _rmse_mm(np.linalg.norm(delta - true_delta, axis=-1)[on_measured]),
         'delta_mm': _rmse_mm(delta_error),
     }
 
@@ -66,9 +91,9 @@ def main() -> None:
     print(
         '| phantom (pull / radius, tool, depth) | frames published | reference points, '
         'as measured -> canonical at the last frame (mm) | positions x y z (mm) | Δx (mm) | '
-        'positions / Δx |'
+        'positions / Δx | the same on the points the reference measured |'
     )
-    print('|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|')
     for config, depth_source in family(args.family, args.first + args.members)[args.first :]:
         sequence = _materialised(config, args.cache)
         with tempfile.TemporaryDirectory() as folder:
@@ -76,7 +101,7 @@ def main() -> None:
             demo_summary(
                 sequence, out, ['depth_source:=stereo'] if depth_source == 'stereo' else []
             )
-            scores = score(sequence, DeformationExport.load(out / 'deformation.npz'))
+            scores = score(sequence, depth_source, DeformationExport.load(out / 'deformation.npz'))
         depth = 'stereo' if depth_source == 'stereo' else 'whole mm'
         if depth_source != 'stereo' and config.depth_noise_m > 0:
             depth += f', {config.depth_noise_m * 1e3:.1f} mm noise'
@@ -85,7 +110,9 @@ def main() -> None:
             f'{config.tool_entry}, {depth} | {scores["published"]} | '
             f'{scores["reference_mm"]:.3f} -> {scores["canonical_mm"]:.3f} | '
             f'{scores["positions_mm"]:.3f} | {scores["delta_mm"]:.3f} | '
-            f'{scores["positions_mm"] / scores["delta_mm"]:.2f} |',
+            f'{scores["positions_mm"] / scores["delta_mm"]:.2f} | '
+            f'{scores["measured_positions_mm"]:.3f} / {scores["measured_delta_mm"]:.3f} = '
+            f'{scores["measured_positions_mm"] / scores["measured_delta_mm"]:.2f} |',
             flush=True,
         )
 

@@ -41,7 +41,7 @@ def test_the_stated_stereo_depth_error_is_a_part_of_the_phantoms():
             stereo_depth_error_m(left.depth_m[valid], config.intrinsics, config.baseline_m) ** 2
         )
     )
-    assert 0.15 < stated / measured < 1, (measured, stated)  # 0.32
+    assert 0.15 < stated / measured < 1, (measured, stated)  # 0.64
 
 
 def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():

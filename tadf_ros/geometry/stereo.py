@@ -12,11 +12,12 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError, InputError
 
 # the part of a matched disparity's error (px) that sigma adds for stereo depth: the fit
-# follows a stereo depth's coherent errors, so its residuals cannot show them (the refined
-# disparities' own error is larger, 0.09 px RMS on the phantom of test/test_stereo.py; the
-# rest reaches sigma through the residuals); calibrated in sigma on `bench/bench_fit.py
-# --family 8`'s stereo phantoms (docs/RESULTS.md)
-DISPARITY_ERROR_PX = 0.03
+# follows a stereo depth's coherent errors and the canonical positions keep them, so the
+# residuals cannot show them (the refined disparities' own error is larger, 0.09 px RMS on
+# the phantom of test/test_stereo.py; the rest reaches sigma through the residuals);
+# calibrated against the published positions' error on `bench/bench_fit.py --family 8`'s
+# stereo phantoms (docs/RESULTS.md)
+DISPARITY_ERROR_PX = 0.06
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
