@@ -201,6 +201,25 @@ def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
     assert np.percentile(_errors(result.delta, truth)[missing], 95) < 0.8e-3  # measured 0.47
 
 
+def test_a_canonical_depth_no_frame_measured_gets_a_larger_sigma(scene):
+    """A point whose depth neither the reference nor any frame since measured sits on an
+    extrapolated surface: its sigma says so; after a frame has measured it, it no longer does."""
+    uv, depth, x_ref, frames = scene
+    holed = x_ref.copy()
+    missing = _near(uv, (80, 64), 20)
+    holed[missing] = np.nan
+    fitter = _fitter(scene, holed)
+    field, depth_t, _ = frames[1]
+    v, u = np.mgrid[0 : depth_t.shape[0], 0 : depth_t.shape[1]]
+    hole = np.hypot(u - 80, v - 64) <= 30
+    hidden = fitter.fit(field, np.where(hole, np.nan, depth_t))
+    assert np.min(hidden.sigma[missing]) > 0.9e-3
+    assert np.median(hidden.sigma[~missing]) < 0.2e-3
+    fitter.fit(*frames[2][:2])  # measures them: their sigma drops from the next frame on
+    seen = fitter.fit(*frames[3][:2])
+    assert np.median(seen.sigma[missing]) < 0.5e-3  # 0.23 mm
+
+
 def test_the_session_goes_on_through_a_frame_without_depth(scene):
     uv, depth, _, frames = scene
     session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)

@@ -50,6 +50,9 @@ SIGMA_OWN_SHARE = 0.0034
 SIGMA_FLOOR_M = 1.15e-5
 SIGMA_UNTRACKED_M2 = 3.7e-10
 SIGMA_NO_DEPTH_M2 = 9e-10
+# a point whose canonical depth no frame has measured sits on the grid's surface through the
+# measured ones, extrapolated (a stereo hole, the strip the right camera never sees)
+SIGMA_UNMEASURED_M2 = 1e-6
 # shares of the squared bend at the point (its nodes' largest difference from a neighbour):
 # where the tissue deforms steeply the smooth field is least sure, most of all where the point
 # has no track of its own
@@ -468,7 +471,8 @@ class FrameFitter:
     ) -> np.ndarray:
         """Expected 3D error per point (m): shares of the mean squared residual of the
         observed points its nodes carry, of its own and of the squared bend of its nodes, a
-        floor, and a term for each of a track and a depth it lacks."""
+        floor, and a term for each of a track, a depth and a measured canonical depth it
+        lacks."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = project(np.column_stack([position[:, :2], z]), intrinsics)
@@ -490,6 +494,7 @@ class FrameFitter:
             + SIGMA_FLOOR_M**2
             + SIGMA_UNTRACKED_M2 * ~tracked
             + SIGMA_NO_DEPTH_M2 * ~has_depth
+            + SIGMA_UNMEASURED_M2 * (self.fused_frames == 0)
             + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
         )
         return np.sqrt(variance)
