@@ -61,8 +61,8 @@ def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
     positions = export.positions[later]
     reference = reference_positions(config, uv)
     both = np.isfinite(delta).all(-1) & np.isfinite(true_delta).all(-1)
-    delta_error = np.linalg.norm(delta - true_delta, axis=-1)[both]
-    position_error = np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)[both]
+    delta_error = np.linalg.norm(delta - true_delta, axis=-1)
+    position_error = np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)
     measured = _measured(sequence, depth_source, uv) & np.isfinite(export.delta[-1]).all(-1)
     canonical = export.positions[-1] - export.delta[-1]
     on_measured = both & measured[None]
@@ -70,12 +70,10 @@ def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
         'published': f'{int(later.sum())} of {len(truth) - start}',
         'reference_mm': _rmse_mm(np.linalg.norm(export.x_ref - reference, axis=-1)[measured]),
         'canonical_mm': _rmse_mm(np.linalg.norm(canonical - reference, axis=-1)[measured]),
-        'positions_mm': _rmse_mm(position_error),
-        'measured_positions_mm': _rmse_mm(
-            np.linalg.norm(positions - (reference[None] + true_delta), axis=-1)[on_measured]
-        ),
-        'measured_delta_mm': _rmse_mm(np.linalg.norm(delta - true_delta, axis=-1)[on_measured]),
-        'delta_mm': _rmse_mm(delta_error),
+        'positions_mm': _rmse_mm(position_error[both]),
+        'measured_positions_mm': _rmse_mm(position_error[on_measured]),
+        'measured_delta_mm': _rmse_mm(delta_error[on_measured]),
+        'delta_mm': _rmse_mm(delta_error[both]),
     }
 
 
