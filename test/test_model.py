@@ -349,7 +349,7 @@ def test_lpips_from_a_weights_file(tmp_path):
 
 def test_a_failed_training_step_goes_back_to_the_last_good_state(phantom_frames):
     from tadf_ros.errors import TrainingError
-    from tadf_ros.model.background import STEP_FAILURES_IN_A_ROW, LastGoodState
+    from tadf_ros.model.training_worker import STEP_FAILURES_IN_A_ROW, LastGoodState
 
     trainer = _trainer(phantom_frames[:3], small_model_config())
     good = LastGoodState(trainer, snapshot_every=5)
@@ -376,7 +376,8 @@ def test_a_checkpoint_that_cannot_be_written_fails_the_caller_and_training_goes_
 ):
     import time
 
-    from tadf_ros.model.background import BackgroundTraining, ReferenceSource, TrainingSchedule
+    from tadf_ros.model.background import BackgroundTraining
+    from tadf_ros.model.training_messages import ReferenceSource, TrainingSchedule
 
     config, first = small_model_config(), phantom_frames[0]
     errors = []

@@ -13,7 +13,7 @@ import torch
 from session_helpers import phantom_input_frames, small_model_config
 
 from tadf_ros.errors import CheckpointError, InputError, TrainingError
-from tadf_ros.model.background import TrainingSchedule
+from tadf_ros.model.training_messages import TrainingSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 
 
@@ -278,7 +278,7 @@ def test_one_training_process_trains_one_reference_after_another(frames):
 
 NODE_WITH_A_TRAINER = """
 import time
-from tadf_ros.model.background import TrainingSchedule
+from tadf_ros.model.training_messages import TrainingSchedule
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 if __name__ == '__main__':
     session = DeformationSession(SessionConfig(schedule=TrainingSchedule(nice=0)), print)

@@ -1,36 +1,28 @@
-"""Training beside the stream: one loop (``run_training``), run in a process of its own (the
-default: the node's Python work and its interpreter lock do not starve it) or in a thread of
-the caller's process, by the same code; readers never wait for it.
+"""Training beside the stream, the owner's side: the loop (``training_worker.run_training``)
+runs in a process of its own (the default: the node's Python work and its interpreter lock do
+not starve it) or in a thread of the caller's process; readers never wait for it.
 
-The owner (``BackgroundTraining``) talks to the loop through three queues of typed messages:
+The owner talks to the loop through three queues of typed messages (``training_messages``):
 frames reduced to the training resolution (bounded: when it is full the frame is left out of
-training, and counted), commands (a new reference, a save, stop) and results (progress, model
-snapshots, meshes, failures). One worker serves the owner's whole life: a new reference is a
-command that has it build a new trainer (a new process means a fresh interpreter importing
-torch, seconds of CPU the nodes need). Every frame and every result carries the number of the
-reference it belongs to (its generation), so nothing of an old reference reaches a new one.
-
-A failed training step is reported and the trainer goes back to its last good state; a worker
-that dies, or fails more than STEP_FAILURES_IN_A_ROW steps in a row, is reported and started
-again (at most WORKER_RESTARTS times) from the last snapshot's weights, with the frames that
-arrive from then on.
+training, and counted), commands and results. One worker serves the owner's whole life (a new
+process means seconds of CPU importing torch, which the nodes need); every frame and result
+carries its reference's number (its generation), so nothing of an old reference reaches a new
+one. A worker that dies or gives up is reported and started again (at most WORKER_RESTARTS
+times) from the last snapshot's weights, with the frames that arrive from then on.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import os
-import pickle
 import queue
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
-from typing import Protocol, cast
+from typing import cast
 
 import numpy as np
 import torch
@@ -38,35 +30,36 @@ import torch
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
 from tadf_ros.model import trainer_process
-from tadf_ros.model.config import Device, TADFConfig
-from tadf_ros.model.frame_buffer import TrainingFrame, training_frame
+from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.frame_buffer import training_frame
 from tadf_ros.model.model import TADFModel
 from tadf_ros.model.query import DeformationQuery
 from tadf_ros.model.scene import SceneNormalisation
-from tadf_ros.model.trainer import Trainer
+from tadf_ros.model.training_messages import (
+    Channels,
+    CheckpointSource,
+    JobReady,
+    MeshReady,
+    NewJob,
+    QueuedFrame,
+    ReferenceSource,
+    Result,
+    SaveDone,
+    SaveRequest,
+    Snapshot,
+    StepDone,
+    StepFailed,
+    StopRequest,
+    TrainingJob,
+    TrainingSchedule,
+    Worker,
+    WorkerFailed,
+    WorkerStarted,
+)
+from tadf_ros.model.training_worker import run_training, run_training_on_queues
 
 FRAME_QUEUE_SIZE = 32
-STEP_FAILURES_IN_A_ROW = 3  # after which the worker gives up and is restarted
 WORKER_RESTARTS = 3  # after which training stops for good
-
-
-@dataclass(frozen=True)
-class TrainingSchedule:
-    iterations_per_frame: int = 0  # 0: train continuously
-    # frames offered to training at most at this rate by their stamps (Hz; 0: every frame):
-    # reducing a frame costs the live worker 5-8 ms of a 640 x 512 frame
-    frame_rate_hz: float = 15.0
-    snapshot_every: int = 25
-    takeover_iterations: int = 100
-    mesh_every: int = 500
-    mesh_resolution: int = 64
-    nice: int = 10  # scheduling niceness of the training worker (Linux), so inputs go first
-    # Linux SCHED_IDLE for a trainer process: it runs only on CPU time nothing else wants (a
-    # thread keeps its policy: holding the interpreter lock at idle priority stalls the others)
-    idle_policy: bool = True
-    # torch CPU threads (0: torch's default); torch has one pool per process, so this is the
-    # process's setting, made by the component that does its heavy work
-    torch_threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -77,405 +70,6 @@ class TrainingProgress:
     max_frames: int
 
 
-def lower_thread_priority(nice: int, idle_policy: bool = False) -> None:
-    """Give the calling thread (and the threads and processes it starts) niceness ``nice`` and,
-    with ``idle_policy``, the SCHED_IDLE policy (Linux; elsewhere nothing changes)."""
-    thread = threading.get_native_id()
-    if nice > 0 and hasattr(os, 'setpriority'):
-        with contextlib.suppress(OSError):  # not permitted: keep the process priority
-            os.setpriority(os.PRIO_PROCESS, thread, nice)
-    if idle_policy and hasattr(os, 'SCHED_IDLE'):
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(thread, os.SCHED_IDLE, os.sched_param(0))
-
-
-class LastGoodState:
-    """What a failed training step goes back to: the trainer's state, kept after a successful
-    step every ``snapshot_every`` iterations (and after the first), and the failures in a row."""
-
-    def __init__(self, trainer: Trainer, snapshot_every: int) -> None:
-        self._trainer = trainer
-        self._snapshot_every = snapshot_every
-        self._state: dict | None = None
-        self.failures = 0
-
-    def stepped(self) -> None:
-        self.failures = 0
-        if self._state is None or self._trainer.iteration % self._snapshot_every == 0:
-            self._state = self._trainer.good_state()
-
-    def failed(self) -> bool:
-        """After a failed step: go back to the last good state; False (and nothing restored)
-        when there is none or the failures in a row exceed STEP_FAILURES_IN_A_ROW."""
-        self.failures += 1
-        if self._state is None or self.failures > STEP_FAILURES_IN_A_ROW:
-            return False
-        self._trainer.restore(self._state)
-        return True
-
-
-# what a trainer is built from ---------------------------------------------------------------
-@dataclass(frozen=True)
-class ReferenceSource:
-    """A new trainer normalised on a reference frame."""
-
-    config: TADFConfig
-    intrinsics: CameraIntrinsics
-    depth_m: np.ndarray
-    stamp_ns: int
-    excluded: np.ndarray
-
-    def build(self) -> Trainer:
-        return Trainer.for_reference(
-            self.config, self.intrinsics, self.depth_m, self.stamp_ns, self.excluded
-        )
-
-
-@dataclass(frozen=True)
-class CheckpointSource:
-    """A trainer resumed from a checkpoint file."""
-
-    path: Path
-    device: Device
-
-    def build(self) -> Trainer:
-        return Trainer.load(self.path, device=self.device)
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """Model weights (numpy: torch would share tensors between processes through file
-    descriptors the owner cannot always reach) and the iteration they are from."""
-
-    weights: dict[str, np.ndarray]
-    iteration: int
-
-
-@dataclass(frozen=True)
-class TrainingJob:
-    """What the worker trains: one reference (its generation), the points its meshes are cut
-    around, and, after a restart, the last snapshot."""
-
-    generation: int
-    source: ReferenceSource | CheckpointSource
-    reference_points: np.ndarray
-    initial: Snapshot | None = None
-
-
-# owner -> worker -----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QueuedFrame:
-    generation: int
-    stamp_ns: int
-    frame: TrainingFrame
-
-
-@dataclass(frozen=True)
-class NewJob:
-    job: TrainingJob
-
-
-@dataclass(frozen=True)
-class SaveRequest:
-    request: int
-    path: Path
-    extras: dict
-
-
-@dataclass(frozen=True)
-class StopRequest:
-    pass
-
-
-Command = NewJob | SaveRequest | StopRequest
-
-
-# worker -> owner -----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class WorkerStarted:
-    """The worker runs (a process: its interpreter is up, torch imported)."""
-
-
-@dataclass(frozen=True)
-class JobReady:
-    generation: int
-    center: np.ndarray
-    scale: float
-    reference_stamp_ns: int
-
-
-@dataclass(frozen=True)
-class StepDone:
-    generation: int
-    iteration: int
-    loss: float
-    frame_count: int
-    iterations_per_second: float | None  # at the end of a rate window
-    snapshot: Snapshot | None
-
-
-@dataclass(frozen=True)
-class MeshReady:
-    generation: int
-    vertices: np.ndarray
-    faces: np.ndarray
-
-
-@dataclass(frozen=True)
-class StepFailed:
-    """A step failed; the trainer went back to its last good state."""
-
-    generation: int
-    error: Exception
-
-
-@dataclass(frozen=True)
-class SaveDone:
-    request: int
-    error: str | None
-
-
-@dataclass(frozen=True)
-class WorkerFailed:
-    reason: str
-
-
-Result = WorkerStarted | JobReady | StepDone | MeshReady | StepFailed | SaveDone | WorkerFailed
-
-
-class MessageQueue(Protocol):
-    def put(self, item: object) -> None: ...
-
-    def put_nowait(self, item: object) -> None: ...
-
-    def get(self, block: bool = True, timeout: float | None = None) -> object: ...
-
-    def get_nowait(self) -> object: ...
-
-
-class Worker(Protocol):
-    """What the owner calls of its worker (a multiprocessing.Process has it all)."""
-
-    @property
-    def exitcode(self) -> int | None: ...
-
-    def start(self) -> None: ...
-
-    def is_alive(self) -> bool: ...
-
-    def join(self, timeout: float | None = None) -> None: ...
-
-    def kill(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class Channels:
-    frames: MessageQueue
-    commands: MessageQueue
-    results: MessageQueue
-
-
-# the worker -----------------------------------------------------------------------------------
-def _drain(source: MessageQueue) -> list:
-    items = []
-    with contextlib.suppress(queue.Empty):
-        while True:
-            items.append(source.get_nowait())
-    return items
-
-
-def _sendable(error: Exception) -> Exception:
-    """``error`` if it survives the trip to the owner (pickled by a process's queue), else its
-    text."""
-    try:
-        pickle.loads(pickle.dumps(error))
-    except Exception:  # noqa: BLE001 - any exception type may fail to pickle
-        return RuntimeError(f'{type(error).__name__}: {error}')
-    return error
-
-
-def _orphaned() -> bool:
-    """Whether the process that started this one is gone (killed: it could not say stop)."""
-    parent = multiprocessing.parent_process()
-    return parent is not None and not parent.is_alive()
-
-
-def run_training(
-    job: TrainingJob | None, schedule: TrainingSchedule, channels: Channels, idle_policy: bool
-) -> None:
-    """The worker: waits for a first job (None: none yet), then trains one job after another,
-    until told to stop."""
-    channels.results.put(WorkerStarted())
-    lower_thread_priority(schedule.nice, idle_policy)
-    try:
-        if schedule.torch_threads > 0:
-            torch.set_num_threads(schedule.torch_threads)
-        if job is None:
-            job = _first_job(channels)
-        ahead: list[QueuedFrame] = []  # frames of a reference whose job has not arrived yet
-        while job is not None:
-            job = JobLoop(job, schedule, channels, ahead).run()
-    except Exception as error:  # reported by the owner, which starts a new worker
-        channels.results.put(WorkerFailed(f'{type(error).__name__}: {error}'))
-
-
-def run_training_on_queues(
-    job: TrainingJob | None,
-    schedule: TrainingSchedule,
-    idle_policy: bool,
-    frames: MessageQueue,
-    commands: MessageQueue,
-    results: MessageQueue,
-) -> None:
-    """run_training in a process of its own (trainer_process.run calls it)."""
-    run_training(job, schedule, Channels(frames, commands, results), idle_policy)
-
-
-def _first_job(channels: Channels) -> TrainingJob | None:
-    """Wait for the first reference (None: told to stop first, or orphaned)."""
-    while not _orphaned():
-        try:
-            command = channels.commands.get(timeout=1.0)
-        except queue.Empty:
-            continue
-        if isinstance(command, StopRequest):
-            return None
-        if isinstance(command, NewJob):
-            return command.job
-        assert isinstance(command, SaveRequest)
-        channels.results.put(SaveDone(command.request, 'there is no reference to save yet'))
-    return None
-
-
-class JobLoop:
-    """Steps one job's trainer while frames come in, answering commands between steps."""
-
-    def __init__(
-        self,
-        job: TrainingJob,
-        schedule: TrainingSchedule,
-        channels: Channels,
-        ahead: list[QueuedFrame],
-    ) -> None:
-        self._job, self._schedule, self._channels, self._ahead = job, schedule, channels, ahead
-        self._generation = job.generation
-        self._frames_received = 0
-        self._steps = 0
-        self._since_snapshot: int | None = None  # None: no snapshot sent yet
-        self._window_start, self._window_steps = time.monotonic(), 0
-
-    def run(self) -> TrainingJob | None:
-        """Train until a command ends the job; returns the next job (None: stop)."""
-        job, results = self._job, self._channels.results
-        trainer = job.source.build()
-        if job.initial is not None:  # a restart: the last snapshot's weights and iteration
-            trainer.model.load_state_dict(
-                {name: torch.from_numpy(value) for name, value in job.initial.weights.items()}
-            )
-            trainer.iteration = job.initial.iteration
-        normalisation = trainer.normalisation
-        results.put(
-            JobReady(
-                self._generation,
-                normalisation.center,
-                normalisation.scale,
-                trainer.reference_stamp_ns,
-            )
-        )
-        good = LastGoodState(trainer, self._schedule.snapshot_every)
-        while True:
-            ended, next_job = self._run_commands(trainer)
-            if ended:
-                return next_job
-            self._take_frames(trainer)
-            if not self._may_step(trainer):
-                continue
-            try:
-                losses = trainer.step()
-            except Exception as error:  # back to the last good state
-                results.put(StepFailed(self._generation, _sendable(error)))
-                if not good.failed():
-                    raise
-                continue
-            good.stepped()
-            self._after_step(trainer, losses.get('total', float('nan')))
-
-    def _may_step(self, trainer: Trainer) -> bool:
-        per_frame = self._schedule.iterations_per_frame
-        return trainer.frame_count > 0 and (
-            per_frame == 0 or self._steps < per_frame * self._frames_received
-        )
-
-    def _take_frames(self, trainer: Trainer) -> None:
-        """Add the frames that arrived (waiting a moment for one when there is nothing to do);
-        frames of a later reference wait in ``ahead``, older ones go."""
-        frames = self._channels.frames
-        arrived = _drain(frames)
-        if not arrived and not self._may_step(trainer):
-            with contextlib.suppress(queue.Empty):
-                arrived = [frames.get(timeout=0.2)]
-        ahead, generation = self._ahead, self._generation
-        ahead.extend(arrived)
-        for item in ahead:
-            if item.generation == generation:
-                trainer.add_training_frame(item.stamp_ns, item.frame)
-                self._frames_received += 1
-        ahead[:] = [item for item in ahead if item.generation > generation]
-
-    def _run_commands(self, trainer: Trainer) -> tuple[bool, TrainingJob | None]:
-        """Saves between steps; (True, the next job or None to stop) when the job ends."""
-        if _orphaned():
-            return True, None
-        results = self._channels.results
-        for command in _drain(self._channels.commands):
-            if isinstance(command, StopRequest):
-                return True, None
-            if isinstance(command, NewJob):
-                return True, command.job
-            assert isinstance(command, SaveRequest)
-            try:
-                trainer.save(command.path, extras=command.extras)
-                results.put(SaveDone(command.request, None))
-            except CheckpointError as error:  # names the file; the owner reports it
-                results.put(SaveDone(command.request, str(error)))
-            except Exception as error:  # the owner reports it
-                reason = f'cannot write {command.path}: {type(error).__name__}: {error}'
-                results.put(SaveDone(command.request, reason))
-        return False, None
-
-    def _after_step(self, trainer: Trainer, loss: float) -> None:
-        schedule, results, iteration = self._schedule, self._channels.results, trainer.iteration
-        self._steps += 1
-        self._window_steps += 1
-        elapsed = time.monotonic() - self._window_start
-        rate = None
-        if elapsed > 2.0:
-            rate = self._window_steps / elapsed
-            self._window_start, self._window_steps = time.monotonic(), 0
-        snapshot = None
-        if self._since_snapshot is not None:
-            self._since_snapshot += 1
-        if iteration >= schedule.takeover_iterations and (
-            self._since_snapshot is None or self._since_snapshot >= schedule.snapshot_every
-        ):
-            weights = trainer.model.state_dict().items()
-            snapshot = Snapshot(
-                {name: value.detach().cpu().numpy().copy() for name, value in weights}, iteration
-            )
-            self._since_snapshot = 0
-        results.put(
-            StepDone(self._generation, iteration, loss, trainer.frame_count, rate, snapshot)
-        )
-        since = iteration - schedule.takeover_iterations
-        if since >= 0 and schedule.mesh_every > 0 and since % schedule.mesh_every == 0:
-            vertices, faces = trainer.reference_mesh(
-                self._job.reference_points, schedule.mesh_resolution
-            )
-            if len(faces):
-                results.put(MeshReady(self._generation, vertices, faces))
-
-
-# the owner ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Reference:
     """What the owner keeps of the reference being trained."""

@@ -26,15 +26,11 @@ from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import export_ply
 from tadf_ros.geometry.pinhole import project, regular_query_grid
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_depth_error_m
-from tadf_ros.model.background import (
-    BackgroundTraining,
-    CheckpointSource,
-    ReferenceSource,
-    TrainingSchedule,
-)
+from tadf_ros.model.background import BackgroundTraining
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.query import DeformationQuery, surface_search
 from tadf_ros.model.trainer import Trainer
+from tadf_ros.model.training_messages import CheckpointSource, ReferenceSource, TrainingSchedule
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.rate_limit import StampRateLimit
 from tadf_ros.pipeline.reference import (
