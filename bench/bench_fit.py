@@ -36,7 +36,7 @@ import yaml
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
 from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, reference_positions, write_phantom
-from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh

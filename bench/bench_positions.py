@@ -29,7 +29,7 @@ from bench_live import demo_summary
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.data.phantom import reference_positions
-from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import reference_points
 from tadf_ros.tracking import GridSpec

@@ -8,7 +8,7 @@ import pytest
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
 from tadf_ros.data.phantom import PhantomConfig, write_phantom
-from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid

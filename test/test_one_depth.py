@@ -7,7 +7,7 @@ import numpy as np
 from bags.reading import topic_messages
 from msg_adapters import deserialize, stamp_ns
 from tadf_ros import contract
-from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.nodes.deformation_parameters import PARAMETERS, session_config
 from tadf_ros.pipeline.session import DeformationSession
 from tadf_ros.ros.input_decoding import decode

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
-from tadf_ros.evaluation.offline import SequenceData
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.stereo import (
     StereoConfig,
     stereo_depth,

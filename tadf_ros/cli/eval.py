@@ -12,14 +12,9 @@ import numpy as np
 from tadf_ros.cli.common import run_command
 from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError, ConfigError
-from tadf_ros.evaluation.offline import (
-    DEPTH_SOURCES,
-    METHODS,
-    EvalOptions,
-    SequenceData,
-    evaluate,
-    table_markdown,
-)
+from tadf_ros.evaluation.offline import METHODS, EvalOptions, evaluate
+from tadf_ros.evaluation.report import table_markdown
+from tadf_ros.evaluation.sequence_data import DEPTH_SOURCES, SequenceData
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.stereo import StereoConfig
