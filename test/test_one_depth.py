@@ -31,7 +31,7 @@ def test_evaluation_and_the_node_prepare_the_same_depth(small_phantom, phantom_b
     session = DeformationSession(
         session_config({spec.name: spec.default for spec in PARAMETERS}), lambda *_: None
     )
-    node_frames = [session.with_depth(frame) for frame in _node_frames(phantom_bag)]
+    node_frames = [session.config.depth.prepared(frame) for frame in _node_frames(phantom_bag)]
     assert len(node_frames) == len(data.frames)
     for offline, node in zip(data.frames, node_frames, strict=True):
         np.testing.assert_array_equal(offline.tool_mask, node.excluded)

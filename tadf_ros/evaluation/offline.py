@@ -17,11 +17,12 @@ from tadf_ros.data.ground_truth import ground_truth_at_pixels
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, psnr, ssim
 from tadf_ros.evaluation.report import deformation_metrics, write_figures
-from tadf_ros.evaluation.sequence_data import SequenceData, input_frame, no_training
+from tadf_ros.evaluation.sequence_data import SequenceData, input_frame
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.frame_fit import FitConfig
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.trainer import Trainer
+from tadf_ros.pipeline.depth import DepthStage
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.tracking import GridSpec
@@ -253,13 +254,17 @@ def _live_session(options: EvalOptions) -> DeformationSession:
             points_uv=options.query_uv,
             estimator='fit' if options.method == 'fit' else 'direct',
             fit=replace(options.fit, depth_radius_px=options.depth_radius_px),
-            depth_fill_holes_px=0.0,
+            depth=DepthStage(fill_holes_px=0.0),
             model_enabled=False,
             direct_max_neighbour_difference_m=options.max_neighbour_difference_m,
             depth_radius_px=options.depth_radius_px,
         ),
-        no_training,
+        _no_training,
     )
+
+
+def _no_training(error: Exception) -> None:
+    raise error  # the session trains nothing
 
 
 def _live_input(data: SequenceData, index: int) -> InputFrame:

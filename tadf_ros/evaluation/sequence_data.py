@@ -14,8 +14,8 @@ from tadf_ros.errors import ConfigError, InputError, SequenceError
 from tadf_ros.evaluation.track_metrics import ForwardBackward, forward_backward
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
 from tadf_ros.geometry.stereo import StereoConfig
+from tadf_ros.pipeline.depth import DepthSource, DepthStage
 from tadf_ros.pipeline.input_frame import InputFrame
-from tadf_ros.pipeline.session import DeformationSession, SessionConfig
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
 from tadf_ros.tracking.backend import TrackState
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
@@ -78,16 +78,18 @@ class SequenceData:
             )
         stereo = stereo or StereoConfig()
         # the deformation node's depth: from its source, its small holes filled
-        used = depth_session(depth_source == 'stereo', stereo, depth_fill_holes_px)
+        source: DepthSource = 'stereo' if depth_source == 'stereo' else 'topic'
+        used = DepthStage(source, stereo, depth_fill_holes_px)
         # the source the estimates do not use, where the sequence has both: to score against
-        unused = depth_session(depth_source != 'stereo', stereo, 0.0) if has_stereo else None
+        other_source: DepthSource = 'topic' if source == 'stereo' else 'stereo'
+        unused = DepthStage(other_source, stereo, 0.0) if has_stereo else None
         measured, other = [], []
         for index, frame in enumerate(frames):
             inputs = input_frame(sequence, frame)
             measured.append(measured_depth(used, inputs))
             if unused is not None:
                 other.append(measured_depth(unused, inputs))
-            frames[index] = replace(frame, depth_m=used.filled_depth(measured[-1], frame.tool_mask))
+            frames[index] = replace(frame, depth_m=used.filled(measured[-1], frame.tool_mask))
 
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(tracker_config, grid_shape=(grid.rows, grid.cols))
@@ -114,17 +116,6 @@ class SequenceData:
         )
 
 
-def depth_session(stereo_source: bool, stereo: StereoConfig, fill_px: float) -> DeformationSession:
-    """A session that only prepares depth, as the deformation node's does."""
-    config = SessionConfig(
-        depth_source='stereo' if stereo_source else 'topic',
-        stereo=stereo,
-        depth_fill_holes_px=fill_px,
-        model_enabled=False,
-    )
-    return DeformationSession(config, no_training)
-
-
 def input_frame(
     sequence: EndoNerfSequence,
     frame: Frame,
@@ -145,15 +136,11 @@ def input_frame(
     )
 
 
-def measured_depth(session: DeformationSession, frame: InputFrame) -> np.ndarray:
-    """The frame's depth from the session's source, NaN on excluded pixels (and everywhere
+def measured_depth(stage: DepthStage, frame: InputFrame) -> np.ndarray:
+    """The frame's depth from the stage's source, NaN on excluded pixels (and everywhere
     where stereo matching finds none)."""
     try:
-        depth = session.measured_depth(frame)
+        depth = stage.measured(frame)
     except InputError:
         return np.full(frame.shape, np.nan, np.float32)
     return np.where(frame.excluded, np.nan, depth).astype(np.float32)
-
-
-def no_training(error: Exception) -> None:
-    raise error  # the session trains nothing

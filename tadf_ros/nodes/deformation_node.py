@@ -138,7 +138,7 @@ class DeformationNode(StreamNode):
             if follower is not None:
                 own = session.reference.stamp_ns if session.reference is not None else None
                 new_reference = follower.starts_reference(stamp_ns, own, new_reference)
-            frame = session.with_depth(self._decode(messages))
+            frame = session.config.depth.prepared(self._decode(messages))
             estimate = session.process(frame, new_reference=new_reference)
         except InputError as error:
             self.drops.drop(error.cause, str(error))

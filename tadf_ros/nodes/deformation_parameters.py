@@ -175,23 +175,23 @@ PARAMETERS = [
     ),
     filling(
         'depth_source',
-        'depth_source',
+        'depth.source',
         'depth from depth/image, or from the stereo pair '
         '(semi-global matching; baseline from right/camera_info)',
         choices=('topic', 'stereo'),
     ),
     filling(
         'stereo.min_depth_m',
-        'stereo.min_depth_m',
+        'depth.stereo.min_depth_m',
         'the nearest tissue the stereo matcher must find; its disparity '
         '(fx x baseline / depth) sets the SGBM disparity range (m)',
         0.005,
         1.0,
     ),
-    filling('stereo.block_size', 'stereo.block_size', 'SGBM block size (odd)', 1, 31),
+    filling('stereo.block_size', 'depth.stereo.block_size', 'SGBM block size (odd)', 1, 31),
     filling(
         'stereo.refine_radius_px',
-        'stereo.refine_radius_px',
+        'depth.stereo.refine_radius_px',
         "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
         'Lucas-Kanade step along the rows (px; 0: not refined)',
         0,
@@ -199,7 +199,7 @@ PARAMETERS = [
     ),
     filling(
         'depth.fill_holes_px',
-        'depth_fill_holes_px',
+        'depth.fill_holes_px',
         'holes in the depth (highlights, '
         'stereo mismatches) whose every pixel lies within this of valid depth are '
         'filled from their rim; wider regions stay invalid (px; 0: none)',
@@ -446,20 +446,27 @@ def model_config(values: dict[str, Any]) -> TADFConfig:
     return config
 
 
+def _with_fields(config: Any, fields: dict[str, Any]) -> Any:
+    """``config`` with the dotted ``fields`` replaced ('a.b': field b of its field a)."""
+    own: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for target, value in fields.items():
+        head, _, rest = target.partition('.')
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            own[head] = value
+    for head, inner in nested.items():
+        own[head] = _with_fields(getattr(config, head), inner)
+    return replace(config, **own)
+
+
 def session_config(values: dict[str, Any]) -> SessionConfig:
     """The session's configuration: SESSION with every parameter in the field it fills."""
-    top: dict[str, Any] = {}
-    nested: dict[str, dict[str, Any]] = {}
-    for spec in PARAMETERS:
-        for target in spec.fills:
-            head, _, field_name = target.partition('.')
-            if field_name:
-                nested.setdefault(head, {})[field_name] = values[spec.name]
-            else:
-                top[head] = values[spec.name]
-    for head, fields in nested.items():
-        top[head] = replace(getattr(SESSION, head), **fields)
+    fields = {target: values[spec.name] for spec in PARAMETERS for target in spec.fills}
     ply_dir = values['export.ply_dir']
     return replace(
-        SESSION, **top, model=model_config(values), ply_dir=Path(ply_dir) if ply_dir else None
+        _with_fields(SESSION, fields),
+        model=model_config(values),
+        ply_dir=Path(ply_dir) if ply_dir else None,
     )

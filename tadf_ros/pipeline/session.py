@@ -1,4 +1,4 @@
-"""The deformation node's work without ROS: depth preparation, the reference
+"""The deformation node's work without ROS: depth preparation (pipeline/depth.py), the reference
 (pipeline/reference.py), the live estimate (the fit, or direct), the TADF model trained in the
 background (model/background.py) and its takeover gate (pipeline/takeover.py), the mesh,
 checkpoints and statistics.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -19,18 +19,18 @@ import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ExportError, InputError
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import direct_deformation
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.mesh import export_ply
 from tadf_ros.geometry.pinhole import project, regular_query_grid
-from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_depth_error_m
+from tadf_ros.geometry.stereo import stereo_depth_error_m
 from tadf_ros.model.background import BackgroundTraining
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.query import DeformationQuery, surface_search
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.model.training_messages import CheckpointSource, ReferenceSource, TrainingSchedule
+from tadf_ros.pipeline.depth import DepthStage
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.rate_limit import StampRateLimit
 from tadf_ros.pipeline.reference import (
@@ -58,10 +58,7 @@ class SessionConfig:
     fit: FitConfig = field(default_factory=FitConfig)
     mesh_stride_px: int = 4  # spacing of the depth-map mesh vertices
     mesh_max_triangles: int = 20000  # of the published mesh (the PLY export keeps them all)
-    depth_source: Literal['topic', 'stereo'] = 'topic'
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    # holes in the depth whose every pixel is within this of valid depth are filled (px; 0: none)
-    depth_fill_holes_px: float = DEFAULT_MAX_HOLE_PX
+    depth: DepthStage = field(default_factory=DepthStage)  # each frame's depth, prepared
     model_enabled: bool = True  # False: the direct estimate only
     model: TADFConfig = field(default_factory=TADFConfig)
     schedule: TrainingSchedule = field(default_factory=TrainingSchedule)
@@ -187,38 +184,6 @@ class DeformationSession:
         return True
 
     # frames ------------------------------------------------------------------------------
-    def with_depth(self, frame: InputFrame) -> InputFrame:
-        """The frame with the depth the configuration asks for (``measured_depth``), its small
-        holes filled."""
-        depth = self.filled_depth(self.measured_depth(frame), frame.excluded)
-        return frame if depth is frame.depth_m else replace(frame, depth_m=depth)
-
-    def measured_depth(self, frame: InputFrame) -> np.ndarray:
-        """The frame's depth: matched from its stereo pair (``depth_source`` stereo; InputError
-        where it has none or matching finds no depth on tissue), or as given."""
-        if self.config.depth_source != 'stereo':
-            return frame.depth
-        if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
-            raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
-        if frame.right_rgb is None:
-            raise InputError('right_image', 'the frame has no right image')
-        depth = stereo_depth(
-            frame.rgb,
-            frame.right_rgb,
-            frame.camera,
-            frame.right_intrinsics.baseline_m,
-            self.config.stereo,
-        )
-        if not np.isfinite(depth[~frame.excluded]).any():
-            raise InputError('depth_invalid', 'stereo matching found no valid depth')
-        return depth
-
-    def filled_depth(self, depth_m: np.ndarray, excluded: np.ndarray) -> np.ndarray:
-        """``depth_m`` with its holes of at most ``depth_fill_holes_px`` filled."""
-        if self.config.depth_fill_holes_px <= 0:
-            return depth_m
-        return fill_depth_holes(depth_m, self.config.depth_fill_holes_px, excluded)
-
     def process(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
         """The estimate of one frame (with depth); it becomes the reference when there is
         none or ``new_reference``. Raises InputError for a frame that must be skipped."""
@@ -352,7 +317,7 @@ class DeformationSession:
                 self._adopt_surface(fitter, query, frame.stamp_ns)
             fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded)
             live, sigma, x_live, source = fitted.delta, fitted.sigma, fitter.x_ref, 'fit'
-            if self.config.depth_source == 'stereo' and frame.right_intrinsics is not None:
+            if self.config.depth.source == 'stereo' and frame.right_intrinsics is not None:
                 # the fit follows a stereo depth's errors (coherent blobs): its residuals
                 # cannot show them
                 error = stereo_depth_error_m(
