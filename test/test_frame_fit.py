@@ -11,7 +11,8 @@ from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.pipeline.input_frame import InputFrame
-from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+from tadf_ros.pipeline.session import DeformationSession
+from tadf_ros.pipeline.session_config import SessionConfig
 
 WIDTH, HEIGHT = 160, 128
 INTRINSICS = CameraIntrinsics.pinhole(WIDTH, HEIGHT, 140.0, 140.0, 79.5, 63.5)

@@ -14,7 +14,8 @@ from session_helpers import phantom_input_frames, small_model_config
 
 from tadf_ros.errors import CheckpointError, InputError, TrainingError
 from tadf_ros.model.training_messages import TrainingSchedule
-from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+from tadf_ros.pipeline.session import DeformationSession
+from tadf_ros.pipeline.session_config import SessionConfig
 
 
 @pytest.fixture(scope='module')
@@ -50,9 +51,9 @@ def _feed_until_model_ready(session, frames, timeout_s=120.0):
     for frame in frames[1:4]:
         estimates.append(session.process(frame))
     deadline = time.monotonic() + timeout_s
-    while session.background.query is None and time.monotonic() < deadline:
+    while session.model.background.query is None and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert session.background.query is not None, 'the model produced no snapshot'
+    assert session.model.background.query is not None, 'the model produced no snapshot'
     return estimates
 
 
@@ -102,9 +103,9 @@ def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_truste
         try:
             _feed_until_model_ready(session, frames)
             deadline = time.monotonic() + 60
-            while session.background.mesh is None and time.monotonic() < deadline:
+            while session.model.background.mesh is None and time.monotonic() < deadline:
                 time.sleep(0.05)
-            assert session.background.mesh is not None
+            assert session.model.background.mesh is not None
             later = [session.process(frame) for frame in frames[4:6]]
         finally:
             session.stop_training()
@@ -167,7 +168,7 @@ def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
         try:
             first = _feed_until_model_ready(session, holed)[0]
             deadline = time.monotonic() + 120
-            while session.background.progress.iteration < 30 and time.monotonic() < deadline:
+            while session.model.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
             later = session.process(holed[4])
         finally:
@@ -201,7 +202,7 @@ def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_
         try:
             _feed_until_model_ready(session, holed)
             deadline = time.monotonic() + 120
-            while session.background.progress.iteration < 30 and time.monotonic() < deadline:
+            while session.model.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
             grid_fill = session.reference.fitter.x_ref.copy()
             later = session.process(holed[4])
@@ -226,14 +227,16 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
         _feed_until_model_ready(session, frames)
         later = [session.process(frame) for frame in frames[4:6]]
         path = session.save_checkpoint(tmp_path / 'process.pt')
-        crashed = session.background._worker
+        crashed = session.model.background._worker
         crashed.kill()
         crashed.join()
         deadline = time.monotonic() + 60
-        while (session.background._worker is crashed or not errors) and time.monotonic() < deadline:
+        while (
+            session.model.background._worker is crashed or not errors
+        ) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert errors and 'exited' in str(errors[0])
-        restarted = session.background._worker
+        restarted = session.model.background._worker
         for frame in frames[6:9]:
             session.process(frame)
         iteration = session.statistics().model_iterations
@@ -258,16 +261,16 @@ def test_one_training_process_trains_one_reference_after_another(frames):
     session, errors = _session(agreement_m=1.0, training_process=True)
     try:
         _feed_until_model_ready(session, frames)
-        process = session.background._worker
+        process = session.model.background._worker
         assert session.process(frames[5], new_reference=True).source == 'fit'
-        assert session.background.query is None  # nothing of the old reference is used
+        assert session.model.background.query is None  # nothing of the old reference is used
         for frame in frames[6:9]:
             session.process(frame)
         deadline = time.monotonic() + 120
-        while session.background.query is None and time.monotonic() < deadline:
+        while session.model.background.query is None and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert session.background.query.reference_stamp_ns == frames[5].stamp_ns
-        assert session.background._worker is process and process.is_alive()
+        assert session.model.background.query.reference_stamp_ns == frames[5].stamp_ns
+        assert session.model.background._worker is process and process.is_alive()
         assert session.process(frames[9]).source == 'model'
         if hasattr(os, 'SCHED_IDLE'):  # Linux: the trainer runs on CPU time nothing else wants
             assert os.sched_getscheduler(process.pid) == os.SCHED_IDLE
@@ -279,12 +282,13 @@ def test_one_training_process_trains_one_reference_after_another(frames):
 NODE_WITH_A_TRAINER = """
 import time
 from tadf_ros.model.training_messages import TrainingSchedule
-from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+from tadf_ros.pipeline.session import DeformationSession
+from tadf_ros.pipeline.session_config import SessionConfig
 if __name__ == '__main__':
     session = DeformationSession(SessionConfig(schedule=TrainingSchedule(nice=0)), print)
-    while session.background._worker.pid is None:
+    while session.model.background._worker.pid is None:
         time.sleep(0.05)
-    print(session.background._worker.pid, flush=True)
+    print(session.model.background._worker.pid, flush=True)
     time.sleep(600)
 """
 
@@ -322,9 +326,9 @@ def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_s
         for frame in frames[:4]:
             session.process(frame)
         deadline = time.monotonic() + 90
-        while session.background.restarts < 2 and time.monotonic() < deadline:
+        while session.model.background.restarts < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert session.background.restarts >= 2
+        assert session.model.background.restarts >= 2
         assert isinstance(errors[0], TrainingError), errors  # the child's error, as raised
         assert session.process(frames[4]).source == 'fit'
     finally:
@@ -334,7 +338,7 @@ def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_s
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):
     session, _ = _session(agreement_m=1.0, model_enabled=False, estimator='direct')
     estimates = [session.process(frame) for frame in frames]
-    assert session.background is None and {e.source for e in estimates} == {'direct'}
+    assert session.model.background is None and {e.source for e in estimates} == {'direct'}
     np.testing.assert_allclose(np.nan_to_num(estimates[0].delta), 0.0, atol=1e-9)
     assert max(e.max_displacement_m for e in estimates) > 0.001
     restarted = session.process(frames[5], new_reference=True)
@@ -349,7 +353,7 @@ def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
     session, _ = _session(agreement_m=1.0)
     try:
         _feed_until_model_ready(session, frames)
-        iteration = session.background.progress.iteration  # the checkpoint's is no lower
+        iteration = session.model.background.progress.iteration  # the checkpoint's is no lower
         path = session.save_checkpoint(tmp_path / 'session.pt')
     finally:
         session.stop_training()

@@ -24,7 +24,8 @@ from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.depth import DepthStage
 from tadf_ros.pipeline.input_frame import InputFrame
-from tadf_ros.pipeline.session import DeformationSession, SessionConfig
+from tadf_ros.pipeline.session import DeformationSession
+from tadf_ros.pipeline.session_config import SessionConfig
 from tadf_ros.tracking import GridSpec
 
 METHODS = ('fit', 'tadf', 'endosurf', 'direct')

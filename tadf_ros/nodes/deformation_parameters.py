@@ -10,7 +10,7 @@ from typing import Any
 from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.model.config import TADFConfig
-from tadf_ros.pipeline.session import SessionConfig
+from tadf_ros.pipeline.session_config import SessionConfig
 from tadf_ros.ros.inputs import (
     DEPTH_TRANSPORT_PARAMETERS,
     IMAGE_TRANSPORT_PARAMETERS,

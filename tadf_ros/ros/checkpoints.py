@@ -87,7 +87,7 @@ class NodeCheckpoints:
         session = self._session
         if not session.can_save:
             return None
-        return session.background.progress.iteration
+        return session.model.background.progress.iteration
 
     def save(self) -> str:
         if not self._save_path:
