@@ -35,7 +35,8 @@ import numpy as np
 import yaml
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
-from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, reference_positions, write_phantom
+from tadf_ros.data.phantom import reference_positions, write_phantom
+from tadf_ros.data.phantom_scene import TOOL_ENTRIES, PhantomConfig
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter

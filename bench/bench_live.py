@@ -24,7 +24,8 @@ import numpy as np
 from tadf_ros.cli.common import parse_size
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 
 FPS = 15.0

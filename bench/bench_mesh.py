@@ -15,7 +15,8 @@ import numpy as np
 
 from msg_adapters import mesh_marker_cdr
 from tadf_ros.data.endonerf import EndoNerfSequence
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh
 from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.nodes.deformation_node import PARAMETERS

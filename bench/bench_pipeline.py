@@ -39,7 +39,8 @@ def main() -> None:
     from bags.from_endonerf import convert
     from msg_adapters import deserialize, stamp_ns
     from msg_adapters.flavours import rclpy_class
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import write_phantom
+    from tadf_ros.data.phantom_scene import PhantomConfig
 
     folder = Path(tempfile.mkdtemp())
     bag = args.bag

@@ -36,7 +36,8 @@ def main() -> None:
     args = parser.parse_args()
     from bags.from_endonerf import convert
     from bags.reading import message_count
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import write_phantom
+    from tadf_ros.data.phantom_scene import PhantomConfig
 
     folder = Path(tempfile.mkdtemp())
     source = folder / 'source'

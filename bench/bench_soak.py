@@ -148,7 +148,8 @@ def main() -> None:
 
     from bags.from_endonerf import convert
     from msg_adapters.flavours import deserialize, rclpy_class
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import write_phantom
+    from tadf_ros.data.phantom_scene import PhantomConfig
     from tadf_ros.ros.dds import use_project_profile
 
     folder = Path(tempfile.mkdtemp())

@@ -13,7 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.data.phantom import render
+from tadf_ros.data.phantom_scene import PhantomConfig, PhantomScene
 from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
 

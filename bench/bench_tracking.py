@@ -15,7 +15,8 @@ import numpy as np
 
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.evaluation.track_metrics import track_accuracy
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
 

@@ -30,7 +30,8 @@ from msg_adapters import stamp_ns  # noqa: E402
 from msg_adapters.flavours import deserialize  # noqa: E402
 from network_hosts import NetworkHosts, player_arguments, unavailable_reason  # noqa: E402
 from node_processes import BIN, INPUTS, NODE_ARGS  # noqa: E402
-from tadf_ros.data.phantom import PhantomConfig, write_phantom  # noqa: E402
+from tadf_ros.data.phantom import write_phantom  # noqa: E402
+from tadf_ros.data.phantom_scene import PhantomConfig  # noqa: E402
 
 IMAGE = '/endoscope/left/image_rect'
 POINTS = '/endoscope/deformation/points'

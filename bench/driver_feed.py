@@ -48,7 +48,8 @@ def feed_bag(sequence: Path | None, folder: Path, rate_hz: float) -> Path:
     """The compressed bag a feed plays, in ``folder``: ``sequence`` (an EndoNeRF folder; None:
     the default 640 x 512 phantom, generated first) at ``rate_hz``."""
     from bags.from_endonerf import convert
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import write_phantom
+    from tadf_ros.data.phantom_scene import PhantomConfig
 
     sequence = sequence or write_phantom(folder / 'phantom', PhantomConfig())
     bag = folder / 'bag'

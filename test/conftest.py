@@ -10,7 +10,8 @@ if int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')) > 1:
 
 import pytest  # noqa: E402
 
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.ros.dds import project_profile_environment
 
 SMALL = PhantomConfig(frames=12, width=160, height=128, seed=3)

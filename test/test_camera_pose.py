@@ -6,7 +6,8 @@ import json
 import pytest
 
 from ros_helpers import live_demo
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

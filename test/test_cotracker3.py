@@ -119,7 +119,8 @@ def test_tracker_node_tracks_with_cotracker3_from_a_checkpoint(tmp_path, ros_con
     from bags.from_endonerf import convert
     from msg_adapters import deserialize, pointcloud_to_array, stamp_ns
     from ros_helpers import Collector, node_args, spin_until, start, stop
-    from tadf_ros.data.phantom import PhantomConfig, write_phantom
+    from tadf_ros.data.phantom import write_phantom
+    from tadf_ros.data.phantom_scene import PhantomConfig
 
     checkpoint = tmp_path / 'weights.pth'
     torch.save({'model': fixture_state_dict(_own_keys(), seed=3)}, checkpoint)

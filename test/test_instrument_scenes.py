@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FrameFitter

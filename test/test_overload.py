@@ -5,7 +5,8 @@ Runs bench/bench_rate.py."""
 import pytest
 
 from ros_helpers import bench_summary
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.serial]
 RATE_HZ, FRAMES = 90, 360

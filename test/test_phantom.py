@@ -4,7 +4,8 @@ import pytest
 
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import load_ground_truth
-from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render, write_phantom
+from tadf_ros.data.phantom import render, write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig, PhantomScene
 
 EXACT = PhantomConfig(frames=10, width=160, height=128, seed=5, lighting=False)
 

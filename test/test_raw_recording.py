@@ -9,7 +9,8 @@ import pytest
 from ros_helpers import run
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.data.phantom import PhantomConfig, reference_positions, write_phantom
+from tadf_ros.data.phantom import reference_positions, write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

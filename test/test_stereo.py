@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from tadf_ros.data.phantom import PhantomConfig, PhantomScene, render
+from tadf_ros.data.phantom import render
+from tadf_ros.data.phantom_scene import PhantomConfig, PhantomScene
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.stereo import (
     StereoConfig,

@@ -22,7 +22,8 @@ from tadf_ros import contract
 from tadf_ros.cli.commands import child_command
 from tadf_ros.cli.common import parse_remap, parse_size, run_command
 from tadf_ros.cli.progress import ProgressBar
-from tadf_ros.data.phantom import PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.errors import CommandError
 from tadf_ros.reports.demo_report import InputBag, write_report
 from tadf_ros.ros.dds import use_project_profile

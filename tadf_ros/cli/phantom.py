@@ -8,7 +8,8 @@ from pathlib import Path
 
 from tadf_ros.cli.common import parse_size, run_command
 from tadf_ros.cli.progress import ProgressBar
-from tadf_ros.data.phantom import TOOL_ENTRIES, PhantomConfig, write_phantom
+from tadf_ros.data.phantom import write_phantom
+from tadf_ros.data.phantom_scene import TOOL_ENTRIES, PhantomConfig
 from tadf_ros.errors import CommandError
 
 
