@@ -87,7 +87,7 @@ def test_converted_bag_holds_the_contract_topics(phantom_bag, small_phantom):
 
 def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
     from tadf_ros.cli.demo import _bag_transports
-    from tadf_ros.reports.demo_report import InputBag
+    from tadf_ros.reports.input_bag import InputBag
 
     out = tmp_path / 'compressed_bag'
     convert(small_phantom, out, compressed=True)

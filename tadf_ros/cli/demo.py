@@ -25,7 +25,8 @@ from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.data.phantom import write_phantom
 from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.errors import CommandError
-from tadf_ros.reports.demo_report import InputBag, write_report
+from tadf_ros.reports.demo_report import write_report
+from tadf_ros.reports.input_bag import InputBag
 from tadf_ros.ros.dds import use_project_profile
 from tadf_ros.ros.output_watch import count_messages
 

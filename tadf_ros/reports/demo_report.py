@@ -6,20 +6,14 @@ from __future__ import annotations
 import json
 import sys
 import traceback
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
 from bags.reading import topic_messages
 from msg_adapters import (
-    any_image_to_depth_m,
-    any_image_to_mask,
-    any_image_to_rgb8,
-    camera_info_to_intrinsics,
     deserialize,
     image_to_array,
     image_to_rgb8,
@@ -34,74 +28,9 @@ from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import BagError, TadfError
 from tadf_ros.evaluation.consistency import consistency_scores, textured_points
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors
-from tadf_ros.evaluation.track_metrics import forward_backward_text
+from tadf_ros.reports.input_bag import InputBag, InputFrames, input_intrinsics, input_stamps
+from tadf_ros.reports.report_markdown import report_markdown
 from tadf_ros.tracking.instruments import InstrumentDetector
-
-
-@dataclass(frozen=True)
-class InputBag:
-    """The bag a run played, and where the nodes' input topics are in it: ``remap`` maps a
-    topic of the bag to the name it was played as (none: the bag holds the nodes' names)."""
-
-    path: Path
-    namespace: str
-    remap: Mapping[str, str] = field(default_factory=dict)
-
-    def recorded_topic(self, topic: str) -> str:
-        """The bag's name of the topic played as ``topic`` (relative to the namespace)."""
-        played = contract.in_namespace(self.namespace, topic)
-        recorded = [old for old, new in self.remap.items() if new == played]
-        return recorded[0] if recorded else played
-
-    def stream(self, stream: str) -> list[Any]:
-        """The messages of an input stream (a key of contract.STREAMS) in whichever transport
-        the bag holds it (raw where it holds several), deserialised."""
-        parameter = contract.TRANSPORT_PARAMETER.get(stream)
-        for transport in contract.TRANSPORTS[parameter] if parameter else ('raw',):
-            topic = self.recorded_topic(contract.stream_topic(stream, transport)[0])
-            found = topic_messages(self.path, topic)
-            if found:
-                return [deserialize(data, msgtype) for _, data, msgtype in found]
-        return []
-
-
-def input_stamps(bag: InputBag) -> np.ndarray:
-    return np.array(sorted(stamp_ns(message) for message in bag.stream('image')), np.int64)
-
-
-def _input_arrays(
-    bag: InputBag, stream: str, stamps: np.ndarray, convert
-) -> list[np.ndarray | None]:
-    """``convert``ed messages of an input stream, one per stamp (None where missing)."""
-    by_stamp = {stamp_ns(message): message for message in bag.stream(stream)}
-    return [convert(by_stamp[int(stamp)]) if int(stamp) in by_stamp else None for stamp in stamps]
-
-
-@dataclass(frozen=True)
-class InputFrames:
-    """The input bag's left images, depths and masks, one per stamp (None where missing), read
-    once for every score that needs them."""
-
-    images: list[np.ndarray]
-    depths: list[np.ndarray | None]
-    masks: list[np.ndarray | None]
-
-    @classmethod
-    def read(cls, bag: InputBag, stamps: np.ndarray) -> InputFrames:
-        images = _input_arrays(bag, 'image', stamps, any_image_to_rgb8)
-        if not images or any(image is None for image in images):
-            raise BagError(f'{bag.path} lacks left images for some published stamps')
-        return cls(
-            images,
-            _input_arrays(bag, 'depth', stamps, any_image_to_depth_m),
-            _input_arrays(bag, 'mask', stamps, any_image_to_mask),
-        )
-
-    def excluded(self, index: int, detector: InstrumentDetector) -> np.ndarray:
-        """The frame's mask, or without one its instruments found by colour (as the nodes do
-        by default)."""
-        mask = self.masks[index]
-        return mask if mask is not None else detector.excluded(self.images[index])
 
 
 def consistency(
@@ -272,12 +201,6 @@ def _offline_quality(
     }
 
 
-def input_intrinsics(bag: InputBag) -> CameraIntrinsics:
-    for message in bag.stream('camera_info'):
-        return camera_info_to_intrinsics(message)
-    raise BagError(f'{bag.path} holds no {bag.recorded_topic(contract.LEFT_CAMERA_INFO)}')
-
-
 def _figures(
     out: Path,
     outputs: Path,
@@ -406,100 +329,5 @@ def write_report(
     _figures(out, outputs, namespace, export, frame, per_frame, takeover)
     report = {'summary': summary, 'per_frame_rmse_mm': per_frame}
     (out / 'report.json').write_text(json.dumps(report, indent=2))
-    (out / 'report.md').write_text(_markdown(summary, input_bag.path, sequence, frame))
+    (out / 'report.md').write_text(report_markdown(summary, input_bag.path, sequence, frame))
     return report
-
-
-def _markdown(summary: dict, input_bag: Path, sequence: Path | None, frame: int) -> str:
-    lines = [
-        '# tadf-demo report',
-        '',
-        f'- input bag: `{input_bag}`' + (f' (from `{sequence}`)' if sequence else ''),
-        f'- frames: {summary["frames"]}, with published deformation: '
-        f'{summary["frames_with_points"]} (played at {summary["replay_rate"]:g} x the '
-        'recorded speed)',
-        '- the model first used in the published estimate (its surface or its deformation) '
-        f'at frame: {summary["model_takes_over_at_frame"]}',
-        '',
-    ]
-    if 'causal' in summary:
-        causal, zero = summary['causal'], summary['zero_estimate']
-        lines += [
-            '| estimate | RMSE (mm) | median (mm) | p95 (mm) | max (mm) |',
-            '|---|---|---|---|---|',
-            f'| published, causal | {causal["rmse_mm"]:.3f} | {causal["median_mm"]:.3f} | '
-            f'{causal["p95_mm"]:.3f} | {causal["max_mm"]:.3f} |',
-            f'| zero displacement | {zero["rmse_mm"]:.3f} | {zero["median_mm"]:.3f} | '
-            f'{zero["p95_mm"]:.3f} | {zero["max_mm"]:.3f} |',
-        ]
-        offline = summary.get('final_model_offline')
-        if offline:
-            errors = offline['all_frames']
-            lines.append(
-                f'| final model, offline ({offline["iterations"]} iterations) | '
-                f'{errors["rmse_mm"]:.3f} | {errors["median_mm"]:.3f} | '
-                f'{errors["p95_mm"]:.3f} | {errors["max_mm"]:.3f} |'
-            )
-        lines += ['', '![error over time](error_over_time.png)', '']
-    scores = summary['consistency']
-    if 'unavailable' in scores:
-        lines += [f'- consistency not computed: {scores["unavailable"]}', '']
-    else:
-        lines += _consistency_lines(scores)
-    tracks = summary['tracks_forward_backward']
-    lines += [
-        f'- tracks forward-backward not computed: {tracks["unavailable"]}'
-        if 'unavailable' in tracks
-        else f'- {forward_backward_text(tracks)}',
-        '',
-    ]
-    for node in ('tracker', 'deformation'):
-        values = summary[node]
-        if values:
-            keys = (
-                'output_rate_hz',
-                'latency_median_ms',
-                'latency_p95_ms',
-                'worker_dropped_frames',
-                'worker_dropped_stale',
-                'skipped_inputs',
-                'model_iterations',
-                'training_iterations_per_s',
-                'estimate_source',
-            )
-            lines.append(
-                f'- {node} node (last diagnostics): '
-                + ', '.join(f'{k} {values[k]}' for k in keys if k in values)
-            )
-    lines += [
-        '',
-        f'Frame {frame} (largest displacement):',
-        '',
-        '![heatmap](heatmap.png) ![mesh](mesh.png)',
-        '',
-    ]
-    return '\n'.join(lines)
-
-
-def _consistency_lines(scores: dict) -> list[str]:
-    return [
-        'Without ground truth (reference points moved by the published Δx and projected '
-        'into each frame; 1 - NCC of 11 x 11 patches, a point not estimated counts 1):',
-        '',
-        '| estimate | 1 - NCC | 1 - NCC on estimated points | NCC > 0.8 | coverage |',
-        '|---|---|---|---|---|',
-        f'| published | {scores["photometric_error"]:.3f} | '
-        f'{scores["photometric_error_estimated"]:.3f} | {scores["good_share"]:.3f} | '
-        f'{scores["coverage"]:.3f} |',
-        f'| zero displacement | {scores["zero_motion_error"]:.3f} | '
-        f'{scores["zero_motion_error_estimated"]:.3f} | - | 1 |',
-        '',
-        f'- {scores["points"]} textured tissue reference points scored; '
-        + (
-            'depth consistency (median |z - measured depth|): '
-            f'{scores["depth_error_median_mm"]:.3f} mm'
-            if np.isfinite(scores['depth_error_median_mm'])
-            else 'no depth in the bag to check the published depth against'
-        ),
-        '',
-    ]
