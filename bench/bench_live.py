@@ -71,7 +71,8 @@ def _offline_rate(sequence: Path, parameters: list[str], seconds: float = 20.0) 
     """Iterations/s of the node's model configuration trained alone on the sequence."""
     from tadf_ros.data.endonerf import EndoNerfSequence
     from tadf_ros.model.trainer import Trainer
-    from tadf_ros.nodes.deformation_parameters import PARAMETERS, model_config
+    from tadf_ros.nodes.deformation_parameters import PARAMETERS
+    from tadf_ros.nodes.model_parameters import model_config
 
     values = {spec.name: spec.default for spec in PARAMETERS}
     for parameter in parameters:

@@ -8,13 +8,9 @@ import yaml
 
 from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.frame_fit import FitConfig
-from tadf_ros.nodes.deformation_parameters import (
-    MODEL_FIELDS,
-    PARAMETERS,
-    SESSION,
-    model_config,
-    session_config,
-)
+from tadf_ros.nodes.deformation_parameters import PARAMETERS, session_config
+from tadf_ros.nodes.model_parameters import MODEL_FIELDS, model_config
+from tadf_ros.nodes.session_filling import SESSION
 
 
 def _defaults() -> dict:

@@ -1,0 +1,49 @@
+"""Parameters that fill a field of the deformation session's configuration (``filling``)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from tadf_ros.pipeline.session_config import SessionConfig
+from tadf_ros.ros.parameters import ParameterSpec
+
+SESSION = SessionConfig()
+
+
+def _default(target: str) -> Any:
+    value: Any = SESSION
+    for name in target.split('.'):
+        value = getattr(value, name)
+    return value
+
+
+def filling(
+    name: str,
+    fills: str | tuple[str, ...],
+    description: str,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    **options: Any,
+) -> ParameterSpec:
+    """A parameter that sets ``fills`` (SessionConfig fields, dotted for a field of a nested
+    configuration), with the default of the first."""
+    targets = (fills,) if isinstance(fills, str) else fills
+    return ParameterSpec(
+        name, _default(targets[0]), description, minimum, maximum, fills=targets, **options
+    )
+
+
+def with_fields(config: Any, fields: dict[str, Any]) -> Any:
+    """``config`` with the dotted ``fields`` replaced ('a.b': field b of its field a)."""
+    own: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for target, value in fields.items():
+        head, _, rest = target.partition('.')
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            own[head] = value
+    for head, inner in nested.items():
+        own[head] = with_fields(getattr(config, head), inner)
+    return replace(config, **own)
