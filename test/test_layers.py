@@ -186,3 +186,17 @@ def test_the_core_imports_neither_rclpy_nor_rosbags():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == '[]', result.stdout
+
+
+MAX_MODULE_LINES = 350
+
+
+def test_no_module_is_longer_than_a_reader_can_hold():
+    """A module over MAX_MODULE_LINES lines does more than one job."""
+    long = {
+        str(path.relative_to(ROOT)): lines
+        for folder in ('tadf_ros', 'msg_adapters', 'bags')
+        for path in (ROOT / folder).rglob('*.py')
+        if (lines := len(path.read_text().splitlines())) > MAX_MODULE_LINES
+    }
+    assert not long, f'modules over {MAX_MODULE_LINES} lines: {long}'
