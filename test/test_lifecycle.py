@@ -249,6 +249,9 @@ def test_a_bug_in_the_work_is_counted_and_its_traceback_logged_once(ros_context,
         context=ros_context,
         parameter_overrides=[Parameter('grid.rows', value=4), Parameter('grid.cols', value=4)],
     )
+    assert node.lifecycle_state == 'unconfigured' and node.worker is None  # built, not started
+    node.autostart()
+    assert node.lifecycle_state == 'active'
     try:
         for stamp in (1, 2, 3):
             node.worker.put((stamp, {}, time.monotonic()))  # a set without its image

@@ -35,9 +35,9 @@ class DeformationNode(StreamNode):
     JOB = 'deformation'
 
     def __init__(self, **kwargs: Any) -> None:
+        super().__init__('tadf_deformation', **kwargs)
         self.session: DeformationSession | None = None
         self.checkpoints: NodeCheckpoints | None = None  # from configure to close
-        super().__init__('tadf_deformation', **kwargs)
 
     def _configure(self) -> None:
         values = self.values

@@ -53,6 +53,7 @@ def _spin(factory: Callable[[], Any], argv: list[str]) -> int:
     node = None
     try:
         node = factory()
+        node.autostart()
         node.get_logger().info(profile)
         executor = SingleThreadedExecutor()
         executor.add_node(node)

@@ -4,8 +4,8 @@ never blocks, counted drops, the reset service, stamps that jump back, and /diag
 Lifecycle: parameters are declared when the node is created (unconfigured); configure builds
 the node's work (its model, publishers, subscriptions) and warms it up; activate starts taking
 frames and publishing; deactivate stops both and keeps what was built (the model trains on);
-cleanup tears it down. With ``lifecycle.autostart`` (default) the node configures and
-activates itself at start.
+cleanup tears it down. With ``lifecycle.autostart`` (default) ``autostart``, called once the
+node is built, configures and activates it.
 """
 
 from __future__ import annotations
@@ -67,12 +67,20 @@ class StreamNode(LifecycleNode):
         self.frames_while_inactive = 0
         self._configured: dict[str, list] | None = None  # entities configure created
         self._configure_error: TadfError | None = None
-        self._autostarting = bool(self.values['lifecycle.autostart'])
-        if self._autostarting:
-            # a failure here ends the process with its one-line reason (spin_node)
+        self._autostarting = False
+
+    def autostart(self) -> None:
+        """With ``lifecycle.autostart``, configure and activate (after construction, so that a
+        subclass's constructor is done); TadfError with the reason when configure fails (the
+        process ends with it: spin_node)."""
+        if not self.values['lifecycle.autostart']:
+            return
+        self._autostarting = True
+        try:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise self._configure_error or TadfError('configure failed')
             self.trigger_activate()
+        finally:
             self._autostarting = False
 
     # lifecycle ---------------------------------------------------------------------------
