@@ -229,7 +229,7 @@ def test_the_session_goes_on_through_a_frame_without_depth(scene):
         if index == 2:
             depth_t = np.full_like(depth_t, np.nan)
         frame = _session_frame(index, depth if index == 0 else depth_t, field)
-        estimates.append(session.process(frame))
+        estimates.append(session.step(frame))
     assert session.frames_without_depth == 1
     assert [e.source for e in estimates] == ['fit'] * 4
     assert np.isfinite(estimates[2].delta).all() and np.isfinite(estimates[2].sigma).all()
@@ -290,7 +290,7 @@ def test_the_depth_mesh_follows_the_fused_surface(scene, whole_millimetre_frames
     uv, _, truth, _ = scene
     session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
     for index, (field, depth, _) in enumerate(whole_millimetre_frames):
-        session.process(_session_frame(index, depth.astype(np.float32), field))
+        session.step(_session_frame(index, depth.astype(np.float32), field))
     mesh, fitter = session.reference.mesh, session.reference.fitter
     np.testing.assert_allclose(
         project(mesh.vertices, INTRINSICS), project(mesh.built_vertices, INTRINSICS), atol=1e-6

@@ -47,9 +47,9 @@ def _session(
 
 
 def _feed_until_model_ready(session, frames, timeout_s=120.0):
-    estimates = [session.process(frames[0])]
+    estimates = [session.step(frames[0])]
     for frame in frames[1:4]:
-        estimates.append(session.process(frame))
+        estimates.append(session.step(frame))
     deadline = time.monotonic() + timeout_s
     while session.model.background.query is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -61,7 +61,7 @@ def test_the_gate_keeps_direct_while_the_model_disagrees(frames):
     session, errors = _session(agreement_m=0.0)
     try:
         estimates = _feed_until_model_ready(session, frames)
-        later = [session.process(frame) for frame in frames[4:8]]
+        later = [session.step(frame) for frame in frames[4:8]]
     finally:
         session.stop_training()
     assert not errors
@@ -75,7 +75,7 @@ def test_the_gate_hands_over_once_the_model_agrees_and_keeps_it(frames):
     session, errors = _session(agreement_m=1.0)
     try:
         _feed_until_model_ready(session, frames)
-        later = [session.process(frame) for frame in frames[4:8]]
+        later = [session.step(frame) for frame in frames[4:8]]
     finally:
         session.stop_training()
     assert not errors
@@ -87,9 +87,9 @@ def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
     session, errors = _session(agreement_m=1.0)
     try:
         _feed_until_model_ready(session, frames)
-        trusted = session.process(frames[4])
+        trusted = session.step(frames[4])
         session.config = replace(session.config, takeover_agreement_m=1e-9)
-        handed_back = session.process(frames[5])
+        handed_back = session.step(frames[5])
     finally:
         session.stop_training()
     assert not errors
@@ -106,7 +106,7 @@ def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_truste
             while session.model.background.mesh is None and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert session.model.background.mesh is not None
-            later = [session.process(frame) for frame in frames[4:6]]
+            later = [session.step(frame) for frame in frames[4:6]]
         finally:
             session.stop_training()
         assert not errors
@@ -122,7 +122,7 @@ def test_the_image_gate_waits_for_a_full_window_of_frames_on_the_tracks(frames):
         )
         try:
             _feed_until_model_ready(session, frames)
-            sources[window] = [session.process(frame).source for frame in frames[4:12]]
+            sources[window] = [session.step(frame).source for frame in frames[4:12]]
         finally:
             session.stop_training()
         assert not errors
@@ -138,11 +138,11 @@ def test_the_image_gate_hands_back_while_the_model_leaves_the_tracks(frames):
     )
     try:
         _feed_until_model_ready(session, frames)
-        trusted = [session.process(frame).source for frame in frames[4:6]][-1]
+        trusted = [session.step(frame).source for frame in frames[4:6]][-1]
         off_track_px = session.statistics().model_track_difference_px
         # a limit that the model's distance from the tracks exceeds many times
         session.config = replace(session.config, takeover_image_agreement_px=off_track_px / 10)
-        kept_off = [session.process(frame).source for frame in frames[6:10]]
+        kept_off = [session.step(frame).source for frame in frames[6:10]]
     finally:
         session.stop_training()
     assert not errors
@@ -170,7 +170,7 @@ def test_the_trusted_model_estimates_points_without_depth_beside_direct(frames):
             deadline = time.monotonic() + 120
             while session.model.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
-            later = session.process(holed[4])
+            later = session.step(holed[4])
         finally:
             session.stop_training()
         assert not errors and later.source == 'model'
@@ -205,7 +205,7 @@ def test_the_fit_takes_the_model_surface_only_where_it_agrees_with_the_measured_
             while session.model.background.progress.iteration < 30 and time.monotonic() < deadline:
                 time.sleep(0.1)  # past the initial sphere of the SDF
             grid_fill = session.reference.fitter.x_ref.copy()
-            later = session.process(holed[4])
+            later = session.step(holed[4])
         finally:
             session.stop_training()
         assert not errors and later.source in ('fit', 'model')
@@ -225,7 +225,7 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
     session, errors = _session(agreement_m=1.0, training_process=True)
     try:
         _feed_until_model_ready(session, frames)
-        later = [session.process(frame) for frame in frames[4:6]]
+        later = [session.step(frame) for frame in frames[4:6]]
         path = session.save_checkpoint(tmp_path / 'process.pt')
         crashed = session.model.background._worker
         crashed.kill()
@@ -238,12 +238,12 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
         assert errors and 'exited' in str(errors[0])
         restarted = session.model.background._worker
         for frame in frames[6:9]:
-            session.process(frame)
+            session.step(frame)
         iteration = session.statistics().model_iterations
         while session.statistics().model_iterations <= iteration and time.monotonic() < deadline:
             time.sleep(0.1)
         assert restarted.is_alive() and session.statistics().model_iterations > iteration
-        assert session.process(frames[9]).source == 'model'
+        assert session.step(frames[9]).source == 'model'
     finally:
         session.stop_training()
     assert [e.source for e in later] == ['model'] * 2
@@ -251,7 +251,7 @@ def test_a_training_process_hands_over_saves_and_survives_a_crash(frames, tmp_pa
     try:
         assert resumed.resume(path) >= 2
         np.testing.assert_array_equal(resumed.reference.x_ref, session.reference.x_ref)
-        assert resumed.process(frames[10]).source == 'model'
+        assert resumed.step(frames[10]).source == 'model'
     finally:
         resumed.stop_training()
 
@@ -262,16 +262,16 @@ def test_one_training_process_trains_one_reference_after_another(frames):
     try:
         _feed_until_model_ready(session, frames)
         process = session.model.background._worker
-        assert session.process(frames[5], new_reference=True).source == 'fit'
+        assert session.step(frames[5], new_reference=True).source == 'fit'
         assert session.model.background.query is None  # nothing of the old reference is used
         for frame in frames[6:9]:
-            session.process(frame)
+            session.step(frame)
         deadline = time.monotonic() + 120
         while session.model.background.query is None and time.monotonic() < deadline:
             time.sleep(0.05)
         assert session.model.background.query.reference_stamp_ns == frames[5].stamp_ns
         assert session.model.background._worker is process and process.is_alive()
-        assert session.process(frames[9]).source == 'model'
+        assert session.step(frames[9]).source == 'model'
         if hasattr(os, 'SCHED_IDLE'):  # Linux: the trainer runs on CPU time nothing else wants
             assert os.sched_getscheduler(process.pid) == os.SCHED_IDLE
     finally:
@@ -324,28 +324,28 @@ def test_failed_steps_in_a_training_process_are_reported_and_go_back_to_a_good_s
     )
     try:
         for frame in frames[:4]:
-            session.process(frame)
+            session.step(frame)
         deadline = time.monotonic() + 90
         while session.model.background.restarts < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
         assert session.model.background.restarts >= 2
         assert isinstance(errors[0], TrainingError), errors  # the child's error, as raised
-        assert session.process(frames[4]).source == 'fit'
+        assert session.step(frames[4]).source == 'fit'
     finally:
         session.stop_training()
 
 
 def test_direct_only_follows_the_phantom_and_a_reset_starts_a_new_reference(frames):
     session, _ = _session(agreement_m=1.0, model_enabled=False, estimator='direct')
-    estimates = [session.process(frame) for frame in frames]
+    estimates = [session.step(frame) for frame in frames]
     assert session.model.background is None and {e.source for e in estimates} == {'direct'}
     np.testing.assert_allclose(np.nan_to_num(estimates[0].delta), 0.0, atol=1e-9)
     assert max(e.max_displacement_m for e in estimates) > 0.001
-    restarted = session.process(frames[5], new_reference=True)
+    restarted = session.step(frames[5], new_reference=True)
     assert restarted.new_reference and session.reference.stamp_ns == frames[5].stamp_ns
     smaller = replace(frames[6], rgb=frames[6].rgb[:64, :64])
     with pytest.raises(InputError) as raised:
-        session.process(smaller)
+        session.step(smaller)
     assert raised.value.cause == 'size_mismatch'
 
 
@@ -367,7 +367,7 @@ def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
         assert fitter.fused_frames.max() > 1
         np.testing.assert_array_equal(again.x_ref, fitter.x_ref)
         np.testing.assert_array_equal(again.fused_frames, fitter.fused_frames)
-        estimate = resumed.process(frames[6])
+        estimate = resumed.step(frames[6])
         assert not estimate.new_reference and estimate.source == 'model'
     finally:
         resumed.stop_training()

@@ -161,10 +161,10 @@ def evaluate(
     live = options.method in ('fit', 'direct')
     # the deformation node's session gives the reference points and the live estimates
     session = _live_session(options)
-    first = session.process(_live_input(data, 0))
+    first = session.step(_live_input(data, 0))
     reference = session.reference
     assert reference is not None
-    uv = reference.uv
+    uv = first.uv
     result: dict = {
         'sequence': str(sequence.root),
         'method': options.method,
@@ -183,7 +183,7 @@ def evaluate(
         skipped = 0
         for index in range(1, len(frames)):
             try:
-                estimate = session.process(_live_input(data, index))
+                estimate = session.step(_live_input(data, index))
             except InputError:  # what the node skips (a frame without depth for direct)
                 skipped += 1
                 continue

@@ -138,30 +138,27 @@ class DeformationNode(StreamNode):
             if follower is not None:
                 own = session.reference.stamp_ns if session.reference is not None else None
                 new_reference = follower.starts_reference(stamp_ns, own, new_reference)
-            frame = session.config.depth.prepared(self._decode(messages))
-            estimate = session.process(frame, new_reference=new_reference)
+            estimate = session.step(self._decode(messages), new_reference=new_reference)
         except InputError as error:
             self.drops.drop(error.cause, str(error))
             return
-        reference = session.reference
         if estimate.new_reference:
-            known = int(np.isfinite(reference.x_ref).all(axis=1).sum())
             self.get_logger().info(
-                f'new reference at {stamp_ns / 1e9:.3f} s: {known} of '
-                f'{len(reference.uv)} points have depth'
+                f'new reference at {stamp_ns / 1e9:.3f} s: {estimate.measured_points} of '
+                f'{len(estimate.uv)} points have depth'
             )
         self._points_publisher.publish(
             points_cdr(
-                reference.uv,
+                estimate.uv,
                 estimate.x_ref,
                 estimate.delta,
                 estimate.sigma,
                 stamp_ns,
-                frame.frame_id,
+                estimate.frame_id,
             )
         )
         self.targets.publish(
-            estimate.x_ref + estimate.delta, estimate.new_reference, stamp_ns, frame.frame_id
+            estimate.x_ref + estimate.delta, estimate.new_reference, stamp_ns, estimate.frame_id
         )
         self._export_mesh(estimate)
         rate = float(self.get_parameter('mesh.publish_rate_hz').value)
@@ -170,10 +167,10 @@ class DeformationNode(StreamNode):
             self._mesh_published_at = now
             self._mesh_publisher.publish(
                 mesh_cdr(
-                    reference.published_mesh,
+                    estimate.mesh,
                     estimate.delta,
                     stamp_ns,
-                    frame.frame_id,
+                    estimate.frame_id,
                     estimate.camera_motion,
                 )
             )
@@ -191,16 +188,13 @@ class DeformationNode(StreamNode):
         statistics = self.session.statistics()
         maximum = statistics.max_displacement_m
         alert = float(self.get_parameter('alert_displacement_m').value)
-        # the worker replaces the reference meanwhile, and sets its mesh after it
-        reference = self.session.reference
-        mesh = reference.published_mesh if reference is not None else None
         tracker_ns = self._follower.latest_ns if self._follower is not None else None
         autosave = self.checkpoints.autosave if self.checkpoints is not None else None
         level, message = OK, f'estimate from {statistics.source}'
         failed_at, cause = self._training_error
         if time.monotonic() - failed_at < ERROR_HOLD_S:
             level, message = ERROR, f'training failed ({cause}); estimate from {statistics.source}'
-        elif reference is None:
+        elif statistics.reference_stamp_ns is None:
             level, message = WARN, 'waiting for synchronised input'
         elif alert > 0 and maximum > alert:
             level, message = (
@@ -212,11 +206,9 @@ class DeformationNode(StreamNode):
             message,
             {
                 **statistics.diagnostic_values(),
-                'mesh_triangles': len(mesh.faces) if mesh is not None else 0,
                 'targets': len(self.targets.targets),
                 'ply_export_failures': self.export_failures,
                 'autosave_failures': autosave.failures if autosave is not None else 0,
-                'reference_stamp': f'{reference.stamp_ns / 1e9:.3f}' if reference else '',
                 'tracker_reference_stamp': (
                     f'{tracker_ns / 1e9:.3f}' if tracker_ns is not None else ''
                 ),

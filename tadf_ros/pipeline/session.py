@@ -17,7 +17,7 @@ import numpy as np
 
 from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.direct import direct_deformation
-from tadf_ros.geometry.mesh import export_ply
+from tadf_ros.geometry.mesh import MeshColouring, export_ply
 from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.geometry.stereo import stereo_depth_error_m
 from tadf_ros.model.trainer import Trainer
@@ -35,7 +35,8 @@ from tadf_ros.pipeline.session_config import SessionConfig
 
 @dataclass(frozen=True)
 class Estimate:
-    """One frame's deformation of the reference points, and where it came from."""
+    """One frame's deformation of the reference points, where it came from, and what the
+    deformation node publishes with it."""
 
     stamp_ns: int
     frame_id: str
@@ -45,6 +46,9 @@ class Estimate:
     model_parts: tuple[str, ...]  # what of the model is in it: 'surface', 'deformation'
     new_reference: bool
     x_ref: np.ndarray  # (N, 3) the reference positions ``delta`` starts from
+    uv: np.ndarray  # (N, 2) the points' reference pixels
+    mesh: MeshColouring  # the published mesh of the reference (``delta`` deforms it)
+    measured_points: int  # reference points whose depth the reference frame measured
     # (4, 4) current camera <- reference camera when poses are known: x_ref is then in the
     # current camera frame and delta leaves the camera's motion out
     camera_motion: np.ndarray | None = None
@@ -73,6 +77,8 @@ class SessionStatistics:
     training_frames_left_out: int = 0  # the trainer's queue was full
     # the frames fused into the canonical positions: median over the points (the fit's)
     fused_frames: float = 0.0
+    reference_stamp_ns: int | None = None  # None: no reference yet
+    mesh_triangles: int = 0  # of the published mesh
 
     def diagnostic_values(self) -> dict[str, str | int]:
         """The statistics as the deformation node's diagnostic values (mm, s)."""
@@ -92,11 +98,17 @@ class SessionStatistics:
             'loss': f'{self.loss:.5f}',
             'buffer_fill': self.buffer_fill,
             'mesh_source': self.mesh_source,
+            'mesh_triangles': self.mesh_triangles,
+            'reference_stamp': (
+                f'{self.reference_stamp_ns / 1e9:.3f}'
+                if self.reference_stamp_ns is not None
+                else ''
+            ),
         }
 
 
-def _stamp_text(stamp_ns: int | None) -> str:
-    return '' if stamp_ns is None else f'{stamp_ns / 1e9:.9f}'
+def _stamp_text(stamp_ns: int | None, digits: int = 9) -> str:
+    return '' if stamp_ns is None else f'{stamp_ns / 1e9:.{digits}f}'
 
 
 class DeformationSession:
@@ -116,9 +128,11 @@ class DeformationSession:
         return self.model.wait_for_trainer(timeout_s)
 
     # frames ------------------------------------------------------------------------------
-    def process(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
-        """The estimate of one frame (with depth); it becomes the reference when there is
-        none or ``new_reference``. Raises InputError for a frame that must be skipped."""
+    def step(self, frame: InputFrame, new_reference: bool = False) -> Estimate:
+        """One frame's estimate, its depth prepared by the configuration's depth stage; the
+        frame becomes the reference when there is none or ``new_reference``. Raises
+        InputError for a frame that must be skipped."""
+        frame = self.config.depth.prepared(frame)
         started = new_reference or self.reference is None
         if started:
             try:
@@ -154,6 +168,9 @@ class DeformationSession:
             deformation.model_parts,
             started,
             x_ref,
+            reference.uv,
+            reference.published_mesh,
+            int(np.isfinite(reference.x_ref).all(axis=1).sum()),
             camera_motion,
         )
         self._last_source, self._last_max_m = deformation.source, estimate.max_displacement_m
@@ -290,7 +307,11 @@ class DeformationSession:
             model_deformation_since_ns=model.deformation_since_ns,
             frames_without_depth=self.frames_without_depth,
         )
-        fitter = self.reference.fitter if self.reference is not None else None
+        reference = self.reference  # the node's worker replaces it meanwhile
+        fitter = reference.fitter if reference is not None else None
+        if reference is not None:
+            statistics.reference_stamp_ns = reference.stamp_ns
+            statistics.mesh_triangles = len(reference.published_mesh.faces)
         if fitter is not None:
             statistics.fused_frames = float(np.median(fitter.fused_frames))
         if background is not None:
