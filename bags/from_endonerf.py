@@ -144,7 +144,7 @@ def convert(
         for frame in sequence:
             stamp = frame_stamp_ns(frame.index, fps, start_stamp_s)
             rgb, depth = frame.rgb, frame.depth_m.astype(np.float32)
-            mask = frame.tool_mask.astype(np.uint8) * 255 if sequence.has_masks else None
+            mask = frame.excluded.astype(np.uint8) * 255 if sequence.has_masks else None
             left_info = intrinsics_to_camera_info(
                 sequence.intrinsics, stamp_ns=stamp, frame_id=left_id
             )

@@ -120,7 +120,7 @@ def score(
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
     fitter = FrameFitter(
-        uv, x_ref, frames[0].depth_m, frames[0].tool_mask[row, column], intrinsics, fit_config
+        uv, x_ref, frames[0].depth_m, frames[0].excluded[row, column], intrinsics, fit_config
     )
     check = NeighbourhoodCheck(uv, 0.003)
     truth_at = ground_truth_at_pixels(data.gt, uv)
@@ -135,13 +135,13 @@ def score(
                     data.fields[index],
                     frame.depth_m,
                     intrinsics,
-                    frame.tool_mask,
+                    frame.excluded,
                     depth_radius_px=4,
                 )
             )
         )
         started = time.perf_counter()
-        result = fitter.fit(data.fields[index], frame.depth_m, frame.tool_mask)
+        result = fitter.fit(data.fields[index], frame.depth_m, frame.excluded)
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         if depth_source == 'stereo':  # as the deformation node's session adds it
@@ -160,7 +160,7 @@ def score(
     motion = np.linalg.norm(np.nan_to_num(truth), axis=-1)
     near = np.zeros_like(tissue)
     for t in range(start, len(frames)):
-        mask = frames[t].tool_mask.astype(np.uint8)
+        mask = frames[t].excluded.astype(np.uint8)
         if mask.any():
             distance = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5)
             pixel = np.clip(np.rint(truth_at.tracks[t]).astype(int), 0, [width - 1, height - 1])
@@ -207,7 +207,7 @@ def score(
             error = np.linalg.norm(start_of - reference, axis=-1)
             scores[f'{name}_rmse_mm'] = _rmse_mm(error[measured])
         # the reference mesh (the nodes' depth-map mesh) as built and on the fused surface
-        depth = np.where(frames[0].tool_mask, np.nan, frames[0].depth_m)
+        depth = np.where(frames[0].excluded, np.nan, frames[0].depth_m)
         mesh = MeshColouring(*depth_mesh(depth, intrinsics, 4), x_ref)
         vertex_pixels = project(mesh.built_vertices, intrinsics)
         surface = reference_positions(config, vertex_pixels)[:, 2]

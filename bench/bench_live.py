@@ -82,10 +82,10 @@ def _offline_rate(sequence: Path, parameters: list[str], seconds: float = 20.0) 
     config = model_config(values)
     frames = list(EndoNerfSequence(sequence))
     trainer = Trainer.for_reference(
-        config, EndoNerfSequence(sequence).intrinsics, frames[0].depth_m, 0, frames[0].tool_mask
+        config, EndoNerfSequence(sequence).intrinsics, frames[0].depth_m, 0, frames[0].excluded
     )
     for index, frame in enumerate(frames):
-        trainer.add_frame(round(index * 1e9 / FPS), frame.rgb, frame.depth_m, frame.tool_mask, None)
+        trainer.add_frame(round(index * 1e9 / FPS), frame.rgb, frame.depth_m, frame.excluded, None)
     trainer.step()
     start, iterations = time.monotonic(), 0
     while time.monotonic() - start < seconds:

@@ -34,7 +34,7 @@ def main() -> None:
         )
         frame = sequence.frame(0)
     depth = frame.depth_m.astype(np.float64)
-    depth[frame.tool_mask] = np.nan
+    depth[frame.excluded] = np.nan
     vertices, faces = depth_mesh(depth, sequence.intrinsics, DEFAULTS['mesh.stride_px'])
     uv = regular_query_grid(640, 512, DEFAULTS['points.stride_px'])
     x_ref = vertices[:: max(len(vertices) // len(uv), 1)][: len(uv)]

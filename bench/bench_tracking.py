@@ -27,7 +27,7 @@ def accuracy(root: Path, grid: int = 32) -> dict:
     tracker = GridTracker(GridSpec(grid, grid), LucasKanadeTracker(grid_shape=(grid, grid)))
     points, visible = [], []
     for frame in sequence:
-        result = tracker.process(frame.rgb, frame.tool_mask)
+        result = tracker.process(frame.rgb, frame.excluded)
         points.append(result.points)
         visible.append(result.visible)
     points, visible = np.array(points), np.array(visible)
@@ -43,11 +43,11 @@ def speed(root: Path, grids=(16, 32, 64)) -> dict[int, float]:
     timings = {}
     for grid in grids:
         tracker = GridTracker(GridSpec(grid, grid), LucasKanadeTracker(grid_shape=(grid, grid)))
-        tracker.process(frames[0].rgb, frames[0].tool_mask)
+        tracker.process(frames[0].rgb, frames[0].excluded)
         times = []
         for frame in frames[1:]:
             start = time.perf_counter()
-            tracker.process(frame.rgb, frame.tool_mask)
+            tracker.process(frame.rgb, frame.excluded)
             times.append(time.perf_counter() - start)
         timings[grid] = 1000 * float(np.median(times))
     return timings

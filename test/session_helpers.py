@@ -29,13 +29,13 @@ def phantom_input_frames(root) -> list[InputFrame]:
     tracker = GridTracker(GridSpec(8, 10, 6), LucasKanadeTracker(grid_shape=(8, 10)))
     frames = []
     for index, frame in enumerate(sequence):
-        field = tracker.process(frame.rgb, frame.tool_mask).dense_displacement
+        field = tracker.process(frame.rgb, frame.excluded).dense_displacement
         frames.append(
             InputFrame(
                 stamp_ns=10**12 + index * FRAME_PERIOD_NS,
                 frame_id=LEFT_FRAME_ID,
                 rgb=frame.rgb,
-                excluded=frame.tool_mask,
+                excluded=frame.excluded,
                 intrinsics=sequence.intrinsics,
                 depth_m=frame.depth_m,
                 displacement=field,

@@ -74,7 +74,7 @@ def test_converted_bag_holds_the_contract_topics(phantom_bag, small_phantom):
                 assert message.encoding == '32FC1'
                 np.testing.assert_array_equal(image_to_depth_m(message), frame.depth_m)
             elif connection.topic.endswith('mask/image'):
-                np.testing.assert_array_equal(image_to_mask(message), frame.tool_mask)
+                np.testing.assert_array_equal(image_to_mask(message), frame.excluded)
             elif connection.topic.endswith('right/camera_info'):
                 assert message.p[3] == pytest.approx(-message.k[0] * 0.005)
                 assert message.header.frame_id == 'endoscope_right_optical_frame'
@@ -115,7 +115,7 @@ def test_compressed_bag_holds_image_transport_topics(small_phantom, tmp_path):
                     compressed_depth_to_depth_m(message), frame.depth_m, atol=1e-6
                 )
             elif connection.topic.endswith('mask/image/compressed'):
-                np.testing.assert_array_equal(compressed_image_to_mask(message), frame.tool_mask)
+                np.testing.assert_array_equal(compressed_image_to_mask(message), frame.excluded)
     assert _bag_transports(InputBag(out, '/endoscope')) == {
         'transport.image': 'compressed',
         'transport.mask': 'compressed',

@@ -42,7 +42,7 @@ def _good(sequence, frame, stamp):
         'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=stamp, frame_id=FRAME),
         'depth': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
         'mask': array_to_image(
-            frame.tool_mask.astype(np.uint8) * 255, 'mono8', stamp_ns=stamp, frame_id=FRAME
+            frame.excluded.astype(np.uint8) * 255, 'mono8', stamp_ns=stamp, frame_id=FRAME
         ),
     }
 

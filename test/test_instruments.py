@@ -17,10 +17,10 @@ def test_finds_the_real_instrument_and_leaves_the_tissue(hamlyn_invivo):
 
 def test_finds_the_phantom_tool_where_its_mask_is(small_phantom):
     sequence = EndoNerfSequence(small_phantom)
-    frame = max(sequence, key=lambda f: f.tool_mask.sum())
+    frame = max(sequence, key=lambda f: f.excluded.sum())
     excluded = InstrumentDetector().excluded(frame.rgb)
-    assert frame.tool_mask.mean() > 0.01
-    assert excluded[frame.tool_mask].mean() > 0.9 and excluded[~frame.tool_mask].mean() < 0.05
+    assert frame.excluded.mean() > 0.01
+    assert excluded[frame.excluded].mean() > 0.9 and excluded[~frame.excluded].mean() < 0.05
 
 
 def test_modes_and_bad_values():

@@ -34,7 +34,7 @@ def test_evaluation_and_the_node_prepare_the_same_depth(small_phantom, phantom_b
     node_frames = [session.config.depth.prepared(frame) for frame in _node_frames(phantom_bag)]
     assert len(node_frames) == len(data.frames)
     for offline, node in zip(data.frames, node_frames, strict=True):
-        np.testing.assert_array_equal(offline.tool_mask, node.excluded)
+        np.testing.assert_array_equal(offline.excluded, node.excluded)
         # what either uses: the tissue's depth (both leave the excluded pixels out)
         tissue = ~node.excluded
         np.testing.assert_array_equal(

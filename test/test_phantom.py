@@ -60,7 +60,7 @@ def test_ground_truth_agrees_with_depth_and_intrinsics(exact_phantom):
 
 def test_the_tool_grasps_and_pulls_tissue_by_several_millimetres(exact_phantom):
     _, sequence, gt = exact_phantom
-    masks = np.array([sequence.frame(t).tool_mask.mean() for t in range(len(sequence))])
+    masks = np.array([sequence.frame(t).excluded.mean() for t in range(len(sequence))])
     assert masks[0] == 0 and masks.max() > 0.01
     magnitude = np.linalg.norm(gt['deformation'][6], axis=-1)
     assert 0.003 < np.nanmax(magnitude) < 0.012

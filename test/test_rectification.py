@@ -64,7 +64,7 @@ def test_a_distorted_frame_rectified_is_the_rectified_frame_again(sequence):
     back_depth = rectifier.depth(raw_depth)
     error = np.abs(back_depth - depth)[inside & np.isfinite(back_depth) & np.isfinite(depth)]
     assert np.median(error) < 1e-4  # the nearest pixel of a smooth surface
-    tool = frame.tool_mask
+    tool = frame.excluded
     back_mask = rectifier.mask(view.mask(tool.astype(np.uint8)).astype(bool))
     assert np.mean(back_mask[inside] != tool[inside]) < 0.01
     assert back_mask[rectifier.outside].all()  # what the raw image does not see is excluded
@@ -127,7 +127,7 @@ def test_decode_rectifies_a_raw_frame_and_its_mask_and_depth(sequence):
             view.depth(frame.depth_m.astype(np.float32)), '32FC1', stamp_ns=stamp, frame_id='left'
         ),
         'mask': array_to_image(
-            view.mask(frame.tool_mask.astype(np.uint8) * 255),
+            view.mask(frame.excluded.astype(np.uint8) * 255),
             'mono8',
             stamp_ns=stamp,
             frame_id='left',

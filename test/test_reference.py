@@ -141,7 +141,7 @@ def test_deformation_follows_the_trackers_reference(phantom_bag, small_phantom, 
         points = pointcloud_to_array(cloud)
         x_ref = np.stack([points[n] - points['d' + n] for n in 'xyz'], -1)
         frame = sequence.frame(reference)
-        depth = np.where(frame.tool_mask, np.nan, frame.depth_m)  # the node excludes the tool
+        depth = np.where(frame.excluded, np.nan, frame.depth_m)  # the node excludes the tool
         # the node's reference points take the robust mean of the depths around their pixel
         z = robust_local_depth(
             depth,

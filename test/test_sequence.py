@@ -12,7 +12,7 @@ def test_reads_frames_in_numeric_order_with_metres_and_masks(small_phantom):
     assert len(sequence) == 12 and sequence.has_right
     frame = sequence.frame(5)
     assert frame.rgb.shape == (128, 160, 3) and frame.rgb.dtype == np.uint8
-    assert frame.tool_mask.dtype == bool
+    assert frame.excluded.dtype == bool
     valid = np.isfinite(frame.depth_m)
     assert np.nanmin(frame.depth_m) > 0.04 and np.nanmax(frame.depth_m) < 0.12
     raw = cv2.imread(str(small_phantom / 'depth' / 'frame-000005.depth.png'), cv2.IMREAD_UNCHANGED)
@@ -45,7 +45,7 @@ def test_a_sequence_without_masks_excludes_nothing(small_phantom, tmp_path):
     sequence = EndoNerfSequence(copy)
     assert not sequence.has_masks and EndoNerfSequence(small_phantom).has_masks
     frame = sequence.frame(3)
-    assert frame.tool_mask.shape == (128, 160) and not frame.tool_mask.any()
+    assert frame.excluded.shape == (128, 160) and not frame.excluded.any()
     assert np.isfinite(frame.depth_m).mean() > 0.9
 
 

@@ -125,4 +125,4 @@ def test_offline_evaluation_can_take_its_depth_from_stereo(small_phantom):
         assert both.mean() > 0.5
         ratio = np.median(matched.depth_m[both] / measured.depth_m[both])
         assert abs(ratio - 1) < 0.03  # the baseline and focal length of calibration.yaml
-        assert np.isnan(matched.depth_m[matched.tool_mask]).all()
+        assert np.isnan(matched.depth_m[matched.excluded]).all()

@@ -54,7 +54,7 @@ def _frame_messages(sequence, frame, stamp):
         ),
         'depth/image': array_to_image(frame.depth_m, '32FC1', stamp_ns=stamp, frame_id=FRAME),
         'mask/image': array_to_image(
-            frame.tool_mask.astype(np.uint8) * 255, 'mono8', stamp_ns=stamp, frame_id=FRAME
+            frame.excluded.astype(np.uint8) * 255, 'mono8', stamp_ns=stamp, frame_id=FRAME
         ),
     }
 

@@ -123,7 +123,7 @@ def test_tracking_on_the_phantom_beats_standing_still(small_phantom):
     tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
     points, visible = [], []
     for frame in sequence:
-        result = tracker.process(frame.rgb, frame.tool_mask)
+        result = tracker.process(frame.rgb, frame.excluded)
         points.append(result.points)
         visible.append(result.visible)
         assert result.dense_displacement.shape == (128, 160, 2)
@@ -151,9 +151,9 @@ def test_frames_of_another_size_are_rejected():
 def test_forward_backward_round_trip_is_small_for_the_tracks_and_shows_a_wrong_end(small_phantom):
     frames = list(EndoNerfSequence(small_phantom))
     tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
-    results = [tracker.process(frame.rgb, frame.tool_mask) for frame in frames]
+    results = [tracker.process(frame.rgb, frame.excluded) for frame in frames]
     first, last = (TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1]))
-    images, masks = [f.rgb for f in frames], [f.tool_mask for f in frames]
+    images, masks = [f.rgb for f in frames], [f.excluded for f in frames]
     consistent = forward_backward(
         images, masks, first, last, LucasKanadeTracker(grid_shape=(12, 16))
     )
@@ -174,9 +174,9 @@ def test_the_field_from_the_key_points_is_the_trackers_field(small_phantom):
     intrinsics = sequence.intrinsics
     hidden, reference_excluded = 0, None
     for frame in sequence:
-        result = tracker.process(frame.rgb, frame.tool_mask)
+        result = tracker.process(frame.rgb, frame.excluded)
         if reference_excluded is None:
-            reference_excluded = frame.tool_mask
+            reference_excluded = frame.excluded
         hidden += int((~result.visible).sum())
         messages = {
             'image': array_to_image(frame.rgb, 'rgb8', stamp_ns=1, frame_id='cam'),

@@ -25,7 +25,7 @@ class Frame:
     index: int
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_m: np.ndarray  # (H, W) float32 metres, NaN where invalid
-    tool_mask: np.ndarray  # (H, W) bool, True = excluded (tool); all False without masks/
+    excluded: np.ndarray  # (H, W) bool, True = not tissue (masks/ 255: a tool); none without masks/
     right_rgb: np.ndarray | None = None
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- camera, with camera_poses.npy
 
@@ -167,7 +167,7 @@ class EndoNerfSequence:
             self._checked(read_png(path, cv2.IMREAD_COLOR), path), cv2.COLOR_BGR2RGB
         )
 
-    def _tool_mask(self, key: int) -> np.ndarray:
+    def _excluded(self, key: int) -> np.ndarray:
         if self._masks is None:
             return np.zeros((self.height, self.width), bool)
         path = self._masks[key]
@@ -180,7 +180,7 @@ class EndoNerfSequence:
         depth_raw = self._checked(read_png(depth_path), depth_path)
         if depth_raw.ndim == 3:
             depth_raw = depth_raw[:, :, 0]
-        tool_mask = self._tool_mask(key)
+        excluded = self._excluded(key)
         depth_m = depth_raw.astype(np.float32) / 1000.0
         depth_m[depth_raw == 0] = np.nan
         right = self._rgb(self._rights[key]) if self._rights is not None else None
@@ -189,7 +189,7 @@ class EndoNerfSequence:
             index=position,
             rgb=rgb,
             depth_m=depth_m,
-            tool_mask=tool_mask,
+            excluded=excluded,
             right_rgb=right,
             camera_pose=pose,
         )

@@ -142,7 +142,7 @@ def _vision_metrics(
         size = (rendered.shape[1], rendered.shape[0])
         target = cv2.resize(frame.rgb, size, interpolation=cv2.INTER_AREA) / 255.0
         tissue = (
-            cv2.resize(frame.tool_mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) == 0
+            cv2.resize(frame.excluded.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) == 0
         )
         scores['psnr'].append(psnr(rendered, target, tissue))
         scores['ssim'].append(ssim(rendered, target, tissue))
@@ -202,7 +202,7 @@ def evaluate(
             sequence.intrinsics,
             frames[0].depth_m,
             int(data.stamps[0]),
-            frames[0].tool_mask,
+            frames[0].excluded,
             recent_ray_fraction=0.0,
         )
         for index, frame in enumerate(frames):
@@ -211,7 +211,7 @@ def evaluate(
                     int(data.stamps[index]),
                     frame.rgb,
                     frame.depth_m,
-                    frame.tool_mask,
+                    frame.excluded,
                     data.fields[index],
                 )
         result['quality_over_time'] = _train(trainer, options, data, uv, x_ref, progress)

@@ -25,14 +25,14 @@ def deformation_metrics(data: SequenceData, export: DeformationExport) -> dict:
     mse, maxse, coverage = [], [], []
     for index in range(1, len(data.frames)):
         depth = data.measured_depths[index].copy()
-        depth[data.frames[index].tool_mask] = np.nan
+        depth[data.frames[index].excluded] = np.nan
         cloud = depth_to_points(depth, intrinsics).reshape(-1, 3)
         a, b = point_cloud_errors(export.x_ref + export.delta[index], cloud)
         mse.append(a)
         maxse.append(b)
         coverage.append(float(np.isfinite(export.delta[index]).all(axis=1).mean()))
     reference = data.frames[0]
-    scored = textured_points(reference.rgb, export.uv, reference.tool_mask)
+    scored = textured_points(reference.rgb, export.uv, reference.excluded)
     metrics = {
         'point_cloud': {'mse_mm2': float(np.nanmean(mse)), 'maxse_mm2': float(np.nanmean(maxse))},
         'coverage': float(np.mean(coverage)),
@@ -100,7 +100,7 @@ def write_figures(
     figure.savefig(out / 'heatmap.png', dpi=100, bbox_inches='tight')
     pyplot.close(figure)
     vertices, faces = depth_mesh(
-        reference.depth_m, data.sequence.intrinsics, stride=4, excluded=reference.tool_mask
+        reference.depth_m, data.sequence.intrinsics, stride=4, excluded=reference.excluded
     )
     deformed, colours = MeshColouring(vertices, faces, export.x_ref).deformed(export.delta[frame])
     export_ply(out / f'mesh_frame{frame:04d}.ply', deformed, faces, colours)

@@ -67,7 +67,7 @@ class SequenceData:
         if detects(instrument_detection, sequence.has_masks):
             detector = detector or InstrumentDetector()
             frames = [
-                replace(frame, tool_mask=frame.tool_mask | detector.excluded(frame.rgb))
+                replace(frame, excluded=frame.excluded | detector.excluded(frame.rgb))
                 for frame in frames
             ]
         has_stereo = sequence.has_right and sequence.baseline_m > 0
@@ -89,17 +89,17 @@ class SequenceData:
             measured.append(measured_depth(used, inputs))
             if unused is not None:
                 other.append(measured_depth(unused, inputs))
-            frames[index] = replace(frame, depth_m=used.filled(measured[-1], frame.tool_mask))
+            frames[index] = replace(frame, depth_m=used.filled(measured[-1], frame.excluded))
 
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(tracker_config, grid_shape=(grid.rows, grid.cols))
 
         tracker = GridTracker(grid, backend())
-        results = [tracker.process(f.rgb, f.tool_mask) for f in frames]
+        results = [tracker.process(f.rgb, f.excluded) for f in frames]
         fields = np.stack([result.dense_displacement for result in results])
         ends = [TrackState(r.points, r.visible, r.confidence) for r in (results[0], results[-1])]
         consistency = forward_backward(
-            [f.rgb for f in frames], [f.tool_mask for f in frames], ends[0], ends[1], backend()
+            [f.rgb for f in frames], [f.excluded for f in frames], ends[0], ends[1], backend()
         )
         stamps = np.array([round(1000e9 + i * 1e9 / FPS) for i in range(len(frames))], np.int64)
         return cls(
@@ -127,7 +127,7 @@ def input_frame(
         stamp_ns,
         'camera',
         frame.rgb,
-        frame.tool_mask,
+        frame.excluded,
         sequence.intrinsics,
         frame.depth_m,
         right_rgb=frame.right_rgb,

@@ -124,16 +124,16 @@ class FrameFitter:
         uv: np.ndarray,
         x_ref: np.ndarray,
         reference_depth_m: np.ndarray,
-        not_tissue: np.ndarray,
+        excluded_points: np.ndarray,
         intrinsics: CameraIntrinsics,
         config: FitConfig | None = None,
     ) -> None:
-        """``x_ref`` (N, 3) NaN where the reference has no depth; ``not_tissue`` (N,) the
+        """``x_ref`` (N, 3) NaN where the reference has no depth; ``excluded_points`` (N,) the
         points on an excluded pixel of the reference frame (never estimated)."""
         self.config = config = config or FitConfig()
         self.uv = np.asarray(uv, np.float64)
         self.intrinsics = intrinsics
-        self.not_tissue = np.asarray(not_tissue, bool)
+        self.excluded_points = np.asarray(excluded_points, bool)
         # no finer than every other point column: a node without points of its own would be
         # held by the priors alone
         columns = min(config.node_columns, max(2, len(np.unique(self.uv[:, 0])) // 2 + 1))
@@ -152,7 +152,7 @@ class FrameFitter:
     def _complete_reference(self, x_ref: np.ndarray) -> np.ndarray:
         """x_ref with the tissue points without depth on the grid's fit of the reference
         depth (a smooth surface through the measured points)."""
-        missing = ~self.measured_reference & ~self.not_tissue
+        missing = ~self.measured_reference & ~self.excluded_points
         if not missing.any():
             return x_ref
         known, config = self.measured_reference, self.config
@@ -170,7 +170,7 @@ class FrameFitter:
     def use_surface(self, x_ref: np.ndarray) -> None:
         """Take reference positions from elsewhere (the model's surface) for the points
         without measured depth where ``x_ref`` has them."""
-        take = ~self.measured_reference & ~self.not_tissue & np.isfinite(x_ref).all(axis=1)
+        take = ~self.measured_reference & ~self.excluded_points & np.isfinite(x_ref).all(axis=1)
         self.x_ref[take] = x_ref[take]
 
     def fit(
@@ -179,7 +179,7 @@ class FrameFitter:
         """Frame t's estimate from its dense track field P̂_t (H, W, 2, NaN unknown), depth
         (H, W, NaN invalid) and excluded pixels (H, W) bool."""
         config, intrinsics = self.config, self.intrinsics
-        tissue = ~self.not_tissue
+        tissue = ~self.excluded_points
         moved = self.uv + sample_bilinear(displacement_px, self.uv)
         tracked = tissue & np.isfinite(moved).all(axis=1)
         inside = (
@@ -279,8 +279,8 @@ class FrameFitter:
         if config.fusion_frames > 0:
             well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
             self._fuse(observed_depth, delta, well_observed & tissue)
-        delta[self.not_tissue] = np.nan
-        sigma[self.not_tissue] = np.nan
+        delta[self.excluded_points] = np.nan
+        sigma[self.excluded_points] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
 
     def _fuse(self, depth: np.ndarray, delta: np.ndarray, use: np.ndarray) -> None:
