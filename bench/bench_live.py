@@ -71,15 +71,15 @@ def _offline_rate(sequence: Path, parameters: list[str], seconds: float = 20.0) 
     """Iterations/s of the node's model configuration trained alone on the sequence."""
     from tadf_ros.data.endonerf import EndoNerfSequence
     from tadf_ros.model.trainer import Trainer
-    from tadf_ros.nodes.deformation_parameters import PARAMETERS
-    from tadf_ros.nodes.model_parameters import model_config
+    from tadf_ros.nodes.deformation_parameters import PARAMETERS, parameter_values, session_config
 
-    values = {spec.name: spec.default for spec in PARAMETERS}
+    defaults = {spec.name: spec.default for spec in PARAMETERS}
+    given = {}
     for parameter in parameters:
         name, value = parameter.split(':=', 1)
-        default = values[name]
-        values[name] = value == 'true' if isinstance(default, bool) else type(default)(value)
-    config = model_config(values)
+        default = defaults[name]
+        given[name] = value == 'true' if isinstance(default, bool) else type(default)(value)
+    config = session_config(parameter_values(given)).model
     frames = list(EndoNerfSequence(sequence))
     trainer = Trainer.for_reference(
         config, EndoNerfSequence(sequence).intrinsics, frames[0].depth_m, 0, frames[0].excluded

@@ -26,9 +26,9 @@
     depth.fill_holes_px: 8.0
     camera_pose.enabled: false
     model.enabled: true
+    model.config_file: ""
     model.use_tracks: true
     model.device: auto
-    model.config_file: ""
     model.track_loss_weight: 3.0
     model.samples_near_surface: 8
     model.samples_uniform: 4

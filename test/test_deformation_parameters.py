@@ -1,5 +1,5 @@
 """The deformation node's parameters fill the session's configuration once each, and a model
-configuration file is merged, not overwritten."""
+configuration file gives the model.* parameters their defaults (a parameter given wins)."""
 
 from dataclasses import replace
 
@@ -8,8 +8,8 @@ import yaml
 
 from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.frame_fit import FitConfig
-from tadf_ros.nodes.deformation_parameters import PARAMETERS, session_config
-from tadf_ros.nodes.model_parameters import MODEL_FIELDS, model_config
+from tadf_ros.model.config import TADFConfig, live_config
+from tadf_ros.nodes.deformation_parameters import PARAMETERS, parameter_values, session_config
 from tadf_ros.nodes.session_filling import SESSION
 
 
@@ -17,9 +17,9 @@ def _defaults() -> dict:
     return {spec.name: spec.default for spec in PARAMETERS}
 
 
-def test_every_model_parameter_sets_the_model_and_the_fit_defaults_are_the_configs():
-    assert set(MODEL_FIELDS) <= set(_defaults())
+def test_the_defaults_are_the_configs_the_model_the_live_preset():
     config = session_config(_defaults())
+    assert config.model == live_config() != TADFConfig()
     fit = FitConfig()
     assert (config.fit.node_columns, config.fit.track_px, config.fit.iterations) == (
         fit.node_columns,
@@ -58,18 +58,25 @@ def _other_value(spec):
     return spec.maximum if spec.maximum != spec.default else spec.minimum
 
 
-def test_a_model_file_keeps_its_values_unless_a_parameter_says_otherwise(tmp_path):
+def test_a_model_file_gives_the_defaults_and_a_parameter_given_wins_whatever_its_value(tmp_path):
     path = tmp_path / 'model.yaml'
     path.write_text(
         yaml.safe_dump(
             {'renderer': {'samples_near_surface': 24}, 'trainer': {'rays_per_batch': 256}}
         )
     )
-    values = {**_defaults(), 'model.config_file': str(path)}
-    config = model_config(values)
+    values = parameter_values({'model.config_file': str(path)})
+    assert (values['model.samples_near_surface'], values['model.rays_per_batch']) == (24, 256)
+    config = session_config(values).model
     assert config.renderer.samples_near_surface == 24 and config.trainer.rays_per_batch == 256
-    config = model_config({**values, 'model.rays_per_batch': 2048})
-    assert config.renderer.samples_near_surface == 24 and config.trainer.rays_per_batch == 2048
+    assert (
+        config.loss.track == TADFConfig().loss.track
+    )  # the file's (its default), not the preset's
+    default = _defaults()['model.rays_per_batch']  # given at the parameter's default: it wins
+    config = session_config(
+        parameter_values({'model.config_file': str(path), 'model.rays_per_batch': default})
+    ).model
+    assert config.renderer.samples_near_surface == 24 and config.trainer.rays_per_batch == default
     path.write_text(yaml.safe_dump({'renderer': {'samples_near_surfce': 24}}))
     with pytest.raises(ConfigError, match='samples_near_surfce'):
-        model_config(values)
+        parameter_values({'model.config_file': str(path)})

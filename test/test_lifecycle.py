@@ -266,3 +266,36 @@ def test_a_bug_in_the_work_is_counted_and_its_traceback_logged_once(ros_context,
     log = capfd.readouterr().err
     assert log.count('Traceback (most recent call last)') == 1, log
     assert "KeyError: 'image'" in log and 'skipped.internal_error' in log
+
+
+def test_a_model_file_gives_the_model_parameters_their_values_and_a_given_one_wins(
+    ros_context, tmp_path
+):
+    """``ros2 param get`` shows what the node trains with: the file's values where no parameter
+    is given, and a given parameter even where it equals the built-in default."""
+    import yaml
+    from rclpy.parameter import Parameter
+
+    from tadf_ros.nodes.deformation_node import DeformationNode
+
+    path = tmp_path / 'model.yaml'
+    path.write_text(
+        yaml.safe_dump({'renderer': {'samples_near_surface': 24}, 'trainer': {'seed': 7}})
+    )
+    node = DeformationNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter('model.config_file', value=str(path)),
+            Parameter('model.seed', value=0),
+            Parameter('model.training_process', value=False),
+        ],
+    )
+    try:
+        assert node.get_parameter('model.samples_near_surface').value == 24
+        assert node.get_parameter('model.seed').value == 0
+        node.autostart()
+        model = node.session.config.model
+        assert (model.renderer.samples_near_surface, model.trainer.seed) == (24, 0)
+    finally:
+        node.finish()
+        node.destroy_node()

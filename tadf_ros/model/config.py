@@ -114,6 +114,17 @@ class TADFConfig:
         return cls.from_dict(yaml.safe_load(Path(path).read_text()))
 
 
+def live_config() -> TADFConfig:
+    """The model as the deformation node trains it beside the stream (its model.* parameters'
+    defaults): half the samples per ray of the offline configuration (8 near the surface, 4
+    spread), iterations a CPU can afford beside the nodes, and the track loss on (3.0), so
+    that the model starts where the live estimate is."""
+    config = TADFConfig()
+    config.renderer.samples_near_surface, config.renderer.samples_uniform = 8, 4
+    config.loss.track = 3.0
+    return config
+
+
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     unknown = set(values) - set(known)

@@ -16,12 +16,14 @@ import numpy as np
 from tadf_ros import contract
 from tadf_ros.errors import ExportError, InputError
 from tadf_ros.nodes.deformation_parameters import PARAMETERS, session_config
+from tadf_ros.nodes.model_parameters import MODEL_CONFIG_FILE, with_model_file
 from tadf_ros.pipeline.session import DeformationSession
 from tadf_ros.ros.checkpoints import NodeCheckpoints
 from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import ERROR, ERROR_HOLD_S, OK, WARN
 from tadf_ros.ros.inputs import InputSet
 from tadf_ros.ros.node_main import spin_node
+from tadf_ros.ros.parameters import declare
 from tadf_ros.ros.qos import output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.target_topics import TargetTopics
@@ -38,6 +40,16 @@ class DeformationNode(StreamNode):
         super().__init__('tadf_deformation', **kwargs)
         self.session: DeformationSession | None = None
         self.checkpoints: NodeCheckpoints | None = None  # from configure to close
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """model.config_file first: the file's values are the model.* parameters' defaults."""
+        first = declare(self, [MODEL_CONFIG_FILE])
+        rest = [
+            spec
+            for spec in with_model_file(PARAMETERS, first[MODEL_CONFIG_FILE.name])
+            if spec.name != MODEL_CONFIG_FILE.name
+        ]
+        return {**first, **declare(self, rest)}
 
     def _configure(self) -> None:
         values = self.values

@@ -9,7 +9,7 @@ from typing import Any
 
 from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
-from tadf_ros.nodes.model_parameters import MODEL_PARAMETERS, model_config
+from tadf_ros.nodes.model_parameters import MODEL_PARAMETERS, model_file_config, with_model_file
 from tadf_ros.nodes.session_filling import SESSION, filling, with_fields
 from tadf_ros.pipeline.session_config import SessionConfig
 from tadf_ros.ros.inputs import (
@@ -257,11 +257,17 @@ PARAMETERS = [
 
 
 def session_config(values: dict[str, Any]) -> SessionConfig:
-    """The session's configuration: SESSION with every parameter in the field it fills."""
+    """The session's configuration: SESSION, its model from ``model.config_file`` where one is
+    given, with every parameter in the field it fills."""
     fields = {target: values[spec.name] for spec in PARAMETERS for target in spec.fills}
     ply_dir = values['export.ply_dir']
-    return replace(
-        with_fields(SESSION, fields),
-        model=model_config(values),
-        ply_dir=Path(ply_dir) if ply_dir else None,
-    )
+    base = replace(SESSION, model=model_file_config(values['model.config_file']))
+    return replace(with_fields(base, fields), ply_dir=Path(ply_dir) if ply_dir else None)
+
+
+def parameter_values(overrides: dict[str, Any]) -> dict[str, Any]:
+    """The parameters' values as the node declares them: ``overrides`` over the defaults
+    (those of the model.* parameters from ``model.config_file`` where it is given)."""
+    path = overrides.get('model.config_file', '')
+    specs = with_model_file(PARAMETERS, path)
+    return {spec.name: overrides.get(spec.name, spec.default) for spec in specs}

@@ -1,52 +1,72 @@
-"""The deformation node's model.* parameters, and the model configuration they make."""
+"""The deformation node's model.* parameters: each fills a field of the session's model
+configuration (the live preset, or ``model.config_file``'s)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
-from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.config import TADFConfig, live_config
 from tadf_ros.nodes.session_filling import filling
 from tadf_ros.ros.parameters import ParameterSpec
+
+MODEL_CONFIG_FILE = ParameterSpec(
+    'model.config_file',
+    '',
+    "model configuration YAML: its values are the model.* parameters' defaults, so a parameter "
+    'given wins over it (empty: the live preset)',
+)
 
 MODEL_PARAMETERS = [
     filling(
         'model.enabled', 'model_enabled', 'train the TADF model (false: the live estimate only)'
     ),
-    ParameterSpec(
-        'model.use_tracks', True, 'feed P̂_t to the deformation field (false: the EndoSurf baseline)'
+    MODEL_CONFIG_FILE,
+    filling(
+        'model.use_tracks',
+        'model.deformation.use_tracks',
+        'feed P̂_t to the deformation field (false: the EndoSurf baseline)',
     ),
-    ParameterSpec('model.device', 'auto', 'torch device', choices=('auto', 'cpu', 'cuda')),
-    ParameterSpec(
-        'model.config_file',
-        '',
-        'model configuration YAML, merged: model.* parameters left at their defaults keep '
-        'its values (empty: defaults)',
+    filling(
+        'model.device', 'model.trainer.device', 'torch device', choices=('auto', 'cpu', 'cuda')
     ),
-    ParameterSpec(
+    filling(
         'model.track_loss_weight',
-        3.0,
+        'model.loss.track',
         'weight of the loss that ties the '
         'deformation field to back-projected tracked points (not in the paper; 0: '
         'off)',
         0.0,
         1000.0,
     ),
-    ParameterSpec(
+    filling(
         'model.samples_near_surface',
-        8,
+        'model.renderer.samples_near_surface',
         'samples per ray in the band around the measured depth (the offline configuration has 16)',
         1,
         256,
     ),
-    ParameterSpec(
+    filling(
         'model.samples_uniform',
-        4,
+        'model.renderer.samples_uniform',
         'samples per ray spread between near and far (the offline configuration has 8)',
         0,
         256,
     ),
-    ParameterSpec('model.width', 64, 'width of the field MLPs', 8, 1024),
-    ParameterSpec('model.rays_per_batch', 1024, 'rays per training iteration', 64, 65536),
+    filling(
+        'model.width',
+        ('model.deformation.width', 'model.sdf.width', 'model.radiance.width'),
+        'width of the field MLPs',
+        8,
+        1024,
+    ),
+    filling(
+        'model.rays_per_batch',
+        'model.trainer.rays_per_batch',
+        'rays per training iteration',
+        64,
+        65536,
+    ),
     filling(
         'model.frame_rate_hz',
         'schedule.frame_rate_hz',
@@ -62,9 +82,9 @@ MODEL_PARAMETERS = [
         0,
         100000,
     ),
-    ParameterSpec(
+    filling(
         'model.buffer_frames',
-        200,
+        'model.trainer.max_frames',
         'frames kept for training (reference always kept; older frames replaced at random)',
         2,
         100000,
@@ -141,38 +161,32 @@ MODEL_PARAMETERS = [
         'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
         'niceness alone)',
     ),
-    ParameterSpec('model.seed', 0, 'seed of the model and its sampling', 0, 2**31 - 1),
+    filling('model.seed', 'model.trainer.seed', 'seed of the model and its sampling', 0, 2**31 - 1),
 ]
 
 
-def _set_model_width(config: TADFConfig, width: int) -> None:
-    for field_config in (config.deformation, config.sdf, config.radiance):
-        field_config.width = width
+def with_model_file(specs: list[ParameterSpec], path: str) -> list[ParameterSpec]:
+    """``specs`` with the model.* parameters' defaults taken from the model configuration file
+    ``path`` (none: as they are), so that a parameter given wins over the file whatever its
+    value; ConfigError for a file that cannot be read or has unknown keys."""
+    if not path:
+        return specs
+    config = TADFConfig.from_yaml(path)
+    return [
+        replace(spec, default=type(spec.default)(_field(config, spec.fills[0][len('model.') :])))
+        if spec.fills and spec.fills[0].startswith('model.')
+        else spec
+        for spec in specs
+    ]
 
 
-# model.* parameter -> how it sets the model configuration
-MODEL_FIELDS: dict[str, Any] = {
-    'model.use_tracks': lambda c, v: setattr(c.deformation, 'use_tracks', bool(v)),
-    'model.track_loss_weight': lambda c, v: setattr(c.loss, 'track', float(v)),
-    'model.samples_near_surface': lambda c, v: setattr(c.renderer, 'samples_near_surface', int(v)),
-    'model.samples_uniform': lambda c, v: setattr(c.renderer, 'samples_uniform', int(v)),
-    'model.width': lambda c, v: _set_model_width(c, int(v)),
-    'model.device': lambda c, v: setattr(c.trainer, 'device', v),
-    'model.rays_per_batch': lambda c, v: setattr(c.trainer, 'rays_per_batch', int(v)),
-    'model.buffer_frames': lambda c, v: setattr(c.trainer, 'max_frames', int(v)),
-    'model.seed': lambda c, v: setattr(c.trainer, 'seed', int(v)),
-}
+def model_file_config(path: str) -> TADFConfig:
+    """The model configuration the model.* parameters start from: the file, or the live
+    preset."""
+    return TADFConfig.from_yaml(path) if path else live_config()
 
 
-def model_config(values: dict[str, Any]) -> TADFConfig:
-    """The node's model configuration: without ``model.config_file`` the defaults with every
-    model.* parameter; with one, that file (unknown keys fail) with the model.* parameters set
-    to something else than their defaults (a parameter left at its default keeps the file's
-    value)."""
-    path = values['model.config_file']
-    config = TADFConfig.from_yaml(path) if path else TADFConfig()
-    defaults = {spec.name: spec.default for spec in MODEL_PARAMETERS}
-    for name, apply in MODEL_FIELDS.items():
-        if not path or values[name] != defaults[name]:
-            apply(config, values[name])
+def _field(config: Any, dotted: str) -> Any:
+    for name in dotted.split('.'):
+        config = getattr(config, name)
     return config

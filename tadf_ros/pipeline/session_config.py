@@ -10,7 +10,7 @@ import numpy as np
 
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.frame_fit import FitConfig
-from tadf_ros.model.config import TADFConfig
+from tadf_ros.model.config import TADFConfig, live_config
 from tadf_ros.model.training_messages import TrainingSchedule
 from tadf_ros.pipeline.depth import DepthStage
 
@@ -27,7 +27,7 @@ class SessionConfig:
     mesh_max_triangles: int = 20000  # of the published mesh (the PLY export keeps them all)
     depth: DepthStage = field(default_factory=DepthStage)  # each frame's depth, prepared
     model_enabled: bool = True  # False: the direct estimate only
-    model: TADFConfig = field(default_factory=TADFConfig)
+    model: TADFConfig = field(default_factory=live_config)  # the trained model's
     schedule: TrainingSchedule = field(default_factory=TrainingSchedule)
     training_process: bool = True  # train in a child process (False: a thread of this one)
     # the model replaces the direct estimate once its median difference from it (on the

@@ -46,8 +46,8 @@ class ParameterSpec:
 
 
 def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
-    """Declare every parameter on ``node`` (values from --params-file or overrides win) and
-    return name -> value; raises ValueError naming the parameter for an invalid value."""
+    """Declare every parameter of ``specs`` on ``node`` (values from --params-file or overrides
+    win) and return name -> value; ConfigError naming the parameter for an invalid value."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
@@ -86,6 +86,12 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
                 f'parameter {spec.name} must be one of {", ".join(spec.choices)}, got {value!r}'
             )
         values[spec.name] = value
+    return values
+
+
+def warn_unknown(node: Any, specs: list[ParameterSpec]) -> None:
+    """Log the parameters given to ``node`` (--ros-args, a params file) that none of ``specs``
+    declares."""
     unknown = sorted(
         set(node._parameter_overrides)
         - {spec.name for spec in specs}
@@ -96,7 +102,6 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
         node.get_logger().warning(
             f'unknown parameter(s) ignored: {", ".join(unknown)} (a misspelt key in a params file?)'
         )
-    return values
 
 
 def markdown_table(specs: list[ParameterSpec]) -> str:

@@ -25,7 +25,7 @@ from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import InputSet, SynchronisedInputs
-from tadf_ros.ros.parameters import ParameterSpec, declare
+from tadf_ros.ros.parameters import ParameterSpec, declare, warn_unknown
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads, limit_opencv_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
@@ -49,7 +49,8 @@ class StreamNode(LifecycleNode):
         super().__init__(name, **kwargs)
         from diagnostic_msgs.msg import DiagnosticArray
 
-        self.values = declare(self, self.PARAMETERS)
+        self.values = self._declare_parameters()
+        warn_unknown(self, self.PARAMETERS)
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self._reset_requested = False
@@ -82,6 +83,10 @@ class StreamNode(LifecycleNode):
             self.trigger_activate()
         finally:
             self._autostarting = False
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare PARAMETERS; name -> value."""
+        return declare(self, self.PARAMETERS)
 
     # lifecycle ---------------------------------------------------------------------------
     @property
