@@ -173,7 +173,7 @@ class DeformationNode(StreamNode):
             estimate.x_ref + estimate.delta, estimate.new_reference, stamp_ns, estimate.frame_id
         )
         self._export_mesh(estimate)
-        rate = float(self.get_parameter('mesh.publish_rate_hz').value)
+        rate = float(self.values['mesh.publish_rate_hz'])
         now = time.monotonic()
         if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
             self._mesh_published_at = now
@@ -199,7 +199,7 @@ class DeformationNode(StreamNode):
     def _diagnose(self) -> None:
         statistics = self.session.statistics()
         maximum = statistics.max_displacement_m
-        alert = float(self.get_parameter('alert_displacement_m').value)
+        alert = float(self.values['alert_displacement_m'])
         tracker_ns = self._follower.latest_ns if self._follower is not None else None
         autosave = self.checkpoints.autosave if self.checkpoints is not None else None
         level, message = OK, f'estimate from {statistics.source}'

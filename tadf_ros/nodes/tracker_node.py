@@ -276,11 +276,9 @@ class TrackerNode(StreamNode):
         ]
         # drawn only while someone subscribes (10 ms of a 640 x 512 frame), as image_transport
         if (
-            self.get_parameter('publish_heatmap').value
+            self.values['publish_heatmap']
             and any(publisher.get_subscription_count() for publisher in heatmaps)
-            and self._heatmap_rate.passes(
-                stamp_ns, self.get_parameter('heatmap.publish_rate_hz').value
-            )
+            and self._heatmap_rate.passes(stamp_ns, self.values['heatmap.publish_rate_hz'])
         ):
             for publisher, data in zip(
                 heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id), strict=True

@@ -56,8 +56,8 @@ class StreamNode(LifecycleNode):
         self._reset_requested = False
         self._warned: set[str] = set()
         self._failures_logged: set[tuple] = set()  # (exception type, where it was raised)
-        # parameter -> what applies a new value at run time (others are read-only or read
-        # where they are used)
+        # parameter -> what else a new value at run time needs besides ``values`` (a new
+        # detector, the session's configuration); the read-only ones rclpy refuses
         self.runtime_handlers: dict[str, Callable[[Any], None]] = {}
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
         self.create_timer(self.values['diagnostics_period_s'], self._diagnose_safely)
@@ -196,8 +196,8 @@ class StreamNode(LifecycleNode):
             self._instruments = InstrumentDetector(float(value))
 
     def _parameters_set(self, parameters: list) -> Any:
-        """Apply a change of a parameter that may change at run time (read-only ones are
-        refused by rclpy with a reason before this)."""
+        """A change of a parameter that may change at run time (rclpy refuses the read-only
+        ones with a reason before this): its handler runs, and ``values`` holds it."""
         from rcl_interfaces.msg import SetParametersResult
 
         for parameter in parameters:
@@ -208,6 +208,9 @@ class StreamNode(LifecycleNode):
                 handler(parameter.value)
             except (TadfError, ValueError) as error:
                 return SetParametersResult(successful=False, reason=f'{parameter.name}: {error}')
+        for parameter in parameters:
+            if parameter.name in self.values:
+                self.values[parameter.name] = parameter.value
         return SetParametersResult(successful=True)
 
     def _process(self, item: InputSet) -> None:
