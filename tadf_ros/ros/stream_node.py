@@ -1,11 +1,10 @@
 """What both nodes share: the lifecycle (managed node), synchronised inputs into a worker that
 never blocks, counted drops, the reset service, stamps that jump back, and /diagnostics.
 
-Lifecycle: parameters are declared when the node is created (unconfigured); configure builds
-the node's work (its model, publishers, subscriptions) and warms it up; activate starts taking
-frames and publishing; deactivate stops both and keeps what was built (the model trains on);
-cleanup tears it down. With ``lifecycle.autostart`` (default) ``autostart``, called once the
-node is built, configures and activates it.
+Lifecycle: created, the node declares its parameters (unconfigured); configure builds its work
+(model, publishers, subscriptions); activate starts frames and publishing; deactivate stops
+both and keeps what was built; cleanup tears it down. ``autostart``, called once the node is
+built, configures and activates it (``lifecycle.autostart``, default).
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ motion is reproduced exactly everywhere.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import ndimage
 
@@ -40,14 +42,13 @@ class Densifier:
         self._along_u_t = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
         self._along_v = self.along_v.astype(np.float32)
 
+    def plane(self, grid_values: np.ndarray) -> np.ndarray:
+        """(rows, cols) -> (H, W) float32."""
+        return self._along_v @ np.asarray(grid_values, np.float32) @ self._along_u_t
+
     def __call__(self, grid_values: np.ndarray) -> np.ndarray:
         grid_values = np.asarray(grid_values, dtype=np.float32)
-        dense = np.empty(
-            (len(self._along_v), self._along_u_t.shape[1], grid_values.shape[2]), np.float32
-        )
-        for k in range(grid_values.shape[2]):
-            dense[..., k] = self._along_v @ grid_values[..., k] @ self._along_u_t
-        return dense
+        return np.stack([self.plane(grid_values[..., k]) for k in range(grid_values.shape[2])], -1)
 
 
 def densify(
@@ -65,13 +66,15 @@ def visible_field(
     where less than MIN_SEEN_WEIGHT of a pixel's interpolation weight is on visible ones."""
     if visible.all():
         return densifier(displacement)
-    seen = visible[..., None]
-    dense = densifier(np.where(seen, displacement, 0.0))
-    weight = densifier(seen.astype(np.float32))[..., 0]
+    seen = visible.astype(np.float32)
+    weight = densifier.plane(seen)
     with np.errstate(divide='ignore'):
         scale = np.where(weight >= MIN_SEEN_WEIGHT, np.reciprocal(weight), np.float32(np.nan))
-    dense *= scale[..., None]
-    return dense
+    # one contiguous plane per axis, stacked once (writing into a strided (H, W, 2) costs 2 x)
+    return np.stack(
+        [densifier.plane(np.where(visible, displacement[..., k], 0.0)) * scale for k in range(2)],
+        -1,
+    )
 
 
 def keypoint_field(
@@ -102,9 +105,15 @@ def keypoint_field(
         or not _uniform(v_axis)
     ):
         raise ValueError(f'{count} key points are no row-major uniform grid')
-    densifier = Densifier(u_axis, v_axis, width, height)
+    densifier = _grid_densifier(u_axis.tobytes(), v_axis.tobytes(), width, height)
     displacement = (np.asarray(points, np.float32) - reference_points).reshape(rows, cols, 2)
     return visible_field(densifier, displacement, np.asarray(visible, bool).reshape(rows, cols))
+
+
+@functools.lru_cache(maxsize=4)
+def _grid_densifier(u_axis: bytes, v_axis: bytes, width: int, height: int) -> Densifier:
+    """The Densifier of a key-point grid, kept: every frame of a reference has the same."""
+    return Densifier(np.frombuffer(u_axis), np.frombuffer(v_axis), width, height)
 
 
 def _uniform(axis: np.ndarray) -> bool:
