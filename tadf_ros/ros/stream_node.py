@@ -70,18 +70,16 @@ class StreamNode(LifecycleNode):
         self._autostarting = False
 
     def autostart(self) -> None:
-        """With ``lifecycle.autostart``, configure and activate (after construction, so that a
-        subclass's constructor is done); TadfError with the reason when configure fails (the
-        process ends with it: spin_node)."""
+        """With ``lifecycle.autostart``, configure and activate (once built); TadfError with
+        the reason when configure fails (spin_node ends the process with it)."""
         if not self.values['lifecycle.autostart']:
             return
-        self._autostarting = True
-        try:
-            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise self._configure_error or TadfError('configure failed')
-            self.trigger_activate()
-        finally:
-            self._autostarting = False
+        self._autostarting = True  # configure's failure is raised here, not logged
+        configured = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        self._autostarting = False
+        if not configured:
+            raise self._configure_error or TadfError('configure failed')
+        self.trigger_activate()
 
     def _declare_parameters(self) -> dict[str, Any]:
         """Declare PARAMETERS; name -> value."""
