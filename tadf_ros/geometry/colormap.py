@@ -10,6 +10,9 @@ VIRIDIS = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMA
 ].copy()  # (256, 3) RGB
 
 
+_VIRIDIS_LUT = np.ascontiguousarray(VIRIDIS[:, None, :])  # cv2.applyColorMap's user table, RGB
+
+
 def viridis_index(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
     """uint8 indices 0..255 of ``values`` normalised to [0, vmax] (default: their finite
     max); non-finite values get index 0."""
@@ -32,14 +35,16 @@ def viridis(values: np.ndarray, vmax: float | None = None) -> np.ndarray:
 
 
 def heatmap_overlay(rgb: np.ndarray, magnitude: np.ndarray, alpha: float = 0.6) -> np.ndarray:
-    """The frame with ``magnitude`` drawn over it in viridis (per-frame normalised).
-
-    Pixels with no value (NaN) show the frame alone.
-    """
-    index = viridis_index(magnitude)
-    colours = cv2.cvtColor(cv2.applyColorMap(index, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
+    """The frame with ``magnitude`` (>= 0, float32) drawn over it in viridis (per-frame
+    normalised, as ``viridis_index``). Pixels with no value (NaN) show the frame alone."""
+    unknown = np.isnan(magnitude)
+    vmax = float(np.nanmax(magnitude)) if not unknown.all() else 0.0
+    if vmax > 0:  # OpenCV's passes: half the time of numpy's for a 640 x 512 frame
+        index = cv2.convertScaleAbs(magnitude, alpha=255.0 / vmax)
+    else:
+        index = np.zeros(magnitude.shape, np.uint8)
+    colours = cv2.applyColorMap(index, _VIRIDIS_LUT)
     blended = cv2.addWeighted(np.ascontiguousarray(rgb), 1 - alpha, colours, alpha, 0.0)
-    unknown = ~np.isfinite(magnitude)
     if unknown.any():
         blended[unknown] = rgb[unknown]
     return blended

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from msg_adapters import (
@@ -43,7 +44,7 @@ def heatmap_cdrs(
 ) -> tuple[bytes, bytes]:
     """The heatmap as a raw rgb8 Image and as a jpeg CompressedImage (CDR bytes)."""
     field = result.dense_displacement
-    overlay = heatmap_overlay(rgb, np.hypot(field[..., 0], field[..., 1]))
+    overlay = heatmap_overlay(rgb, cv2.magnitude(field[..., 0].copy(), field[..., 1].copy()))
     return (
         serialize(array_to_image(overlay, 'rgb8', stamp_ns=stamp_ns, frame_id=frame_id)),
         serialize(array_to_compressed_image(overlay, 'jpeg', stamp_ns=stamp_ns, frame_id=frame_id)),
