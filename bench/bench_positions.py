@@ -10,7 +10,9 @@ surface (`data.phantom.reference_positions` and `gt/`):
   displacement's (both on the points and frames where both are published);
 - the displacement Δx against the truth;
 - the last two again on the points the reference frame measured (the others, in stereo holes
-  and where the right camera never looks, start on a surface fitted through them).
+  and where the right camera never looks, start on a surface fitted through them);
+- the last published mesh (`deformation/mesh`): its vertices' depth against the true depth
+  along their rays at that frame (the phantom rendered exactly), on tissue, RMS and median.
 
 Run: .venv/bin/python bench/bench_positions.py --family SEED [--members 4] [--first 0]
      [--cache DIR]
@@ -24,14 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
+from bags.reading import topic_messages
 from bench_fit import _materialised, _phantom_config, _rmse_mm, family
 from bench_live import demo_summary
+from msg_adapters import mesh_from_marker_cdr
+from tadf_ros import contract
 from tadf_ros.data.export import DeformationExport
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
-from tadf_ros.data.phantom import reference_positions
+from tadf_ros.data.phantom import camera_offset, reference_positions, render
+from tadf_ros.data.phantom_scene import PhantomScene
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.direct import reference_points
+from tadf_ros.geometry.pinhole import project, sample_bilinear
 from tadf_ros.tracking import GridSpec
 
 
@@ -47,6 +54,24 @@ def _measured(sequence: Path, depth_source: str, uv: np.ndarray) -> np.ndarray:
         depth_radius_px=DEFAULT_DEPTH_RADIUS_PX,
     )
     return np.isfinite(x_ref).all(-1)
+
+
+def mesh_depth_error_mm(sequence: Path, outputs: Path, stamps: np.ndarray) -> tuple[float, float]:
+    """(RMS, median) of the last published mesh's vertex depths against the true depth along
+    their rays at its frame, over the vertices that project onto tissue."""
+    topic = contract.in_namespace('/endoscope', contract.DEFORMATION_MESH)
+    meshes = [mesh_from_marker_cdr(data) for _, data, _ in topic_messages(outputs, topic)]
+    mesh = max((m for m in meshes if len(m.points)), key=lambda m: m.stamp_ns)
+    frame = int(np.flatnonzero(stamps == mesh.stamp_ns)[0])
+    config = _phantom_config(sequence)
+    view = render(PhantomScene(config), frame, camera_offset(config, frame))
+    pixels = project(mesh.points, config.intrinsics)
+    true_depth = sample_bilinear(
+        np.where(view.tool_mask, np.nan, view.depth_m)[..., None].astype(np.float32), pixels
+    )[:, 0]
+    error = np.abs(mesh.points[:, 2] - true_depth)
+    error = error[np.isfinite(error)] * 1e3
+    return float(np.sqrt(np.mean(error**2))), float(np.median(error))
 
 
 def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
@@ -89,9 +114,10 @@ def main() -> None:
     print(
         '| phantom (pull / radius, tool, depth) | frames published | reference points, '
         'as measured -> canonical at the last frame (mm) | positions x y z (mm) | Δx (mm) | '
-        'positions / Δx | the same on the points the reference measured |'
+        'positions / Δx | the same on the points the reference measured | last mesh, vertex '
+        'depth off the true surface: RMS / median (mm) |'
     )
-    print('|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|')
     for config, depth_source in family(args.family, args.first + args.members)[args.first :]:
         sequence = _materialised(config, args.cache)
         with tempfile.TemporaryDirectory() as folder:
@@ -99,7 +125,11 @@ def main() -> None:
             demo_summary(
                 sequence, out, ['depth_source:=stereo'] if depth_source == 'stereo' else []
             )
-            scores = score(sequence, depth_source, DeformationExport.load(out / 'deformation.npz'))
+            export = DeformationExport.load(out / 'deformation.npz')
+            scores = score(sequence, depth_source, export)
+            mesh_rms, mesh_median = mesh_depth_error_mm(
+                sequence, out / 'outputs', np.asarray(export.stamp_ns)
+            )
         depth = 'stereo' if depth_source == 'stereo' else 'whole mm'
         if depth_source != 'stereo' and config.depth_noise_m > 0:
             depth += f', {config.depth_noise_m * 1e3:.1f} mm noise'
@@ -110,7 +140,8 @@ def main() -> None:
             f'{scores["positions_mm"]:.3f} | {scores["delta_mm"]:.3f} | '
             f'{scores["positions_mm"] / scores["delta_mm"]:.2f} | '
             f'{scores["measured_positions_mm"]:.3f} / {scores["measured_delta_mm"]:.3f} = '
-            f'{scores["measured_positions_mm"] / scores["measured_delta_mm"]:.2f} |',
+            f'{scores["measured_positions_mm"] / scores["measured_delta_mm"]:.2f} | '
+            f'{mesh_rms:.3f} / {mesh_median:.3f} |',
             flush=True,
         )
 

@@ -23,8 +23,8 @@ def _weights_1d(positions: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np
 
 class ControlGrid:
     """Nodes on a regular grid over a width x height image; ``basis`` interpolates them to
-    pixels (N x K sparse, bilinear) and ``membrane`` (K x K) sums their neighbours'
-    squared differences."""
+    pixels (N x K sparse, bilinear), ``membrane`` (K x K) sums their neighbours' squared
+    differences and ``bending`` the squared second differences along rows and columns."""
 
     def __init__(self, width: int, height: int, spacing_px: float) -> None:
         self.u_axis, self.v_axis = _axis(width, spacing_px), _axis(height, spacing_px)
@@ -46,6 +46,20 @@ class ControlGrid:
             shape=(len(pairs), self.size),
         )
         self.membrane = (difference.T @ difference).toarray()
+        triples = np.concatenate(
+            [
+                np.stack([index[:, :-2].ravel(), index[:, 1:-1].ravel(), index[:, 2:].ravel()], 1),
+                np.stack([index[:-2].ravel(), index[1:-1].ravel(), index[2:].ravel()], 1),
+            ]
+        )
+        second = scipy.sparse.csr_matrix(
+            (
+                np.tile([1.0, -2.0, 1.0], len(triples)),
+                (np.repeat(np.arange(len(triples)), 3), triples.ravel()),
+            ),
+            shape=(len(triples), self.size),
+        )
+        self.bending = (second.T @ second).toarray()
 
     def interpolation(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The four nodes around each pixel (N, 4) and their bilinear weights (N, 4)."""
@@ -71,10 +85,13 @@ class ControlGrid:
         value_scale: float,
         smoothness: float,
     ) -> np.ndarray:
-        """The nodes (K,) of the membrane-smooth field through ``values`` at the points of
-        ``basis`` (least squares: residuals over ``value_scale``, neighbours' differences over
-        ``smoothness``, and a faint pull of every node to zero)."""
-        normal = (basis.T @ basis).toarray() / value_scale**2 + self.membrane / smoothness**2
+        """The nodes (K,) of the smooth field through ``values`` at the points of ``basis``
+        (least squares: residuals over ``value_scale``; neighbours' first and second
+        differences over ``smoothness``, a membrane and a plate, so that beyond the points the
+        field keeps part of their slope instead of flattening at once; a faint pull of every
+        node to zero)."""
+        smooth = (self.membrane + self.bending) / smoothness**2
+        normal = (basis.T @ basis).toarray() / value_scale**2 + smooth
         normal[np.diag_indices_from(normal)] += 1e-6 / smoothness**2
         return _solve_symmetric(normal, basis.T @ values / value_scale**2)
 
