@@ -115,3 +115,21 @@ def test_the_interfaces_page_explains_every_diagnostic_value_of_the_session():
     keys = SessionStatistics().diagnostic_values()
     missing = [key for key in keys if f'`{key}`' not in text]
     assert len(keys) >= 10 and not missing, missing
+
+
+@pytest.mark.parametrize(
+    'module', ['bag_from_endonerf', 'bringup', 'demo', 'eval', 'phantom', 'play', 'record']
+)
+def test_the_interfaces_page_names_every_option_of_every_command(module):
+    import importlib
+
+    parser = importlib.import_module(f'tadf_ros.cli.{module}').build_parser()
+    text = (ROOT / 'docs' / 'interfaces.md').read_text()
+    options = {
+        option
+        for action in parser._actions
+        for option in action.option_strings
+        if option.startswith('--') and option != '--help'
+    }
+    missing = sorted(option for option in options if option not in text)
+    assert not missing, f'{parser.prog}: {missing}'
