@@ -5,7 +5,8 @@ them (the tracker's dense fields, default parameters), from a third of the seque
   as zero motion);
 - where the tissue truly moved more than 2 mm: the median published / true motion and the RMSE;
 - visible tissue within 20 px of an instrument: the RMSE and the share within 0.5 mm;
-- the key points an instrument uncovers that the tracker sees again within 5 frames;
+- the key points an instrument uncovers that the tracker sees again within 5 frames (all, and
+  on phantoms those that stay a window's half-width clear of the instrument);
 - the fit's time per frame, and the calibration of sigma (points grouped by sigma into tenths:
   measured RMSE / mean sigma);
 - on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
@@ -48,6 +49,7 @@ from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 MOVED_M = 0.002
 NEAR_TOOL_PX = 20
 REACQUIRE_FRAMES = 5
+CLEAR_PX = LucasKanadeConfig().window_px // 2
 
 
 def _rmse_mm(errors: np.ndarray) -> float:
@@ -87,23 +89,47 @@ def _materialised(config: PhantomConfig, cache: Path) -> Path:
     return root
 
 
-def _reacquired(data: SequenceData, grid: GridSpec) -> tuple[int, int]:
+def _reacquired(data: SequenceData, grid: GridSpec, config: PhantomConfig | None) -> dict:
     """Key points uncovered by an instrument (truly visible again after frames hidden), and
-    how many of those the tracker saw within REACQUIRE_FRAMES frames."""
+    how many of those the tracker saw within REACQUIRE_FRAMES frames; on phantoms also both
+    counts for the events whose point stays at least CLEAR_PX (the tracker's window) from the
+    instrument over those frames: a point nearer has the instrument in its window."""
     width, height = data.sequence.width, data.sequence.height
     u, v = grid.axes(width, height)
     uu, vv = np.meshgrid(u, v)
-    truth = ground_truth_at_pixels(data.gt, np.stack([uu.ravel(), vv.ravel()], 1)).visible
-    seen = data.keypoints_visible
-    events = found = 0
-    for t in range(1, len(truth)):
-        uncovered = truth[t] & ~truth[t - 1]
-        if t + REACQUIRE_FRAMES > len(truth):
-            break
-        stays = truth[t : t + REACQUIRE_FRAMES].all(axis=0)
-        events += int((uncovered & stays).sum())
-        found += int((uncovered & stays & seen[t : t + REACQUIRE_FRAMES].any(axis=0)).sum())
-    return events, found
+    keypoints = np.stack([uu.ravel(), vv.ravel()], 1)
+    truth = ground_truth_at_pixels(data.gt, keypoints)
+    visible, seen = truth.visible, data.keypoints_visible
+    clearance = None
+    if config is not None:
+        positions = reference_positions(config, keypoints)[None] + truth.deformation
+        clearance = np.stack(
+            [
+                _distance_to_instrument(frame.excluded, project(points, config.intrinsics))
+                for frame, points in zip(data.frames, positions, strict=True)
+            ]
+        )
+    counts = {'uncovered': 0, 'reacquired': 0, 'uncovered_clear': 0, 'reacquired_clear': 0}
+    for t in range(1, len(visible) - REACQUIRE_FRAMES + 1):
+        window = slice(t, t + REACQUIRE_FRAMES)
+        events = visible[t] & ~visible[t - 1] & visible[window].all(axis=0)
+        found = events & seen[window].any(axis=0)
+        counts['uncovered'] += int(events.sum())
+        counts['reacquired'] += int(found.sum())
+        if clearance is not None:
+            clear = (clearance[window] >= CLEAR_PX).all(axis=0)
+            counts['uncovered_clear'] += int((events & clear).sum())
+            counts['reacquired_clear'] += int((found & clear).sum())
+    return counts
+
+
+def _distance_to_instrument(excluded: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(N,) px from each pixel to the nearest excluded one (inf without any)."""
+    if not excluded.any():
+        return np.full(len(pixels), np.inf)
+    distance = cv2.distanceTransform((~excluded).astype(np.uint8), cv2.DIST_L2, 5)
+    column, row = nearest_pixel(np.nan_to_num(pixels, nan=-1.0), *excluded.shape[::-1])
+    return distance[row, column]
 
 
 def score(
@@ -226,7 +252,7 @@ def score(
         _rmse_mm(error[part]) / float(predicted[part].mean() * 1e3)
         for part in np.array_split(order, 10)
     ]
-    scores['uncovered'], scores['reacquired'] = _reacquired(data, grid)
+    scores.update(_reacquired(data, grid, config))
     return scores
 
 
@@ -278,7 +304,17 @@ def _print(scores: dict) -> None:
         print(
             f'key points uncovered: {scores["uncovered"]}, seen again within '
             f'{REACQUIRE_FRAMES} frames: {scores["reacquired"] / scores["uncovered"]:.2f}'
+            + _clear_text(scores['uncovered_clear'], scores['reacquired_clear'])
         )
+
+
+def _clear_text(uncovered: int, found: int) -> str:
+    if not uncovered:
+        return ''
+    return (
+        f'; of those staying {CLEAR_PX} px clear of the instrument: {found} of {uncovered} '
+        f'({found / uncovered:.2f})'
+    )
 
 
 def _family_member(
@@ -335,6 +371,10 @@ def _summary(all_scores: list[dict]) -> None:
         print(
             f'  uncovered key points seen again within {REACQUIRE_FRAMES} frames: '
             f'{found} of {uncovered} ({found / uncovered:.2f})'
+            + _clear_text(
+                sum(s['uncovered_clear'] for s in all_scores),
+                sum(s['reacquired_clear'] for s in all_scores),
+            )
         )
 
 
