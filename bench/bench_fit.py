@@ -40,7 +40,8 @@ from tadf_ros.data.phantom import reference_positions, write_phantom
 from tadf_ros.data.phantom_scene import TOOL_ENTRIES, PhantomConfig
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
-from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
+from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.geometry.stereo import stereo_depth_error_m

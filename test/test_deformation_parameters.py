@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from tadf_ros.errors import ConfigError
-from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.model.config import TADFConfig, live_config
 from tadf_ros.nodes.deformation_parameters import PARAMETERS, parameter_values, session_config
 from tadf_ros.nodes.session_filling import SESSION

@@ -8,7 +8,8 @@ from scipy.interpolate import griddata
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.direct import direct_deformation, reference_points
-from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
+from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession

@@ -19,7 +19,7 @@ from tadf_ros.evaluation.paper_metrics import ground_truth_errors, psnr, ssim
 from tadf_ros.evaluation.report import deformation_metrics, write_figures
 from tadf_ros.evaluation.sequence_data import SequenceData, input_frame
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
-from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.depth import DepthStage

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
-from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.control_grid import BandedNormal, ControlGrid
 from tadf_ros.geometry.direct import depth_at
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
 
 # sigma's terms (see FrameFitter._sigma), calibrated on the eight 90-frame 320 x 256 phantoms
@@ -53,54 +53,6 @@ SIGMA_UNMEASURED_M2 = 1e-6
 # has no track of its own
 SIGMA_BEND_SHARE_TRACKED = 0.27
 SIGMA_BEND_SHARE_UNTRACKED = 0.062
-
-
-@dataclass(frozen=True)
-class FitConfig:
-    """Weights of the per-frame fit; residuals are divided by these scales."""
-
-    #: control-grid nodes across the image width (their spacing, the same down the image,
-    #: follows: 32 px at 640 x 512)
-    node_columns: int = 21
-    #: expected error of a good track (px), the Cauchy scale of the image residual
-    track_px: float = 0.5
-    #: expected error of a good depth sample (m), the Cauchy scale of the depth residual
-    depth_m: float = 0.0005
-    #: expected difference between the displacements of neighbouring nodes (m)
-    smoothness_m: float = 0.0005
-    #: expected change of a node's displacement from one frame to the next (m)
-    temporal_m: float = 0.003
-    #: reweighting passes per frame
-    iterations: int = 2
-    #: an observation that agrees with its neighbours still loses weight when its residual
-    #: exceeds this many times its scale (track_px, depth_m)
-    consensus_share: float = 2.0
-    #: the membrane between two nodes loosens once they differ by this many smoothness_m
-    bend_share: float = 0.5
-    #: depth samples: robust mean within this radius of the tracked pixel (px)
-    depth_radius_px: int = 4
-    #: canonical positions: each point's reference depth is the running mean of at most this
-    #: many frames' measurements of it (its depth at its tracked pixel, taken back through
-    #: the frame's fitted displacement); 0 keeps the reference frame's depth
-    fusion_frames: int = 30
-
-    def __post_init__(self) -> None:
-        if self.node_columns < 2:
-            raise ConfigError(f'fit node_columns must be at least 2, got {self.node_columns}')
-        for name in (
-            'track_px',
-            'depth_m',
-            'smoothness_m',
-            'temporal_m',
-            'consensus_share',
-            'bend_share',
-        ):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f'fit {name} must be positive, got {getattr(self, name)}')
-        if self.iterations < 1:
-            raise ConfigError(f'fit iterations must be at least 1, got {self.iterations}')
-        if self.fusion_frames < 0:
-            raise ConfigError(f'fit fusion_frames must be at least 0, got {self.fusion_frames}')
 
 
 @dataclass(frozen=True)

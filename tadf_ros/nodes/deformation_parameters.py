@@ -9,8 +9,9 @@ from typing import Any
 
 from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.nodes.model_parameters import MODEL_PARAMETERS, model_file_config, with_model_file
-from tadf_ros.nodes.session_filling import SESSION, filling, with_fields
+from tadf_ros.nodes.session_filling import SESSION, described_parameters, filling, with_fields
 from tadf_ros.pipeline.session_config import SessionConfig
 from tadf_ros.ros.inputs import (
     DEPTH_TRANSPORT_PARAMETERS,
@@ -38,62 +39,7 @@ PARAMETERS = [
         'depth (fit), or tracked pixels back-projected with their depth (direct)',
         choices=('fit', 'direct'),
     ),
-    filling(
-        'fit.node_columns',
-        'fit.node_columns',
-        'control-grid nodes of the fit across the image width (the rows follow at the same '
-        'spacing; at most one per two columns of sampled points)',
-        2,
-        200,
-    ),
-    filling(
-        'fit.track_px',
-        'fit.track_px',
-        'expected error of a good track (px): tracks far beyond it lose their weight',
-        0.01,
-        100.0,
-    ),
-    filling('fit.depth_m', 'fit.depth_m', 'expected error of a good depth sample (m)', 1e-6, 0.1),
-    filling(
-        'fit.smoothness_m',
-        'fit.smoothness_m',
-        'expected displacement difference between neighbouring nodes (m)',
-        1e-6,
-        0.1,
-    ),
-    filling(
-        'fit.temporal_m',
-        'fit.temporal_m',
-        "expected change of a node's displacement between frames (m)",
-        1e-6,
-        1.0,
-    ),
-    filling('fit.iterations', 'fit.iterations', 'reweighting passes of the fit per frame', 1, 20),
-    filling(
-        'fit.consensus_share',
-        'fit.consensus_share',
-        'an observation that agrees with its neighbours still loses its weight once its '
-        'residual exceeds this many times its scale (track_px, depth_m)',
-        1.0,
-        1000.0,
-    ),
-    filling(
-        'fit.bend_share',
-        'fit.bend_share',
-        'the smoothness between two nodes loosens once their displacements differ by this '
-        'many smoothness_m (a steep, real deformation such as grasped tissue passes)',
-        0.1,
-        1000.0,
-    ),
-    filling(
-        'fit.fusion_frames',
-        'fit.fusion_frames',
-        "each point's canonical depth is the running mean of at most this many frames' "
-        'measurements (its depth at its tracked pixel, back through the fitted displacement); '
-        "0 keeps the reference frame's depth",
-        0,
-        10000,
-    ),
+    *described_parameters('fit', FitConfig),
     filling(
         'direct.max_neighbour_difference_m',
         'direct_max_neighbour_difference_m',

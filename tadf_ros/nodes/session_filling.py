@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Any
 
 from tadf_ros.pipeline.session_config import SessionConfig
@@ -47,3 +47,18 @@ def with_fields(config: Any, fields: dict[str, Any]) -> Any:
     for head, inner in nested.items():
         own[head] = with_fields(getattr(config, head), inner)
     return replace(config, **own)
+
+
+def described_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
+    """A parameter ``<prefix>.<field>`` filling the session field ``<prefix>.<field>`` for every
+    field of ``config_type`` whose metadata describes it (its description and range)."""
+    return [
+        filling(
+            f'{prefix}.{spec.name}',
+            f'{prefix}.{spec.name}',
+            spec.metadata['description'],
+            *spec.metadata['range'],
+        )
+        for spec in fields(config_type)
+        if 'description' in spec.metadata
+    ]

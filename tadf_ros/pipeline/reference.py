@@ -13,7 +13,8 @@ import numpy as np
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, InputError
 from tadf_ros.geometry.direct import NeighbourhoodCheck, reference_points
-from tadf_ros.geometry.frame_fit import FitConfig, FrameFitter
+from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, decimated, depth_mesh
 from tadf_ros.geometry.pinhole import nearest_pixel
 from tadf_ros.pipeline.input_frame import InputFrame

@@ -9,7 +9,7 @@ from typing import Literal
 import numpy as np
 
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
-from tadf_ros.geometry.frame_fit import FitConfig
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.model.config import TADFConfig, live_config
 from tadf_ros.model.training_messages import TrainingSchedule
 from tadf_ros.pipeline.depth import DepthStage
