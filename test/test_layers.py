@@ -13,6 +13,7 @@ BASE = {
     'tadf_ros.torch_device',
     'tadf_ros.resources',
     'tadf_ros.allocator',
+    'tadf_ros.described',
 }
 # layer -> the layers it may import (besides BASE and itself)
 ALLOWED = {

@@ -3,53 +3,45 @@ description and range the deformation node declares its ``fit.*`` parameter with
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
+from tadf_ros.described import described
 from tadf_ros.errors import ConfigError
-
-
-def _described(default: object, description: str, minimum: float, maximum: float) -> Any:
-    """A configuration field with what its parameter says of it: the deformation node declares
-    ``fit.<field>`` from it (nodes/deformation_parameters.py)."""
-    return field(
-        default=default, metadata={'description': description, 'range': (minimum, maximum)}
-    )
 
 
 @dataclass(frozen=True)
 class FitConfig:
     """Weights of the per-frame fit; residuals are divided by these scales."""
 
-    node_columns: int = _described(
+    node_columns: int = described(
         21,
         'control-grid nodes of the fit across the image width (the rows follow at the same '
         'spacing; at most one per two columns of sampled points)',
         2,
         200,
     )
-    track_px: float = _described(
+    track_px: float = described(
         0.5,
         'expected error of a good track (px): tracks far beyond it lose their weight',
         0.01,
         100.0,
     )
-    depth_m: float = _described(0.0005, 'expected error of a good depth sample (m)', 1e-6, 0.1)
-    smoothness_m: float = _described(
+    depth_m: float = described(0.0005, 'expected error of a good depth sample (m)', 1e-6, 0.1)
+    smoothness_m: float = described(
         0.0005, 'expected displacement difference between neighbouring nodes (m)', 1e-6, 0.1
     )
-    temporal_m: float = _described(
+    temporal_m: float = described(
         0.003, "expected change of a node's displacement between frames (m)", 1e-6, 1.0
     )
-    iterations: int = _described(2, 'reweighting passes of the fit per frame', 1, 20)
-    consensus_share: float = _described(
+    iterations: int = described(2, 'reweighting passes of the fit per frame', 1, 20)
+    consensus_share: float = described(
         2.0,
         'an observation that agrees with its neighbours still loses its weight once its '
         'residual exceeds this many times its scale (track_px, depth_m)',
         1.0,
         1000.0,
     )
-    bend_share: float = _described(
+    bend_share: float = described(
         0.5,
         'the smoothness between two nodes loosens once their displacements differ by this '
         'many smoothness_m (a steep, real deformation such as grasped tissue passes)',
@@ -59,7 +51,7 @@ class FitConfig:
     #: depth samples: robust mean within this radius of the tracked pixel (px; the node's
     #: depth.radius_px sets it)
     depth_radius_px: int = 4
-    fusion_frames: int = _described(
+    fusion_frames: int = described(
         30,
         "each point's canonical depth is the running mean of at most this many frames' "
         'measurements (its depth at its tracked pixel, back through the fitted displacement); '

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.described import described
 from tadf_ros.errors import ConfigError, InputError
 
 # the part of a matched disparity's error (px) that sigma adds for stereo depth: the fit
@@ -35,12 +36,22 @@ def stereo_depth_error_m(
 
 @dataclass(frozen=True)
 class StereoConfig:
-    #: the nearest tissue the matcher must find (m): its disparity, fx x baseline over this
-    #: depth, sets SGBM's range (a nearer surface is matched at a wrong disparity)
-    min_depth_m: float = 0.03
-    block_size: int = 5
+    min_depth_m: float = described(
+        0.03,
+        'the nearest tissue the stereo matcher must find; its disparity '
+        '(fx x baseline / depth) sets the SGBM disparity range (m)',
+        0.005,
+        1.0,
+    )
+    block_size: int = described(5, 'SGBM block size (odd)', 1, 31)
     uniqueness_ratio: int = 10
-    refine_radius_px: int = 7  # 0: SGBM's disparities as they are
+    refine_radius_px: int = described(
+        7,
+        "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
+        'Lucas-Kanade step along the rows (px; 0: not refined)',
+        0,
+        31,
+    )
 
     def __post_init__(self) -> None:
         if not self.min_depth_m > 0:

@@ -10,6 +10,7 @@ from typing import Any
 from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.nodes.model_parameters import MODEL_PARAMETERS, model_file_config, with_model_file
 from tadf_ros.nodes.session_filling import SESSION, described_parameters, filling, with_fields
 from tadf_ros.pipeline.session_config import SessionConfig
@@ -101,23 +102,7 @@ PARAMETERS = [
         '(semi-global matching; baseline from right/camera_info)',
         choices=('topic', 'stereo'),
     ),
-    filling(
-        'stereo.min_depth_m',
-        'depth.stereo.min_depth_m',
-        'the nearest tissue the stereo matcher must find; its disparity '
-        '(fx x baseline / depth) sets the SGBM disparity range (m)',
-        0.005,
-        1.0,
-    ),
-    filling('stereo.block_size', 'depth.stereo.block_size', 'SGBM block size (odd)', 1, 31),
-    filling(
-        'stereo.refine_radius_px',
-        'depth.stereo.refine_radius_px',
-        "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
-        'Lucas-Kanade step along the rows (px; 0: not refined)',
-        0,
-        31,
-    ),
+    *described_parameters('stereo', StereoConfig, 'depth.stereo'),
     filling(
         'depth.fill_holes_px',
         'depth.fill_holes_px',

@@ -49,13 +49,16 @@ def with_fields(config: Any, fields: dict[str, Any]) -> Any:
     return replace(config, **own)
 
 
-def described_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
-    """A parameter ``<prefix>.<field>`` filling the session field ``<prefix>.<field>`` for every
-    field of ``config_type`` whose metadata describes it (its description and range)."""
+def described_parameters(
+    prefix: str, config_type: type, fills: str | None = None
+) -> list[ParameterSpec]:
+    """A parameter ``<prefix>.<field>`` filling the session field ``<fills>.<field>`` (fills:
+    the prefix) for every field of ``config_type`` whose metadata describes it
+    (``tadf_ros.described``)."""
     return [
         filling(
             f'{prefix}.{spec.name}',
-            f'{prefix}.{spec.name}',
+            f'{fills or prefix}.{spec.name}',
             spec.metadata['description'],
             *spec.metadata['range'],
         )

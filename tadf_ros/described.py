@@ -1,0 +1,16 @@
+"""Configuration fields that say what their parameter says of them (nerfstudio's documented
+configs, generate_parameter_library's one source): the nodes declare their parameters from
+these fields' descriptions and ranges."""
+
+from __future__ import annotations
+
+from dataclasses import field
+from typing import Any
+
+
+def described(default: object, description: str, minimum: float, maximum: float) -> Any:
+    """A dataclass field with ``default`` and its parameter's one-sentence description and
+    range."""
+    return field(
+        default=default, metadata={'description': description, 'range': (minimum, maximum)}
+    )
