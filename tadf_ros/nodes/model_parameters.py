@@ -4,10 +4,9 @@ configuration (the live preset, or ``model.config_file``'s)."""
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
 
 from tadf_ros.model.config import TADFConfig, live_config
-from tadf_ros.nodes.session_filling import filling
+from tadf_ros.nodes.session_filling import field_at, filling
 from tadf_ros.ros.parameters import ParameterSpec
 
 MODEL_CONFIG_FILE = ParameterSpec(
@@ -173,7 +172,7 @@ def with_model_file(specs: list[ParameterSpec], path: str) -> list[ParameterSpec
         return specs
     config = TADFConfig.from_yaml(path)
     return [
-        replace(spec, default=type(spec.default)(_field(config, spec.fills[0][len('model.') :])))
+        replace(spec, default=type(spec.default)(field_at(config, spec.fills[0][len('model.') :])))
         if spec.fills and spec.fills[0].startswith('model.')
         else spec
         for spec in specs
@@ -184,9 +183,3 @@ def model_file_config(path: str) -> TADFConfig:
     """The model configuration the model.* parameters start from: the file, or the live
     preset."""
     return TADFConfig.from_yaml(path) if path else live_config()
-
-
-def _field(config: Any, dotted: str) -> Any:
-    for name in dotted.split('.'):
-        config = getattr(config, name)
-    return config

@@ -11,11 +11,11 @@ from tadf_ros.ros.parameters import ParameterSpec
 SESSION = SessionConfig()
 
 
-def _default(target: str) -> Any:
-    value: Any = SESSION
-    for name in target.split('.'):
-        value = getattr(value, name)
-    return value
+def field_at(config: Any, dotted: str) -> Any:
+    """The field ``dotted`` ('a.b': field b of its field a) of ``config``."""
+    for name in dotted.split('.'):
+        config = getattr(config, name)
+    return config
 
 
 def filling(
@@ -30,7 +30,7 @@ def filling(
     configuration), with the default of the first."""
     targets = (fills,) if isinstance(fills, str) else fills
     return ParameterSpec(
-        name, _default(targets[0]), description, minimum, maximum, fills=targets, **options
+        name, field_at(SESSION, targets[0]), description, minimum, maximum, fills=targets, **options
     )
 
 
