@@ -15,6 +15,7 @@
     lk.iterations: 10
     lk.fb_threshold_px: 1.0
     lk.mask_dilation_px: 5
+    lk.masked_reacquisition: true
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask
     inputs.rectify: true

@@ -8,9 +8,11 @@ from dataclasses import field
 from typing import Any
 
 
-def described(default: object, description: str, minimum: float, maximum: float) -> Any:
+def described(
+    default: object, description: str, minimum: float | None = None, maximum: float | None = None
+) -> Any:
     """A dataclass field with ``default`` and its parameter's one-sentence description and
-    range."""
+    range (none for a flag or a string)."""
     return field(
         default=default, metadata={'description': description, 'range': (minimum, maximum)}
     )

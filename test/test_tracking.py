@@ -19,6 +19,7 @@ from tadf_ros.tracking import (
     grid_points,
 )
 from tadf_ros.tracking.backend import TrackState
+from tadf_ros.tracking.masked_match import MaskedImage, MaskedMatchConfig, masked_match
 
 POINTCLOUD = 'sensor_msgs/msg/PointCloud2'
 
@@ -110,6 +111,59 @@ def test_lucas_kanade_follows_a_shift_and_hides_points_under_the_mask():
     mask[:] = False
     back = tracker.process(_shifted(texture, 3, -2), mask)
     assert back.visible.all(), 'points must be re-acquired once the mask is gone'
+
+
+def test_key_points_beside_a_painted_instrument_are_tracked_through_the_masked_match():
+    """The instrument covers part of their window (painted, as an instrument looks, not the
+    texture under it): OpenCV's window holds it and fails, the masked window does not."""
+    rng = np.random.default_rng(0)
+    import cv2
+
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3)).astype(np.uint8), (0, 0), 2)
+    mask = np.zeros((120, 160), bool)
+    mask[:, :60] = True
+    frame = _shifted(texture, 3, -2)
+    frame[mask] = 250
+    results = {}
+    for masked in (True, False):
+        config = LucasKanadeConfig(masked_reacquisition=masked)
+        tracker = GridTracker(GridSpec(6, 8, margin_px=20), LucasKanadeTracker(config, (6, 8)))
+        tracker.process(texture, np.zeros_like(mask))
+        results[masked] = tracker.process(frame, mask)
+    result = results[True]
+    column = result.reference_points[:, 0] + 3
+    beside = (column > 60 + 5) & (column < 60 + 5 + 10)  # outside the dilation, window on it
+    assert beside.sum() == 6
+    assert not results[False].visible[beside].any()
+    assert result.visible[beside].all()
+    np.testing.assert_allclose(
+        result.points[beside] - result.reference_points[beside], [[3.0, -2.0]] * 6, atol=0.05
+    )
+    clear = (column >= 60 + 5 + 10) & result.visible
+    assert (result.confidence[beside] < result.confidence[clear].min()).all()
+
+
+def test_the_masked_match_refuses_another_texture_and_a_flat_window():
+    import cv2
+
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (80, 80)).astype(np.uint8), (0, 0), 2)
+    other = cv2.GaussianBlur(rng.integers(0, 256, (80, 80)).astype(np.uint8), (0, 0), 2)
+    flat = np.full((80, 80), 128, np.uint8)
+    clear = np.zeros((80, 80), bool)
+    reference = MaskedImage.build(texture, clear, gradients=True)
+    point = np.array([[40.0, 40.0]], np.float32)
+    config = MaskedMatchConfig()
+    _, same, _ = masked_match(reference, MaskedImage.build(texture, clear), point, point, config)
+    _, moved, correlation = masked_match(
+        reference, MaskedImage.build(other, clear), point, point, config
+    )
+    flat_reference = MaskedImage.build(flat, clear, gradients=True)
+    _, textureless, _ = masked_match(
+        flat_reference, MaskedImage.build(flat, clear), point, point, config
+    )
+    assert same.all() and not moved.any() and not textureless.any()
+    assert correlation[0] < config.min_correlation
 
 
 def test_lucas_kanade_rejects_bad_configuration():

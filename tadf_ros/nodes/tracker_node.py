@@ -17,7 +17,7 @@ from tadf_ros.ros.inputs import (
     InputSet,
 )
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
@@ -62,26 +62,7 @@ PARAMETERS = [
         0.0,
         1.0,
     ),
-    ParameterSpec('lk.window_px', 21, 'Lucas-Kanade window size (odd, px)', 5, 101),
-    ParameterSpec(
-        'lk.pyramid_levels',
-        2,
-        'Lucas-Kanade pyramid levels above the image, searched by the sequential match, the '
-        'backward checks and an anchored match whose prediction fails at full resolution',
-        0,
-        8,
-    ),
-    ParameterSpec('lk.iterations', 10, 'Lucas-Kanade iterations per level', 1, 100),
-    ParameterSpec(
-        'lk.fb_threshold_px',
-        1.0,
-        'forward-backward error above which a track fails (px)',
-        0.05,
-        20.0,
-    ),
-    ParameterSpec(
-        'lk.mask_dilation_px', 5, 'dilation of the tool mask before hiding key points (px)', 0, 50
-    ),
+    *config_parameters('lk', LucasKanadeConfig),
     *MASK_PARAMETERS,
     *IMAGE_TRANSPORT_PARAMETERS,
     ParameterSpec(
@@ -131,13 +112,7 @@ class TrackerNode(StreamNode):
     def _configure(self) -> None:
         values = self.values
         spec = GridSpec(values['grid.rows'], values['grid.cols'], values['grid.margin_px'])
-        config = LucasKanadeConfig(
-            window_px=values['lk.window_px'],
-            pyramid_levels=values['lk.pyramid_levels'],
-            iterations=values['lk.iterations'],
-            fb_threshold_px=values['lk.fb_threshold_px'],
-            mask_dilation_px=values['lk.mask_dilation_px'],
-        )
+        config = config_from(values, 'lk', LucasKanadeConfig)
         self.tracker = GridTracker(spec, self._backend(values, config, spec))
         self._warm_up(config)
         self._pending: dict[int, tuple] = {}

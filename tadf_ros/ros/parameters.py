@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from tadf_ros.errors import ConfigError
@@ -43,6 +43,33 @@ class ParameterSpec:
                 f'parameter {self.name} must be one of {", ".join(self.choices)}, got {value!r}'
             )
         return value
+
+
+def config_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
+    """A parameter ``<prefix>.<field>`` for every field of ``config_type`` whose metadata
+    describes it (``tadf_ros.described``), with the field's default."""
+    return [
+        ParameterSpec(
+            f'{prefix}.{spec.name}',
+            spec.default,
+            spec.metadata['description'],
+            *spec.metadata['range'],
+        )
+        for spec in fields(config_type)
+        if 'description' in spec.metadata
+    ]
+
+
+def config_from(values: dict[str, Any], prefix: str, config_type: type) -> Any:
+    """``config_type`` with the values of its ``<prefix>.<field>`` parameters."""
+    start = f'{prefix}.'
+    return config_type(
+        **{
+            spec.name: values[start + spec.name]
+            for spec in fields(config_type)
+            if start + spec.name in values
+        }
+    )
 
 
 def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:

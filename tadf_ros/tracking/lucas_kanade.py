@@ -21,21 +21,38 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from tadf_ros.described import described
 from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.pinhole import nearest_pixel
 from tadf_ros.tracking.backend import Ready, TrackState
 from tadf_ros.tracking.interpolation import fill_invisible
+from tadf_ros.tracking.masked_match import MaskedImage, MaskedMatchConfig, masked_match
 
 
 @dataclass(frozen=True)
 class LucasKanadeConfig:
-    window_px: int = 21
-    pyramid_levels: int = 2
-    iterations: int = 10
-    fb_threshold_px: float = 1.0
+    window_px: int = described(21, 'Lucas-Kanade window size (odd, px)', 5, 101)
+    pyramid_levels: int = described(
+        2,
+        'Lucas-Kanade pyramid levels above the image, searched by the sequential match, the '
+        'backward checks and an anchored match whose prediction fails at full resolution',
+        0,
+        8,
+    )
+    iterations: int = described(10, 'Lucas-Kanade iterations per level', 1, 100)
+    fb_threshold_px: float = described(
+        1.0, 'forward-backward error above which a track fails (px)', 0.05, 20.0
+    )
     sequential_confidence: float = 0.6
-    mask_dilation_px: int = 5
+    mask_dilation_px: int = described(
+        5, 'dilation of the tool mask before hiding key points (px)', 0, 50
+    )
     border_px: float = 2.0
+    masked_reacquisition: bool = described(
+        True,
+        'match key points whose window holds part of the mask by a window that weighs the mask '
+        "zero (OpenCV's window takes none), instead of hiding them or following the instrument",
+    )
 
     def __post_init__(self) -> None:
         if self.window_px < 5 or self.window_px % 2 == 0:
@@ -55,10 +72,12 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
 @dataclass
 class _TrackingState:
     reference_gray: np.ndarray
+    reference_excluded: np.ndarray  # (H, W) dilated
     reference_points: np.ndarray  # (N, 2) px
     previous_gray: np.ndarray
     points: np.ndarray  # (N, 2) px in the previous frame
     visible: np.ndarray  # (N,) in the previous frame
+    reference_masked: MaskedImage | None = None  # built when first needed
 
 
 class LucasKanadeTracker:
@@ -78,6 +97,7 @@ class LucasKanadeTracker:
                 0.01,
             ),
         )
+        self._masked = MaskedMatchConfig(window_px=self.config.window_px)
         self._state: _TrackingState | None = None  # from start on
         self._frame = 0
 
@@ -118,8 +138,15 @@ class LucasKanadeTracker:
         ok = forward_ok & backward_ok & (error < self.config.fb_threshold_px)
         return moved, ok, error
 
-    def _excluded(self, excluded: np.ndarray, points: np.ndarray) -> np.ndarray:
-        height, width = excluded.shape
+    def _dilated(self, excluded: np.ndarray) -> np.ndarray:
+        """The mask grown by ``mask_dilation_px``: key points within it are hidden."""
+        if self.config.mask_dilation_px > 0 and excluded.any():
+            size = 2 * self.config.mask_dilation_px + 1
+            return cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+        return excluded
+
+    def _excluded(self, dilated: np.ndarray, points: np.ndarray) -> np.ndarray:
+        height, width = dilated.shape
         border = self.config.border_px
         inside = (
             (points[:, 0] >= border)
@@ -127,23 +154,48 @@ class LucasKanadeTracker:
             & (points[:, 1] >= border)
             & (points[:, 1] <= height - 1 - border)
         )
-        if self.config.mask_dilation_px > 0 and excluded.any():
-            size = 2 * self.config.mask_dilation_px + 1
-            excluded = cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
         column, row = nearest_pixel(points, width, height)
-        return ~inside | excluded[row, column]
+        return ~inside | dilated[row, column]
 
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
         gray = _gray(rgb)
         reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
-        visible = ~self._excluded(excluded, reference_points)
-        self._state = _TrackingState(gray, reference_points, gray, reference_points.copy(), visible)
+        dilated = self._dilated(excluded)
+        visible = ~self._excluded(dilated, reference_points)
+        self._state = _TrackingState(
+            gray, dilated, reference_points, gray, reference_points.copy(), visible
+        )
         self._frame = 0
         confidence = visible.astype(np.float32)
         return [(0, TrackState(reference_points.copy(), visible.copy(), confidence))]
 
     def flush(self) -> Ready:
         return []
+
+    def _beside_instrument(
+        self, dilated: np.ndarray, points: np.ndarray, tracked: np.ndarray
+    ) -> np.ndarray:
+        """Indices of the untracked points outside the mask whose window holds part of it."""
+        if not self.config.masked_reacquisition or not dilated.any():
+            return np.empty(0, np.intp)
+        candidates = np.flatnonzero(~tracked & ~self._excluded(dilated, points))
+        half = self.config.window_px // 2
+        height, width = dilated.shape
+        column, row = nearest_pixel(points[candidates], width, height)
+        summed = cv2.integral(dilated.astype(np.uint8))
+        top, bottom = np.clip(row - half, 0, height), np.clip(row + half + 1, 0, height)
+        left, right = np.clip(column - half, 0, width), np.clip(column + half + 1, 0, width)
+        inside = summed[bottom, right] - summed[top, right] - summed[bottom, left]
+        return candidates[inside + summed[top, left] > 0]
+
+    def _reference_masked(self) -> MaskedImage:
+        state = self._state
+        assert state is not None
+        if state.reference_masked is None:
+            state.reference_masked = MaskedImage.build(
+                state.reference_gray, state.reference_excluded, gradients=True
+            )
+        return state.reference_masked
 
     def _predict_hidden(
         self, points: np.ndarray, visible: np.ndarray, reference_points: np.ndarray
@@ -180,20 +232,33 @@ class LucasKanadeTracker:
             error[retry[ok]] = retry_error[ok]
         threshold = self.config.fb_threshold_px
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
-        fallback = np.flatnonzero(~anchored_ok & state.visible)
-        sequential_ok = np.zeros_like(anchored_ok)
+        points = np.where(anchored_ok[:, None], points, start_points).astype(np.float32)
+        tracked = anchored_ok.copy()
+        dilated = self._dilated(excluded)
+        beside = self._beside_instrument(dilated, points, tracked)
+        if beside.size:  # the sequential match would follow the instrument: matched masked
+            moved, ok, _ = masked_match(
+                self._reference_masked(),
+                MaskedImage.build(gray, dilated),
+                reference_points[beside],
+                points[beside],
+                self._masked,
+            )
+            points[beside[ok]], tracked[beside] = moved[ok], ok
+            confidence[beside[ok]] = self.config.sequential_confidence
+        fallback = ~anchored_ok & state.visible
+        fallback[beside] = False
+        fallback = np.flatnonzero(fallback)
         if fallback.size:
             moved, ok, sequential_error = self._checked_flow(
                 state.previous_gray, gray, start_points[fallback], None, self.config.pyramid_levels
             )
-            sequential_ok[fallback] = ok
+            tracked[fallback[ok]] = True
             points[fallback[ok]] = moved[ok]
             confidence[fallback[ok]] = self.config.sequential_confidence * (
                 1.0 - 0.5 * sequential_error[ok] / threshold
             )
-        tracked = anchored_ok | sequential_ok
-        points = np.where(tracked[:, None], points, start_points).astype(np.float32)
-        visible = tracked & ~self._excluded(excluded, points)
+        visible = tracked & ~self._excluded(dilated, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
         points = self._predict_hidden(points, visible, state.reference_points)
         state.points, state.visible, state.previous_gray = points, visible, gray
