@@ -98,6 +98,7 @@ class LucasKanadeTracker:
             ),
         )
         self._masked = MaskedMatchConfig(window_px=self.config.window_px)
+        self._frame_masked: MaskedImage | None = None  # arrays kept from frame to frame
         self._state: _TrackingState | None = None  # from start on
         self._frame = 0
 
@@ -182,11 +183,17 @@ class LucasKanadeTracker:
         half = self.config.window_px // 2
         height, width = dilated.shape
         column, row = nearest_pixel(points[candidates], width, height)
-        summed = cv2.integral(dilated.astype(np.uint8))
-        top, bottom = np.clip(row - half, 0, height), np.clip(row + half + 1, 0, height)
-        left, right = np.clip(column - half, 0, width), np.clip(column + half + 1, 0, width)
-        inside = summed[bottom, right] - summed[top, right] - summed[bottom, left]
-        return candidates[inside + summed[top, left] > 0]
+        steps = np.arange(-half, half + 1)
+        rows = np.clip(row[:, None] + steps, 0, height - 1)[:, :, None]
+        columns = np.clip(column[:, None] + steps, 0, width - 1)[:, None, :]
+        return candidates[dilated[rows, columns].any(axis=(1, 2))]
+
+    def _frame_image(self, gray: np.ndarray, dilated: np.ndarray) -> MaskedImage:
+        if self._frame_masked is None:
+            self._frame_masked = MaskedImage.build(gray, dilated)
+        else:
+            self._frame_masked = self._frame_masked.refilled(gray, dilated)
+        return self._frame_masked
 
     def _reference_masked(self) -> MaskedImage:
         state = self._state
@@ -239,7 +246,7 @@ class LucasKanadeTracker:
         if beside.size:  # the sequential match would follow the instrument: matched masked
             moved, ok, _ = masked_match(
                 self._reference_masked(),
-                MaskedImage.build(gray, dilated),
+                self._frame_image(gray, dilated),
                 reference_points[beside],
                 points[beside],
                 self._masked,

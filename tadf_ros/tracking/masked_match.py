@@ -23,23 +23,35 @@ import numpy as np
 
 @dataclass(frozen=True)
 class MaskedImage:
-    """One image as the masked match reads it: float32 grey intensities, tissue weights (1
-    tissue, 0 instrument) and, for a reference, the intensity gradients (u and v)."""
+    """One image as the masked match reads it: (H, W, 2) float32 planes, grey intensity and
+    tissue weight (1 tissue, 0 instrument), and for a reference the intensity gradients
+    (H, W, 2: along u and v)."""
 
-    intensity: np.ndarray
-    weight: np.ndarray
-    gradients: tuple[np.ndarray, np.ndarray] | None = None
+    planes: np.ndarray
+    gradients: np.ndarray | None = None
 
     @classmethod
     def build(cls, gray: np.ndarray, excluded: np.ndarray, gradients: bool = False) -> MaskedImage:
-        intensity = gray.astype(np.float32)
-        slopes = None
-        if gradients:
-            slopes = (
+        image = cls(np.empty((*gray.shape, 2), np.float32)).refilled(gray, excluded)
+        if not gradients:
+            return image
+        intensity = image.planes[..., 0]
+        slopes = np.dstack(
+            [
                 cv2.Scharr(intensity, cv2.CV_32F, 1, 0, scale=1 / 32),
                 cv2.Scharr(intensity, cv2.CV_32F, 0, 1, scale=1 / 32),
-            )
-        return cls(intensity, (~excluded).astype(np.float32), slopes)
+            ]
+        )
+        return cls(image.planes, slopes)
+
+    def refilled(self, gray: np.ndarray, excluded: np.ndarray) -> MaskedImage:
+        """This image's planes overwritten with another frame of the same size (a new 640 x 512
+        pair of planes costs ~1 ms in page faults, a copy into them ~0.2 ms), or a new image."""
+        if self.planes.shape[:2] != gray.shape:
+            return MaskedImage.build(gray, excluded)
+        np.copyto(self.planes[..., 0], gray, casting='unsafe')
+        np.subtract(1.0, excluded, out=self.planes[..., 1], dtype=np.float32)
+        return self
 
 
 @dataclass(frozen=True)
@@ -52,43 +64,51 @@ class MaskedMatchConfig:
 
 
 def _sample(image: np.ndarray, coordinates: np.ndarray, window: int) -> np.ndarray:
-    """Bilinear samples (N, window * window) of ``image`` at (N, window * window, 2)
-    coordinates; zero outside the image (no tissue there)."""
+    """Bilinear samples (N, window * window, channels) of the (H, W, channels) ``image`` at
+    (N, window * window, 2) coordinates; zero outside the image (no tissue there)."""
     count = coordinates.shape[0]
     flat = coordinates.reshape(count * window, window, 2)
     sampled = cv2.remap(image, flat, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    return sampled.reshape(count, window * window)
+    return sampled.reshape(count, window * window, -1)
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise sums of a * b: (N, P), (N, P) -> (N,)."""
-    return np.einsum('np,np->n', a, b)
+def _sums(weight: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Weighted sums over each window: (N, P), (N, P, K) -> (N, K)."""
+    return np.einsum('np,npk->nk', weight, values)
 
 
-@dataclass
+def _offsets(window: int) -> np.ndarray:
+    """(1, window * window, 2) pixel offsets of a window from its centre."""
+    half = window // 2
+    steps = np.arange(-half, half + 1, dtype=np.float32)
+    return np.stack(np.meshgrid(steps, steps), -1).reshape(1, -1, 2)
+
+
+@dataclass(frozen=True)
 class _Windows:
-    """The reference windows of the points: intensities, tissue and gradient products."""
+    """The reference windows of the points."""
 
-    template: np.ndarray  # (N, P)
+    template: np.ndarray  # (N, P) intensities
     tissue: np.ndarray  # (N, P) bool
-    gu: np.ndarray
-    gv: np.ndarray
-    guu: np.ndarray
-    guv: np.ndarray
-    gvv: np.ndarray
+    gradient: np.ndarray  # (N, P, 2)
+    products: np.ndarray  # (N, P, 3): uu, uv, vv
 
     @classmethod
     def at(cls, reference: MaskedImage, coordinates: np.ndarray, window: int) -> _Windows:
         assert reference.gradients is not None
-        gu, gv = (_sample(g, coordinates, window) for g in reference.gradients)
+        planes = _sample(reference.planes, coordinates, window)
+        gradient = _sample(reference.gradients, coordinates, window)
+        gu, gv = gradient[..., 0], gradient[..., 1]
         return cls(
-            _sample(reference.intensity, coordinates, window),
-            _sample(reference.weight, coordinates, window) > 0.99,
-            gu,
-            gv,
-            gu * gu,
-            gu * gv,
-            gv * gv,
+            np.ascontiguousarray(planes[..., 0]),
+            planes[..., 1] > 0.99,
+            gradient,
+            np.stack([gu * gu, gu * gv, gv * gv], -1),
+        )
+
+    def subset(self, keep: np.ndarray) -> _Windows:
+        return _Windows(
+            self.template[keep], self.tissue[keep], self.gradient[keep], self.products[keep]
         )
 
 
@@ -101,30 +121,30 @@ def masked_match(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where the windows of ``reference_points`` (N, 2) in ``reference`` lie in ``image``,
     searched from ``start`` (N, 2) by Gauss-Newton steps, each point's until it moves less
-    than 0.01 px; returns positions (N, 2), pass flags (N,) and the correlations (N,)."""
+    than 0.03 px; returns positions (N, 2), pass flags (N,) and the correlations (N,)."""
     window = config.window_px
-    half = window // 2
-    steps = np.arange(-half, half + 1, dtype=np.float32)
-    offsets = np.stack(np.meshgrid(steps, steps), -1).reshape(1, -1, 2)
+    offsets = _offsets(window)
     windows = _Windows.at(reference, reference_points.astype(np.float32)[:, None] + offsets, window)
     position = start.astype(np.float32).copy()
-    active = np.arange(len(position))
+    index, moving, moving_windows = np.arange(len(position)), position.copy(), windows
     for _ in range(config.iterations):
-        at = position[active, None] + offsets
-        weight = windows.tissue[active] & (_sample(image.weight, at, window) > 0.99)
-        weight = weight.astype(np.float32)
-        difference = _sample(image.intensity, at, window) - windows.template[active]
-        count = np.maximum(weight.sum(1), 1.0)
-        error = weight * (difference - (_dot(weight, difference) / count)[:, None])
-        hessian = np.stack(
-            [_dot(weight, g[active]) for g in (windows.guu, windows.guv, windows.gvv)], 1
+        sampled = _sample(image.planes, moving[:, None] + offsets, window)
+        weight = (moving_windows.tissue & (sampled[..., 1] > 0.99)).astype(np.float32)
+        difference = sampled[..., 0] - moving_windows.template
+        mean = np.einsum('np,np->n', weight, difference) / np.maximum(weight.sum(1), 1.0)
+        difference -= mean[:, None]
+        difference *= weight
+        step = _solve(
+            _sums(weight, moving_windows.products), _sums(difference, moving_windows.gradient)
         )
-        b = np.stack([_dot(error, windows.gu[active]), _dot(error, windows.gv[active])], 1)
-        step = _solve(hessian, b)
-        position[active] -= step
-        active = active[np.abs(step).max(1) >= 0.01]
-        if not active.size:
+        moving -= step
+        position[index] = moving
+        still = np.abs(step).max(1) < 0.03
+        if still.all():
             break
+        if still.any():
+            keep = ~still
+            index, moving, moving_windows = index[keep], moving[keep], moving_windows.subset(keep)
     ok, correlation = _accepted(image, position, windows, config)
     return position, ok, correlation
 
@@ -134,16 +154,13 @@ def _accepted(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pass flags and correlations of the matches at ``position``."""
     window = config.window_px
-    half = window // 2
-    steps = np.arange(-half, half + 1, dtype=np.float32)
-    at = position[:, None] + np.stack(np.meshgrid(steps, steps), -1).reshape(1, -1, 2)
-    weight = (windows.tissue & (_sample(image.weight, at, window) > 0.99)).astype(np.float32)
+    sampled = _sample(image.planes, position[:, None] + _offsets(window), window)
+    weight = (windows.tissue & (sampled[..., 1] > 0.99)).astype(np.float32)
     count = weight.sum(1)
-    uu, uv, vv = (_dot(weight, g) for g in (windows.guu, windows.guv, windows.gvv))
+    uu, uv, vv = _sums(weight, windows.products).T
     # the smaller eigenvalue of [[uu, uv], [uv, vv]]
     smallest = 0.5 * (uu + vv - np.sqrt((uu - vv) ** 2 + 4 * uv**2)) / np.maximum(count, 1.0)
-    patch = _sample(image.intensity, at, window)
-    correlation = _correlation(windows.template, patch, weight)
+    correlation = _correlation(windows.template, sampled[..., 0], weight)
     ok = (
         (count >= config.min_tissue_share * window**2)
         & (smallest >= config.min_eigenvalue)
@@ -157,18 +174,21 @@ def _solve(hessian: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, 2) steps H^-1 b for H = [[uu, uv], [uv, vv]] given as (N, 3); zero where singular."""
     uu, uv, vv = hessian.T
     determinant = uu * vv - uv**2
-    good = determinant > 1e-6
-    safe = np.where(good, determinant, 1.0)
-    step_u = (vv * b[:, 0] - uv * b[:, 1]) / safe
-    step_v = (uu * b[:, 1] - uv * b[:, 0]) / safe
-    return np.where(good[:, None], np.stack([step_u, step_v], 1), 0.0).astype(np.float32)
+    inverse = np.divide(1.0, determinant, out=np.zeros_like(determinant), where=determinant > 1e-6)
+    step = np.empty_like(b)
+    step[:, 0] = (vv * b[:, 0] - uv * b[:, 1]) * inverse
+    step[:, 1] = (uu * b[:, 1] - uv * b[:, 0]) * inverse
+    return step
 
 
 def _correlation(template: np.ndarray, patch: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Normalised cross-correlation (N,) of template and patch over the weighted pixels."""
-    count = np.maximum(weight.sum(1), 1.0)[:, None]
-    a = template - _dot(weight, template)[:, None] / count
-    b = patch - _dot(weight, patch)[:, None] / count
-    numerator = _dot(weight * a, b)
-    denominator = np.sqrt(_dot(weight * a, a) * _dot(weight * b, b))
+    count = np.maximum(weight.sum(1), 1.0)
+    a = template - (np.einsum('np,np->n', weight, template) / count)[:, None]
+    b = patch - (np.einsum('np,np->n', weight, patch) / count)[:, None]
+    weighted_a, weighted_b = weight * a, weight * b
+    numerator = np.einsum('np,np->n', weighted_a, b)
+    denominator = np.sqrt(
+        np.einsum('np,np->n', weighted_a, a) * np.einsum('np,np->n', weighted_b, b)
+    )
     return np.where(denominator > 0, numerator / np.maximum(denominator, 1e-12), 0.0)
