@@ -2,16 +2,19 @@
 
 Each frame, every key point is first tracked anchored: from its reference position in the
 reference frame, starting at its position in the previous frame, so that it is matched against
-its reference appearance and cannot drift. Where that fails (the appearance changed too much),
-a visible point is tracked sequentially from the previous frame instead, with lower confidence.
+its reference appearance and cannot drift. Where that fails and the point's window holds part
+of the mask, it is matched anchored again by a window that weighs the mask zero
+(``masked_match``: OpenCV's window takes no mask, and the sequential match would follow the
+instrument's edge); where it fails elsewhere (the appearance changed too much), a visible point
+is tracked sequentially from the previous frame instead; both with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
 The anchored match starts from its prediction (the point's previous position) and searches
 at full resolution, through the pyramid only where that fails; the sequential match, which
 has no prediction, and the backward checks search the pyramid (a check at full resolution
 from the start point passes wrong matches in poor texture: docs/RESULTS.md, "Keeps up").
-Points that fail both, leave the image or fall under the mask become invisible; they keep a
+Points that fail, leave the image or fall under the mask become invisible; they keep a
 position predicted from their visible neighbours and are re-acquired from the reference
-as soon as the anchored match passes again.
+as soon as an anchored match passes again.
 """
 
 from __future__ import annotations
