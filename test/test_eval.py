@@ -71,6 +71,31 @@ def test_tadf_eval_rejects_bad_input(tmp_path):
     assert result.returncode != 0 and 'invalid choice' in result.stderr
 
 
+def test_tadf_eval_takes_the_nodes_parameters_checked_as_the_nodes_check_them(
+    small_phantom, tmp_path
+):
+    result = run(
+        'tadf-eval', small_phantom, '--deformation-param', 'fit.nope:=1', '--out', tmp_path / 'o'
+    )
+    assert result.returncode != 0 and "not 'fit.nope'" in result.stderr
+    result = run(
+        'tadf-eval', small_phantom, '--tracker-param', 'lk.window_px:=2', '--out', tmp_path / 'o'
+    )
+    assert result.returncode != 0 and 'lk.window_px must be within' in result.stderr
+    scores = {}
+    for name, options in (
+        ('default', []),
+        ('stiff', ['--deformation-param', 'fit.smoothness_m:=1e-5', '--tracker-param',
+                   'lk.masked_reacquisition:=false']),
+    ):  # fmt: skip
+        out = tmp_path / name
+        result = run('tadf-eval', small_phantom, '--method', 'fit', *options, '--out', out)
+        assert result.returncode == 0, result.stderr
+        scores[name] = json.loads((out / 'metrics.json').read_text())[0]['ground_truth']['all']
+    # a membrane 50 times as stiff cannot follow the pull (measured: 0.75 against 0.18 mm)
+    assert scores['stiff']['rmse_mm'] > 1.2 * scores['default']['rmse_mm']
+
+
 def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp_path):
     runs = {}
     for source in ('files', 'stereo'):
@@ -126,12 +151,12 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
         small_phantom,
         '--depth-source',
         'stereo',
-        '--stereo-min-depth',
-        '0',
+        '--deformation-param',
+        'stereo.min_depth_m:=0',
         '--out',
         tmp_path / 'o',
     )
-    assert result.returncode != 0 and 'min_depth_m must be positive' in result.stderr
+    assert result.returncode != 0 and 'stereo.min_depth_m must be within' in result.stderr
 
 
 @pytest.mark.slow

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from tadf_ros.cli.common import run_command
 from tadf_ros.cli.progress import ProgressBar
@@ -17,10 +19,41 @@ from tadf_ros.evaluation.report import table_markdown
 from tadf_ros.evaluation.sequence_data import DEPTH_SOURCES, SequenceData
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
+from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model.config import TADFConfig
-from tadf_ros.tracking import GridSpec
+from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
+from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 from tadf_ros.tracking.instruments import DETECTION_MODES
+
+# the node parameters that shape what tadf-eval runs, by the fields they set
+TRACKER_PARAMETERS = {spec.name: spec for spec in config_parameters('lk', LucasKanadeConfig)}
+DEFORMATION_PARAMETERS = {
+    spec.name: spec
+    for spec in [*config_parameters('fit', FitConfig), *config_parameters('stereo', StereoConfig)]
+}
+
+
+def node_values(items: list[str], specs: dict[str, ParameterSpec], option: str) -> dict:
+    """['NAME:=VALUE', ...] -> {NAME: value}, each value read as YAML (a number as a float
+    where the parameter is one) and checked as the node checks it."""
+    values = {}
+    for item in items:
+        name, separator, text = item.partition(':=')
+        if not separator:
+            raise CommandError(f'{option} needs NAME:=VALUE, got {item!r}')
+        spec = specs.get(name)
+        if spec is None:
+            raise CommandError(f'{option} takes {", ".join(specs)}; not {name!r}')
+        value = yaml.safe_load(text)
+        if isinstance(spec.default, float) and isinstance(value, str):
+            with contextlib.suppress(ValueError):  # YAML reads 1e-3 as a string
+                value = float(value)
+        try:
+            values[name] = spec.check(value)
+        except ConfigError as error:
+            raise CommandError(f'{option}: {error}') from None
+    return values
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -132,13 +165,20 @@ def build_parser() -> argparse.ArgumentParser:
         "node's depth_source: stereo (default files)",
     )
     parser.add_argument(
-        '--stereo-min-depth',
-        type=float,
-        default=StereoConfig.min_depth_m,
-        metavar='M',
-        help='the nearest tissue the stereo matcher must find (m), for --depth-source stereo '
-        'and for the score against the depth source not used: its disparity sets the '
-        f"matcher's range (default {StereoConfig.min_depth_m}, the node's stereo.min_depth_m)",
+        '--tracker-param',
+        action='append',
+        default=[],
+        metavar='NAME:=VALUE',
+        help="a tracker parameter the tracks are made with, as the node's (repeatable): "
+        + ', '.join(TRACKER_PARAMETERS),
+    )
+    parser.add_argument(
+        '--deformation-param',
+        action='append',
+        default=[],
+        metavar='NAME:=VALUE',
+        help='a deformation node parameter the live methods and the stereo depth take, as the '
+        "node's (repeatable): " + ', '.join(DEFORMATION_PARAMETERS),
     )
     parser.add_argument(
         '--fill-without-depth',
@@ -177,10 +217,16 @@ def _main(argv: list[str] | None = None) -> int:
         raise CommandError(
             f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got {args.depth_radius}'
         )
+    tracker_values = node_values(args.tracker_param, TRACKER_PARAMETERS, '--tracker-param')
+    deformation_values = node_values(
+        args.deformation_param, DEFORMATION_PARAMETERS, '--deformation-param'
+    )
     try:
-        stereo = StereoConfig(min_depth_m=args.stereo_min_depth)
+        tracker_config = config_from(tracker_values, 'lk', LucasKanadeConfig)
+        fit = config_from(deformation_values, 'fit', FitConfig)
+        stereo = config_from(deformation_values, 'stereo', StereoConfig)
     except ConfigError as error:
-        raise CommandError(f'--stereo-min-depth: {error}') from None
+        raise CommandError(str(error)) from None
     data = SequenceData.load(
         args.data_dir,
         GridSpec(),
@@ -188,6 +234,7 @@ def _main(argv: list[str] | None = None) -> int:
         depth_fill_holes_px=args.fill_depth_holes,
         depth_source=args.depth_source,
         stereo=stereo,
+        tracker_config=tracker_config,
     )
     results = []
     for method in args.method:
@@ -204,6 +251,7 @@ def _main(argv: list[str] | None = None) -> int:
                 report_at_s=tuple(args.report_at),
                 lpips_weights=args.lpips_weights,
                 depth_radius_px=args.depth_radius,
+                fit=fit,
                 fill_without_depth=args.fill_without_depth,
             )
             run_dir = args.out / f'{method}_noise{noise:g}'
