@@ -226,10 +226,15 @@ class LucasKanadeTracker:
         gray = _gray(rgb)
         start_points = self._predict_hidden(state.points, state.visible, state.reference_points)
         reference_gray, reference_points = state.reference_gray, state.reference_points
+        dilated = self._dilated(excluded)
+        under_mask = self._excluded(dilated, start_points)
         points, anchored_ok, error = self._checked_flow(
             reference_gray, gray, reference_points, start_points, 0
         )
-        retry = np.flatnonzero(~anchored_ok)  # predictions too far off: through the pyramid
+        # predictions too far off: through the pyramid, but not for a point predicted under the
+        # mask (hidden whatever the match finds, unless it moves out: then the next frame's
+        # full-resolution match finds it)
+        retry = np.flatnonzero(~anchored_ok & ~under_mask)
         if retry.size:
             moved, ok, retry_error = self._checked_flow(
                 reference_gray,
@@ -244,7 +249,6 @@ class LucasKanadeTracker:
         confidence = np.where(anchored_ok, 1.0 - 0.5 * error / threshold, 0.0)
         points = np.where(anchored_ok[:, None], points, start_points).astype(np.float32)
         tracked = anchored_ok.copy()
-        dilated = self._dilated(excluded)
         beside = self._beside_instrument(dilated, points, tracked)
         if beside.size:  # the sequential match would follow the instrument: matched masked
             moved, ok, _ = masked_match(
@@ -256,7 +260,7 @@ class LucasKanadeTracker:
             )
             points[beside[ok]], tracked[beside] = moved[ok], ok
             confidence[beside[ok]] = self.config.sequential_confidence
-        fallback = ~anchored_ok & state.visible
+        fallback = ~anchored_ok & state.visible & ~under_mask
         fallback[beside] = False
         fallback = np.flatnonzero(fallback)
         if fallback.size:
