@@ -9,7 +9,8 @@ instrument's edge); where it fails elsewhere (the appearance changed too much), 
 is tracked sequentially from the previous frame instead; both with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
 The anchored match starts from its prediction (the point's previous position) and searches
-at full resolution, through the pyramid only where that fails; the sequential match, which
+at full resolution, through the pyramid only where that fails and the prediction is not under
+the mask (such a point stays hidden whatever the match finds); the sequential match, which
 has no prediction, and the backward checks search the pyramid (a check at full resolution
 from the start point passes wrong matches in poor texture: docs/RESULTS.md, "Keeps up").
 Points that fail, leave the image or fall under the mask become invisible; they keep a
@@ -164,7 +165,7 @@ class LucasKanadeTracker:
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
         gray = _gray(rgb)
         reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
-        dilated = self._dilated(excluded)
+        dilated = self._dilated(excluded).copy()  # kept: the caller may reuse its mask
         visible = ~self._excluded(dilated, reference_points)
         self._state = _TrackingState(
             gray, dilated, reference_points, gray, reference_points.copy(), visible
