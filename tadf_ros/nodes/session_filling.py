@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 from typing import Any
 
 from tadf_ros.pipeline.session_config import SessionConfig
-from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.parameters import ParameterSpec, config_parameters
 
 SESSION = SessionConfig()
 
@@ -52,16 +52,10 @@ def with_fields(config: Any, fields: dict[str, Any]) -> Any:
 def described_parameters(
     prefix: str, config_type: type, fills: str | None = None
 ) -> list[ParameterSpec]:
-    """A parameter ``<prefix>.<field>`` filling the session field ``<fills>.<field>`` (fills:
-    the prefix) for every field of ``config_type`` whose metadata describes it
-    (``tadf_ros.described``)."""
-    return [
-        filling(
-            f'{prefix}.{spec.name}',
-            f'{fills or prefix}.{spec.name}',
-            spec.metadata['description'],
-            *spec.metadata['range'],
-        )
-        for spec in fields(config_type)
-        if 'description' in spec.metadata
-    ]
+    """``config_parameters(prefix, config_type)``, each filling the session field
+    ``<fills>.<field>`` (fills: the prefix) with that field's default."""
+    specs = []
+    for spec in config_parameters(prefix, config_type):
+        target = f'{fills or prefix}.{spec.name[len(prefix) + 1 :]}'
+        specs.append(replace(spec, default=field_at(SESSION, target), fills=(target,)))
+    return specs

@@ -145,16 +145,20 @@ def masked_match(
         if still.any():
             keep = ~still
             index, moving, moving_windows = index[keep], moving[keep], moving_windows.subset(keep)
-    ok, correlation = _accepted(image, position, windows, config)
+    ok, correlation = _accepted(image, position, windows, offsets, config)
     return position, ok, correlation
 
 
 def _accepted(
-    image: MaskedImage, position: np.ndarray, windows: _Windows, config: MaskedMatchConfig
+    image: MaskedImage,
+    position: np.ndarray,
+    windows: _Windows,
+    offsets: np.ndarray,
+    config: MaskedMatchConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pass flags and correlations of the matches at ``position``."""
     window = config.window_px
-    sampled = _sample(image.planes, position[:, None] + _offsets(window), window)
+    sampled = _sample(image.planes, position[:, None] + offsets, window)
     weight = (windows.tissue & (sampled[..., 1] > 0.99)).astype(np.float32)
     count = weight.sum(1)
     uu, uv, vv = _sums(weight, windows.products).T
