@@ -8,7 +8,8 @@ them (the tracker's dense fields, default parameters), from a third of the seque
 - the key points an instrument uncovers that the tracker sees again within 5 frames (all, and
   on phantoms those that stay a window's half-width clear of the instrument);
 - the fit's time per frame, and the calibration of sigma (points grouped by sigma into tenths:
-  measured RMSE / mean sigma);
+  measured RMSE / mean sigma), and how many positions more than 1 mm off were more than 3 x
+  their sigma off (confidently wrong);
 - on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
   and the reference points as measured and as fused by the last frame.
 
@@ -49,6 +50,7 @@ from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 
 MOVED_M = 0.002
 NEAR_TOOL_PX = 20
+WRONG_M = 0.001  # a position this far off is wrong for a robot aiming at it
 REACQUIRE_FRAMES = 5
 CLEAR_PX = LucasKanadeConfig().window_px // 2
 
@@ -253,6 +255,9 @@ def score(
         _rmse_mm(error[part]) / float(predicted[part].mean() * 1e3)
         for part in np.array_split(order, 10)
     ]
+    wrong = error > WRONG_M
+    scores['wrong_points'] = int(wrong.sum())
+    scores['wrong_confident'] = int((wrong & (error > 3 * predicted)).sum())
     scores.update(_reacquired(data, grid, config))
     return scores
 
@@ -300,6 +305,10 @@ def _print(scores: dict) -> None:
     print(
         f'sigma tenths, measured RMSE of the {scores["sigma_against"]} / mean sigma: '
         + ' '.join(f'{ratio:.2f}' for ratio in scores['sigma_ratios'])
+    )
+    print(
+        f'point-frames off by more than {WRONG_M * 1e3:.0f} mm: {scores["wrong_points"]}, of '
+        f'which more than 3 x their sigma: {scores["wrong_confident"]}'
     )
     if scores['uncovered']:
         print(
@@ -365,6 +374,10 @@ def _summary(all_scores: list[dict]) -> None:
     print(
         f'  sigma tenths within 0.67-1.5: {int(((ratios >= 0.67) & (ratios <= 1.5)).sum())} of '
         f'{ratios.size}; highest tenth ' + ' '.join(f'{r:.2f}' for r in ratios[:, -1])
+    )
+    print(
+        f'  point-frames off by more than {WRONG_M * 1e3:.0f} mm, more than 3 x their sigma: '
+        + ' '.join(f'{s["wrong_confident"]}/{s["wrong_points"]}' for s in all_scores)
     )
     uncovered = sum(s['uncovered'] for s in all_scores)
     found = sum(s['reacquired'] for s in all_scores)

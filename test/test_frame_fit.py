@@ -10,6 +10,7 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.frame_fit import FrameFitter
+from tadf_ros.geometry.instrument_tips import instrument_tips
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession
@@ -134,6 +135,41 @@ def test_tracks_dragged_beside_an_instrument_are_outvoted(scene):
     direct = direct_deformation(uv, x_ref, dragged, depth, INTRINSICS, excluded)
     assert np.nanmedian(_errors(direct, truth)[beside]) > 2e-3
     assert np.percentile(_errors(result.delta, truth)[beside], 95) < 0.5e-3
+
+
+def test_tissue_hidden_at_an_instrument_tip_is_not_trusted(scene):
+    """An instrument over the right border, its tip at u = 90, pulls the tissue under its
+    tip 3 mm toward the camera, which no observation shows: the fit cannot know it, and its
+    sigma says so there (the error within 3 sigma), not under the shaft, where the hidden
+    tissue lies still."""
+    uv, _, _, frames = scene
+    excluded = np.zeros((HEIGHT, WIDTH), bool)
+    excluded[52:77, 90:] = True
+    fitter = _fitter(scene)
+    for field, depth, _ in frames[:3]:
+        fitter.fit(field, depth, excluded)
+    field, depth, truth = frames[3]
+    tent = 3e-3 * np.exp(-0.5 * (np.linalg.norm(uv - [96.0, 64.0], axis=1) / 6.0) ** 2)
+    truth = truth - tent[:, None] * np.array([0.0, 0.0, 1.0])
+    result = fitter.fit(field, depth, excluded)
+    errors = _errors(result.delta, truth)
+    at_tip = _near(uv, (96, 64), 8)
+    under_shaft = (uv[:, 0] >= 136) & (uv[:, 1] >= 60) & (uv[:, 1] <= 68)
+    assert at_tip.sum() >= 3 and under_shaft.sum() >= 3
+    assert errors[at_tip].max() > 1.5e-3  # what the fit does not see
+    assert (errors[at_tip] < 3 * result.sigma[at_tip]).all()
+    assert np.median(result.sigma[under_shaft]) < 0.3e-3
+    assert np.median(result.sigma[~_near(uv, (96, 64), 40)]) < 0.2e-3
+
+
+def test_an_instrument_tip_is_its_end_away_from_the_border():
+    excluded = np.zeros((HEIGHT, WIDTH), bool)
+    excluded[52:77, 90:] = True  # over the right border
+    excluded[10:20, 10:20] = True  # a highlight inside the image: no tip
+    tips = instrument_tips(excluded)
+    assert tips.shape == (1, 2)
+    assert abs(tips[0, 0] - 90) <= 4 and abs(tips[0, 1] - 64) <= 13
+    assert instrument_tips(np.zeros((HEIGHT, WIDTH), bool)).shape == (0, 2)
 
 
 @pytest.mark.parametrize('hole', ['moving_depth_hole', 'highlight'])

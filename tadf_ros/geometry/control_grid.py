@@ -27,6 +27,7 @@ class ControlGrid:
     differences and ``bending`` the squared second differences along rows and columns."""
 
     def __init__(self, width: int, height: int, spacing_px: float) -> None:
+        self.spacing_px = spacing_px
         self.u_axis, self.v_axis = _axis(width, spacing_px), _axis(height, spacing_px)
         self.shape = (len(self.v_axis), len(self.u_axis))
         self.size = self.shape[0] * self.shape[1]

@@ -22,7 +22,9 @@ After each frame a well-observed point's depth at its tracked pixel, taken back 
 frame's displacement, is averaged robustly into its canonical depth (``fusion_frames``): whole
 millimetres, stereo blobs and noise average out, and a point the reference depth missed gets
 its depth from the first frame that sees it. Each point's ``sigma``, its expected 3D position
-error (m), comes from the residuals around it, the bend of its nodes and what it lacks.
+error (m), comes from the residuals around it, the bend of its nodes and what it lacks; tissue
+hidden near an instrument's tip, which its jaws may be pulling where no frame shows it, gets a
+sigma of millimetres.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.control_grid import BandedNormal, ControlGrid
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.instrument_tips import instrument_tips
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
 
 # sigma's terms (see FrameFitter._sigma), calibrated on the eight 90-frame 320 x 256 phantoms
@@ -53,6 +56,13 @@ SIGMA_UNMEASURED_M2 = 1e-6
 # has no track of its own
 SIGMA_BEND_SHARE_TRACKED = 0.27
 SIGMA_BEND_SHARE_UNTRACKED = 0.062
+# tissue that no observation reaches near an instrument's tip may be held by its jaws and
+# pulled (no frame shows how far): up to this, from half a node step inside the unobserved
+# region, falling off with the distance from the tip (a Gaussian of SIGMA_TIP_REACH_NODES
+# node spacings); chosen on `bench/bench_fit.py --family 15` (positions more than 1 mm off by
+# more than 3 sigma: 1166 -> 9 of 3157 outside its two stereo members)
+SIGMA_AT_TIP_M = 2.5e-3
+SIGMA_TIP_REACH_NODES = 1.5
 
 
 @dataclass(frozen=True)
@@ -227,7 +237,8 @@ class FrameFitter:
             )
         self.nodes = nodes
         delta = basis @ nodes
-        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth)
+        tips = instrument_tips(excluded) if excluded is not None and excluded.any() else None
+        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth, tips)
         if config.fusion_frames > 0:
             well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
             self._fuse(observed_depth, delta, well_observed & tissue)
@@ -270,11 +281,12 @@ class FrameFitter:
         observed_depth: np.ndarray,
         tracked: np.ndarray,
         has_depth: np.ndarray,
+        tips: np.ndarray | None,
     ) -> np.ndarray:
         """Expected 3D error per point (m): shares of the mean squared residual of the
         observed points its nodes carry, of its own and of the squared bend of its nodes, a
-        floor, and a term for each of a track, a depth and a measured canonical depth it
-        lacks."""
+        floor, a term for each of a track, a depth and a measured canonical depth it lacks,
+        and one for unobserved tissue near an instrument's tip (``tips`` (K, 2) px)."""
         intrinsics = self.intrinsics
         z = np.maximum(position[:, 2], 1e-4)
         projected = project(np.column_stack([position[:, :2], z]), intrinsics)
@@ -299,4 +311,34 @@ class FrameFitter:
             + SIGMA_UNMEASURED_M2 * (self.fused_frames == 0)
             + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
         )
+        if tips is not None and len(tips):
+            variance += self._at_tip(projected, observed, tips) ** 2
         return np.sqrt(variance)
+
+    def _at_tip(self, pixels: np.ndarray, observed: np.ndarray, tips: np.ndarray) -> np.ndarray:
+        """Per point (m): SIGMA_AT_TIP_M where its nodes are half a step or more inside the
+        region of nodes most of whose points are not observed, less nearer the observed tissue
+        and away from the tips; 0 where it is observed."""
+        basis_t = self._basis_t
+        seen = basis_t @ observed > 0.5 * (basis_t @ np.ones(len(observed)))
+        steps = self.basis @ self._steps_from_observed(seen)
+        from_tip = np.min(np.linalg.norm(pixels[:, None] - tips[None], axis=2), axis=1)
+        reach = SIGMA_TIP_REACH_NODES * self.grid.spacing_px
+        falloff = np.exp(-0.5 * (from_tip / reach) ** 2)
+        return SIGMA_AT_TIP_M * np.minimum(2.0 * steps, 1.0) * falloff
+
+    def _steps_from_observed(self, seen: np.ndarray) -> np.ndarray:
+        """Per node: how many grid edges from the nearest node ``seen`` (0 without any)."""
+        steps = np.where(seen, 0.0, np.inf)
+        if not seen.any():
+            return np.zeros(len(seen))
+        sources = np.concatenate([self.grid.edges[:, 0], self.grid.edges[:, 1]])
+        targets = np.concatenate([self.grid.edges[:, 1], self.grid.edges[:, 0]])
+        level = 0.0
+        while True:
+            frontier = np.isfinite(steps[sources]) & np.isinf(steps[targets])
+            if not frontier.any():
+                break
+            level += 1.0
+            steps[targets[frontier]] = level
+        return np.where(np.isfinite(steps), steps, 0.0)
