@@ -7,7 +7,6 @@ from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.stereo import (
     StereoConfig,
     stereo_depth,
-    stereo_depth_error_m,
     stereo_disparity,
 )
 from tadf_ros.tracking import GridSpec
@@ -18,31 +17,35 @@ def _phantom_stereo_depth():
     config = PhantomConfig(frames=3, width=320, height=256, seed=4)
     scene = PhantomScene(config)
     left, right = render(scene, 1), render(scene, 1, camera_x=config.baseline_m)
-    depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m)
-    return config, left, depth
+    matched = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m)
+    return config, left, matched
 
 
 def test_stereo_depth_matches_the_phantom_depth():
-    _, left, depth = _phantom_stereo_depth()
+    _, left, matched = _phantom_stereo_depth()
+    depth = matched.depth_m
     valid = np.isfinite(depth)
     assert valid.mean() > 0.7
     error = np.abs(depth - left.depth_m)[valid]
     assert np.median(error) < 0.001
 
 
-def test_the_stated_stereo_depth_error_is_a_part_of_the_phantoms():
-    """sigma adds stereo_depth_error_m for stereo depth, the part of the depth's error the
-    fit's residuals cannot show (calibrated on the positions of another family's phantoms):
-    less than the depth's own error, not negligible beside it."""
-    config, left, depth = _phantom_stereo_depth()
-    valid = np.isfinite(depth)
-    measured = np.sqrt(np.mean((depth - left.depth_m)[valid] ** 2))
-    stated = np.sqrt(
-        np.mean(
-            stereo_depth_error_m(left.depth_m[valid], config.intrinsics, config.baseline_m) ** 2
-        )
-    )
-    assert 0.15 < stated / measured < 1, (measured, stated)  # 0.64
+def test_the_stated_stereo_depth_error_follows_the_phantoms():
+    """sigma adds each stereo depth's stated error (its disparity's Lucas-Kanade standard
+    error, scaled), the part of the depth's error the fit's residuals cannot show: of the
+    order of the depth's own error, and larger where the depth is worse."""
+    _, left, matched = _phantom_stereo_depth()
+    valid = np.isfinite(matched.depth_m) & ~left.tool_mask
+    assert np.isfinite(matched.error_m[valid]).all()
+    assert np.isnan(matched.error_m[~np.isfinite(matched.depth_m)]).all()
+    error = np.abs(matched.depth_m - left.depth_m)[valid]
+    stated = matched.error_m[valid]
+    ratio = np.sqrt(np.mean(stated**2)) / np.sqrt(np.mean(error**2))
+    assert 0.3 < ratio < 3, ratio
+    order = np.argsort(stated)
+    lowest, highest = order[: len(order) // 10], order[-len(order) // 10 :]
+    worse = np.sqrt(np.mean(error[highest] ** 2)) / np.sqrt(np.mean(error[lowest] ** 2))
+    assert worse > 2, worse
 
 
 def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():
@@ -68,7 +71,8 @@ def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():
 
 
 def test_stereo_matches_the_left_border_as_far_as_the_right_camera_sees():
-    config, left, depth = _phantom_stereo_depth()
+    config, left, matched = _phantom_stereo_depth()
+    depth = matched.depth_m
     smallest = np.min(config.intrinsics.fx * config.baseline_m / left.depth_m)  # 16 px
     seen = depth[:, int(smallest) + 10 : 48]  # within the disparity range, seen by both cameras
     assert np.isfinite(seen).mean() > 0.9
@@ -105,7 +109,9 @@ def test_the_disparity_range_follows_the_camera_and_the_nearest_tissue():
     errors = {}
     for nearest in (StereoConfig.min_depth_m, 0.045):
         stereo = StereoConfig(min_depth_m=nearest)
-        depth = stereo_depth(left.rgb, right.rgb, config.intrinsics, config.baseline_m, stereo)
+        depth = stereo_depth(
+            left.rgb, right.rgb, config.intrinsics, config.baseline_m, stereo
+        ).depth_m
         matched = np.isfinite(depth) & tissue
         errors[stereo.num_disparities(config.intrinsics, config.baseline_m)] = (
             matched.mean(),

@@ -28,6 +28,8 @@ class Frame:
     excluded: np.ndarray  # (H, W) bool, True = not tissue (masks/ 255: a tool); none without masks/
     right_rgb: np.ndarray | None = None
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- camera, with camera_poses.npy
+    # (H, W) float32 m: the stated error of depth_m where it was matched from right/
+    depth_error_m: np.ndarray | None = None
 
 
 def _read_camera_poses(root: Path, frames: int) -> np.ndarray | None:

@@ -86,10 +86,15 @@ class SequenceData:
         measured, other = [], []
         for index, frame in enumerate(frames):
             inputs = input_frame(sequence, frame)
-            measured.append(measured_depth(used, inputs))
+            depth, error = measured_depth(used, inputs)
+            measured.append(depth)
             if unused is not None:
-                other.append(measured_depth(unused, inputs))
-            frames[index] = replace(frame, depth_m=used.filled(measured[-1], frame.excluded))
+                other.append(measured_depth(unused, inputs)[0])
+            frames[index] = replace(
+                frame,
+                depth_m=used.filled(depth, frame.excluded),
+                depth_error_m=None if error is None else used.filled(error, frame.excluded),
+            )
 
         def backend() -> LucasKanadeTracker:
             return LucasKanadeTracker(tracker_config, grid_shape=(grid.rows, grid.cols))
@@ -130,17 +135,20 @@ def input_frame(
         frame.excluded,
         sequence.intrinsics,
         frame.depth_m,
+        frame.depth_error_m,
         right_rgb=frame.right_rgb,
         right_intrinsics=sequence.right_intrinsics if sequence.has_right else None,
         displacement=displacement,
     )
 
 
-def measured_depth(stage: DepthStage, frame: InputFrame) -> np.ndarray:
-    """The frame's depth from the stage's source, NaN on excluded pixels (and everywhere
-    where stereo matching finds none)."""
+def measured_depth(stage: DepthStage, frame: InputFrame) -> tuple[np.ndarray, np.ndarray | None]:
+    """The frame's depth from the stage's source and its stated error (None: not stated), NaN
+    on excluded pixels (and everywhere where stereo matching finds none)."""
     try:
-        depth = stage.measured(frame)
+        depth, error = stage.measured(frame)
     except InputError:
-        return np.full(frame.shape, np.nan, np.float32)
-    return np.where(frame.excluded, np.nan, depth).astype(np.float32)
+        return np.full(frame.shape, np.nan, np.float32), None
+    if error is not None:
+        error = np.where(frame.excluded, np.nan, error).astype(np.float32)
+    return np.where(frame.excluded, np.nan, depth).astype(np.float32), error

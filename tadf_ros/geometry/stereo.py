@@ -11,27 +11,23 @@ import numpy as np
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.described import described
 from tadf_ros.errors import ConfigError, InputError
+from tadf_ros.geometry.pinhole import nearest_pixel
 
-# the part of a matched disparity's error (px) that sigma adds for stereo depth: the fit
-# follows a stereo depth's coherent errors and the canonical positions keep them, so the
-# residuals cannot show them (the refined disparities' own error is larger, 0.09 px RMS on
-# the phantom of test/test_stereo.py; the rest reaches sigma through the residuals);
-# calibrated against the published positions' error on `bench/bench_fit.py --family 8`'s
-# stereo phantoms (docs/RESULTS.md)
-DISPARITY_ERROR_PX = 0.06
+# a matched disparity's stated error is this many times its Lucas-Kanade standard error
+# (`disparity_error_px`, over a (2 STATED_ERROR_RADIUS_PX + 1)² window): what sigma adds for
+# stereo depth, since the fit follows a stereo depth's coherent errors and the canonical
+# positions keep them, so the residuals cannot show them; chosen on the stereo phantoms of
+# `bench/bench_fit.py --family 15` (docs/RESULTS.md)
+DISPARITY_ERROR_SCALE = 3.0
+STATED_ERROR_RADIUS_PX = 7
+# a point whose pixel has no matched depth is stated this percentile of the frame's errors
+# (matching fails where it is hard; chosen with the scale)
+UNMATCHED_ERROR_PERCENTILE = 90
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
 # SGBM's widest disparity range here (its cost and memory grow with it)
 MAX_DISPARITIES = 512
-
-
-def stereo_depth_error_m(
-    depth_m: np.ndarray, left: CameraIntrinsics, baseline_m: float
-) -> np.ndarray:
-    """The error (m) sigma adds for stereo depths ``depth_m``: z² dd / (fx b) for a disparity
-    error dd of DISPARITY_ERROR_PX."""
-    return DISPARITY_ERROR_PX * np.square(depth_m) / (left.fx * baseline_m)
 
 
 @dataclass(frozen=True)
@@ -75,14 +71,22 @@ class StereoConfig:
         return disparities
 
 
+@dataclass(frozen=True)
+class StereoDepth:
+    depth_m: np.ndarray  # (H, W) float32 metres of the left view, NaN where matching failed
+    # (H, W) float32 metres: each depth's stated error (DISPARITY_ERROR_SCALE x its disparity's
+    # standard error, as depth), NaN where depth_m is
+    error_m: np.ndarray
+
+
 def stereo_depth(
     left_rgb: np.ndarray,
     right_rgb: np.ndarray,
     left: CameraIntrinsics,
     baseline_m: float,
     config: StereoConfig | None = None,
-) -> np.ndarray:
-    """Depth (H, W) float32 metres of the left view, NaN where matching failed."""
+) -> StereoDepth:
+    """The left view's depth matched from the pair, and its stated error."""
     if baseline_m <= 0:
         raise InputError(
             'camera_info',
@@ -100,7 +104,24 @@ def stereo_depth(
     depth = np.full(disparity.shape, np.nan, np.float32)
     valid = np.isfinite(disparity)
     depth[valid] = left.fx * baseline_m / disparity[valid]
-    return depth
+    error_px = disparity_error_px(left_rgb, right_rgb, disparity, STATED_ERROR_RADIUS_PX)
+    # dz = z² dd / (fx b)
+    error = DISPARITY_ERROR_SCALE * error_px * np.square(depth) / (left.fx * baseline_m)
+    return StereoDepth(depth, error.astype(np.float32))
+
+
+def stated_error_at(error_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """(N,) the stated depth error (m) at each pixel (nearest; N x 2 px, NaN allowed); where it
+    has none (no match there, or no pixel), UNMATCHED_ERROR_PERCENTILE of the frame's."""
+    height, width = error_m.shape
+    known = np.isfinite(error_m)
+    fallback = (
+        float(np.percentile(error_m[known], UNMATCHED_ERROR_PERCENTILE)) if known.any() else 0.0
+    )
+    inside = np.isfinite(pixels).all(axis=1)
+    column, row = nearest_pixel(np.where(inside[:, None], pixels, 0.0), width, height)
+    sampled = np.where(inside, error_m[row, column], np.nan)
+    return np.where(np.isfinite(sampled), sampled, fallback)
 
 
 def stereo_disparity(
@@ -198,3 +219,40 @@ def refine_disparity(
     step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
     step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
     return np.where(matched, disparity + step, np.nan).astype(np.float32)
+
+
+def disparity_error_px(
+    left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
+) -> np.ndarray:
+    """(H, W) the standard error (px) of each matched disparity as a Lucas-Kanade step along
+    the rows sees it: the zero-mean difference left by the right image shifted by it, over the
+    (2 radius + 1)² window, per pixel and over the window's squared gradient (large where the
+    window lacks texture or the cameras see it differently, as a highlight); NaN unmatched."""
+    left, right = (
+        cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        if image.ndim == 3
+        else image.astype(np.float32)
+        for image in (left_rgb, right_rgb)
+    )
+    height, width = left.shape
+    window = (2 * radius_px + 1, 2 * radius_px + 1)
+    matched = np.isfinite(disparity)
+    columns = np.arange(width, dtype=np.float32)[None, :] - np.where(matched, disparity, 0.0)
+    rows = np.broadcast_to(np.arange(height, dtype=np.float32)[:, None], (height, width))
+    gradient = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    shifted, shifted_gradient = (
+        cv2.remap(
+            image,
+            columns.astype(np.float32),
+            np.ascontiguousarray(rows),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        for image in (right, gradient)
+    )
+    residual = _zero_mean(left, window) - _zero_mean(shifted, window)
+    slope = _zero_mean(shifted_gradient, window)
+    residual_power = cv2.boxFilter(residual * residual, -1, window)
+    gradient_sum = cv2.boxFilter(slope * slope, -1, window, normalize=False)
+    error = np.sqrt(residual_power / np.maximum(gradient_sum, 1e-6))
+    return np.where(matched, error, np.nan).astype(np.float32)

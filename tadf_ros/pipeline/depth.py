@@ -25,25 +25,31 @@ class DepthStage:
     fill_holes_px: float = DEFAULT_MAX_HOLE_PX
 
     def prepared(self, frame: InputFrame) -> InputFrame:
-        """The frame with its ``measured`` depth, its small holes filled."""
-        depth = self.filled(self.measured(frame), frame.excluded)
-        return frame if depth is frame.depth_m else replace(frame, depth_m=depth)
+        """The frame with its ``measured`` depth and stated error, their small holes filled."""
+        depth, error = self.measured(frame)
+        depth = self.filled(depth, frame.excluded)
+        if error is not None:
+            error = self.filled(error, frame.excluded)
+        if depth is frame.depth_m and error is frame.depth_error_m:
+            return frame
+        return replace(frame, depth_m=depth, depth_error_m=error)
 
-    def measured(self, frame: InputFrame) -> np.ndarray:
-        """The frame's depth: matched from its stereo pair (source stereo; InputError where it
-        has none or matching finds no depth on tissue), or as given."""
+    def measured(self, frame: InputFrame) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frame's depth and its stated error (m; None: not stated): matched from its
+        stereo pair (source stereo; InputError where it has none or matching finds no depth on
+        tissue), or as given."""
         if self.source != 'stereo':
-            return frame.depth
+            return frame.depth, frame.depth_error_m
         if frame.right_intrinsics is None or frame.right_intrinsics.baseline_m <= 0:
             raise InputError('camera_info', 'right camera_info has no baseline (p[3] = 0)')
         if frame.right_rgb is None:
             raise InputError('right_image', 'the frame has no right image')
-        depth = stereo_depth(
+        matched = stereo_depth(
             frame.rgb, frame.right_rgb, frame.camera, frame.right_intrinsics.baseline_m, self.stereo
         )
-        if not np.isfinite(depth[~frame.excluded]).any():
+        if not np.isfinite(matched.depth_m[~frame.excluded]).any():
             raise InputError('depth_invalid', 'stereo matching found no valid depth')
-        return depth
+        return matched.depth_m, matched.error_m
 
     def filled(self, depth_m: np.ndarray, excluded: np.ndarray) -> np.ndarray:
         """``depth_m`` with its holes of at most ``fill_holes_px`` filled."""

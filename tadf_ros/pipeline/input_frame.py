@@ -18,6 +18,8 @@ class InputFrame:
     excluded: np.ndarray  # (H, W) bool, True = tool / not tissue
     intrinsics: CameraIntrinsics | None = None
     depth_m: np.ndarray | None = None  # (H, W) float32, NaN invalid
+    # (H, W) float32 m: the depth's stated error, where its source states one (stereo)
+    depth_error_m: np.ndarray | None = None
     right_rgb: np.ndarray | None = None
     right_intrinsics: CameraIntrinsics | None = None
     displacement: np.ndarray | None = None  # (H, W, 2) float32 px
