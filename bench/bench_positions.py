@@ -12,7 +12,9 @@ surface (`data.phantom.reference_positions` and `gt/`):
 - the last two again on the points the reference frame measured (the others, in stereo holes
   and where the right camera never looks, start on a surface fitted through them);
 - the last published mesh (`deformation/mesh`): its vertices' depth against the true depth
-  along their rays at that frame (the phantom rendered exactly), on tissue, RMS and median.
+  along their rays at that frame (the phantom rendered exactly), on tissue, RMS and median;
+- the published sigma against the positions' error: tenths by sigma within 0.67-1.5 x, and
+  the positions more than 1 mm off by more than 3 x their sigma.
 
 Run: .venv/bin/python bench/bench_positions.py --family SEED [--members 4] [--first 0]
      [--cache DIR]
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from bags.reading import topic_messages
-from bench_fit import _materialised, _phantom_config, _rmse_mm, family
+from bench_fit import WRONG_M, _materialised, _phantom_config, _rmse_mm, family
 from bench_live import demo_summary
 from msg_adapters import mesh_from_marker_cdr
 from tadf_ros import contract
@@ -91,7 +93,9 @@ def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
     measured = _measured(sequence, depth_source, uv) & np.isfinite(export.delta[-1]).all(-1)
     canonical = export.positions[-1] - export.delta[-1]
     on_measured = both & measured[None]
+    sigma = export.sigma[later].astype(np.float64) if export.sigma is not None else None
     return {
+        **(_sigma_scores(position_error, sigma, both) if sigma is not None else {}),
         'published': f'{int(later.sum())} of {len(truth) - start}',
         'reference_mm': _rmse_mm(np.linalg.norm(export.x_ref - reference, axis=-1)[measured]),
         'canonical_mm': _rmse_mm(np.linalg.norm(canonical - reference, axis=-1)[measured]),
@@ -99,6 +103,23 @@ def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
         'measured_positions_mm': _rmse_mm(position_error[on_measured]),
         'measured_delta_mm': _rmse_mm(delta_error[on_measured]),
         'delta_mm': _rmse_mm(delta_error[both]),
+    }
+
+
+def _sigma_scores(error: np.ndarray, sigma: np.ndarray, both: np.ndarray) -> dict:
+    """sigma against the published positions' error: the tenths of point-frames by sigma whose
+    measured RMSE is within 0.67-1.5 x their mean sigma, and the point-frames more than
+    WRONG_M off by more than 3 x their sigma."""
+    known = both & np.isfinite(sigma)
+    error, sigma = error[known], sigma[known]
+    order = np.argsort(sigma)
+    ratios = np.array(
+        [_rmse_mm(error[part]) / (sigma[part].mean() * 1e3) for part in np.array_split(order, 10)]
+    )
+    wrong = error > WRONG_M
+    return {
+        'sigma_tenths': int(((ratios >= 0.67) & (ratios <= 1.5)).sum()),
+        'wrong': f'{int((wrong & (error > 3 * sigma)).sum())} of {int(wrong.sum())}',
     }
 
 
@@ -115,9 +136,10 @@ def main() -> None:
         '| phantom (pull / radius, tool, depth) | frames published | reference points, '
         'as measured -> canonical at the last frame (mm) | positions x y z (mm) | Δx (mm) | '
         'positions / Δx | the same on the points the reference measured | last mesh, vertex '
-        'depth off the true surface: RMS / median (mm) |'
+        'depth off the true surface: RMS / median (mm) | sigma: tenths within 0.67-1.5, '
+        'positions > 1 mm off by > 3 sigma |'
     )
-    print('|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|')
     for config, depth_source in family(args.family, args.first + args.members)[args.first :]:
         sequence = _materialised(config, args.cache)
         with tempfile.TemporaryDirectory() as folder:
@@ -141,7 +163,8 @@ def main() -> None:
             f'{scores["positions_mm"] / scores["delta_mm"]:.2f} | '
             f'{scores["measured_positions_mm"]:.3f} / {scores["measured_delta_mm"]:.3f} = '
             f'{scores["measured_positions_mm"] / scores["measured_delta_mm"]:.2f} | '
-            f'{mesh_rms:.3f} / {mesh_median:.3f} |',
+            f'{mesh_rms:.3f} / {mesh_median:.3f} | '
+            f'{scores.get("sigma_tenths", "-")}, {scores.get("wrong", "-")} |',
             flush=True,
         )
 

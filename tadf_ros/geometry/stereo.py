@@ -26,6 +26,9 @@ UNMATCHED_ERROR_PERCENTILE = 90
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
+# a window whose summed squared gradient (grey levels² / px²) is below this has no texture to
+# refine or state a disparity by
+TEXTURE_MIN = 1e-3
 # SGBM's widest disparity range here (its cost and memory grow with it)
 MAX_DISPARITIES = 512
 
@@ -75,7 +78,7 @@ class StereoConfig:
 class StereoDepth:
     depth_m: np.ndarray  # (H, W) float32 metres of the left view, NaN where matching failed
     # (H, W) float32 metres: each depth's stated error (DISPARITY_ERROR_SCALE x its disparity's
-    # standard error, as depth), NaN where depth_m is
+    # standard error, as depth), NaN where depth_m is and where its window has no texture
     error_m: np.ndarray
 
 
@@ -215,7 +218,7 @@ def refine_disparity(
     # L(x) = R(x - d - s) ~ R(x - d) - R'(x - d) s: the least-squares s over the window
     numerator = cv2.boxFilter(slope * residual, -1, window, normalize=False)
     denominator = cv2.boxFilter(slope * slope, -1, window, normalize=False)
-    textured = denominator > 1e-3
+    textured = denominator > TEXTURE_MIN
     step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
     step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
     return np.where(matched, disparity + step, np.nan).astype(np.float32)
@@ -227,7 +230,8 @@ def disparity_error_px(
     """(H, W) the standard error (px) of each matched disparity as a Lucas-Kanade step along
     the rows sees it: the zero-mean difference left by the right image shifted by it, over the
     (2 radius + 1)² window, per pixel and over the window's squared gradient (large where the
-    window lacks texture or the cameras see it differently, as a highlight); NaN unmatched."""
+    window lacks texture or the cameras see it differently, as a highlight); NaN unmatched
+    and where the window has no texture."""
     left, right = (
         cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
         if image.ndim == 3
@@ -254,5 +258,7 @@ def disparity_error_px(
     slope = _zero_mean(shifted_gradient, window)
     residual_power = cv2.boxFilter(residual * residual, -1, window)
     gradient_sum = cv2.boxFilter(slope * slope, -1, window, normalize=False)
-    error = np.sqrt(residual_power / np.maximum(gradient_sum, 1e-6))
-    return np.where(matched, error, np.nan).astype(np.float32)
+    # a window without texture states nothing (its match is SGBM's smoothing)
+    textured = matched & (gradient_sum > TEXTURE_MIN)
+    error = np.sqrt(np.maximum(residual_power, 0.0) / np.where(textured, gradient_sum, 1.0))
+    return np.where(textured, error, np.nan).astype(np.float32)
