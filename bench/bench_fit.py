@@ -170,7 +170,7 @@ def score(
             )
         )
         started = time.perf_counter()
-        result = fitter.fit(data.fields[index], frame.depth_m, frame.excluded)
+        result = fitter.fit(data.fields[index], frame.depth_m, frame.excluded, frame.depth_error_m)
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         if frame.depth_error_m is not None:  # as the deformation node's session adds it

@@ -7,7 +7,8 @@ differ by). Each frame the nodes are solved for by iteratively reweighted least 
 
 - the track: the point, moved, projects onto its tracked pixel (image residual, px; Cauchy);
 - the depth: its depth is frame t's depth at the tracked pixel, or where the last solution
-  puts it for a point without a track (metres; Cauchy);
+  puts it for a point without a track (metres; Cauchy; its scale widened by the depth's
+  stated error where the depth states one, as stereo does);
 - smoothness: neighbouring nodes move alike (a membrane that loosens where two nodes bend
   apart, so that tissue a grasp tents steeply is not flattened);
 - a temporal prior: the nodes stay near the previous frame's solution (warm start too).
@@ -19,12 +20,13 @@ agree keep theirs even where the fit still lags. Reference points without measur
 on a surface: the model's where one is given, else the grid fitted to the reference depth.
 
 After each frame a well-observed point's depth at its tracked pixel, taken back through the
-frame's displacement, is averaged robustly into its canonical depth (``fusion_frames``): whole
-millimetres, stereo blobs and noise average out, and a point the reference depth missed gets
-its depth from the first frame that sees it. Each point's ``sigma``, its expected 3D position
-error (m), comes from the residuals around it, the bend of its nodes and what it lacks; tissue
-hidden near an instrument's tip, which its jaws may be pulling where no frame shows it, gets a
-sigma of millimetres.
+frame's displacement, is averaged robustly into its canonical depth (``fusion_frames``), a
+depth that states a larger error weighing less: whole millimetres, stereo blobs and noise
+average out, and a point the reference depth missed gets its depth from the first frame that
+sees it. Each point's ``sigma`` (geometry/fit_sigma.py), its expected 3D position error (m),
+comes from the residuals around it, the bend of its nodes and what it lacks; tissue hidden near
+an instrument's tip, which its jaws may be pulling where no frame shows it, gets a sigma of
+millimetres.
 """
 
 from __future__ import annotations
@@ -37,32 +39,10 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.control_grid import BandedNormal, ControlGrid
 from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.fit_sigma import fit_sigma
 from tadf_ros.geometry.instrument_tips import instrument_tips
 from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
-
-# sigma's terms (see FrameFitter._sigma), calibrated on the eight 90-frame 320 x 256 phantoms
-# of `bench/bench_fit.py --family 1` (tenths of points by sigma whose measured RMSE is within
-# 0.67-1.5 x their mean sigma: 74 of 80 there; the reporting family is another, docs/RESULTS.md)
-SIGMA_LOCAL_SHARE = 0.05
-SIGMA_OWN_SHARE = 0.0034
-SIGMA_FLOOR_M = 1.15e-5
-SIGMA_UNTRACKED_M2 = 3.7e-10
-SIGMA_NO_DEPTH_M2 = 9e-10
-# a point whose canonical depth no frame has measured sits on the grid's surface through the
-# measured ones, extrapolated (a stereo hole, the strip the right camera never sees)
-SIGMA_UNMEASURED_M2 = 1e-6
-# shares of the squared bend at the point (its nodes' largest difference from a neighbour):
-# where the tissue deforms steeply the smooth field is least sure, most of all where the point
-# has no track of its own
-SIGMA_BEND_SHARE_TRACKED = 0.27
-SIGMA_BEND_SHARE_UNTRACKED = 0.062
-# tissue that no observation reaches near an instrument's tip may be held by its jaws and
-# pulled (no frame shows how far): up to this, from half a node step inside the unobserved
-# region, falling off with the distance from the tip (a Gaussian of SIGMA_TIP_REACH_NODES
-# node spacings); chosen on `bench/bench_fit.py --family 15` (positions more than 1 mm off by
-# more than 3 sigma: 1166 -> 9 of 3157 outside its two stereo members)
-SIGMA_AT_TIP_M = 2.5e-3
-SIGMA_TIP_REACH_NODES = 1.5
+from tadf_ros.geometry.stereo import stated_error_at
 
 
 @dataclass(frozen=True)
@@ -103,7 +83,7 @@ class FrameFitter:
             intrinsics.width, intrinsics.height, (intrinsics.width - 1) / (columns - 1)
         )
         self.basis = self.grid.basis(self.uv)
-        self._basis_t = self.basis.T.tocsr()  # B^T, built once: a frame applies it ~10 times
+        self.basis_t = self.basis.T.tocsr()  # B^T, built once: a frame applies it ~10 times
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         # how many frames' measurements each canonical depth holds (the reference frame's: 1)
@@ -136,10 +116,15 @@ class FrameFitter:
         self.x_ref[take] = x_ref[take]
 
     def fit(
-        self, displacement_px: np.ndarray, depth_m: np.ndarray, excluded: np.ndarray | None = None
+        self,
+        displacement_px: np.ndarray,
+        depth_m: np.ndarray,
+        excluded: np.ndarray | None = None,
+        depth_error_m: np.ndarray | None = None,
     ) -> FitResult:
         """Frame t's estimate from its dense track field P̂_t (H, W, 2, NaN unknown), depth
-        (H, W, NaN invalid) and excluded pixels (H, W) bool."""
+        (H, W, NaN invalid), excluded pixels (H, W) bool and the depth's stated error (H, W,
+        m; stereo's), which widens each depth sample's scale beyond depth_m."""
         config, intrinsics = self.config, self.intrinsics
         tissue = ~self.excluded_points
         moved = self.uv + sample_bilinear(displacement_px, self.uv)
@@ -179,10 +164,14 @@ class FrameFitter:
                 depth_m, depth_pixel[sampled], radius_px=config.depth_radius_px
             )
         has_depth = sampled & np.isfinite(observed_depth)
+        depth_scale = np.full(len(self.uv), config.depth_m)
+        if depth_error_m is not None and has_depth.any():
+            stated = stated_error_at(depth_error_m, depth_pixel[has_depth])
+            depth_scale[has_depth] = np.hypot(config.depth_m, stated)
         a = np.where(tracked, (moved[:, 0] - intrinsics.cx) / intrinsics.fx, 0.0)
         b = np.where(tracked, (moved[:, 1] - intrinsics.cy) / intrinsics.fy, 0.0)
         x_ref = np.where(tissue[:, None], self.x_ref, 0.0)
-        basis, basis_t = self.basis, self._basis_t
+        basis, basis_t = self.basis, self.basis_t
         previous = self.nodes
         nodes = previous.copy()
         observed = np.nan_to_num(observed_depth)
@@ -202,18 +191,18 @@ class FrameFitter:
             rz = np.where(has_depth, position[:, 2] - observed, 0.0)
             # an observation is an outlier where it disagrees with its neighbours' (their
             # weighted mean residual), not where the fit lags behind all of them
-            lu, lv = self._local_mean(ru, track_weight), self._local_mean(rv, track_weight)
-            lz = self._local_mean(rz, depth_weight)
+            lu, lv = self.local_mean(ru, track_weight), self.local_mean(rv, track_weight)
+            lz = self.local_mean(rz, depth_weight)
             track_weight = tracked * _cauchy(np.hypot(ru - lu, rv - lv) / config.track_px)
             track_weight *= _cauchy(np.hypot(ru, rv) / (config.consensus_share * config.track_px))
-            depth_weight = has_depth * _cauchy((rz - lz) / config.depth_m)
-            depth_weight *= _cauchy(rz / (config.consensus_share * config.depth_m))
+            depth_weight = has_depth * _cauchy((rz - lz) / depth_scale)
+            depth_weight *= _cauchy(rz / (config.consensus_share * depth_scale))
             # a steep, real deformation (tissue tented by a grasp) loosens the membrane there
             bend = np.linalg.norm(nodes[low] - nodes[high], axis=1)
             edge_weights = _cauchy(bend / (config.bend_share * config.smoothness_m))
             wu = track_weight * su**2 / config.track_px**2
             wv = track_weight * sv**2 / config.track_px**2
-            wz = depth_weight / config.depth_m**2
+            wz = depth_weight / depth_scale**2
             # over y = x_ref + B g: the per-point 3 x 3 normal blocks, and minus the
             # residuals at g = 0
             blocks = {
@@ -238,29 +227,35 @@ class FrameFitter:
         self.nodes = nodes
         delta = basis @ nodes
         tips = instrument_tips(excluded) if excluded is not None and excluded.any() else None
-        sigma = self._sigma(x_ref + delta, moved, observed_depth, tracked, has_depth, tips)
+        sigma = fit_sigma(self, x_ref + delta, moved, observed_depth, tracked, has_depth, tips)
         if config.fusion_frames > 0:
             well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
-            self._fuse(observed_depth, delta, well_observed & tissue)
+            self._fuse(observed_depth, depth_scale, delta, well_observed & tissue)
         delta[self.excluded_points] = np.nan
         sigma[self.excluded_points] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
 
-    def _fuse(self, depth: np.ndarray, delta: np.ndarray, use: np.ndarray) -> None:
+    def _fuse(
+        self, depth: np.ndarray, depth_scale: np.ndarray, delta: np.ndarray, use: np.ndarray
+    ) -> None:
         """Each well-observed point's depth at its tracked pixel, taken back through this
         frame's displacement, is a measurement of its canonical depth (along its reference
         pixel's ray): averaged into it, robustly (a Cauchy weight on its difference from the
-        canonical depth, scale consensus_share x depth_m), up to fusion_frames frames."""
+        canonical depth, scale consensus_share x depth_m) and by its quality ((depth_m / its
+        scale)², below 1 where the depth states a larger error), up to fusion_frames frames."""
         if not use.any():
             return
         config = self.config
         measured = depth[use] - delta[use, 2]
         current = self.x_ref[use, 2]
         held = self.fused_frames[use]
-        weight = np.where(
-            held > 0,
-            _cauchy((measured - current) / (config.consensus_share * config.depth_m)),
-            1.0,
+        weight = (
+            np.where(
+                held > 0,
+                _cauchy((measured - current) / (config.consensus_share * config.depth_m)),
+                1.0,
+            )
+            * (config.depth_m / depth_scale[use]) ** 2
         )
         fused = (held * current + weight * measured) / np.maximum(held + weight, 1e-12)
         self.fused_frames[use] = np.minimum(held + weight, config.fusion_frames)
@@ -268,77 +263,8 @@ class FrameFitter:
         x_ref[use] = backproject(self.uv[use], fused, self.intrinsics)
         self.x_ref = x_ref
 
-    def _local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    def local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """Each point's weighted mean of the residuals of the points its nodes carry."""
-        total = self._basis_t @ weight
-        node_mean = (self._basis_t @ (weight * residual)) / np.maximum(total, 1e-12)
+        total = self.basis_t @ weight
+        node_mean = (self.basis_t @ (weight * residual)) / np.maximum(total, 1e-12)
         return self.basis @ node_mean
-
-    def _sigma(
-        self,
-        position: np.ndarray,
-        moved: np.ndarray,
-        observed_depth: np.ndarray,
-        tracked: np.ndarray,
-        has_depth: np.ndarray,
-        tips: np.ndarray | None,
-    ) -> np.ndarray:
-        """Expected 3D error per point (m): shares of the mean squared residual of the
-        observed points its nodes carry, of its own and of the squared bend of its nodes, a
-        floor, a term for each of a track, a depth and a measured canonical depth it lacks,
-        and one for unobserved tissue near an instrument's tip (``tips`` (K, 2) px)."""
-        intrinsics = self.intrinsics
-        z = np.maximum(position[:, 2], 1e-4)
-        projected = project(np.column_stack([position[:, :2], z]), intrinsics)
-        lateral = np.where(
-            tracked, np.linalg.norm(projected - moved, axis=1) * z / intrinsics.fx, 0.0
-        )
-        along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
-        observed = (tracked & has_depth).astype(np.float64)
-        basis = self.basis
-        low, high = self.grid.edges[:, 0], self.grid.edges[:, 1]
-        edge_bend = np.linalg.norm(self.nodes[low] - self.nodes[high], axis=1)
-        node_bend = np.zeros(self.grid.size)
-        np.maximum.at(node_bend, low, edge_bend)
-        np.maximum.at(node_bend, high, edge_bend)
-        bend = (basis @ node_bend) ** 2
-        variance = (
-            SIGMA_LOCAL_SHARE * self._local_mean(lateral**2 + along**2, observed)
-            + SIGMA_OWN_SHARE * (lateral**2 + along**2)
-            + SIGMA_FLOOR_M**2
-            + SIGMA_UNTRACKED_M2 * ~tracked
-            + SIGMA_NO_DEPTH_M2 * ~has_depth
-            + SIGMA_UNMEASURED_M2 * (self.fused_frames == 0)
-            + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
-        )
-        if tips is not None and len(tips):
-            variance += self._at_tip(projected, observed, tips) ** 2
-        return np.sqrt(variance)
-
-    def _at_tip(self, pixels: np.ndarray, observed: np.ndarray, tips: np.ndarray) -> np.ndarray:
-        """Per point (m): SIGMA_AT_TIP_M where its nodes are half a step or more inside the
-        region of nodes most of whose points are not observed, less nearer the observed tissue
-        and away from the tips; 0 where it is observed."""
-        basis_t = self._basis_t
-        seen = basis_t @ observed > 0.5 * (basis_t @ np.ones(len(observed)))
-        steps = self.basis @ self._steps_from_observed(seen)
-        from_tip = np.min(np.linalg.norm(pixels[:, None] - tips[None], axis=2), axis=1)
-        reach = SIGMA_TIP_REACH_NODES * self.grid.spacing_px
-        falloff = np.exp(-0.5 * (from_tip / reach) ** 2)
-        return SIGMA_AT_TIP_M * np.minimum(2.0 * steps, 1.0) * falloff
-
-    def _steps_from_observed(self, seen: np.ndarray) -> np.ndarray:
-        """Per node: how many grid edges from the nearest node ``seen`` (0 without any)."""
-        steps = np.where(seen, 0.0, np.inf)
-        if not seen.any():
-            return np.zeros(len(seen))
-        sources = np.concatenate([self.grid.edges[:, 0], self.grid.edges[:, 1]])
-        targets = np.concatenate([self.grid.edges[:, 1], self.grid.edges[:, 0]])
-        level = 0.0
-        while True:
-            frontier = np.isfinite(steps[sources]) & np.isinf(steps[targets])
-            if not frontier.any():
-                break
-            level += 1.0
-            steps[targets[frontier]] = level
-        return np.where(np.isfinite(steps), steps, 0.0)

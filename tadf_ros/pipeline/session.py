@@ -225,7 +225,7 @@ class DeformationSession:
         if fitter is not None:
             if query is not None:
                 model.adopt_surface(self.config, reference, fitter, query, frame.stamp_ns)
-            fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded)
+            fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded, frame.depth_error_m)
             sigma = fitted.sigma
             if frame.depth_error_m is not None:
                 # the fit follows a stereo depth's errors (coherent blobs): its residuals

@@ -1,0 +1,123 @@
+"""Each fitted point's sigma: its expected 3D position error (m), from the residuals of the
+observations its nodes carry, the bend of its nodes, what it lacks (a track, a depth, a
+measured canonical depth) and whether it lies hidden near an instrument's tip."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse
+
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.geometry.control_grid import ControlGrid
+from tadf_ros.geometry.pinhole import project
+
+# sigma's terms, calibrated on the eight 90-frame 320 x 256 phantoms
+# of `bench/bench_fit.py --family 1` (tenths of points by sigma whose measured RMSE is within
+# 0.67-1.5 x their mean sigma: 74 of 80 there; the reporting family is another, docs/RESULTS.md)
+SIGMA_LOCAL_SHARE = 0.05
+SIGMA_OWN_SHARE = 0.0034
+SIGMA_FLOOR_M = 1.15e-5
+SIGMA_UNTRACKED_M2 = 3.7e-10
+SIGMA_NO_DEPTH_M2 = 9e-10
+# a point whose canonical depth no frame has measured sits on the grid's surface through the
+# measured ones, extrapolated (a stereo hole, the strip the right camera never sees)
+SIGMA_UNMEASURED_M2 = 1e-6
+# shares of the squared bend at the point (its nodes' largest difference from a neighbour):
+# where the tissue deforms steeply the smooth field is least sure, most of all where the point
+# has no track of its own
+SIGMA_BEND_SHARE_TRACKED = 0.27
+SIGMA_BEND_SHARE_UNTRACKED = 0.062
+# tissue that no observation reaches near an instrument's tip may be held by its jaws and
+# pulled (no frame shows how far): up to this, from half a node step inside the unobserved
+# region, falling off with the distance from the tip (a Gaussian of SIGMA_TIP_REACH_NODES
+# node spacings); chosen on `bench/bench_fit.py --family 15` (positions more than 1 mm off by
+# more than 3 sigma: 1166 -> 9 of 3157 outside its two stereo members)
+SIGMA_AT_TIP_M = 2.5e-3
+SIGMA_TIP_REACH_NODES = 1.5
+
+
+class FittedGrid(Protocol):
+    """What sigma reads of a frame's fit (geometry/frame_fit.py's FrameFitter)."""
+
+    intrinsics: CameraIntrinsics
+    grid: ControlGrid
+    basis: scipy.sparse.csr_matrix  # (N, nodes) the points' interpolation weights
+    basis_t: scipy.sparse.csr_matrix
+    nodes: np.ndarray  # (nodes, 3) the frame's solution
+    fused_frames: np.ndarray  # (N,) frames fused into each canonical depth
+
+    def local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray: ...
+
+
+def fit_sigma(
+    fit: FittedGrid,
+    position: np.ndarray,
+    moved: np.ndarray,
+    observed_depth: np.ndarray,
+    tracked: np.ndarray,
+    has_depth: np.ndarray,
+    tips: np.ndarray | None,
+) -> np.ndarray:
+    """Expected 3D error per point (m): shares of the mean squared residual of the
+    observed points its nodes carry, of its own and of the squared bend of its nodes, a
+    floor, a term for each of a track, a depth and a measured canonical depth it lacks,
+    and one for unobserved tissue near an instrument's tip (``tips`` (K, 2) px)."""
+    intrinsics = fit.intrinsics
+    z = np.maximum(position[:, 2], 1e-4)
+    projected = project(np.column_stack([position[:, :2], z]), intrinsics)
+    lateral = np.where(tracked, np.linalg.norm(projected - moved, axis=1) * z / intrinsics.fx, 0.0)
+    along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
+    observed = (tracked & has_depth).astype(np.float64)
+    basis = fit.basis
+    low, high = fit.grid.edges[:, 0], fit.grid.edges[:, 1]
+    edge_bend = np.linalg.norm(fit.nodes[low] - fit.nodes[high], axis=1)
+    node_bend = np.zeros(fit.grid.size)
+    np.maximum.at(node_bend, low, edge_bend)
+    np.maximum.at(node_bend, high, edge_bend)
+    bend = (basis @ node_bend) ** 2
+    variance = (
+        SIGMA_LOCAL_SHARE * fit.local_mean(lateral**2 + along**2, observed)
+        + SIGMA_OWN_SHARE * (lateral**2 + along**2)
+        + SIGMA_FLOOR_M**2
+        + SIGMA_UNTRACKED_M2 * ~tracked
+        + SIGMA_NO_DEPTH_M2 * ~has_depth
+        + SIGMA_UNMEASURED_M2 * (fit.fused_frames == 0)
+        + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
+    )
+    if tips is not None and len(tips):
+        variance += _at_tip(fit, projected, observed, tips) ** 2
+    return np.sqrt(variance)
+
+
+def _at_tip(
+    fit: FittedGrid, pixels: np.ndarray, observed: np.ndarray, tips: np.ndarray
+) -> np.ndarray:
+    """Per point (m): SIGMA_AT_TIP_M where its nodes are half a step or more inside the
+    region of nodes most of whose points are not observed, less nearer the observed tissue
+    and away from the tips; 0 where it is observed."""
+    basis_t = fit.basis_t
+    seen = basis_t @ observed > 0.5 * (basis_t @ np.ones(len(observed)))
+    steps = fit.basis @ _steps_from_observed(fit, seen)
+    from_tip = np.min(np.linalg.norm(pixels[:, None] - tips[None], axis=2), axis=1)
+    reach = SIGMA_TIP_REACH_NODES * fit.grid.spacing_px
+    falloff = np.exp(-0.5 * (from_tip / reach) ** 2)
+    return SIGMA_AT_TIP_M * np.minimum(2.0 * steps, 1.0) * falloff
+
+
+def _steps_from_observed(fit: FittedGrid, seen: np.ndarray) -> np.ndarray:
+    """Per node: how many grid edges from the nearest node ``seen`` (0 without any)."""
+    steps = np.where(seen, 0.0, np.inf)
+    if not seen.any():
+        return np.zeros(len(seen))
+    sources = np.concatenate([fit.grid.edges[:, 0], fit.grid.edges[:, 1]])
+    targets = np.concatenate([fit.grid.edges[:, 1], fit.grid.edges[:, 0]])
+    level = 0.0
+    while True:
+        frontier = np.isfinite(steps[sources]) & np.isinf(steps[targets])
+        if not frontier.any():
+            break
+        level += 1.0
+        steps[targets[frontier]] = level
+    return np.where(np.isfinite(steps), steps, 0.0)
