@@ -149,7 +149,12 @@ def score(
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
     fitter = FrameFitter(
-        uv, x_ref, frames[0].depth_m, frames[0].excluded[row, column], intrinsics, fit_config
+        uv,
+        x_ref,
+        frames[0].excluded[row, column],
+        intrinsics,
+        fit_config,
+        frames[0].depth_error_m,
     )
     check = NeighbourhoodCheck(uv, 0.003)
     truth_at = ground_truth_at_pixels(data.gt, uv)

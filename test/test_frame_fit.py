@@ -64,7 +64,6 @@ def _fitter(scene, x_ref=None) -> FrameFitter:
     return FrameFitter(
         uv,
         reference if x_ref is None else x_ref,
-        depth,
         np.zeros(len(uv), bool),
         INTRINSICS,
         FitConfig(node_columns=11),
@@ -299,7 +298,6 @@ def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(
         fitter = FrameFitter(
             uv,
             reference,
-            quantised[0][1],
             np.zeros(len(uv), bool),
             INTRINSICS,
             FitConfig(node_columns=11, fusion_frames=fusion_frames),

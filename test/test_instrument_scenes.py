@@ -42,7 +42,7 @@ def _estimates(data: SequenceData):
     uv = regular_query_grid(width, height, 8)
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
-    fitter = FrameFitter(uv, x_ref, frames[0].depth_m, frames[0].excluded[row, column], intrinsics)
+    fitter = FrameFitter(uv, x_ref, frames[0].excluded[row, column], intrinsics)
     fit, direct = [], []
     for field, frame in zip(data.fields, frames, strict=True):
         fit.append(fitter.fit(field, frame.depth_m, frame.excluded).delta)

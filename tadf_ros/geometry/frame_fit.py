@@ -65,13 +65,16 @@ class FrameFitter:
         self,
         uv: np.ndarray,
         x_ref: np.ndarray,
-        reference_depth_m: np.ndarray,
         excluded_points: np.ndarray,
         intrinsics: CameraIntrinsics,
         config: FitConfig | None = None,
+        reference_depth_error_m: np.ndarray | None = None,
     ) -> None:
         """``x_ref`` (N, 3) NaN where the reference has no depth; ``excluded_points`` (N,) the
-        points on an excluded pixel of the reference frame (never estimated)."""
+        points on an excluded pixel of the reference frame (never estimated);
+        ``reference_depth_error_m`` (H, W) the reference depth's stated error, where it states
+        one (stereo): a measured reference depth counts as much as a fused frame of its
+        quality."""
         self.config = config = config or FitConfig()
         self.uv = np.asarray(uv, np.float64)
         self.intrinsics = intrinsics
@@ -86,8 +89,12 @@ class FrameFitter:
         self.basis_t = self.basis.T.tocsr()  # B^T, built once: a frame applies it ~10 times
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
-        # how many frames' measurements each canonical depth holds (the reference frame's: 1)
+        # how many frames' measurements each canonical depth holds (the reference frame's: 1,
+        # or its quality where its depth states an error)
         self.fused_frames = self.measured_reference.astype(np.float64)
+        if reference_depth_error_m is not None:
+            stated = stated_error_at(reference_depth_error_m, self.uv)
+            self.fused_frames *= (config.depth_m / np.hypot(config.depth_m, stated)) ** 2
         self.nodes = np.zeros((self.grid.size, 3))
         self._banded = BandedNormal(self.grid, self.uv)
 

@@ -90,14 +90,14 @@ class Reference:
 def _estimators(
     uv: np.ndarray,
     x_ref: np.ndarray,
-    depth_m: np.ndarray,
+    depth_error_m: np.ndarray | None,
     excluded_points: np.ndarray,
     intrinsics: CameraIntrinsics,
     options: ReferenceOptions,
 ) -> tuple[NeighbourhoodCheck, FrameFitter | None]:
     fitter = None
     if options.fit is not None:
-        fitter = FrameFitter(uv, x_ref, depth_m, excluded_points, intrinsics, options.fit)
+        fitter = FrameFitter(uv, x_ref, excluded_points, intrinsics, options.fit, depth_error_m)
     return NeighbourhoodCheck(uv, options.max_neighbour_difference_m), fitter
 
 
@@ -120,7 +120,7 @@ def reference_from_frame(frame: InputFrame, uv: np.ndarray, options: ReferenceOp
         x_ref,
         depth,
         excluded_points,
-        *_estimators(uv, x_ref, depth, excluded_points, intrinsics, options),
+        *_estimators(uv, x_ref, frame.depth_error_m, excluded_points, intrinsics, options),
         frame.camera_pose,
     )
     vertices, faces = depth_mesh(depth, intrinsics, options.mesh_stride_px)
