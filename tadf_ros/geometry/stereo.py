@@ -181,14 +181,12 @@ def _zero_mean(image: np.ndarray, window: tuple[int, int]) -> np.ndarray:
     return image - cv2.boxFilter(image, -1, window)
 
 
-def refine_disparity(
+def _shifted_window_terms(
     left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
-) -> np.ndarray:
-    """``disparity`` (H, W, NaN unmatched) moved by one Gauss-Newton step of the zero-mean
-    difference between the left image and the right image shifted by it, summed over a
-    (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its parabola fit of
-    the matching cost), which this step undoes. Pixels without texture, or whose step
-    exceeds REFINE_MAX_STEP_PX, keep their disparity."""
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The zero-mean difference between the left image and the right image shifted by
+    ``disparity`` (H, W, NaN unmatched: not shifted), the zero-mean right gradient along the
+    rows there, and the (2 radius + 1)² window both are taken over."""
     left, right = (
         cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
         if image.ndim == 3
@@ -197,8 +195,7 @@ def refine_disparity(
     )
     height, width = left.shape
     window = (2 * radius_px + 1, 2 * radius_px + 1)
-    matched = np.isfinite(disparity)
-    shift = np.where(matched, disparity, 0.0).astype(np.float32)
+    shift = np.where(np.isfinite(disparity), disparity, 0.0).astype(np.float32)
     columns = np.arange(width, dtype=np.float32)[None, :] - shift
     rows = np.broadcast_to(np.arange(height, dtype=np.float32)[:, None], (height, width))
     gradient = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
@@ -214,14 +211,25 @@ def refine_disparity(
         for image in (right, gradient)
     )
     residual = _zero_mean(left, window) - _zero_mean(shifted, window)
-    slope = _zero_mean(shifted_gradient, window)
+    return residual, _zero_mean(shifted_gradient, window), window
+
+
+def refine_disparity(
+    left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
+) -> np.ndarray:
+    """``disparity`` (H, W, NaN unmatched) moved by one Gauss-Newton step of the zero-mean
+    difference between the left image and the right image shifted by it, summed over a
+    (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its parabola fit of
+    the matching cost), which this step undoes. Pixels without texture, or whose step
+    exceeds REFINE_MAX_STEP_PX, keep their disparity."""
+    residual, slope, window = _shifted_window_terms(left_rgb, right_rgb, disparity, radius_px)
     # L(x) = R(x - d - s) ~ R(x - d) - R'(x - d) s: the least-squares s over the window
     numerator = cv2.boxFilter(slope * residual, -1, window, normalize=False)
     denominator = cv2.boxFilter(slope * slope, -1, window, normalize=False)
     textured = denominator > TEXTURE_MIN
     step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
     step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
-    return np.where(matched, disparity + step, np.nan).astype(np.float32)
+    return np.where(np.isfinite(disparity), disparity + step, np.nan).astype(np.float32)
 
 
 def disparity_error_px(
@@ -232,33 +240,10 @@ def disparity_error_px(
     (2 radius + 1)² window, per pixel and over the window's squared gradient (large where the
     window lacks texture or the cameras see it differently, as a highlight); NaN unmatched
     and where the window has no texture."""
-    left, right = (
-        cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-        if image.ndim == 3
-        else image.astype(np.float32)
-        for image in (left_rgb, right_rgb)
-    )
-    height, width = left.shape
-    window = (2 * radius_px + 1, 2 * radius_px + 1)
-    matched = np.isfinite(disparity)
-    columns = np.arange(width, dtype=np.float32)[None, :] - np.where(matched, disparity, 0.0)
-    rows = np.broadcast_to(np.arange(height, dtype=np.float32)[:, None], (height, width))
-    gradient = cv2.Sobel(right, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-    shifted, shifted_gradient = (
-        cv2.remap(
-            image,
-            columns.astype(np.float32),
-            np.ascontiguousarray(rows),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        for image in (right, gradient)
-    )
-    residual = _zero_mean(left, window) - _zero_mean(shifted, window)
-    slope = _zero_mean(shifted_gradient, window)
+    residual, slope, window = _shifted_window_terms(left_rgb, right_rgb, disparity, radius_px)
     residual_power = cv2.boxFilter(residual * residual, -1, window)
     gradient_sum = cv2.boxFilter(slope * slope, -1, window, normalize=False)
     # a window without texture states nothing (its match is SGBM's smoothing)
-    textured = matched & (gradient_sum > TEXTURE_MIN)
+    textured = np.isfinite(disparity) & (gradient_sum > TEXTURE_MIN)
     error = np.sqrt(np.maximum(residual_power, 0.0) / np.where(textured, gradient_sum, 1.0))
     return np.where(textured, error, np.nan).astype(np.float32)
