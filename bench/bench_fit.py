@@ -249,18 +249,25 @@ def score(
     times = np.array(seconds[1:]) * 1e3
     scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
     scores['sigma_against'] = 'position' if config is not None else 'displacement'
-    error = sigma_error[tissue]
-    predicted = np.stack(sigma)[start:][tissue]
-    order = np.argsort(predicted)
-    scores['sigma_ratios'] = [
-        _rmse_mm(error[part]) / float(predicted[part].mean() * 1e3)
-        for part in np.array_split(order, 10)
-    ]
-    wrong = error > WRONG_M
-    scores['wrong_points'] = int(wrong.sum())
-    scores['wrong_confident'] = int((wrong & (error > 3 * predicted)).sum())
+    scores.update(sigma_scores(sigma_error[tissue], np.stack(sigma)[start:][tissue]))
     scores.update(_reacquired(data, grid, config))
     return scores
+
+
+def sigma_scores(error: np.ndarray, predicted: np.ndarray) -> dict:
+    """sigma against the errors it predicts (both (M,) m): the measured RMSE / mean sigma of
+    each tenth of the points by sigma, the points more than WRONG_M off and those of them more
+    than 3 x their sigma off (confidently wrong)."""
+    order = np.argsort(predicted)
+    wrong = error > WRONG_M
+    return {
+        'sigma_ratios': [
+            _rmse_mm(error[part]) / float(predicted[part].mean() * 1e3)
+            for part in np.array_split(order, 10)
+        ],
+        'wrong_points': int(wrong.sum()),
+        'wrong_confident': int((wrong & (error > 3 * predicted)).sum()),
+    }
 
 
 def _phantom_config(root: Path) -> PhantomConfig | None:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from bags.reading import topic_messages
-from bench_fit import WRONG_M, _materialised, _phantom_config, _rmse_mm, family
+from bench_fit import _materialised, _phantom_config, _rmse_mm, family, sigma_scores
 from bench_live import demo_summary
 from msg_adapters import mesh_from_marker_cdr
 from tadf_ros import contract
@@ -107,19 +107,15 @@ def score(sequence: Path, depth_source: str, export: DeformationExport) -> dict:
 
 
 def _sigma_scores(error: np.ndarray, sigma: np.ndarray, both: np.ndarray) -> dict:
-    """sigma against the published positions' error: the tenths of point-frames by sigma whose
-    measured RMSE is within 0.67-1.5 x their mean sigma, and the point-frames more than
-    WRONG_M off by more than 3 x their sigma."""
+    """sigma against the published positions' error (bench_fit's scores): the tenths of
+    point-frames by sigma whose measured RMSE is within 0.67-1.5 x their mean sigma, and the
+    point-frames more than 1 mm off by more than 3 x their sigma."""
     known = both & np.isfinite(sigma)
-    error, sigma = error[known], sigma[known]
-    order = np.argsort(sigma)
-    ratios = np.array(
-        [_rmse_mm(error[part]) / (sigma[part].mean() * 1e3) for part in np.array_split(order, 10)]
-    )
-    wrong = error > WRONG_M
+    scores = sigma_scores(error[known], sigma[known])
+    ratios = np.array(scores['sigma_ratios'])
     return {
         'sigma_tenths': int(((ratios >= 0.67) & (ratios <= 1.5)).sum()),
-        'wrong': f'{int((wrong & (error > 3 * sigma)).sum())} of {int(wrong.sum())}',
+        'wrong': f'{scores["wrong_confident"]} of {scores["wrong_points"]}',
     }
 
 
