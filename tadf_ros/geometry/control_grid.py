@@ -1,6 +1,6 @@
 """The control grid of the live fit (geometry/frame_fit.py): nodes on a regular grid over the
-image, their bilinear interpolation to pixels, the membrane between neighbours, and the banded
-normal equations of the nodes' translations."""
+image, their bilinear interpolation to pixels, the thin plate of a smooth field over them, and
+the banded normal equations of the nodes' translations."""
 
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ def _weights_1d(positions: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np
 
 class ControlGrid:
     """Nodes on a regular grid over a width x height image; ``basis`` interpolates them to
-    pixels (N x K sparse, bilinear), ``membrane`` (K x K) sums their neighbours' squared
-    differences and ``bending`` the squared second differences along rows and columns."""
+    pixels (N x K sparse, bilinear), ``edges`` are the pairs of neighbouring nodes and
+    ``bending`` (K x K) sums their squared second differences along rows and columns."""
 
     def __init__(self, width: int, height: int, spacing_px: float) -> None:
         self.spacing_px = spacing_px
@@ -39,14 +39,6 @@ class ControlGrid:
             ]
         )
         self.edges = pairs
-        difference = scipy.sparse.csr_matrix(
-            (
-                np.tile([1.0, -1.0], len(pairs)),
-                (np.repeat(np.arange(len(pairs)), 2), pairs.ravel()),
-            ),
-            shape=(len(pairs), self.size),
-        )
-        self.membrane = (difference.T @ difference).toarray()
         triples = np.concatenate(
             [
                 np.stack([index[:, :-2].ravel(), index[:, 1:-1].ravel(), index[:, 2:].ravel()], 1),
@@ -83,18 +75,19 @@ class ControlGrid:
         self,
         basis: scipy.sparse.csr_matrix,
         values: np.ndarray,
+        weights: np.ndarray,
         value_scale: float,
         smoothness: float,
     ) -> np.ndarray:
         """The nodes (K,) of the smooth field through ``values`` at the points of ``basis``
-        (least squares: residuals over ``value_scale``; neighbours' first and second
-        differences over ``smoothness``, a membrane and a plate, so that beyond the points the
-        field keeps part of their slope instead of flattening at once; a faint pull of every
-        node to zero)."""
-        smooth = (self.membrane + self.bending) / smoothness**2
-        normal = (basis.T @ basis).toarray() / value_scale**2 + smooth
+        (weighted least squares: residuals over ``value_scale`` times ``weights``; neighbours'
+        second differences over ``smoothness``, a thin plate, so that beyond the points the
+        field continues their slope: a membrane would flatten it at once, and the surface it
+        continues into a strip without depth with it; a faint pull of every node to zero)."""
+        weighted = scipy.sparse.diags(weights) @ basis
+        normal = (basis.T @ weighted).toarray() / value_scale**2 + self.bending / smoothness**2
         normal[np.diag_indices_from(normal)] += 1e-6 / smoothness**2
-        return _solve_symmetric(normal, basis.T @ values / value_scale**2)
+        return _solve_symmetric(normal, weighted.T @ values / value_scale**2)
 
     def basis(self, uv: np.ndarray) -> scipy.sparse.csr_matrix:
         nodes, weights = self.interpolation(uv)

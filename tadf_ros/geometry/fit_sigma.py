@@ -22,8 +22,9 @@ SIGMA_FLOOR_M = 1.15e-5
 SIGMA_UNTRACKED_M2 = 3.7e-10
 SIGMA_NO_DEPTH_M2 = 9e-10
 # a point whose canonical depth no frame has measured sits on the grid's surface through the
-# measured ones, extrapolated (a stereo hole, the strip the right camera never sees)
-SIGMA_UNMEASURED_M2 = 1e-6
+# measured ones, extrapolated (a stereo hole, the strip the right camera never sees); chosen
+# on the four stereo members of `bench/bench_fit.py --family 17` and `--family 20`
+SIGMA_UNMEASURED_M2 = 2e-7
 # shares of the squared bend at the point (its nodes' largest difference from a neighbour):
 # where the tissue deforms steeply the smooth field is least sure, most of all where the point
 # has no track of its own
@@ -46,7 +47,10 @@ class FittedGrid(Protocol):
     basis: scipy.sparse.csr_matrix  # (N, nodes) the points' interpolation weights
     basis_t: scipy.sparse.csr_matrix
     nodes: np.ndarray  # (nodes, 3) the frame's solution
-    fused_frames: np.ndarray  # (N,) frames fused into each canonical depth
+
+    @property
+    def surface_share(self) -> np.ndarray:
+        """(N,) how much of each canonical depth is the completed surface."""
 
     def local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray: ...
 
@@ -83,7 +87,7 @@ def fit_sigma(
         + SIGMA_FLOOR_M**2
         + SIGMA_UNTRACKED_M2 * ~tracked
         + SIGMA_NO_DEPTH_M2 * ~has_depth
-        + SIGMA_UNMEASURED_M2 * (fit.fused_frames == 0)
+        + SIGMA_UNMEASURED_M2 * fit.surface_share
         + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
     )
     if tips is not None and len(tips):

@@ -22,11 +22,11 @@ on a surface: the model's where one is given, else the grid fitted to the refere
 After each frame a well-observed point's depth at its tracked pixel, taken back through the
 frame's displacement, is averaged robustly into its canonical depth (``fusion_frames``), a
 depth that states a larger error weighing less: whole millimetres, stereo blobs and noise
-average out, and a point the reference depth missed gets its depth from the first frame that
-sees it. Each point's ``sigma`` (geometry/fit_sigma.py), its expected 3D position error (m),
-comes from the residuals around it, the bend of its nodes and what it lacks; tissue hidden near
-an instrument's tip, which its jaws may be pulling where no frame shows it, gets a sigma of
-millimetres.
+average out, and a point the reference depth missed gets its depth from the frames that see it
+(from its completed surface, which counts as one frame). Each point's ``sigma``
+(geometry/fit_sigma.py), its expected 3D position error (m), comes from the residuals around
+it, the bend of its nodes and what it lacks; tissue hidden near an instrument's tip, which its
+jaws may be pulling where no frame shows it, gets a sigma of millimetres.
 """
 
 from __future__ import annotations
@@ -50,6 +50,12 @@ class FitResult:
     delta: np.ndarray  # (N, 3) metres, NaN only for points that are not tissue
     sigma: np.ndarray  # (N,) metres, NaN where delta is
     observed: np.ndarray  # (N,) bool: the point's own track was used
+
+
+# the canonical depth of a point the reference did not measure holds at least this many
+# frames' weight: the surface completed through the measured points (a first measurement
+# that its depth states as poor, a stereo mismatch metres away, then moves it little)
+SURFACE_PRIOR_FRAMES = 1.0
 
 
 def _cauchy(residual: np.ndarray) -> np.ndarray:
@@ -88,19 +94,21 @@ class FrameFitter:
         self.basis = self.grid.basis(self.uv)
         self.basis_t = self.basis.T.tocsr()  # B^T, built once: a frame applies it ~10 times
         self.measured_reference = np.isfinite(x_ref).all(axis=1)
-        self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         # how many frames' measurements each canonical depth holds (the reference frame's: 1,
         # or its quality where its depth states an error)
         self.fused_frames = self.measured_reference.astype(np.float64)
         if reference_depth_error_m is not None:
             stated = stated_error_at(reference_depth_error_m, self.uv)
             self.fused_frames *= (config.depth_m / np.hypot(config.depth_m, stated)) ** 2
+        self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
         self.nodes = np.zeros((self.grid.size, 3))
         self._banded = BandedNormal(self.grid, self.uv)
 
     def _complete_reference(self, x_ref: np.ndarray) -> np.ndarray:
         """x_ref with the tissue points without depth on the grid's fit of the reference
-        depth (a smooth surface through the measured points)."""
+        depth (a smooth surface through the measured points, each weighed by its quality:
+        stereo's poor matches at the edge of the strip the right camera does not see would
+        bend the surface continued into that strip)."""
         missing = ~self.measured_reference & ~self.excluded_points
         if not missing.any():
             return x_ref
@@ -108,7 +116,11 @@ class FrameFitter:
         depth = x_ref[known, 2]
         offset = float(np.median(depth))
         heights = self.grid.smooth_field(
-            self.basis[known], depth - offset, config.depth_m, config.smoothness_m
+            self.basis[known],
+            depth - offset,
+            self.fused_frames[known],
+            config.depth_m,
+            config.smoothness_m,
         )
         filled = x_ref.copy()
         filled[missing] = backproject(
@@ -249,26 +261,41 @@ class FrameFitter:
         frame's displacement, is a measurement of its canonical depth (along its reference
         pixel's ray): averaged into it, robustly (a Cauchy weight on its difference from the
         canonical depth, scale consensus_share x depth_m) and by its quality ((depth_m / its
-        scale)², below 1 where the depth states a larger error), up to fusion_frames frames."""
+        scale)², below 1 where the depth states a larger error), up to fusion_frames frames;
+        a point the reference did not measure starts from its completed surface, held as
+        SURFACE_PRIOR_FRAMES frames."""
         if not use.any():
             return
         config = self.config
         measured = depth[use] - delta[use, 2]
         current = self.x_ref[use, 2]
         held = self.fused_frames[use]
+        prior = np.where(
+            self.measured_reference[use], held, np.maximum(held, SURFACE_PRIOR_FRAMES)
+        )
         weight = (
             np.where(
-                held > 0,
+                prior > 0,
                 _cauchy((measured - current) / (config.consensus_share * config.depth_m)),
                 1.0,
             )
             * (config.depth_m / depth_scale[use]) ** 2
         )
-        fused = (held * current + weight * measured) / np.maximum(held + weight, 1e-12)
+        fused = (prior * current + weight * measured) / np.maximum(prior + weight, 1e-12)
         self.fused_frames[use] = np.minimum(held + weight, config.fusion_frames)
         x_ref = self.x_ref.copy()  # a new array: estimates already returned keep theirs
         x_ref[use] = backproject(self.uv[use], fused, self.intrinsics)
         self.x_ref = x_ref
+
+    @property
+    def surface_share(self) -> np.ndarray:
+        """(N,) about how much of each canonical depth is the completed surface rather than
+        measurements: 1 for a point no frame has measured, 0 for one the reference measured."""
+        return np.where(
+            self.measured_reference,
+            0.0,
+            SURFACE_PRIOR_FRAMES / (SURFACE_PRIOR_FRAMES + self.fused_frames),
+        )
 
     def local_mean(self, residual: np.ndarray, weight: np.ndarray) -> np.ndarray:
         """Each point's weighted mean of the residuals of the points its nodes carry."""
