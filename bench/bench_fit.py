@@ -45,7 +45,6 @@ from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
 from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
-from tadf_ros.geometry.stereo import stated_error_at
 from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 
 MOVED_M = 0.002
@@ -178,11 +177,7 @@ def score(
         result = fitter.fit(data.fields[index], frame.depth_m, frame.excluded, frame.depth_error_m)
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
-        if frame.depth_error_m is not None:  # as the deformation node's session adds it
-            pixels = project(fitter.x_ref + result.delta, intrinsics)
-            sigma.append(np.hypot(result.sigma, stated_error_at(frame.depth_error_m, pixels)))
-        else:
-            sigma.append(result.sigma)
+        sigma.append(result.sigma)
         canonical.append(fitter.x_ref)
     start = len(frames) // 3
     truth = truth[start:]

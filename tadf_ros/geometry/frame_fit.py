@@ -250,6 +250,11 @@ class FrameFitter:
         if config.fusion_frames > 0:
             well_observed = (track_weight > 0.5) & (depth_weight > 0.5)
             self._fuse(observed_depth, depth_scale, delta, well_observed & tissue)
+        if depth_error_m is not None:
+            # the fit follows a stereo depth's errors (coherent blobs): its residuals cannot
+            # show them, the error the depth states at the point's pixel can
+            pixels = project(self.x_ref + delta, intrinsics)
+            sigma = np.hypot(sigma, stated_error_at(depth_error_m, pixels))
         delta[self.excluded_points] = np.nan
         sigma[self.excluded_points] = np.nan
         return FitResult(delta, sigma, tracked & (track_weight > 0.5))
@@ -270,9 +275,7 @@ class FrameFitter:
         measured = depth[use] - delta[use, 2]
         current = self.x_ref[use, 2]
         held = self.fused_frames[use]
-        prior = np.where(
-            self.measured_reference[use], held, np.maximum(held, SURFACE_PRIOR_FRAMES)
-        )
+        prior = np.where(self.measured_reference[use], held, np.maximum(held, SURFACE_PRIOR_FRAMES))
         weight = (
             np.where(
                 prior > 0,

@@ -18,8 +18,7 @@ import numpy as np
 from tadf_ros.errors import CheckpointError, ExportError, InputError
 from tadf_ros.geometry.direct import direct_deformation
 from tadf_ros.geometry.mesh import MeshColouring, export_ply
-from tadf_ros.geometry.pinhole import project, regular_query_grid
-from tadf_ros.geometry.stereo import stated_error_at
+from tadf_ros.geometry.pinhole import regular_query_grid
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.model.training_messages import CheckpointSource
 from tadf_ros.pipeline.input_frame import InputFrame
@@ -226,13 +225,7 @@ class DeformationSession:
             if query is not None:
                 model.adopt_surface(self.config, reference, fitter, query, frame.stamp_ns)
             fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded, frame.depth_error_m)
-            sigma = fitted.sigma
-            if frame.depth_error_m is not None:
-                # the fit follows a stereo depth's errors (coherent blobs): its residuals
-                # cannot show them
-                pixels = project(fitter.x_ref + fitted.delta, frame.camera)
-                sigma = np.hypot(sigma, stated_error_at(frame.depth_error_m, pixels))
-            live = FrameDeformation(fitted.delta, fitter.x_ref, 'fit', sigma, ())
+            live = FrameDeformation(fitted.delta, fitter.x_ref, 'fit', fitted.sigma, ())
         else:
             delta = reference.neighbourhood(
                 direct_deformation(
