@@ -178,7 +178,7 @@ def score(
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         sigma.append(result.sigma)
-        canonical.append(fitter.x_ref)
+        canonical.append(fitter.canonical)
     start = len(frames) // 3
     truth = truth[start:]
     tissue = np.isfinite(truth).all(axis=-1)

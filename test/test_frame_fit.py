@@ -269,6 +269,26 @@ def test_a_strip_without_depth_continues_the_surface_and_poor_depth_does_not_ben
     assert strip_rms(wrong, stated) < 1.5e-3
 
 
+def test_a_depth_stated_as_poor_leans_on_its_neighbours_surface_in_the_canonical_position(scene):
+    """Reference depths 3 mm off that state a 5 mm error: the published canonical position
+    takes them near the surface their neighbours measured; well measured points keep theirs."""
+    uv, depth, x_ref, frames = scene
+    edge = (uv[:, 0] >= 24) & (uv[:, 0] < 40)
+    wrong = x_ref.copy()
+    wrong[edge] = reference_points(uv[edge], depth + 0.003, INTRINSICS)
+    stated = np.full(depth.shape, 1e-4, np.float32)
+    stated[:, 20:44] = 0.005
+    fitter = FrameFitter(
+        uv, wrong, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11), stated
+    )
+    _warm(fitter, frames, 4)
+    canonical = fitter.canonical
+    off = np.abs(canonical[:, 2] - x_ref[:, 2])
+    assert np.abs(fitter.x_ref[edge, 2] - x_ref[edge, 2]).min() > 2.5e-3  # the fit's own mean
+    assert np.sqrt(np.mean(off[edge] ** 2)) < 1e-3  # 0.36 mm
+    assert np.sqrt(np.mean(off[~edge & _inside(uv)] ** 2)) < 0.2e-3  # 0.04 mm
+
+
 def test_a_first_measurement_stated_as_poor_does_not_move_an_unmeasured_point_far(scene):
     """A point without reference depth whose first measurement is a stereo mismatch metres
     away (and states so): it stays on its completed surface; good measurements then move it."""

@@ -94,7 +94,7 @@ def test_the_gate_hands_back_to_direct_when_the_model_stops_agreeing(frames):
         session.stop_training()
     assert not errors
     assert trusted.source == 'model' and handed_back.source == 'fit'
-    np.testing.assert_array_equal(handed_back.x_ref, session.reference.fitter.x_ref)
+    np.testing.assert_array_equal(handed_back.x_ref, session.reference.fitter.canonical)
 
 
 def test_the_model_surface_replaces_the_depth_mesh_only_once_the_model_is_trusted(frames):

@@ -23,7 +23,8 @@ After each frame a well-observed point's depth at its tracked pixel, taken back 
 frame's displacement, is averaged robustly into its canonical depth (``fusion_frames``), a
 depth that states a larger error weighing less: whole millimetres, stereo blobs and noise
 average out, and a point the reference depth missed gets its depth from the frames that see it
-(from its completed surface, which counts as one frame). Each point's ``sigma``
+(from its completed surface, which counts as one frame; the published ``canonical`` positions
+hold that surface as one frame against a measured point's fused depth too). Each point's ``sigma``
 (geometry/fit_sigma.py), its expected 3D position error (m), comes from the residuals around
 it, the bend of its nodes and what it lacks; tissue hidden near an instrument's tip, which its
 jaws may be pulling where no frame shows it, gets a sigma of millimetres.
@@ -52,9 +53,10 @@ class FitResult:
     observed: np.ndarray  # (N,) bool: the point's own track was used
 
 
-# the canonical depth of a point the reference did not measure holds at least this many
-# frames' weight: the surface completed through the measured points (a first measurement
-# that its depth states as poor, a stereo mismatch metres away, then moves it little)
+# the surface completed through the measured reference points counts as this many frames'
+# measurements: in the canonical depth of a point the reference did not measure (a first
+# measurement that its depth states as poor, a stereo mismatch metres away, then moves it
+# little) and in the published canonical position of one it measured
 SURFACE_PRIOR_FRAMES = 1.0
 
 
@@ -109,10 +111,10 @@ class FrameFitter:
         depth (a smooth surface through the measured points, each weighed by its quality:
         stereo's poor matches at the edge of the strip the right camera does not see would
         bend the surface continued into that strip)."""
-        missing = ~self.measured_reference & ~self.excluded_points
-        if not missing.any():
+        known, config = self.measured_reference & ~self.excluded_points, self.config
+        self._surface_depth = np.full(len(self.uv), np.nan)
+        if not known.any():
             return x_ref
-        known, config = self.measured_reference, self.config
         depth = x_ref[known, 2]
         offset = float(np.median(depth))
         heights = self.grid.smooth_field(
@@ -122,11 +124,32 @@ class FrameFitter:
             config.depth_m,
             config.smoothness_m,
         )
+        self._surface_depth = self.basis @ heights + offset
+        missing = ~self.measured_reference & ~self.excluded_points
         filled = x_ref.copy()
         filled[missing] = backproject(
-            self.uv[missing], self.basis[missing] @ heights + offset, self.intrinsics
+            self.uv[missing], self._surface_depth[missing], self.intrinsics
         )
         return filled
+
+    @property
+    def canonical(self) -> np.ndarray:
+        """(N, 3) the canonical positions as published: x_ref, the depth of each point the
+        reference measured held against the completed surface as SURFACE_PRIOR_FRAMES frames
+        (a point stereo measures poorly, at the edge of the strip the right camera does not
+        see, leans on its neighbours' surface; one measured well over many frames keeps its
+        own). The fit itself works from x_ref (the measurements' mean): fitting from this
+        one, its displacement would carry the surface into the measurements."""
+        blend = self.measured_reference & ~self.excluded_points
+        if self.config.fusion_frames == 0 or not blend.any():
+            return self.x_ref.copy()
+        held = self.fused_frames[blend]
+        depth = (
+            held * self.x_ref[blend, 2] + SURFACE_PRIOR_FRAMES * self._surface_depth[blend]
+        ) / (held + SURFACE_PRIOR_FRAMES)
+        canonical = self.x_ref.copy()
+        canonical[blend] = backproject(self.uv[blend], depth, self.intrinsics)
+        return canonical
 
     def use_surface(self, x_ref: np.ndarray) -> None:
         """Take reference positions from elsewhere (the model's surface) for the points

@@ -246,9 +246,10 @@ class ModelPart:
             reference.set_mesh(mesh[0], mesh[1], config.mesh_max_triangles, 'sdf')
         if reference.mesh_source == 'depth' and reference.fitter is not None:
             # the depth-map mesh follows the fused canonical surface (no depth terraces)
-            reference.mesh.follow_surface(reference.fitter.x_ref)
+            canonical = reference.fitter.canonical
+            reference.mesh.follow_surface(canonical)
             if reference.published_mesh is not reference.mesh:
-                reference.published_mesh.follow_surface(reference.fitter.x_ref)
+                reference.published_mesh.follow_surface(canonical)
 
     def stop_training(self, wait: bool = True) -> None:
         """Stop the trainer; without ``wait`` it finishes its step in a thread of its own

@@ -225,7 +225,7 @@ class DeformationSession:
             if query is not None:
                 model.adopt_surface(self.config, reference, fitter, query, frame.stamp_ns)
             fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded, frame.depth_error_m)
-            live = FrameDeformation(fitted.delta, fitter.x_ref, 'fit', fitted.sigma, ())
+            live = FrameDeformation(fitted.delta, fitter.canonical, 'fit', fitted.sigma, ())
         else:
             delta = reference.neighbourhood(
                 direct_deformation(
