@@ -103,6 +103,7 @@ class FrameFitter:
             stated = stated_error_at(reference_depth_error_m, self.uv)
             self.fused_frames *= (config.depth_m / np.hypot(config.depth_m, stated)) ** 2
         self.x_ref = self._complete_reference(np.asarray(x_ref, np.float64))
+        self._canonical: tuple[np.ndarray, np.ndarray] | None = None  # (its x_ref, it)
         self.nodes = np.zeros((self.grid.size, 3))
         self._banded = BandedNormal(self.grid, self.uv)
 
@@ -134,6 +135,13 @@ class FrameFitter:
 
     @property
     def canonical(self) -> np.ndarray:
+        """(N, 3) the canonical positions as published (``_held_canonical``), computed once
+        for each x_ref."""
+        if self._canonical is None or self._canonical[0] is not self.x_ref:
+            self._canonical = (self.x_ref, self._held_canonical())
+        return self._canonical[1]
+
+    def _held_canonical(self) -> np.ndarray:
         """(N, 3) the canonical positions as published: x_ref, the depth of each point the
         reference measured held against the completed surface as SURFACE_PRIOR_FRAMES frames
         (a point stereo measures poorly, at the edge of the strip the right camera does not
@@ -155,6 +163,7 @@ class FrameFitter:
         """Take reference positions from elsewhere (the model's surface) for the points
         without measured depth where ``x_ref`` has them."""
         take = ~self.measured_reference & ~self.excluded_points & np.isfinite(x_ref).all(axis=1)
+        self.x_ref = self.x_ref.copy()  # a new array: estimates already returned keep theirs
         self.x_ref[take] = x_ref[take]
 
     def fit(
