@@ -88,6 +88,34 @@ def _near(uv: np.ndarray, centre: tuple[float, float], radius: float) -> np.ndar
     return np.linalg.norm(uv - np.array(centre), axis=1) <= radius
 
 
+def _holed_reference(scene) -> tuple[np.ndarray, np.ndarray]:
+    """The reference points with a 40 px hole in their depth (NaN), and the hole's points."""
+    uv, _, x_ref, _ = scene
+    missing = _near(uv, (80, 64), 20)
+    holed = x_ref.copy()
+    holed[missing] = np.nan
+    return holed, missing
+
+
+def _depth_hole(depth_t: np.ndarray) -> np.ndarray:
+    """(H, W) the pixels of a frame's depth around the reference hole (60 px across)."""
+    v, u = np.mgrid[0 : depth_t.shape[0], 0 : depth_t.shape[1]]
+    return np.hypot(u - 80, v - 64) <= 30
+
+
+def _edge_stated_as_poor(scene, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``reference`` with the points of the band u 24-40 px 3 mm too deep, a stated depth error
+    of 5 mm over them (0.1 mm elsewhere), and the band's points: stereo's matches at the edge
+    of the strip its right camera does not see."""
+    uv, depth, _, _ = scene
+    edge = (uv[:, 0] >= 24) & (uv[:, 0] < 40)
+    wrong = reference.copy()
+    wrong[edge] = reference_points(uv[edge], depth + 0.003, INTRINSICS)
+    stated = np.full(depth.shape, 1e-4, np.float32)
+    stated[:, 20:44] = 0.005
+    return wrong, stated, edge
+
+
 def test_clean_observations_give_the_motion_everywhere(scene):
     uv, _, _, frames = scene
     fitter = _fitter(scene)
@@ -226,9 +254,7 @@ def test_a_frame_without_depth_is_estimated_from_its_tracks(scene):
 
 def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
     uv, depth, x_ref, frames = scene
-    holed = x_ref.copy()
-    missing = _near(uv, (80, 64), 20)
-    holed[missing] = np.nan
+    holed, missing = _holed_reference(scene)
     fitter = _fitter(scene, holed)
     # a 40 px hole in a surface with 2 mm bumps
     assert np.abs(fitter.x_ref[missing, 2] - x_ref[missing, 2]).max() < 1e-3
@@ -243,7 +269,7 @@ def test_a_strip_without_depth_continues_the_surface_and_poor_depth_does_not_ben
     points continue the measured surface's slope, and depths beside it that state a large
     error (stereo's matches whose windows reach past the right image) weigh little."""
     uv, depth, x_ref, _ = scene
-    strip, edge = uv[:, 0] < 24, (uv[:, 0] >= 24) & (uv[:, 0] < 40)
+    strip = uv[:, 0] < 24
     holed = x_ref.copy()
     holed[strip] = np.nan
 
@@ -261,10 +287,7 @@ def test_a_strip_without_depth_continues_the_surface_and_poor_depth_does_not_ben
     # a 24 px strip of a surface tilted 1.5 mm across it, with 2 mm bumps; flattened it was
     # 1.22 mm off (RMS), continued 0.57
     assert strip_rms(holed) < 0.8e-3
-    wrong = holed.copy()
-    wrong[edge] = reference_points(uv[edge], depth + 0.003, INTRINSICS)  # 3 mm off
-    stated = np.full(depth.shape, 1e-4, np.float32)
-    stated[:, 20:44] = 0.005
+    wrong, stated, _ = _edge_stated_as_poor(scene, holed)
     # 3.97 mm off when the wrong depths counted as much as the others, 0.99 weighed
     assert strip_rms(wrong, stated) < 1.5e-3
 
@@ -273,11 +296,7 @@ def test_a_depth_stated_as_poor_leans_on_its_neighbours_surface_in_the_canonical
     """Reference depths 3 mm off that state a 5 mm error: the published canonical position
     takes them near the surface their neighbours measured; well measured points keep theirs."""
     uv, depth, x_ref, frames = scene
-    edge = (uv[:, 0] >= 24) & (uv[:, 0] < 40)
-    wrong = x_ref.copy()
-    wrong[edge] = reference_points(uv[edge], depth + 0.003, INTRINSICS)
-    stated = np.full(depth.shape, 1e-4, np.float32)
-    stated[:, 20:44] = 0.005
+    wrong, stated, edge = _edge_stated_as_poor(scene, x_ref)
     fitter = FrameFitter(
         uv, wrong, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11), stated
     )
@@ -293,13 +312,10 @@ def test_a_first_measurement_stated_as_poor_does_not_move_an_unmeasured_point_fa
     """A point without reference depth whose first measurement is a stereo mismatch metres
     away (and states so): it stays on its completed surface; good measurements then move it."""
     uv, depth, x_ref, frames = scene
-    holed = x_ref.copy()
-    missing = _near(uv, (80, 64), 20)
-    holed[missing] = np.nan
+    holed, missing = _holed_reference(scene)
     fitter = _fitter(scene, holed)
     field, depth_t, _ = frames[1]
-    v, u = np.mgrid[0 : depth_t.shape[0], 0 : depth_t.shape[1]]
-    hole = np.hypot(u - 80, v - 64) <= 30
+    hole = _depth_hole(depth_t)
     stated = np.where(hole, 4.0, 1e-4).astype(np.float32)
     fitter.fit(field, np.where(hole, 1.6, depth_t).astype(np.float32), None, stated)
     # taken as it was, it put them 1.5 m off
@@ -313,13 +329,10 @@ def test_a_canonical_depth_no_frame_measured_gets_a_larger_sigma(scene):
     """A point whose depth neither the reference nor any frame since measured sits on an
     extrapolated surface: its sigma says so; after a frame has measured it, it no longer does."""
     uv, depth, x_ref, frames = scene
-    holed = x_ref.copy()
-    missing = _near(uv, (80, 64), 20)
-    holed[missing] = np.nan
+    holed, missing = _holed_reference(scene)
     fitter = _fitter(scene, holed)
     field, depth_t, _ = frames[1]
-    v, u = np.mgrid[0 : depth_t.shape[0], 0 : depth_t.shape[1]]
-    hole = np.hypot(u - 80, v - 64) <= 30
+    hole = _depth_hole(depth_t)
     hidden = fitter.fit(field, np.where(hole, np.nan, depth_t))
     assert np.min(hidden.sigma[missing]) > 0.4e-3
     assert np.median(hidden.sigma[~missing]) < 0.2e-3
