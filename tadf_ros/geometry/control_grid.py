@@ -23,8 +23,9 @@ def _weights_1d(positions: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np
 
 class ControlGrid:
     """Nodes on a regular grid over a width x height image; ``basis`` interpolates them to
-    pixels (N x K sparse, bilinear), ``edges`` are the pairs of neighbouring nodes and
-    ``bending`` (K x K) sums their squared second differences along rows and columns."""
+    pixels (N x K sparse, bilinear), ``edges`` are the pairs of neighbouring nodes,
+    ``neighbour_mean`` (K x K sparse) averages each node's neighbours and ``bending`` (K x K)
+    sums their squared second differences along rows and columns."""
 
     def __init__(self, width: int, height: int, spacing_px: float) -> None:
         self.spacing_px = spacing_px
@@ -39,6 +40,11 @@ class ControlGrid:
             ]
         )
         self.edges = pairs
+        adjacency = scipy.sparse.coo_matrix(
+            (np.ones(2 * len(pairs)), (pairs.ravel(), pairs[:, ::-1].ravel())),
+            shape=(self.size, self.size),
+        ).tocsr()
+        self.neighbour_mean = scipy.sparse.diags(1.0 / adjacency.sum(axis=1).A1) @ adjacency
         triples = np.concatenate(
             [
                 np.stack([index[:, :-2].ravel(), index[:, 1:-1].ravel(), index[:, 2:].ravel()], 1),

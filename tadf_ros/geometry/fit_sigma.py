@@ -1,5 +1,5 @@
 """Each fitted point's sigma: its expected 3D position error (m), from the residuals of the
-observations its nodes carry, the bend of its nodes, what it lacks (a track, a depth, a
+observations its nodes carry, the curvature of its nodes, what it lacks (a track, a depth, a
 measured canonical depth) and whether it lies hidden near an instrument's tip."""
 
 from __future__ import annotations
@@ -13,23 +13,25 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.control_grid import ControlGrid
 from tadf_ros.geometry.pinhole import project
 
-# sigma's terms, calibrated on the eight 90-frame 320 x 256 phantoms
-# of `bench/bench_fit.py --family 1` (tenths of points by sigma whose measured RMSE is within
-# 0.67-1.5 x their mean sigma: 74 of 80 there; the reporting family is another, docs/RESULTS.md)
-SIGMA_LOCAL_SHARE = 0.05
-SIGMA_OWN_SHARE = 0.0034
-SIGMA_FLOOR_M = 1.15e-5
-SIGMA_UNTRACKED_M2 = 3.7e-10
-SIGMA_NO_DEPTH_M2 = 9e-10
+# sigma's terms, calibrated on the sixteen 90-frame 320 x 256 phantoms of `bench/bench_fit.py
+# --family 26` and `--family 27` (tenths of points by sigma whose measured RMSE is within
+# 0.67-1.5 x their mean sigma: 147 of 160 there; the reporting families are others,
+# docs/RESULTS.md)
+SIGMA_LOCAL_SHARE = 0.09
+SIGMA_FLOOR_M = 2.0e-5
+SIGMA_UNTRACKED_M2 = 5e-10
+SIGMA_NO_DEPTH_M2 = 2.8e-9
 # a point whose canonical depth no frame has measured sits on the grid's surface through the
 # measured ones, extrapolated (a stereo hole, the strip the right camera never sees); chosen
 # on the four stereo members of `bench/bench_fit.py --family 17` and `--family 20`
 SIGMA_UNMEASURED_M2 = 2e-7
-# shares of the squared bend at the point (its nodes' largest difference from a neighbour):
-# where the tissue deforms steeply the smooth field is least sure, most of all where the point
-# has no track of its own
-SIGMA_BEND_SHARE_TRACKED = 0.27
-SIGMA_BEND_SHARE_UNTRACKED = 0.062
+# share of the squared curvature at the point (its nodes' difference from their neighbours'
+# mean): the smooth field follows a steep slope but rounds a sharp bend (tented tissue); and,
+# where the point has no track of its own (under an instrument), of the squared slope (its
+# nodes' largest difference from a neighbour), which the field there extrapolates (chosen on
+# `--family 28`: positions > 1 mm off by > 3 sigma 15 -> 2 of 1869 sampled, tenths unchanged)
+SIGMA_CURVATURE_SHARE = 0.5
+SIGMA_SLOPE_SHARE_UNTRACKED = 0.03
 # tissue that no observation reaches near an instrument's tip may be held by its jaws and
 # pulled (no frame shows how far): up to this, from half a node step inside the unobserved
 # region, falling off with the distance from the tip (a Gaussian of SIGMA_TIP_REACH_NODES
@@ -65,30 +67,31 @@ def fit_sigma(
     tips: np.ndarray | None,
 ) -> np.ndarray:
     """Expected 3D error per point (m): shares of the mean squared residual of the
-    observed points its nodes carry, of its own and of the squared bend of its nodes, a
-    floor, a term for each of a track, a depth and a measured canonical depth it lacks,
-    and one for unobserved tissue near an instrument's tip (``tips`` (K, 2) px)."""
+    observed points its nodes carry and of the squared curvature of its nodes (and slope,
+    without a track), a floor, a term for each of a track, a depth and a measured canonical
+    depth it lacks, and one for unobserved tissue near an instrument's tip (``tips`` (K, 2)
+    px)."""
     intrinsics = fit.intrinsics
     z = np.maximum(position[:, 2], 1e-4)
     projected = project(np.column_stack([position[:, :2], z]), intrinsics)
     lateral = np.where(tracked, np.linalg.norm(projected - moved, axis=1) * z / intrinsics.fx, 0.0)
     along = np.where(has_depth, np.abs(position[:, 2] - np.nan_to_num(observed_depth)), 0.0)
     observed = (tracked & has_depth).astype(np.float64)
-    basis = fit.basis
+    nodes, basis = fit.nodes, fit.basis
+    node_curvature = np.linalg.norm(nodes - fit.grid.neighbour_mean @ nodes, axis=1)
     low, high = fit.grid.edges[:, 0], fit.grid.edges[:, 1]
-    edge_bend = np.linalg.norm(fit.nodes[low] - fit.nodes[high], axis=1)
-    node_bend = np.zeros(fit.grid.size)
-    np.maximum.at(node_bend, low, edge_bend)
-    np.maximum.at(node_bend, high, edge_bend)
-    bend = (basis @ node_bend) ** 2
+    edge_slope = np.linalg.norm(nodes[low] - nodes[high], axis=1)
+    node_slope = np.zeros(fit.grid.size)
+    np.maximum.at(node_slope, low, edge_slope)
+    np.maximum.at(node_slope, high, edge_slope)
     variance = (
         SIGMA_LOCAL_SHARE * fit.local_mean(lateral**2 + along**2, observed)
-        + SIGMA_OWN_SHARE * (lateral**2 + along**2)
         + SIGMA_FLOOR_M**2
         + SIGMA_UNTRACKED_M2 * ~tracked
         + SIGMA_NO_DEPTH_M2 * ~has_depth
         + SIGMA_UNMEASURED_M2 * fit.surface_share
-        + np.where(tracked, SIGMA_BEND_SHARE_TRACKED, SIGMA_BEND_SHARE_UNTRACKED) * bend
+        + SIGMA_CURVATURE_SHARE * (basis @ node_curvature) ** 2
+        + SIGMA_SLOPE_SHARE_UNTRACKED * ~tracked * (basis @ node_slope) ** 2
     )
     if tips is not None and len(tips):
         variance += _at_tip(fit, projected, observed, tips) ** 2

@@ -26,7 +26,7 @@ average out, and a point the reference depth missed gets its depth from the fram
 (from its completed surface, which counts as one frame; the published ``canonical`` positions
 hold that surface as one frame against a measured point's fused depth too). Each point's ``sigma``
 (geometry/fit_sigma.py), its expected 3D position error (m), comes from the residuals around
-it, the bend of its nodes and what it lacks; tissue hidden near an instrument's tip, which its
+it, the curvature of its nodes and what it lacks; tissue hidden near an instrument's tip, which its
 jaws may be pulling where no frame shows it, gets a sigma of millimetres.
 """
 
