@@ -24,8 +24,9 @@ def _weights_1d(positions: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np
 class ControlGrid:
     """Nodes on a regular grid over a width x height image; ``basis`` interpolates them to
     pixels (N x K sparse, bilinear), ``edges`` are the pairs of neighbouring nodes,
-    ``neighbour_mean`` (K x K sparse) averages each node's neighbours and ``bending`` (K x K)
-    sums their squared second differences along rows and columns."""
+    ``neighbour_mean`` (K x K sparse) averages each node's neighbours, ``stretching`` (K x K)
+    sums the squared differences of neighbours and ``bending`` (K x K) their squared second
+    differences along rows and columns."""
 
     def __init__(self, width: int, height: int, spacing_px: float) -> None:
         self.spacing_px = spacing_px
@@ -44,7 +45,9 @@ class ControlGrid:
             (np.ones(2 * len(pairs)), (pairs.ravel(), pairs[:, ::-1].ravel())),
             shape=(self.size, self.size),
         ).tocsr()
-        self.neighbour_mean = scipy.sparse.diags(1.0 / adjacency.sum(axis=1).A1) @ adjacency
+        neighbours = adjacency.sum(axis=1).A1
+        self.neighbour_mean = scipy.sparse.diags(1.0 / neighbours) @ adjacency
+        self.stretching = np.diag(neighbours) - adjacency.toarray()
         triples = np.concatenate(
             [
                 np.stack([index[:, :-2].ravel(), index[:, 1:-1].ravel(), index[:, 2:].ravel()], 1),
@@ -84,14 +87,16 @@ class ControlGrid:
         weights: np.ndarray,
         value_scale: float,
         smoothness: float,
+        membrane: bool = False,
     ) -> np.ndarray:
         """The nodes (K,) of the smooth field through ``values`` at the points of ``basis``
         (weighted least squares: residuals over ``value_scale`` times ``weights``; neighbours'
         second differences over ``smoothness``, a thin plate, so that beyond the points the
-        field continues their slope: a membrane would flatten it at once, and the surface it
-        continues into a strip without depth with it; a faint pull of every node to zero)."""
+        field continues their slope; with ``membrane`` their differences instead, so that it
+        levels off there; a faint pull of every node to zero)."""
         weighted = scipy.sparse.diags(weights) @ basis
-        normal = (basis.T @ weighted).toarray() / value_scale**2 + self.bending / smoothness**2
+        regulariser = self.stretching if membrane else self.bending
+        normal = (basis.T @ weighted).toarray() / value_scale**2 + regulariser / smoothness**2
         normal[np.diag_indices_from(normal)] += 1e-6 / smoothness**2
         return _solve_symmetric(normal, weighted.T @ values / value_scale**2)
 

@@ -114,18 +114,27 @@ class FrameFitter:
         bend the surface continued into that strip)."""
         known, config = self.measured_reference & ~self.excluded_points, self.config
         self._surface_depth = np.full(len(self.uv), np.nan)
+        self.surface_spread = np.zeros(len(self.uv))
         if not known.any():
             return x_ref
         depth = x_ref[known, 2]
         offset = float(np.median(depth))
-        heights = self.grid.smooth_field(
-            self.basis[known],
-            depth - offset,
-            self.fused_frames[known],
-            config.depth_m,
-            config.smoothness_m,
+        plate, levelled = (
+            self.basis
+            @ self.grid.smooth_field(
+                self.basis[known],
+                depth - offset,
+                self.fused_frames[known],
+                config.depth_m,
+                config.smoothness_m,
+                membrane,
+            )
+            for membrane in (False, True)
         )
-        self._surface_depth = self.basis @ heights + offset
+        self._surface_depth = plate + offset
+        # how far that surface is from one that levels off beyond the measured points: large
+        # where it continues a slope far into a strip without depth
+        self.surface_spread = np.abs(plate - levelled)
         missing = ~self.measured_reference & ~self.excluded_points
         filled = x_ref.copy()
         filled[missing] = backproject(
