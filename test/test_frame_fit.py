@@ -341,6 +341,30 @@ def test_a_canonical_depth_no_frame_measured_gets_a_larger_sigma(scene):
     assert np.median(seen.sigma[missing]) < 0.5e-3  # 0.23 mm
 
 
+def test_a_strip_without_depth_is_less_sure_where_the_surface_continued_into_it_is_steep():
+    """The strip's depth continues the measured surface's slope (a thin plate); where that
+    slope is steep, a surface that levels off instead would put it millimetres elsewhere, and
+    sigma says that neither is known."""
+    uv = regular_query_grid(WIDTH, HEIGHT, STRIDE)
+    strip = uv[:, 0] < 24
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
+
+    def strip_sigma(slope_m_per_px: float) -> float:
+        depth = (0.075 + slope_m_per_px * (u - 80)).astype(np.float32)
+        x_ref = reference_points(uv, depth, INTRINSICS)
+        x_ref[strip] = np.nan
+        fitter = FrameFitter(
+            uv, x_ref, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11)
+        )
+        unseen = np.where(u < 24, np.nan, depth).astype(np.float32)
+        result = fitter.fit(np.zeros((HEIGHT, WIDTH, 2), np.float32), unseen)
+        return float(np.median(result.sigma[strip]))
+
+    level, steep = strip_sigma(0.0), strip_sigma(2e-4)  # flat; 32 mm across the image
+    assert 0.3e-3 < level < 0.7e-3  # 0.45 mm: the strip's own term
+    assert steep > 1.5 * level  # 1.32 mm (without the spread: 0.45, as level)
+
+
 def test_the_session_goes_on_through_a_frame_without_depth(scene):
     uv, depth, _, frames = scene
     session = DeformationSession(SessionConfig(model_enabled=False, points_stride_px=STRIDE), print)
