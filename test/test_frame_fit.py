@@ -341,6 +341,37 @@ def test_a_canonical_depth_no_frame_measured_gets_a_larger_sigma(scene):
     assert np.median(seen.sigma[missing]) < 0.5e-3  # 0.23 mm
 
 
+def test_sigma_follows_the_bend_of_the_motion_not_its_slope(scene):
+    """A smooth field reproduces a steep slope exactly; what it rounds is a sharp bend. A
+    motion toward the camera that grows 4 mm across the image gets the sigma of still tissue;
+    a 4 mm tent (tissue pulled by a grasp) gets a larger one at its apex."""
+    uv, depth, x_ref, _ = scene
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
+    pixels = np.stack([u.ravel(), v.ravel()], 1)
+    dense_ref = reference_points(pixels, depth, INTRINSICS)
+
+    def sigma(motion) -> np.ndarray:
+        moved = dense_ref + motion(dense_ref)
+        tracked = project(moved, INTRINSICS)
+        field = (tracked - pixels).reshape(HEIGHT, WIDTH, 2).astype(np.float32)
+        depth_t = griddata(tracked, moved[:, 2], (u, v), method='linear').astype(np.float32)
+        return _fitter(scene).fit(field, depth_t).sigma
+
+    def ramp(points):
+        return np.column_stack([0 * points[:, :2], -0.002 - 0.002 * points[:, 0] / 0.03])
+
+    def tent(points):
+        r2 = (points[:, 0] - 0.005) ** 2 + points[:, 1] ** 2
+        return np.column_stack([0 * points[:, :2], -0.004 * np.exp(-r2 / (2 * 0.003**2))])
+
+    inside = _inside(uv)
+    still = np.median(sigma(lambda points: 0 * points)[inside])
+    # 0.023 against 0.020 mm still (a term of the slope gave it 0.29)
+    assert np.median(sigma(ramp)[inside]) < 2 * still
+    apex = np.argmin(np.linalg.norm(x_ref[:, :2] - [0.005, 0.0], axis=1))
+    assert sigma(tent)[apex] > 3 * still  # 0.36 mm
+
+
 def test_a_strip_without_depth_is_less_sure_where_the_surface_continued_into_it_is_steep():
     """The strip's depth continues the measured surface's slope (a thin plate); where that
     slope is steep, a surface that levels off instead would put it millimetres elsewhere, and
