@@ -80,25 +80,28 @@ class ControlGrid:
         weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], 1)
         return nodes, weights
 
-    def smooth_field(
+    def smooth_fields(
         self,
         basis: scipy.sparse.csr_matrix,
         values: np.ndarray,
         weights: np.ndarray,
         value_scale: float,
         smoothness: float,
-        membrane: bool = False,
-    ) -> np.ndarray:
-        """The nodes (K,) of the smooth field through ``values`` at the points of ``basis``
-        (weighted least squares: residuals over ``value_scale`` times ``weights``; neighbours'
-        second differences over ``smoothness``, a thin plate, so that beyond the points the
-        field continues their slope; with ``membrane`` their differences instead, so that it
-        levels off there; a faint pull of every node to zero)."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The nodes (K,) of two smooth fields through ``values`` at the points of ``basis``
+        (weighted least squares: residuals over ``value_scale`` times ``weights``; a faint pull
+        of every node to zero): a thin plate (neighbours' second differences over
+        ``smoothness``), which beyond the points continues their slope, and a membrane (their
+        differences), which levels off there."""
         weighted = scipy.sparse.diags(weights) @ basis
-        regulariser = self.stretching if membrane else self.bending
-        normal = (basis.T @ weighted).toarray() / value_scale**2 + regulariser / smoothness**2
-        normal[np.diag_indices_from(normal)] += 1e-6 / smoothness**2
-        return _solve_symmetric(normal, weighted.T @ values / value_scale**2)
+        data = (basis.T @ weighted).toarray() / value_scale**2
+        rhs = weighted.T @ values / value_scale**2
+        fields = []
+        for regulariser in (self.bending, self.stretching):
+            normal = data + regulariser / smoothness**2
+            normal[np.diag_indices_from(normal)] += 1e-6 / smoothness**2
+            fields.append(_solve_symmetric(normal, rhs))
+        return fields[0], fields[1]
 
     def basis(self, uv: np.ndarray) -> scipy.sparse.csr_matrix:
         nodes, weights = self.interpolation(uv)

@@ -119,22 +119,17 @@ class FrameFitter:
             return x_ref
         depth = x_ref[known, 2]
         offset = float(np.median(depth))
-        plate, levelled = (
-            self.basis
-            @ self.grid.smooth_field(
-                self.basis[known],
-                depth - offset,
-                self.fused_frames[known],
-                config.depth_m,
-                config.smoothness_m,
-                membrane,
-            )
-            for membrane in (False, True)
+        plate, levelled = self.grid.smooth_fields(
+            self.basis[known],
+            depth - offset,
+            self.fused_frames[known],
+            config.depth_m,
+            config.smoothness_m,
         )
-        self._surface_depth = plate + offset
+        self._surface_depth = self.basis @ plate + offset
         # how far that surface is from one that levels off beyond the measured points: large
         # where it continues a slope far into a strip without depth
-        self.surface_spread = np.abs(plate - levelled)
+        self.surface_spread = np.abs(self.basis @ (plate - levelled))
         missing = ~self.measured_reference & ~self.excluded_points
         filled = x_ref.copy()
         filled[missing] = backproject(
