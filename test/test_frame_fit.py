@@ -189,6 +189,33 @@ def test_tissue_hidden_at_an_instrument_tip_is_not_trusted(scene):
     assert np.median(result.sigma[~_near(uv, (96, 64), 40)]) < 0.2e-3
 
 
+@pytest.mark.parametrize('distance_m', [0.05, 0.1])
+def test_how_far_behind_a_tip_hidden_tissue_is_untrusted_is_millimetres_of_tissue(distance_m):
+    """A jaw's pull spreads over millimetres of tissue whatever the camera's distance: hidden
+    tissue under the shaft 6 mm behind the tip is not trusted, 25 mm behind it is, seen from 5
+    or from 10 cm (a reach in grid spacings covered 17 mm of tissue from 10 cm)."""
+    uv = regular_query_grid(WIDTH, HEIGHT, STRIDE)
+    depth = np.full((HEIGHT, WIDTH), distance_m, np.float32)
+    x_ref = reference_points(uv, depth, INTRINSICS)
+    mm_per_px = distance_m / INTRINSICS.fx * 1e3
+    row, tip_u = 67, 80
+    half_width = int(round(8 / mm_per_px))  # an 8 mm shaft over the right border
+    excluded = np.zeros((HEIGHT, WIDTH), bool)
+    excluded[row - half_width : row + half_width + 1, tip_u:] = True
+    fitter = FrameFitter(uv, x_ref, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11))
+    still = np.zeros((HEIGHT, WIDTH, 2), np.float32)
+    for _ in range(3):
+        result = fitter.fit(still, depth, excluded)
+    on_row = np.flatnonzero(uv[:, 1] == row)
+
+    def behind_tip(mm: float) -> float:
+        point = on_row[np.argmin(np.abs(uv[on_row, 0] - (tip_u + mm / mm_per_px)))]
+        return float(result.sigma[point])
+
+    assert behind_tip(6) > 1.0e-3
+    assert behind_tip(25) < 0.3e-3
+
+
 def test_an_instrument_tip_is_its_end_away_from_the_border():
     excluded = np.zeros((HEIGHT, WIDTH), bool)
     excluded[52:77, 90:] = True  # over the right border

@@ -37,11 +37,12 @@ SIGMA_CURVATURE_SHARE = 0.5
 SIGMA_SLOPE_SHARE_UNTRACKED = 0.03
 # tissue that no observation reaches near an instrument's tip may be held by its jaws and
 # pulled (no frame shows how far): up to this, from half a node step inside the unobserved
-# region, falling off with the distance from the tip (a Gaussian of SIGMA_TIP_REACH_NODES
-# node spacings); chosen on `bench/bench_fit.py --family 15` (positions more than 1 mm off by
-# more than 3 sigma: 1166 -> 9 of 3157 outside its two stereo members)
+# region, falling off with the tissue's distance from the tip (a Gaussian of SIGMA_TIP_REACH_M:
+# a pull spreads over millimetres of tissue, whatever the image's resolution); chosen on
+# `bench/bench_fit.py --family 15` (positions more than 1 mm off by more than 3 sigma: 1166 ->
+# 9 of 3157 outside its two stereo members), the reach on families 33 and 34
 SIGMA_AT_TIP_M = 2.5e-3
-SIGMA_TIP_REACH_NODES = 1.5
+SIGMA_TIP_REACH_M = 0.010
 
 
 class FittedGrid(Protocol):
@@ -98,22 +99,22 @@ def fit_sigma(
         + SIGMA_SLOPE_SHARE_UNTRACKED * ~tracked * (basis @ node_slope) ** 2
     )
     if tips is not None and len(tips):
-        variance += _at_tip(fit, projected, observed, tips) ** 2
+        variance += _at_tip(fit, projected, z, observed, tips) ** 2
     return np.sqrt(variance)
 
 
 def _at_tip(
-    fit: FittedGrid, pixels: np.ndarray, observed: np.ndarray, tips: np.ndarray
+    fit: FittedGrid, pixels: np.ndarray, depth: np.ndarray, observed: np.ndarray, tips: np.ndarray
 ) -> np.ndarray:
-    """Per point (m): SIGMA_AT_TIP_M where its nodes are half a step or more inside the
-    region of nodes most of whose points are not observed, less nearer the observed tissue
-    and away from the tips; 0 where it is observed."""
+    """Per point at ``pixels`` and ``depth`` (m): SIGMA_AT_TIP_M where its nodes are half a
+    step or more inside the region of nodes most of whose points are not observed, less
+    nearer the observed tissue and away from the tips; 0 where it is observed."""
     basis_t = fit.basis_t
     seen = basis_t @ observed > 0.5 * (basis_t @ np.ones(len(observed)))
     steps = fit.basis @ _steps_from_observed(fit, seen)
-    from_tip = np.min(np.linalg.norm(pixels[:, None] - tips[None], axis=2), axis=1)
-    reach = SIGMA_TIP_REACH_NODES * fit.grid.spacing_px
-    falloff = np.exp(-0.5 * (from_tip / reach) ** 2)
+    from_tip_px = np.min(np.linalg.norm(pixels[:, None] - tips[None], axis=2), axis=1)
+    from_tip = from_tip_px * depth / fit.intrinsics.fx
+    falloff = np.exp(-0.5 * (from_tip / SIGMA_TIP_REACH_M) ** 2)
     return SIGMA_AT_TIP_M * np.minimum(2.0 * steps, 1.0) * falloff
 
 
