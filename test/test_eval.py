@@ -82,6 +82,15 @@ def test_tadf_eval_takes_the_nodes_parameters_checked_as_the_nodes_check_them(
         'tadf-eval', small_phantom, '--tracker-param', 'lk.window_px:=2', '--out', tmp_path / 'o'
     )
     assert result.returncode != 0 and 'lk.window_px must be within' in result.stderr
+    for given, refusal in (
+        ('depth.radius_px:=99', 'depth.radius_px must be within'),
+        ('depth_source:=files', 'depth_source must be one of topic, stereo'),
+        ('inputs.instrument_detection:=often', 'must be one of never'),
+    ):
+        result = run(
+            'tadf-eval', small_phantom, '--deformation-param', given, '--out', tmp_path / 'o'
+        )
+        assert result.returncode != 0 and refusal in result.stderr, result.stderr
     scores = {}
     for name, options in (
         ('default', []),
@@ -105,8 +114,8 @@ def test_tadf_eval_matches_stereo_depth_from_the_right_images(small_phantom, tmp
             small_phantom,
             '--method',
             'direct',
-            '--depth-source',
-            source,
+            '--deformation-param',
+            f'depth_source:={"stereo" if source == "stereo" else "topic"}',
             '--out',
             out,
             timeout=300,
@@ -135,8 +144,8 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
         sequence,
         '--method',
         'direct',
-        '--depth-source',
-        'stereo',
+        '--deformation-param',
+        'depth_source:=stereo',
         '--out',
         tmp_path / 'o',
     )
@@ -149,8 +158,8 @@ def test_tadf_eval_stereo_needs_right_images(small_phantom, tmp_path):
     result = run(
         'tadf-eval',
         small_phantom,
-        '--depth-source',
-        'stereo',
+        '--deformation-param',
+        'depth_source:=stereo',
         '--deformation-param',
         'stereo.min_depth_m:=0',
         '--out',

@@ -63,6 +63,7 @@ ALLOWED = {
         'bags',
     },
     'tadf_ros.cli': {
+        'tadf_ros.nodes',
         'tadf_ros.geometry',
         'tadf_ros.tracking',
         'tadf_ros.model',
@@ -187,6 +188,19 @@ def test_the_core_imports_neither_rclpy_nor_rosbags():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == '[]', result.stdout
+
+
+def test_the_nodes_parameter_tables_import_without_rclpy():
+    """tadf-eval takes the deformation node's parameters from the node's own table."""
+    code = (
+        'import sys, tadf_ros.nodes.deformation_parameters, tadf_ros.cli.eval\n'
+        'print("rclpy" in sys.modules)'
+    )
+    result = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == 'False'
 
 
 MAX_MODULE_LINES = 350

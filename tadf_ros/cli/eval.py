@@ -16,21 +16,28 @@ from tadf_ros.cli.progress import ProgressBar
 from tadf_ros.errors import CommandError, ConfigError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, evaluate
 from tadf_ros.evaluation.report import table_markdown
-from tadf_ros.evaluation.sequence_data import DEPTH_SOURCES, SequenceData
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX
-from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX, MAX_DEPTH_RADIUS_PX
+from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model.config import TADFConfig
+from tadf_ros.nodes.deformation_parameters import PARAMETERS as DEFORMATION_NODE_PARAMETERS
 from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
 from tadf_ros.tracking import GridSpec, LucasKanadeConfig
-from tadf_ros.tracking.instruments import DETECTION_MODES
 
-# the node parameters that shape what tadf-eval runs, by the fields they set
+# the node parameters that shape what tadf-eval runs, declared by the nodes
 TRACKER_PARAMETERS = {spec.name: spec for spec in config_parameters('lk', LucasKanadeConfig)}
 DEFORMATION_PARAMETERS = {
     spec.name: spec
-    for spec in [*config_parameters('fit', FitConfig), *config_parameters('stereo', StereoConfig)]
+    for spec in DEFORMATION_NODE_PARAMETERS
+    if spec.name.startswith(('fit.', 'stereo.'))
+    or spec.name
+    in (
+        'depth_source',
+        'depth.radius_px',
+        'depth.fill_holes_px',
+        'inputs.instrument_detection',
+        'model.fill_without_depth',
+    )
 }
 
 
@@ -129,42 +136,6 @@ def build_parser() -> argparse.ArgumentParser:
         help='LPIPS (AlexNet) weights file; LPIPS is skipped without one',
     )
     parser.add_argument(
-        '--instrument-detection',
-        choices=DETECTION_MODES,
-        default='when_no_mask',
-        help='exclude instruments and highlights found '
-        'by their low saturation (default when_no_mask: for sequences without '
-        'masks/, as the nodes do)',
-    )
-    parser.add_argument(
-        '--fill-depth-holes',
-        type=float,
-        default=DEFAULT_MAX_HOLE_PX,
-        metavar='PX',
-        help='fill depth holes whose every pixel lies within PX '
-        'of valid depth, as the deformation node does (default '
-        f'{DEFAULT_MAX_HOLE_PX:g}; 0: none); metrics compare with the measured '
-        'depth',
-    )
-    parser.add_argument(
-        '--depth-radius',
-        type=int,
-        default=DEFAULT_DEPTH_RADIUS_PX,
-        metavar='PX',
-        help='direct and the reference points take the robust mean of the '
-        "depths within PX of their pixel, as the deformation node's "
-        f'depth.radius_px (default {DEFAULT_DEPTH_RADIUS_PX}; 0: the '
-        "pixel's own depth)",
-    )
-    parser.add_argument(
-        '--depth-source',
-        choices=DEPTH_SOURCES,
-        default='files',
-        help='files: the depth/ images; stereo: depth matched from the right/ '
-        'images with the baseline of calibration.yaml, as the deformation '
-        "node's depth_source: stereo (default files)",
-    )
-    parser.add_argument(
         '--tracker-param',
         action='append',
         default=[],
@@ -177,16 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
         action='append',
         default=[],
         metavar='NAME:=VALUE',
-        help='a deformation node parameter the live methods and the stereo depth take, as the '
-        "node's (repeatable): " + ', '.join(DEFORMATION_PARAMETERS),
-    )
-    parser.add_argument(
-        '--fill-without-depth',
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help='tadf / endosurf: place the reference points '
-        "without depth on the trained model's surface and estimate them too, "
-        "as the deformation node's model.fill_without_depth (default on)",
+        help='a deformation node parameter the depth, the instrument detection and the live '
+        "methods take, as the node's (repeatable; depth_source:=topic reads depth/): "
+        + ', '.join(DEFORMATION_PARAMETERS),
     )
     parser.add_argument('--out', type=Path, required=True, help='output folder')
     return parser
@@ -208,19 +172,10 @@ def _main(argv: list[str] | None = None) -> int:
             raise CommandError(f'{args.query_uv} must hold (N, 2) pixels, holds {query_uv.shape}')
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
-    if not 0 <= args.fill_depth_holes <= LARGEST_MAX_HOLE_PX:
-        raise CommandError(
-            f'--fill-depth-holes must be in [0, {LARGEST_MAX_HOLE_PX:g}], got '
-            f'{args.fill_depth_holes}'
-        )
-    if not 0 <= args.depth_radius <= MAX_DEPTH_RADIUS_PX:
-        raise CommandError(
-            f'--depth-radius must be in [0, {MAX_DEPTH_RADIUS_PX}], got {args.depth_radius}'
-        )
     tracker_values = node_values(args.tracker_param, TRACKER_PARAMETERS, '--tracker-param')
-    deformation_values = node_values(
-        args.deformation_param, DEFORMATION_PARAMETERS, '--deformation-param'
-    )
+    deformation_values = {
+        name: spec.default for name, spec in DEFORMATION_PARAMETERS.items()
+    } | node_values(args.deformation_param, DEFORMATION_PARAMETERS, '--deformation-param')
     try:
         tracker_config = config_from(tracker_values, 'lk', LucasKanadeConfig)
         fit = config_from(deformation_values, 'fit', FitConfig)
@@ -230,9 +185,9 @@ def _main(argv: list[str] | None = None) -> int:
     data = SequenceData.load(
         args.data_dir,
         GridSpec(),
-        args.instrument_detection,
-        depth_fill_holes_px=args.fill_depth_holes,
-        depth_source=args.depth_source,
+        deformation_values['inputs.instrument_detection'],
+        depth_fill_holes_px=deformation_values['depth.fill_holes_px'],
+        depth_source='stereo' if deformation_values['depth_source'] == 'stereo' else 'files',
         stereo=stereo,
         tracker_config=tracker_config,
     )
@@ -250,9 +205,9 @@ def _main(argv: list[str] | None = None) -> int:
                 eval_scale=args.eval_scale,
                 report_at_s=tuple(args.report_at),
                 lpips_weights=args.lpips_weights,
-                depth_radius_px=args.depth_radius,
+                depth_radius_px=deformation_values['depth.radius_px'],
                 fit=fit,
-                fill_without_depth=args.fill_without_depth,
+                fill_without_depth=deformation_values['model.fill_without_depth'],
             )
             run_dir = args.out / f'{method}_noise{noise:g}'
             result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))

@@ -22,7 +22,7 @@ from tadf_ros.ros.inputs import (
 )
 from tadf_ros.ros.parameters import ParameterSpec
 from tadf_ros.ros.qos import QOS_PARAMETERS
-from tadf_ros.ros.stream_node import AUTOSTART
+from tadf_ros.ros.stream_parameters import AUTOSTART, DIAGNOSTICS_PERIOD
 from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
 
 PARAMETERS = [
@@ -177,7 +177,7 @@ PARAMETERS = [
     ),
     MAX_WAIT,
     BLAS_THREADS,
-    ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
+    DIAGNOSTICS_PERIOD,
     *MASK_PARAMETERS,
     *IMAGE_TRANSPORT_PARAMETERS,
     *DEPTH_TRANSPORT_PARAMETERS,

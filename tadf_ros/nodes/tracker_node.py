@@ -19,7 +19,8 @@ from tadf_ros.ros.inputs import (
 from tadf_ros.ros.node_main import spin_node
 from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
-from tadf_ros.ros.stream_node import AUTOSTART, StreamNode
+from tadf_ros.ros.stream_node import StreamNode
+from tadf_ros.ros.stream_parameters import AUTOSTART, DIAGNOSTICS_PERIOD
 from tadf_ros.ros.tracker_outputs import displacement_cdr, heatmap_cdrs, keypoints_cdr
 from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
@@ -95,7 +96,7 @@ PARAMETERS = [
     ),
     MAX_WAIT,
     BLAS_THREADS,
-    ParameterSpec('diagnostics_period_s', 1.0, 'period of /diagnostics (s)', 0.1, 60.0),
+    DIAGNOSTICS_PERIOD,
     *QOS_PARAMETERS,
     *SYNC_PARAMETERS,
     AUTOSTART,

@@ -29,12 +29,6 @@ from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads, limit_opencv_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
 
-AUTOSTART = ParameterSpec(
-    'lifecycle.autostart',
-    True,
-    'configure and activate the node at '
-    'start (false: it waits unconfigured for a lifecycle manager)',
-)
 ENTITY_KINDS = ('subscriptions', 'publishers', 'services', 'clients', 'timers')
 
 
