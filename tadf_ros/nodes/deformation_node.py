@@ -43,13 +43,13 @@ class DeformationNode(StreamNode):
 
     def _declare_parameters(self) -> dict[str, Any]:
         """model.config_file first: the file's values are the model.* parameters' defaults."""
-        first = declare(self, [MODEL_CONFIG_FILE])
+        first = declare(self, [MODEL_CONFIG_FILE], self.given_parameters)
         rest = [
             spec
             for spec in with_model_file(PARAMETERS, first[MODEL_CONFIG_FILE.name])
             if spec.name != MODEL_CONFIG_FILE.name
         ]
-        return {**first, **declare(self, rest)}
+        return {**first, **declare(self, rest, self.given_parameters)}
 
     def _configure(self) -> None:
         values = self.values

@@ -72,9 +72,28 @@ def config_from(values: dict[str, Any], prefix: str, config_type: type) -> Any:
     )
 
 
-def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
-    """Declare every parameter of ``specs`` on ``node`` (values from --params-file or overrides
-    win) and return name -> value; ConfigError naming the parameter for an invalid value."""
+# what rclpy declares on every node itself (a value given for one applies there)
+RCLPY_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+def take_given(node: Any) -> dict[str, Any]:
+    """The parameters --ros-args, a params file or the constructor gave ``node`` (a node
+    built with automatically_declare_parameters_from_overrides): name -> value, each
+    undeclared again so that ``declare`` and the QoS overrides declare it with its descriptor
+    (the value it was given still wins)."""
+    given = {}
+    for name in node.list_parameters([], 0).names:
+        if name in RCLPY_PARAMETERS:
+            continue
+        given[name] = node.get_parameter(name).value
+        node.undeclare_parameter(name)
+    return given
+
+
+def declare(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> dict[str, Any]:
+    """Declare every parameter of ``specs`` on ``node`` (values from --params-file or overrides,
+    ``given``, win) and return name -> value; ConfigError naming the parameter for an invalid
+    value."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
@@ -99,14 +118,11 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
         except InvalidParameterValueException as error:
             raise ConfigError(f'parameter {spec.name}: {error}') from None
         except InvalidParameterTypeException:
-            given = node._parameter_overrides.get(spec.name)  # what --ros-args or a file gave
+            wrong = given.get(spec.name)
             raise ConfigError(
                 f'parameter {spec.name} must be of type '
                 f'{type(spec.default).__name__} (e.g. {spec.default!r}), got '
-                f'{given.value!r} ({type(given.value).__name__})'
-                if given is not None
-                else f'parameter {spec.name} has the '
-                f'wrong type; it takes a {type(spec.default).__name__}'
+                f'{wrong!r} ({type(wrong).__name__})'
             ) from None
         if spec.choices and value not in spec.choices:
             raise ConfigError(
@@ -116,14 +132,13 @@ def declare(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
     return values
 
 
-def warn_unknown(node: Any, specs: list[ParameterSpec]) -> None:
-    """Log the parameters given to ``node`` (--ros-args, a params file) that none of ``specs``
+def warn_unknown(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> None:
+    """Log the parameters ``given`` to ``node`` (``take_given``) that none of ``specs``
     declares."""
     unknown = sorted(
-        set(node._parameter_overrides)
+        set(given)
         - {spec.name for spec in specs}
-        - {'use_sim_time'}
-        - {name for name in node._parameter_overrides if name.startswith('qos_overrides.')}
+        - {name for name in given if name.startswith('qos_overrides.')}
     )
     if unknown:
         node.get_logger().warning(

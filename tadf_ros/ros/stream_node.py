@@ -24,7 +24,7 @@ from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import InputSet, SynchronisedInputs
-from tadf_ros.ros.parameters import ParameterSpec, declare, warn_unknown
+from tadf_ros.ros.parameters import ParameterSpec, declare, take_given, warn_unknown
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads, limit_opencv_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
@@ -39,11 +39,12 @@ class StreamNode(LifecycleNode):
     JOB = ''  # the diagnostics status is named '<node name>: <JOB>'
 
     def __init__(self, name: str, **kwargs: Any) -> None:
-        super().__init__(name, **kwargs)
+        super().__init__(name, automatically_declare_parameters_from_overrides=True, **kwargs)
         from diagnostic_msgs.msg import DiagnosticArray
 
+        self.given_parameters = take_given(self)
         self.values = self._declare_parameters()
-        warn_unknown(self, self.PARAMETERS)
+        warn_unknown(self, self.PARAMETERS, self.given_parameters)
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self._reset_requested = False
@@ -77,7 +78,7 @@ class StreamNode(LifecycleNode):
 
     def _declare_parameters(self) -> dict[str, Any]:
         """Declare PARAMETERS; name -> value."""
-        return declare(self, self.PARAMETERS)
+        return declare(self, self.PARAMETERS, self.given_parameters)
 
     # lifecycle ---------------------------------------------------------------------------
     @property
