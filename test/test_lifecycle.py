@@ -299,3 +299,32 @@ def test_a_model_file_gives_the_model_parameters_their_values_and_a_given_one_wi
     finally:
         node.finish()
         node.destroy_node()
+
+
+def test_a_node_names_the_parameters_it_was_given_and_does_not_declare(ros_context, capfd):
+    """A misspelt key is logged, not silently dropped; a given value keeps its parameter's
+    descriptor (read-only, its range); a value of the wrong type is refused by name."""
+    from rclpy.parameter import Parameter
+
+    from tadf_ros.errors import ConfigError
+    from tadf_ros.nodes.tracker_node import TrackerNode
+
+    node = TrackerNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter('grid.rows', value=6),
+            Parameter('grid.rowz', value=3),
+            Parameter('qos_overrides./left/image_rect.subscription.depth', value=3),
+        ],
+    )
+    try:
+        assert node.values['grid.rows'] == 6 and node.get_parameter('grid.rows').value == 6
+        descriptor = node.describe_parameter('grid.rows')
+        assert descriptor.read_only and descriptor.integer_range[0].to_value == 256
+        assert not node.has_parameter('grid.rowz')
+    finally:
+        node.destroy_node()
+    log = capfd.readouterr().err
+    assert 'unknown parameter(s) ignored: grid.rowz' in log and 'qos_overrides' not in log, log
+    with pytest.raises(ConfigError, match=r"grid.rows must be of type int .*got 'six' \(str\)"):
+        TrackerNode(context=ros_context, parameter_overrides=[Parameter('grid.rows', value='six')])
