@@ -41,7 +41,12 @@ def main() -> None:
     text = readme.read_text()
     start = text.index('## Parameters\n')
     end = text.index('\n## ', start + 1)
-    section = '## Parameters\n'
+    section = (
+        '## Parameters\n\n'
+        'A node refuses to start on a value of the wrong type or out of range, naming the '
+        'parameter; a parameter it was given and does not declare (a misspelt key in a params '
+        'file) is logged as a warning at start and ignored.\n'
+    )
     for command, node, name, specs in NODES:
         section += f'\n### {command} (`params/{name}`)\n\n{markdown_table(specs)}\n'
         (ROOT / 'params' / name).write_text(params_file(command, node, specs))
