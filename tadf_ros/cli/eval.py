@@ -17,10 +17,9 @@ from tadf_ros.errors import CommandError, ConfigError
 from tadf_ros.evaluation.offline import METHODS, EvalOptions, evaluate
 from tadf_ros.evaluation.report import table_markdown
 from tadf_ros.evaluation.sequence_data import SequenceData
-from tadf_ros.geometry.fit_config import FitConfig
-from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.nodes.deformation_parameters import PARAMETERS as DEFORMATION_NODE_PARAMETERS
+from tadf_ros.nodes.deformation_parameters import parameter_values, session_config
 from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
 from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 
@@ -173,22 +172,21 @@ def _main(argv: list[str] | None = None) -> int:
     if args.lpips_weights is not None and not args.lpips_weights.exists():
         raise CommandError(f'LPIPS weights {args.lpips_weights} do not exist')
     tracker_values = node_values(args.tracker_param, TRACKER_PARAMETERS, '--tracker-param')
-    deformation_values = {
-        name: spec.default for name, spec in DEFORMATION_PARAMETERS.items()
-    } | node_values(args.deformation_param, DEFORMATION_PARAMETERS, '--deformation-param')
+    deformation_values = parameter_values(
+        node_values(args.deformation_param, DEFORMATION_PARAMETERS, '--deformation-param')
+    )
     try:
         tracker_config = config_from(tracker_values, 'lk', LucasKanadeConfig)
-        fit = config_from(deformation_values, 'fit', FitConfig)
-        stereo = config_from(deformation_values, 'stereo', StereoConfig)
+        session = session_config(deformation_values)
     except ConfigError as error:
         raise CommandError(str(error)) from None
     data = SequenceData.load(
         args.data_dir,
         GridSpec(),
         deformation_values['inputs.instrument_detection'],
-        depth_fill_holes_px=deformation_values['depth.fill_holes_px'],
-        depth_source='stereo' if deformation_values['depth_source'] == 'stereo' else 'files',
-        stereo=stereo,
+        depth_fill_holes_px=session.depth.fill_holes_px,
+        depth_source='stereo' if session.depth.source == 'stereo' else 'files',
+        stereo=session.depth.stereo,
         tracker_config=tracker_config,
     )
     results = []
@@ -205,9 +203,9 @@ def _main(argv: list[str] | None = None) -> int:
                 eval_scale=args.eval_scale,
                 report_at_s=tuple(args.report_at),
                 lpips_weights=args.lpips_weights,
-                depth_radius_px=deformation_values['depth.radius_px'],
-                fit=fit,
-                fill_without_depth=deformation_values['model.fill_without_depth'],
+                depth_radius_px=session.depth_radius_px,
+                fit=session.fit,
+                fill_without_depth=session.fill_without_depth,
             )
             run_dir = args.out / f'{method}_noise{noise:g}'
             result = evaluate(data, options, run_dir, ProgressBar(f'train {method}'))
