@@ -14,6 +14,8 @@
     lk.pyramid_levels: 2
     lk.iterations: 10
     lk.fb_threshold_px: 1.0
+    lk.settled_px: 1.0
+    lk.settled_check_frames: 3
     lk.mask_dilation_px: 5
     lk.masked_reacquisition: true
     inputs.use_mask: true

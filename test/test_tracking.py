@@ -113,6 +113,56 @@ def test_lucas_kanade_follows_a_shift_and_hides_points_under_the_mask():
     assert back.visible.all(), 'points must be re-acquired once the mask is gone'
 
 
+def test_a_key_point_that_moved_less_than_settled_px_skips_its_backward_check(monkeypatch):
+    import cv2
+
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 160)).astype(np.float32), (0, 0), 2)
+    shifts = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 3.0, 3.2, 3.4]  # a jump of 2 px into frame 6
+    frames = [
+        cv2.warpAffine(
+            texture,
+            np.float32([[1, 0, du], [0, 1, 0]]),
+            (160, 120),
+            borderMode=cv2.BORDER_REFLECT101,
+        ).astype(np.uint8)
+        for du in shifts
+    ]
+    flow = cv2.calcOpticalFlowPyrLK
+    checked: list[int] = []
+
+    def counting(*args, **kwargs):  # the backward checks are the calls through the pyramid
+        if kwargs['maxLevel'] > 0:
+            checked[-1] += len(args[2])
+        return flow(*args, **kwargs)
+
+    monkeypatch.setattr(cv2, 'calcOpticalFlowPyrLK', counting)
+    results = {}
+    for settled_px in (0.0, 1.0):
+        config = LucasKanadeConfig(settled_px=settled_px, settled_check_frames=3)
+        tracker = GridTracker(
+            GridSpec(6, 8, margin_px=20), LucasKanadeTracker(config, grid_shape=(6, 8))
+        )
+        tracker.process(frames[0])
+        checked.clear()
+        tracks = []
+        for frame in frames[1:]:
+            checked.append(0)
+            result = tracker.process(frame)
+            assert result.visible.all()
+            tracks.append(result.points - result.reference_points)
+        results[settled_px] = np.array(tracks), list(checked)
+    every, every_checked = results[0.0]
+    settled, settled_checked = results[1.0]
+    assert every_checked == [48] * 8
+    # checked in the first frame, then every third frame, and in the frame of the jump
+    assert settled_checked == [48, 0, 0, 48, 0, 48, 0, 0]
+    np.testing.assert_array_equal(settled, every)
+    np.testing.assert_allclose(
+        settled[..., 0], np.array(shifts[1:])[:, None] + 0 * settled[..., 0], atol=0.05
+    )
+
+
 def test_key_points_beside_a_painted_instrument_are_tracked_through_the_masked_match():
     """The instrument covers part of their window (painted, as an instrument looks, not the
     texture under it): OpenCV's window holds it and fails, the masked window does not."""

@@ -8,6 +8,10 @@ of the mask, it is matched anchored again by a window that weighs the mask zero
 instrument's edge); where it fails elsewhere (the appearance changed too much), a visible point
 is tracked sequentially from the previous frame instead; both with lower confidence.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
+A key point whose anchored match passed its check in the previous frame and moved less than
+``settled_px`` since skips the check (it keeps that check's error) for up to
+``settled_check_frames - 1`` frames: at 30 Hz most of the tissue moves less than a pixel a
+frame, and the check is the costliest of the passes.
 The anchored match starts from its prediction (the point's previous position) and searches
 at full resolution, through the pyramid only where that fails and the prediction is not under
 the mask (such a point stays hidden whatever the match finds); the sequential match, which
@@ -47,6 +51,19 @@ class LucasKanadeConfig:
     fb_threshold_px: float = described(
         1.0, 'forward-backward error above which a track fails (px)', 0.05, 20.0
     )
+    settled_px: float = described(
+        1.0,
+        'a key point whose anchored match passed its backward check in the previous frame and '
+        'moved less than this since skips the check (px; 0: every point checked every frame)',
+        0.0,
+        20.0,
+    )
+    settled_check_frames: int = described(
+        3,
+        'a key point that skips the backward check is checked again every this many frames',
+        1,
+        100,
+    )
     sequential_confidence: float = 0.6
     mask_dilation_px: int = described(
         5, 'dilation of the tool mask before hiding key points (px)', 0, 50
@@ -63,6 +80,8 @@ class LucasKanadeConfig:
             raise ConfigError(f'window_px must be odd and >= 5, got {self.window_px}')
         if not 0 <= self.pyramid_levels <= 8:
             raise ConfigError(f'pyramid_levels must be in 0..8, got {self.pyramid_levels}')
+        if self.settled_px < 0 or self.settled_check_frames < 1:
+            raise ConfigError('settled_px must be >= 0 and settled_check_frames >= 1')
         if self.fb_threshold_px <= 0:
             raise ConfigError(f'fb_threshold_px must be positive, got {self.fb_threshold_px}')
         if not 0 < self.sequential_confidence <= 1:
@@ -81,6 +100,10 @@ class _TrackingState:
     previous_gray: np.ndarray
     points: np.ndarray  # (N, 2) px in the previous frame
     visible: np.ndarray  # (N,) in the previous frame
+    # (N,) the FB error of each point's last backward check where its anchored match has
+    # passed since and it is visible (inf elsewhere), and the frames since that check
+    checked_error: np.ndarray
+    unchecked_frames: np.ndarray
     reference_masked: MaskedImage | None = None  # built when first needed
 
 
@@ -143,6 +166,38 @@ class LucasKanadeTracker:
         ok = forward_ok & backward_ok & (error < self.config.fb_threshold_px)
         return moved, ok, error
 
+    def _anchored(
+        self, gray: np.ndarray, start_points: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The anchored match at full resolution from ``start_points``, checked back through
+        the pyramid where not settled; returns positions, pass flags, FB errors and the
+        settled flags."""
+        state = self._state
+        assert state is not None
+        reference_points = state.reference_points
+        moved, forward_ok = self._flow(
+            state.reference_gray, gray, reference_points, start_points, 0
+        )
+        settled = (
+            forward_ok
+            & np.isfinite(state.checked_error)
+            & (state.unchecked_frames < self.config.settled_check_frames - 1)
+            & (np.linalg.norm(moved - state.points, axis=1) < self.config.settled_px)
+        )
+        error = np.where(settled, state.checked_error, np.inf).astype(np.float32)
+        checked = np.flatnonzero(forward_ok & ~settled)
+        if checked.size:
+            back, backward_ok = self._flow(
+                gray,
+                state.reference_gray,
+                moved[checked],
+                reference_points[checked],
+                self.config.pyramid_levels,
+            )
+            distance = np.linalg.norm(back - reference_points[checked], axis=1)
+            error[checked] = np.where(backward_ok, distance, np.inf)
+        return moved, error < self.config.fb_threshold_px, error, settled
+
     def _dilated(self, excluded: np.ndarray) -> np.ndarray:
         """The mask grown by ``mask_dilation_px``: key points within it are hidden."""
         if self.config.mask_dilation_px > 0 and excluded.any():
@@ -167,8 +222,16 @@ class LucasKanadeTracker:
         reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
         dilated = self._dilated(excluded).copy()  # kept: the caller may reuse its mask
         visible = ~self._excluded(dilated, reference_points)
+        count = len(reference_points)
         self._state = _TrackingState(
-            gray, dilated, reference_points, gray, reference_points.copy(), visible
+            gray,
+            dilated,
+            reference_points,
+            gray,
+            reference_points.copy(),
+            visible,
+            np.full(count, np.inf, np.float32),
+            np.zeros(count, np.intp),
         )
         self._frame = 0
         confidence = visible.astype(np.float32)
@@ -229,9 +292,7 @@ class LucasKanadeTracker:
         reference_gray, reference_points = state.reference_gray, state.reference_points
         dilated = self._dilated(excluded)
         under_mask = self._excluded(dilated, start_points)
-        points, anchored_ok, error = self._checked_flow(
-            reference_gray, gray, reference_points, start_points, 0
-        )
+        points, anchored_ok, error, settled = self._anchored(gray, start_points)
         # predictions too far off: through the pyramid, but not for a point predicted under the
         # mask (hidden whatever the match finds, unless it moves out: then the next frame's
         # full-resolution match finds it)
@@ -276,6 +337,8 @@ class LucasKanadeTracker:
         visible = tracked & ~self._excluded(dilated, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
         points = self._predict_hidden(points, visible, state.reference_points)
+        state.checked_error = np.where(anchored_ok & visible, error, np.inf)
+        state.unchecked_frames = np.where(settled, state.unchecked_frames + 1, 0)
         state.points, state.visible, state.previous_gray = points, visible, gray
         self._frame += 1
         return [(self._frame, TrackState(points.copy(), visible.copy(), confidence))]
