@@ -17,6 +17,7 @@
     lk.settled_px: 1.0
     lk.settled_check_frames: 3
     lk.mask_dilation_px: 5
+    lk.highlight_level: 0.8
     lk.masked_reacquisition: true
     inputs.use_mask: true
     inputs.instrument_detection: when_no_mask

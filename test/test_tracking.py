@@ -163,6 +163,38 @@ def test_a_key_point_that_moved_less_than_settled_px_skips_its_backward_check(mo
     )
 
 
+def test_key_points_under_a_specular_highlight_are_hidden_not_tracked():
+    import cv2
+
+    rng = np.random.default_rng(2)
+    noise = cv2.GaussianBlur(rng.uniform(0, 1, (120, 160)), (0, 0), 2)
+    noise = (noise - noise.min()) / (noise.max() - noise.min())
+    tissue = np.stack([0.55 + 0.35 * noise, 0.15 + 0.25 * noise, 0.15 + 0.25 * noise], -1)
+    v, u = np.mgrid[0:120, 0:160]
+
+    def lit(t: int) -> np.ndarray:  # the tissue still, a highlight sliding over it
+        spot = np.exp(-((((u - 60 - 2 * t) ** 2 + (v - 60 + t) ** 2) / 10.0**2) ** 4))
+        return (np.clip(tissue + 0.9 * spot[..., None], 0, 1) * 255 + 0.5).astype(np.uint8)
+
+    for level in (0.8, 1.0):
+        config = LucasKanadeConfig(highlight_level=level)
+        tracker = GridTracker(
+            GridSpec(6, 8, margin_px=20), LucasKanadeTracker(config, grid_shape=(6, 8))
+        )
+        tracker.process(lit(0))
+        for t in (1, 2, 3):
+            result = tracker.process(lit(t))
+            distance = np.hypot(*(result.reference_points - [60 + 2 * t, 60 - t]).T)
+            under, clear = distance < 12, distance > 25
+            assert under.sum() >= 2
+            if level < 1:
+                assert not result.visible[under].any() and result.visible[clear].all()
+                error = np.linalg.norm(result.points - result.reference_points, axis=1)
+                assert error[result.visible].max() < 0.5
+            else:
+                assert result.visible[under].all(), 'no highlight below level 1'
+
+
 def test_key_points_beside_a_painted_instrument_are_tracked_through_the_masked_match():
     """The instrument covers part of their window (painted, as an instrument looks, not the
     texture under it): OpenCV's window holds it and fails, the masked window does not."""

@@ -4,7 +4,8 @@ from tadf_ros.tracking.backend import TrackerBackend, TrackState
 from tadf_ros.tracking.grid import GridSpec, grid_points
 from tadf_ros.tracking.grid_tracker import GridTracker, TrackingResult
 from tadf_ros.tracking.interpolation import densify, fill_invisible
-from tadf_ros.tracking.lucas_kanade import LucasKanadeConfig, LucasKanadeTracker
+from tadf_ros.tracking.lucas_kanade import LucasKanadeTracker
+from tadf_ros.tracking.lucas_kanade_config import LucasKanadeConfig
 
 __all__ = [
     'GridSpec',

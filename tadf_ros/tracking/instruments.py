@@ -3,6 +3,7 @@ mask: both are grey (low saturation) where tissue, lit by the endoscope, is red.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -39,6 +40,18 @@ class InstrumentDetector:
         if self.dilation_px:
             found = cv2.dilate(found, _disc(self.dilation_px))
         return found.astype(bool)
+
+
+def specular_highlights(rgb: np.ndarray, level: float, opening_px: int = 2) -> np.ndarray:
+    """(H, W) bool, True where every colour channel of an (H, W, 3) uint8 RGB image (or the
+    value of a grey one) is above ``level`` (0..1), without specks smaller than an
+    ``opening_px`` disc: glints that small do not lead a tracking window."""
+    channels = cv2.split(rgb) if rgb.ndim == 3 else [rgb]
+    darkest = functools.reduce(cv2.min, channels)
+    found = (darkest > round(level * 255)).astype(np.uint8)
+    if opening_px and found.any():
+        found = cv2.morphologyEx(found, cv2.MORPH_OPEN, _disc(opening_px))
+    return found.astype(bool)
 
 
 def _disc(radius: int) -> np.ndarray:

@@ -17,9 +17,11 @@ at full resolution, through the pyramid only where that fails and the prediction
 the mask (such a point stays hidden whatever the match finds); the sequential match, which
 has no prediction, and the backward checks search the pyramid (a check at full resolution
 from the start point passes wrong matches in poor texture: docs/RESULTS.md, "Keeps up").
-Points that fail, leave the image or fall under the mask become invisible; they keep a
-position predicted from their visible neighbours and are re-acquired from the reference
-as soon as an anchored match passes again.
+Specular highlights (pixels whose every colour channel is above ``highlight_level``, specks
+aside) count as the mask does: they move over the tissue as it bends, and a match of one
+follows the light, not the tissue. Points that fail, leave the image or fall under the mask
+become invisible; they keep a position predicted from their visible neighbours and are
+re-acquired from the reference as soon as an anchored match passes again.
 """
 
 from __future__ import annotations
@@ -29,63 +31,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tadf_ros.described import described
-from tadf_ros.errors import ConfigError
 from tadf_ros.geometry.pinhole import nearest_pixel
 from tadf_ros.tracking.backend import Ready, TrackState
+from tadf_ros.tracking.instruments import specular_highlights
 from tadf_ros.tracking.interpolation import fill_invisible
+from tadf_ros.tracking.lucas_kanade_config import LucasKanadeConfig
 from tadf_ros.tracking.masked_match import MaskedImage, MaskedMatchConfig, masked_match
-
-
-@dataclass(frozen=True)
-class LucasKanadeConfig:
-    window_px: int = described(21, 'Lucas-Kanade window size (odd, px)', 5, 101)
-    pyramid_levels: int = described(
-        2,
-        'Lucas-Kanade pyramid levels above the image, searched by the sequential match, the '
-        'backward checks and an anchored match whose prediction fails at full resolution',
-        0,
-        8,
-    )
-    iterations: int = described(10, 'Lucas-Kanade iterations per level', 1, 100)
-    fb_threshold_px: float = described(
-        1.0, 'forward-backward error above which a track fails (px)', 0.05, 20.0
-    )
-    settled_px: float = described(
-        1.0,
-        'a key point whose anchored match passed its backward check in the previous frame and '
-        'moved less than this since skips the check (px; 0: every point checked every frame)',
-        0.0,
-        20.0,
-    )
-    settled_check_frames: int = described(
-        3,
-        'a key point that skips the backward check is checked again every this many frames',
-        1,
-        100,
-    )
-    sequential_confidence: float = 0.6
-    mask_dilation_px: int = described(
-        5, 'dilation of the tool mask before hiding key points (px)', 0, 50
-    )
-    border_px: float = 2.0
-    masked_reacquisition: bool = described(
-        True,
-        'match key points whose window holds part of the mask by a window that weighs the mask '
-        "zero (OpenCV's window takes none), instead of hiding them or following the instrument",
-    )
-
-    def __post_init__(self) -> None:
-        if self.window_px < 5 or self.window_px % 2 == 0:
-            raise ConfigError(f'window_px must be odd and >= 5, got {self.window_px}')
-        if not 0 <= self.pyramid_levels <= 8:
-            raise ConfigError(f'pyramid_levels must be in 0..8, got {self.pyramid_levels}')
-        if self.settled_px < 0 or self.settled_check_frames < 1:
-            raise ConfigError('settled_px must be >= 0 and settled_check_frames >= 1')
-        if self.fb_threshold_px <= 0:
-            raise ConfigError(f'fb_threshold_px must be positive, got {self.fb_threshold_px}')
-        if not 0 < self.sequential_confidence <= 1:
-            raise ConfigError('sequential_confidence must be in (0, 1]')
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
@@ -198,8 +149,13 @@ class LucasKanadeTracker:
             error[checked] = np.where(backward_ok, distance, np.inf)
         return moved, error < self.config.fb_threshold_px, error, settled
 
-    def _dilated(self, excluded: np.ndarray) -> np.ndarray:
-        """The mask grown by ``mask_dilation_px``: key points within it are hidden."""
+    def _dilated(self, rgb: np.ndarray, excluded: np.ndarray) -> np.ndarray:
+        """The mask and the image's highlights grown by ``mask_dilation_px``: key points within
+        are hidden."""
+        if self.config.highlight_level < 1.0:
+            highlights = specular_highlights(rgb, self.config.highlight_level)
+            if highlights.any():
+                excluded = excluded | highlights
         if self.config.mask_dilation_px > 0 and excluded.any():
             size = 2 * self.config.mask_dilation_px + 1
             return cv2.dilate(excluded.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
@@ -220,7 +176,7 @@ class LucasKanadeTracker:
     def start(self, rgb: np.ndarray, points: np.ndarray, excluded: np.ndarray) -> Ready:
         gray = _gray(rgb)
         reference_points = np.asarray(points, dtype=np.float32).reshape(-1, 2)
-        dilated = self._dilated(excluded).copy()  # kept: the caller may reuse its mask
+        dilated = self._dilated(rgb, excluded).copy()  # kept: the caller may reuse its mask
         visible = ~self._excluded(dilated, reference_points)
         count = len(reference_points)
         self._state = _TrackingState(
@@ -290,7 +246,7 @@ class LucasKanadeTracker:
         gray = _gray(rgb)
         start_points = self._predict_hidden(state.points, state.visible, state.reference_points)
         reference_gray, reference_points = state.reference_gray, state.reference_points
-        dilated = self._dilated(excluded)
+        dilated = self._dilated(rgb, excluded)
         under_mask = self._excluded(dilated, start_points)
         points, anchored_ok, error, settled = self._anchored(gray, start_points)
         # predictions too far off: through the pyramid, but not for a point predicted under the
