@@ -16,6 +16,7 @@
     lk.fb_threshold_px: 1.0
     lk.settled_px: 1.0
     lk.settled_check_frames: 3
+    lk.sequential_max_frames: 5
     lk.mask_dilation_px: 5
     lk.highlight_level: 0.8
     lk.masked_reacquisition: true

@@ -195,6 +195,45 @@ def test_key_points_under_a_specular_highlight_are_hidden_not_tracked():
                 assert result.visible[under].all(), 'no highlight below level 1'
 
 
+def test_a_chain_of_sequential_matches_ends_after_sequential_max_frames():
+    import cv2
+
+    rng = np.random.default_rng(3)
+
+    def texture() -> np.ndarray:
+        noise = cv2.GaussianBlur(rng.uniform(0, 255, (120, 160)).astype(np.float32), (0, 0), 2)
+        return (noise - noise.min()) / (noise.max() - noise.min()) * 255
+
+    def shifted(image: np.ndarray, du: float) -> np.ndarray:
+        return cv2.warpAffine(
+            image,
+            np.float32([[1, 0, du], [0, 1, 0]]),
+            (160, 120),
+            borderMode=cv2.BORDER_REFLECT101,
+        )
+
+    # the reference texture fades into another one: the anchored match fails, frame-to-frame
+    # matches go on
+    first, second = texture(), texture()
+    fade = [0, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9] + [1] * 7
+    frames = [
+        ((1 - w) * shifted(first, 0.3 * t) + w * shifted(second, 0.3 * t)).astype(np.uint8)
+        for t, w in enumerate(fade)
+    ]
+    visible_at_end = {}
+    for limit in (0, 5):
+        config = LucasKanadeConfig(sequential_max_frames=limit)
+        tracker = GridTracker(
+            GridSpec(6, 8, margin_px=20), LucasKanadeTracker(config, grid_shape=(6, 8))
+        )
+        tracker.process(frames[0])
+        for frame in frames[1:]:
+            result = tracker.process(frame)
+        visible_at_end[limit] = int(result.visible.sum())
+    assert visible_at_end[0] >= 34, 'without a limit the chains go on'
+    assert visible_at_end[5] <= 27
+
+
 def test_key_points_beside_a_painted_instrument_are_tracked_through_the_masked_match():
     """The instrument covers part of their window (painted, as an instrument looks, not the
     texture under it): OpenCV's window holds it and fails, the masked window does not."""

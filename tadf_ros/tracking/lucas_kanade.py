@@ -6,7 +6,9 @@ its reference appearance and cannot drift. Where that fails and the point's wind
 of the mask, it is matched anchored again by a window that weighs the mask zero
 (``masked_match``: OpenCV's window takes no mask, and the sequential match would follow the
 instrument's edge); where it fails elsewhere (the appearance changed too much), a visible point
-is tracked sequentially from the previous frame instead; both with lower confidence.
+is tracked sequentially from the previous frame instead; both with lower confidence. A chain
+of sequential matches drifts and follows whatever moves: after ``sequential_max_frames`` of
+them in a row the point is hidden until an anchored match finds it again.
 A result counts when tracking back lands within ``fb_threshold_px`` of where it started.
 A key point whose anchored match passed its check in the previous frame and moved less than
 ``settled_px`` since skips the check (it keeps that check's error) for up to
@@ -55,6 +57,7 @@ class _TrackingState:
     # passed since and it is visible (inf elsewhere), and the frames since that check
     checked_error: np.ndarray
     unchecked_frames: np.ndarray
+    sequential_frames: np.ndarray  # (N,) sequential matches in a row up to the previous frame
     reference_masked: MaskedImage | None = None  # built when first needed
 
 
@@ -188,6 +191,7 @@ class LucasKanadeTracker:
             visible,
             np.full(count, np.inf, np.float32),
             np.zeros(count, np.intp),
+            np.zeros(count, np.intp),
         )
         self._frame = 0
         confidence = visible.astype(np.float32)
@@ -281,20 +285,28 @@ class LucasKanadeTracker:
         fallback = ~anchored_ok & state.visible & ~under_mask
         fallback[beside] = False
         fallback = np.flatnonzero(fallback)
+        sequential_frames = np.zeros_like(state.sequential_frames)
         if fallback.size:
             moved, ok, sequential_error = self._checked_flow(
                 state.previous_gray, gray, start_points[fallback], None, self.config.pyramid_levels
             )
-            tracked[fallback[ok]] = True
-            points[fallback[ok]] = moved[ok]
-            confidence[fallback[ok]] = self.config.sequential_confidence * (
-                1.0 - 0.5 * sequential_error[ok] / threshold
+            passed = fallback[ok]
+            chain = state.sequential_frames[passed] + 1
+            limit = self.config.sequential_max_frames
+            kept = chain <= limit if limit else np.ones(len(passed), bool)
+            sequential = passed[kept]
+            sequential_frames[sequential] = chain[kept]
+            tracked[sequential] = True
+            points[sequential] = moved[ok][kept]
+            confidence[sequential] = self.config.sequential_confidence * (
+                1.0 - 0.5 * sequential_error[ok][kept] / threshold
             )
         visible = tracked & ~self._excluded(dilated, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
         points = self._predict_hidden(points, visible, state.reference_points)
         state.checked_error = np.where(anchored_ok & visible, error, np.inf)
         state.unchecked_frames = np.where(settled, state.unchecked_frames + 1, 0)
+        state.sequential_frames = sequential_frames
         state.points, state.visible, state.previous_gray = points, visible, gray
         self._frame += 1
         return [(self._frame, TrackState(points.copy(), visible.copy(), confidence))]

@@ -37,6 +37,13 @@ class LucasKanadeConfig:
         100,
     )
     sequential_confidence: float = 0.6
+    sequential_max_frames: int = described(
+        5,
+        'a key point tracked sequentially (its anchored match failing) this many frames in a row '
+        'is hidden until an anchored match finds it again (0: no limit)',
+        0,
+        1000,
+    )
     mask_dilation_px: int = described(
         5, 'dilation of the tool mask before hiding key points (px)', 0, 50
     )
