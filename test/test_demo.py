@@ -27,6 +27,8 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
         'model.width:=32',
         '--deformation-param',
         'model.rays_per_batch:=256',
+        '--tracker-param',
+        'heatmap.publish_rate_hz:=5.0',
         timeout=600,
     )
     assert result.returncode == 0, result.stdout + result.stderr
@@ -40,8 +42,8 @@ def test_demo_runs_the_main_job_end_to_end(tmp_path):
         counts = {c.topic: c.msgcount for c in reader.connections}
     for topic in ('tracking/displacement', 'tracking/keypoints', 'deformation/points'):
         assert counts[f'/endoscope/{topic}'] == 10, counts
-    # at most heatmap.publish_rate_hz (10) by the stamps of a 15 Hz stream: two of three
-    assert 6 <= counts['/endoscope/tracking/heatmap'] <= 8, counts
+    # at most heatmap.publish_rate_hz (5, given to the tracker) by the stamps of a 15 Hz stream
+    assert 3 <= counts['/endoscope/tracking/heatmap'] <= 5, counts
     assert 1 <= counts['/endoscope/deformation/mesh'] <= 10  # at most mesh.publish_rate_hz
     assert counts['/diagnostics'] > 0 and counts['/endoscope/tracking/reference'] == 1
     report = json.loads((out / 'report.json').read_text())['summary']

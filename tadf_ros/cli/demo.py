@@ -213,6 +213,7 @@ def run_demo(args: argparse.Namespace) -> Path:
                 ],
                 '--deformation-param',
                 f'checkpoint.save_path:={checkpoint}',
+                *[item for p in args.tracker_param for item in ('--tracker-param', p)],
                 *[item for p in args.deformation_param for item in ('--deformation-param', p)],
             ],
         )
@@ -322,13 +323,14 @@ def build_parser() -> argparse.ArgumentParser:
         "recording's own names onto the nodes' inputs, e.g. "
         '/dvrk/left/image_raw/compressed:=left/image_rect/compressed',
     )
-    parser.add_argument(
-        '--deformation-param',
-        action='append',
-        default=[],
-        metavar='NAME:=VALUE',
-        help='override a deformation node parameter',
-    )
+    for node in ('tracker', 'deformation'):
+        parser.add_argument(
+            f'--{node}-param',
+            action='append',
+            default=[],
+            metavar='NAME:=VALUE',
+            help=f'override a {node} node parameter',
+        )
     return parser
 
 

@@ -218,24 +218,27 @@ def _figures(
     from tadf_ros.evaluation.figures import render_mesh_png
 
     stamp = int(export.stamp_ns[frame])
-    heatmaps = topic_messages(outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP))
-    for _, data, msgtype in heatmaps:
+    # the heatmap and the mesh come at most at their publish_rate_hz: the latest not after it
+    heatmap, heatmap_stamp = None, -1
+    for _, data, msgtype in topic_messages(
+        outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP)
+    ):
         message = deserialize(data, msgtype)
-        if stamp_ns(message) == stamp:
-            cv2.imwrite(
-                str(out / 'heatmap.png'), cv2.cvtColor(image_to_rgb8(message), cv2.COLOR_RGB2BGR)
-            )
-            break
-    # the mesh comes at most mesh.publish_rate_hz: the latest one not after the frame
-    meshes = [
-        mesh_from_marker_cdr(data)
-        for _, data, _ in topic_messages(
-            outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH)
+        if heatmap_stamp < stamp_ns(message) <= stamp:
+            heatmap, heatmap_stamp = message, stamp_ns(message)
+    if heatmap is not None:
+        cv2.imwrite(
+            str(out / 'heatmap.png'), cv2.cvtColor(image_to_rgb8(heatmap), cv2.COLOR_RGB2BGR)
         )
-    ]
-    meshes = [mesh for mesh in meshes if len(mesh.points) and mesh.stamp_ns <= stamp]
-    if meshes:
-        mesh = max(meshes, key=lambda m: m.stamp_ns)
+    mesh = None
+    for _, data, _ in topic_messages(
+        outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH)
+    ):
+        candidate = mesh_from_marker_cdr(data)
+        latest = -1 if mesh is None else mesh.stamp_ns
+        if len(candidate.points) and latest < candidate.stamp_ns <= stamp:
+            mesh = candidate
+    if mesh is not None:
         colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
         faces = np.arange(len(mesh.points)).reshape(-1, 3)
         render_mesh_png(out / 'mesh.png', mesh.points, faces, colours)
