@@ -115,10 +115,16 @@ class LucasKanadeTracker:
         """Track source -> target (searching ``levels`` pyramid levels) and back (from the start
         points, through the pyramid); returns positions, pass flags and the FB error."""
         moved, forward_ok = self._flow(source, target, points, guess, levels)
+        error = self._backward_error(source, target, moved, points)
+        return moved, forward_ok & (error < self.config.fb_threshold_px), error
+
+    def _backward_error(
+        self, source: np.ndarray, target: np.ndarray, moved: np.ndarray, points: np.ndarray
+    ) -> np.ndarray:
+        """How far tracking ``moved`` back from target to source (from ``points``, through the
+        pyramid) lands from ``points`` (px; inf where it fails)."""
         back, backward_ok = self._flow(target, source, moved, points, self.config.pyramid_levels)
-        error = np.linalg.norm(back - points, axis=1)
-        ok = forward_ok & backward_ok & (error < self.config.fb_threshold_px)
-        return moved, ok, error
+        return np.where(backward_ok, np.linalg.norm(back - points, axis=1), np.inf)
 
     def _anchored(
         self, gray: np.ndarray, start_points: np.ndarray
@@ -141,15 +147,9 @@ class LucasKanadeTracker:
         error = np.where(settled, state.checked_error, np.inf).astype(np.float32)
         checked = np.flatnonzero(forward_ok & ~settled)
         if checked.size:
-            back, backward_ok = self._flow(
-                gray,
-                state.reference_gray,
-                moved[checked],
-                reference_points[checked],
-                self.config.pyramid_levels,
+            error[checked] = self._backward_error(
+                state.reference_gray, gray, moved[checked], reference_points[checked]
             )
-            distance = np.linalg.norm(back - reference_points[checked], axis=1)
-            error[checked] = np.where(backward_ok, distance, np.inf)
         return moved, error < self.config.fb_threshold_px, error, settled
 
     def _dilated(self, rgb: np.ndarray, excluded: np.ndarray) -> np.ndarray:
