@@ -6,8 +6,9 @@ from __future__ import annotations
 import json
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -201,6 +202,16 @@ def _offline_quality(
     }
 
 
+def _latest_not_after(stamped: Iterable[tuple[int, Any]], stamp: int) -> Any:
+    """Of (stamp, item) pairs read one at a time, the item of the latest stamp not after
+    ``stamp`` (None without one)."""
+    latest, latest_stamp = None, -1
+    for item_stamp, item in stamped:
+        if latest_stamp < item_stamp <= stamp:
+            latest, latest_stamp = item, item_stamp
+    return latest
+
+
 def _figures(
     out: Path,
     outputs: Path,
@@ -219,25 +230,24 @@ def _figures(
 
     stamp = int(export.stamp_ns[frame])
     # the heatmap and the mesh come at most at their publish_rate_hz: the latest not after it
-    heatmap, heatmap_stamp = None, -1
-    for _, data, msgtype in topic_messages(
-        outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP)
-    ):
-        message = deserialize(data, msgtype)
-        if heatmap_stamp < stamp_ns(message) <= stamp:
-            heatmap, heatmap_stamp = message, stamp_ns(message)
+    heatmaps = (
+        deserialize(data, msgtype)
+        for _, data, msgtype in topic_messages(
+            outputs, contract.in_namespace(namespace, contract.TRACKING_HEATMAP)
+        )
+    )
+    heatmap = _latest_not_after(((stamp_ns(m), m) for m in heatmaps), stamp)
     if heatmap is not None:
         cv2.imwrite(
             str(out / 'heatmap.png'), cv2.cvtColor(image_to_rgb8(heatmap), cv2.COLOR_RGB2BGR)
         )
-    mesh = None
-    for _, data, _ in topic_messages(
-        outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH)
-    ):
-        candidate = mesh_from_marker_cdr(data)
-        latest = -1 if mesh is None else mesh.stamp_ns
-        if len(candidate.points) and latest < candidate.stamp_ns <= stamp:
-            mesh = candidate
+    meshes = (
+        mesh_from_marker_cdr(data)
+        for _, data, _ in topic_messages(
+            outputs, contract.in_namespace(namespace, contract.DEFORMATION_MESH)
+        )
+    )
+    mesh = _latest_not_after(((m.stamp_ns, m) for m in meshes if len(m.points)), stamp)
     if mesh is not None:
         colours = np.clip(mesh.colors[:, :3] * 255, 0, 255).astype(np.uint8)
         faces = np.arange(len(mesh.points)).reshape(-1, 3)
