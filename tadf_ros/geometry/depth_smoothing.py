@@ -9,6 +9,7 @@ occlusion edge, a stereo speckle) are left out of the mean.
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 MAX_DEPTH_RADIUS_PX = 16  # the largest radius a node or tadf-eval accepts
 CENTRE_RADIUS_PX = 2  # the robust mean keeps the depths near the median of this square
@@ -42,10 +43,10 @@ def _windows(
         else np.pad(depth_m, radius_px, constant_values=np.nan)
     )
     side = 2 * radius_px + 1
-    offsets = np.arange(side)
-    window = (offsets[:, None] * padded.shape[1] + offsets[None, :]).reshape(-1)
-    corners = (np.asarray(rows) * padded.shape[1] + np.asarray(columns)).reshape(-1)
-    return padded.reshape(-1)[corners[:, None] + window]
+    squares = sliding_window_view(padded, (side, side))
+    return squares[np.asarray(rows).reshape(-1), np.asarray(columns).reshape(-1)].reshape(
+        -1, side**2
+    )
 
 
 def local_median(
