@@ -1,7 +1,9 @@
 """Stereo (SGBM) as `depth_source: stereo` uses it: depth against the phantom's true depth, and
-disparity against the structured-light ground truth of a real SCARED frame.
+disparity against the structured-light ground truth of a real SCARED frame; with --family,
+the reference frame of each stereo member of `bench_fit.py`'s family of that seed against its
+exact surface.
 
-Run: .venv/bin/python bench/bench_stereo.py [--shared ../shared]
+Run: .venv/bin/python bench/bench_stereo.py [--shared ../shared] [--family SEED [--members 8]]
 """
 
 from __future__ import annotations
@@ -12,8 +14,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
-from tadf_ros.data.phantom import render
+from bench_fit import _materialised, family
+from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.phantom import reference_positions, render
 from tadf_ros.data.phantom_scene import PhantomConfig, PhantomScene
 from tadf_ros.geometry.depth_smoothing import robust_local_depth
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth, stereo_disparity
@@ -106,13 +111,56 @@ def phantom() -> None:
         start = time.perf_counter()
         depth = stereo_depth(
             left.rgb, right.rgb, config.intrinsics, config.baseline_m, StereoConfig()
-        )
+        ).depth_m
         elapsed = 1000 * (time.perf_counter() - start)
         valid = np.isfinite(depth) & ~left.tool_mask
         error = np.abs(depth - left.depth_m)[valid] * 1000
         print(
             f'| {frame} | {valid.mean():.3f} | {np.median(error):.3f} | '
             f'{np.percentile(error, 95):.3f} | {elapsed:.0f} |'
+        )
+
+
+def _image(root: Path, kind: str, name: str) -> np.ndarray:
+    return cv2.imread(str(root / kind / f'frame-000000.{name}.png'), cv2.IMREAD_UNCHANGED)
+
+
+def family_references(seed: int, members: int, cache: Path) -> None:
+    """Each stereo member's reference frame, matched as the nodes match it, against the exact
+    surface: disparity error (px) and depth error (mm) over the matched tissue pixels."""
+    print(
+        f'\nThe stereo members of family {seed}, frame 0 against the exact surface\n\n'
+        '| member | matched | disparity: median abs error, mean error (px) | depth: RMSE, median, '
+        'p90 (mm) |\n|---|---|---|---|'
+    )
+    for index, (config, source) in enumerate(family(seed, members)):
+        if source != 'stereo':
+            continue
+        root = _materialised(config, cache)
+        calibration = yaml.safe_load((root / 'calibration.yaml').read_text())
+        left, right = (
+            cv2.cvtColor(_image(root, kind, 'color'), cv2.COLOR_BGR2RGB)
+            for kind in ('images', 'right')
+        )
+        tissue = _image(root, 'masks', 'mask') < 128
+        height, width = tissue.shape
+        intrinsics = CameraIntrinsics.pinhole(
+            width, height, *(calibration[key] for key in ('fx', 'fy', 'cx', 'cy'))
+        )
+        focal_baseline = intrinsics.fx * calibration['baseline_m']
+        rows, columns = np.mgrid[0:height, 0:width]
+        pixels = np.stack([columns.ravel(), rows.ravel()], 1).astype(np.float64)
+        depth = reference_positions(config, pixels)[:, 2].reshape(height, width)
+        disparity = stereo_disparity(
+            left, right, StereoConfig().num_disparities(intrinsics, calibration['baseline_m'])
+        )
+        scored = np.isfinite(disparity) & tissue
+        error_px = (disparity - focal_baseline / depth)[scored]
+        error_mm = np.abs(focal_baseline / disparity - depth)[scored] * 1000
+        print(
+            f'| {index} | {scored.sum() / tissue.sum():.3f} | {np.median(np.abs(error_px)):.3f}, '
+            f'{error_px.mean():+.3f} | {np.sqrt(np.mean(error_mm**2)):.3f}, '
+            f'{np.median(error_mm):.3f}, {np.percentile(error_mm, 90):.3f} |'
         )
 
 
@@ -124,7 +172,15 @@ def main() -> None:
         default=Path(__file__).resolve().parents[1] / '..' / 'shared',
         help="the project's shared folder (default ../shared)",
     )
+    parser.add_argument('--family', type=int, help="score bench_fit.py's family of this seed")
+    parser.add_argument('--members', type=int, default=8, help='phantoms in the family')
+    parser.add_argument(
+        '--cache', type=Path, default=Path('/tmp/tadf-family'), help='where phantoms are kept'
+    )
     args = parser.parse_args()
+    if args.family is not None:
+        family_references(args.family, args.members, args.cache)
+        return
     phantom()
     scared(args.shared / 'real' / 'scared_d1k2')
 

@@ -26,6 +26,10 @@ UNMATCHED_ERROR_PERCENTILE = 90
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
+# the share of the Gauss-Newton step taken: the whole step overshoots (the refined disparities'
+# error changes sign; a second whole step oscillates); chosen on the stereo members of
+# `bench/bench_fit.py`'s families 45-47 (`bench/bench_stereo.py --family`, docs/RESULTS.md)
+REFINE_STEP_SHARE = 0.8
 # a window whose summed squared gradient (grey levels² / px²) is below this has no texture to
 # refine or state a disparity by
 TEXTURE_MIN = 1e-3
@@ -217,11 +221,11 @@ def _shifted_window_terms(
 def refine_disparity(
     left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
 ) -> np.ndarray:
-    """``disparity`` (H, W, NaN unmatched) moved by one Gauss-Newton step of the zero-mean
-    difference between the left image and the right image shifted by it, summed over a
-    (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its parabola fit of
-    the matching cost), which this step undoes. Pixels without texture, or whose step
-    exceeds REFINE_MAX_STEP_PX, keep their disparity."""
+    """``disparity`` (H, W, NaN unmatched) moved by REFINE_STEP_SHARE of one Gauss-Newton step
+    of the zero-mean difference between the left image and the right image shifted by it,
+    summed over a (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its
+    parabola fit of the matching cost), which this step undoes. Pixels without texture, or
+    whose step exceeds REFINE_MAX_STEP_PX, keep their disparity."""
     residual, slope, window = _shifted_window_terms(left_rgb, right_rgb, disparity, radius_px)
     # L(x) = R(x - d - s) ~ R(x - d) - R'(x - d) s: the least-squares s over the window
     numerator = cv2.boxFilter(slope * residual, -1, window, normalize=False)
@@ -229,7 +233,9 @@ def refine_disparity(
     textured = denominator > TEXTURE_MIN
     step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
     step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
-    return np.where(np.isfinite(disparity), disparity + step, np.nan).astype(np.float32)
+    return np.where(np.isfinite(disparity), disparity + REFINE_STEP_SHARE * step, np.nan).astype(
+        np.float32
+    )
 
 
 def disparity_error_px(
