@@ -1,5 +1,5 @@
 """Depth from a rectified stereo pair by OpenCV semi-global matching, refined to sub-pixel
-disparities by one Lucas-Kanade step along the rows."""
+disparities by one damped Lucas-Kanade step along the rows."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ class StereoConfig:
     refine_radius_px: int = described(
         7,
         "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
-        'Lucas-Kanade step along the rows (px; 0: not refined)',
+        'damped Lucas-Kanade step along the rows (px; 0: not refined)',
         0,
         31,
     )
