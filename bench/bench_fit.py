@@ -7,9 +7,10 @@ them (the tracker's dense fields, default parameters), from a third of the seque
 - visible tissue within 20 px of an instrument: the RMSE and the share within 0.5 mm;
 - the key points an instrument uncovers that the tracker sees again within 5 frames (all, and
   on phantoms those that stay a window's half-width clear of the instrument);
-- the fit's time per frame, and the calibration of sigma (points grouped by sigma into tenths:
-  measured RMSE / mean sigma), and how many positions more than 1 mm off were more than 3 x
-  their sigma off (confidently wrong);
+- the fit's time per frame, the fusion of the frame's depth into the canonical depths within it
+  and the canonical positions as published after it; the calibration of sigma (points grouped
+  by sigma into tenths: measured RMSE / mean sigma), and how many positions more than 1 mm off
+  were more than 3 x their sigma off (confidently wrong);
 - on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
   and the reference points as measured and as fused by the last frame.
 
@@ -52,6 +53,17 @@ NEAR_TOOL_PX = 20
 WRONG_M = 0.001  # a position this far off is wrong for a robot aiming at it
 REACQUIRE_FRAMES = 5
 CLEAR_PX = LucasKanadeConfig().window_px // 2
+
+
+class TimedFitter(FrameFitter):
+    """The node's fitter, timing the fusion of each frame's depth into the canonical depths."""
+
+    fusion_seconds: list[float]
+
+    def _fuse(self, *args: np.ndarray) -> None:
+        started = time.perf_counter()
+        super()._fuse(*args)
+        self.fusion_seconds.append(time.perf_counter() - started)
 
 
 def _rmse_mm(errors: np.ndarray) -> float:
@@ -147,7 +159,7 @@ def score(
     uv = regular_query_grid(width, height, 8)
     x_ref = reference_points(uv, frames[0].depth_m, intrinsics, depth_radius_px=4)
     column, row = nearest_pixel(uv, width, height)
-    fitter = FrameFitter(
+    fitter = TimedFitter(
         uv,
         x_ref,
         frames[0].excluded[row, column],
@@ -155,10 +167,11 @@ def score(
         fit_config,
         frames[0].depth_error_m,
     )
+    fitter.fusion_seconds = []
     check = NeighbourhoodCheck(uv, 0.003)
     truth_at = ground_truth_at_pixels(data.gt, uv)
     truth = truth_at.deformation
-    direct, fit, sigma, seconds, canonical = [], [], [], [], []
+    direct, fit, sigma, seconds, canonical, canonical_seconds = [], [], [], [], [], []
     for index, frame in enumerate(frames):
         direct.append(
             check(
@@ -178,7 +191,9 @@ def score(
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         sigma.append(result.sigma)
+        started = time.perf_counter()
         canonical.append(fitter.canonical)
+        canonical_seconds.append(time.perf_counter() - started)
     start = len(frames) // 3
     truth = truth[start:]
     tissue = np.isfinite(truth).all(axis=-1)
@@ -243,6 +258,10 @@ def score(
         scores['mesh_rmse_mm'] = (_rmse_mm(built[inner]), _rmse_mm(followed[inner]))
     times = np.array(seconds[1:]) * 1e3
     scores['fit_ms'] = (float(np.median(times)), float(np.percentile(times, 95)))
+    scores['fusion_ms'] = (
+        float(np.median(fitter.fusion_seconds[1:]) * 1e3),
+        float(np.median(canonical_seconds[1:]) * 1e3),
+    )
     scores['sigma_against'] = 'position' if config is not None else 'displacement'
     scores.update(sigma_scores(sigma_error[tissue], np.stack(sigma)[start:][tissue]))
     scores.update(_reacquired(data, grid, config))
@@ -304,7 +323,11 @@ def _print(scores: dict) -> None:
             ' mm fused at the last frame'
         )
     median, p95 = scores['fit_ms']
-    print(f'fit: {median:.1f} ms median, {p95:.1f} ms p95 per frame')
+    print(
+        f'fit: {median:.1f} ms median, {p95:.1f} ms p95 per frame; the fusion within it '
+        f'{scores["fusion_ms"][0]:.2f} ms, the published canonical positions after it '
+        f'{scores["fusion_ms"][1]:.2f} ms (medians)'
+    )
     print(
         f'sigma tenths, measured RMSE of the {scores["sigma_against"]} / mean sigma: '
         + ' '.join(f'{ratio:.2f}' for ratio in scores['sigma_ratios'])
