@@ -66,7 +66,7 @@ def test_refinement_brings_the_disparities_closer_to_sub_pixel_truth():
             assert matched.mean() > 0.85
             errors.append(np.abs(disparity - truth)[matched])
         unrefined, refined = errors
-        # median 0.112 -> 0.037 px (offset 25: 0.146 -> 0.086); > 1 px: 0.01 % (1.3 -> 1.0 %)
+        # median 0.112 -> 0.035 px (offset 25: 0.146 -> 0.089); > 1 px: 0.01 % (1.3 -> 0.9 %)
         assert np.median(refined) < 0.75 * np.median(unrefined), offset
         assert (refined > 1).mean() <= (unrefined > 1).mean() + 0.002, offset
 

@@ -12,8 +12,10 @@ from tadf_ros.camera import FISHEYE_MODEL, RawCamera
 
 class _Remapping:
     """Images moved through per-pixel maps (``map_u``, ``map_v``: where each output pixel lies
-    in the input image): colour bilinearly, masks and depth by their nearest pixel, depth
-    rescaled by ``depth_scale`` to the output camera's axis."""
+    in the input image): colour bicubically (a bilinear resampling blurs the texture the
+    tracker and the stereo matcher follow: docs/RESULTS.md, "Stereo disparities"), masks and
+    depth by their nearest pixel, depth rescaled by ``depth_scale`` to the output camera's
+    axis."""
 
     map_u: np.ndarray
     map_v: np.ndarray
@@ -21,7 +23,7 @@ class _Remapping:
 
     def image(self, image: np.ndarray) -> np.ndarray:
         return cv2.remap(
-            image, self.map_u, self.map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            image, self.map_u, self.map_v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT
         )
 
     def _nearest(self, values: np.ndarray, outside_value: float) -> np.ndarray:

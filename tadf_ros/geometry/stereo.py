@@ -1,5 +1,5 @@
 """Depth from a rectified stereo pair by OpenCV semi-global matching, refined to sub-pixel
-disparities by one damped Lucas-Kanade step along the rows."""
+disparities by one Lucas-Kanade step along the rows."""
 
 from __future__ import annotations
 
@@ -26,10 +26,10 @@ UNMATCHED_ERROR_PERCENTILE = 90
 # a refinement step longer than this (px) is outside the linearisation: the pixel keeps
 # SGBM's disparity
 REFINE_MAX_STEP_PX = 0.5
-# the share of the Gauss-Newton step taken: the whole step overshoots (the refined disparities'
-# error changes sign; a second whole step oscillates); chosen on the stereo members of
-# `bench/bench_fit.py`'s families 45-47 (`bench/bench_stereo.py --family`, docs/RESULTS.md)
-REFINE_STEP_SHARE = 0.8
+# the smoothing of the 3 x 3 Sobel gradient, along and across it: the refinement's residual is
+# smoothed by it too, so that its step linearises the image whose gradient it takes (with the
+# raw residual the step overshoots: docs/RESULTS.md, "Stereo disparities")
+SOBEL_SMOOTHING = np.array([1, 2, 1], np.float32) / 4
 # a window whose summed squared gradient (grey levels² / px²) is below this has no texture to
 # refine or state a disparity by
 TEXTURE_MIN = 1e-3
@@ -51,7 +51,7 @@ class StereoConfig:
     refine_radius_px: int = described(
         7,
         "half-width of the window in which SGBM's disparities are refined to sub-pixel by one "
-        'damped Lucas-Kanade step along the rows (px; 0: not refined)',
+        'Lucas-Kanade step along the rows (px; 0: not refined)',
         0,
         31,
     )
@@ -221,21 +221,20 @@ def _shifted_window_terms(
 def refine_disparity(
     left_rgb: np.ndarray, right_rgb: np.ndarray, disparity: np.ndarray, radius_px: int
 ) -> np.ndarray:
-    """``disparity`` (H, W, NaN unmatched) moved by REFINE_STEP_SHARE of one Gauss-Newton step
-    of the zero-mean difference between the left image and the right image shifted by it,
-    summed over a (2 radius + 1)² window: SGBM's disparities lean toward whole pixels (its
-    parabola fit of the matching cost), which this step undoes. Pixels without texture, or
-    whose step exceeds REFINE_MAX_STEP_PX, keep their disparity."""
+    """``disparity`` (H, W, NaN unmatched) moved by one Gauss-Newton step of the zero-mean
+    difference between the left image and the right image shifted by it (both smoothed as the
+    gradient is), summed over a (2 radius + 1)² window: SGBM's disparities lean toward whole
+    pixels (its parabola fit of the matching cost), which this step undoes. Pixels without
+    texture, or whose step exceeds REFINE_MAX_STEP_PX, keep their disparity."""
     residual, slope, window = _shifted_window_terms(left_rgb, right_rgb, disparity, radius_px)
+    residual = cv2.sepFilter2D(residual, -1, SOBEL_SMOOTHING, SOBEL_SMOOTHING)
     # L(x) = R(x - d - s) ~ R(x - d) - R'(x - d) s: the least-squares s over the window
     numerator = cv2.boxFilter(slope * residual, -1, window, normalize=False)
     denominator = cv2.boxFilter(slope * slope, -1, window, normalize=False)
     textured = denominator > TEXTURE_MIN
     step = np.where(textured, -numerator / np.where(textured, denominator, 1.0), 0.0)
     step = np.where(np.abs(step) <= REFINE_MAX_STEP_PX, step, 0.0)
-    return np.where(np.isfinite(disparity), disparity + REFINE_STEP_SHARE * step, np.nan).astype(
-        np.float32
-    )
+    return np.where(np.isfinite(disparity), disparity + step, np.nan).astype(np.float32)
 
 
 def disparity_error_px(
