@@ -48,7 +48,8 @@ def _errors_mm(config: PhantomConfig, sequence: Path, out: Path) -> tuple[str, f
 def _demo(bag: Path, out: Path, code_path: str | None) -> None:
     environment = dict(os.environ)
     if code_path:
-        environment['PYTHONPATH'] = code_path
+        # `python -m` would put the working directory (this checkout) before PYTHONPATH
+        environment.update(PYTHONPATH=code_path, PYTHONSAFEPATH='1')
     command = [
         sys.executable, '-m', 'tadf_ros.cli.demo', '--input', str(bag), '--out', str(out),
         '--train-after', '0', '--deformation-param', 'depth_source:=stereo',
