@@ -420,7 +420,7 @@ def test_a_strip_without_depth_is_less_sure_where_the_surface_continued_into_it_
 
     level, steep = strip_sigma(0.0), strip_sigma(2e-4)  # flat; 32 mm across the image
     assert 0.3e-3 < level < 0.7e-3  # 0.45 mm: the strip's own term
-    assert steep > 1.5 * level  # 1.32 mm (without the spread: 0.45, as level)
+    assert steep > 1.5 * level  # 3.96 mm (without the spread: 0.45, as level)
 
 
 def test_the_session_goes_on_through_a_frame_without_depth(scene):
