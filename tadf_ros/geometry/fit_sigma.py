@@ -25,12 +25,10 @@ SIGMA_NO_DEPTH_M2 = 2.8e-9
 # measured ones, extrapolated (a stereo hole, the strip the right camera never sees); chosen
 # on the four stereo members of `bench/bench_fit.py --family 17` and `--family 20`
 SIGMA_UNMEASURED_M2 = 2e-7
-# and a share of the squared spread between that surface and one that levels off beyond the
-# measured points (``surface_spread``): where the two disagree, neither is known; all of it:
-# where the tissue curves into a corner that the strip reaches, both continuations miss it by
-# up to 1.8 x their spread (`bench/bench_fit.py` families 45-47, docs/RESULTS.md "Stereo
-# disparities")
-SIGMA_SPREAD_SHARE = 1.0
+# and the squared spread between that surface and one that levels off beyond the measured
+# points (``surface_spread``): where the two disagree, neither is known (where the tissue curves
+# into a corner that the strip reaches, both miss it by up to 1.8 x their spread:
+# `bench/bench_fit.py` families 45-47, docs/RESULTS.md "Stereo disparities")
 # share of the squared curvature at the point (its nodes' difference from their neighbours'
 # mean): the smooth field follows a steep slope but rounds a sharp bend (tented tissue); and,
 # where the point has no track of its own (under an instrument), of the squared slope (its
@@ -97,7 +95,7 @@ def fit_sigma(
         + SIGMA_FLOOR_M**2
         + SIGMA_UNTRACKED_M2 * ~tracked
         + SIGMA_NO_DEPTH_M2 * ~has_depth
-        + (SIGMA_UNMEASURED_M2 + SIGMA_SPREAD_SHARE * fit.surface_spread**2) * fit.surface_share
+        + (SIGMA_UNMEASURED_M2 + fit.surface_spread**2) * fit.surface_share
         + SIGMA_CURVATURE_SHARE * (basis @ node_curvature) ** 2
         + SIGMA_SLOPE_SHARE_UNTRACKED * ~tracked * (basis @ node_slope) ** 2
     )
