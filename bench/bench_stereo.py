@@ -14,10 +14,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from bench_fit import _materialised, family
-from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.phantom import reference_positions, render
 from tadf_ros.data.phantom_scene import PhantomConfig, PhantomScene
 from tadf_ros.geometry.depth_smoothing import robust_local_depth
@@ -121,10 +120,6 @@ def phantom() -> None:
         )
 
 
-def _image(root: Path, kind: str, name: str) -> np.ndarray:
-    return cv2.imread(str(root / kind / f'frame-000000.{name}.png'), cv2.IMREAD_UNCHANGED)
-
-
 def family_references(seed: int, members: int, cache: Path) -> None:
     """Each stereo member's reference frame, matched as the nodes match it, against the exact
     surface: disparity error (px) and depth error (mm) over the matched tissue pixels."""
@@ -136,23 +131,18 @@ def family_references(seed: int, members: int, cache: Path) -> None:
     for index, (config, source) in enumerate(family(seed, members)):
         if source != 'stereo':
             continue
-        root = _materialised(config, cache)
-        calibration = yaml.safe_load((root / 'calibration.yaml').read_text())
-        left, right = (
-            cv2.cvtColor(_image(root, kind, 'color'), cv2.COLOR_BGR2RGB)
-            for kind in ('images', 'right')
-        )
-        tissue = _image(root, 'masks', 'mask') < 128
-        height, width = tissue.shape
-        intrinsics = CameraIntrinsics.pinhole(
-            width, height, *(calibration[key] for key in ('fx', 'fy', 'cx', 'cy'))
-        )
-        focal_baseline = intrinsics.fx * calibration['baseline_m']
-        rows, columns = np.mgrid[0:height, 0:width]
+        sequence = EndoNerfSequence(_materialised(config, cache))
+        reference = sequence.frame(0)
+        assert reference.right_rgb is not None  # a phantom has right/
+        tissue = ~reference.excluded
+        focal_baseline = sequence.intrinsics.fx * sequence.baseline_m
+        rows, columns = np.mgrid[0 : sequence.height, 0 : sequence.width]
         pixels = np.stack([columns.ravel(), rows.ravel()], 1).astype(np.float64)
-        depth = reference_positions(config, pixels)[:, 2].reshape(height, width)
+        depth = reference_positions(config, pixels)[:, 2].reshape(tissue.shape)
         disparity = stereo_disparity(
-            left, right, StereoConfig().num_disparities(intrinsics, calibration['baseline_m'])
+            reference.rgb,
+            reference.right_rgb,
+            StereoConfig().num_disparities(sequence.intrinsics, sequence.baseline_m),
         )
         scored = np.isfinite(disparity) & tissue
         error_px = (disparity - focal_baseline / depth)[scored]
