@@ -7,8 +7,9 @@ them (the tracker's dense fields, default parameters), from a third of the seque
 - visible tissue within 20 px of an instrument: the RMSE and the share within 0.5 mm;
 - the key points an instrument uncovers that the tracker sees again within 5 frames (all, and
   on phantoms those that stay a window's half-width clear of the instrument);
-- the fit's time per frame, the fusion of the frame's depth into the canonical depths within it
-  and the canonical positions as published after it; the calibration of sigma (points grouped
+- the fit's time per frame (freed memory kept for reuse, as the nodes keep it), the fusion
+  of the frame's depth into the canonical depths within it and the canonical positions as
+  published after it; the calibration of sigma (points grouped
   by sigma into tenths: measured RMSE / mean sigma), and how many positions more than 1 mm off
   were more than 3 x their sigma off (confidently wrong);
 - on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
@@ -37,6 +38,7 @@ import cv2
 import numpy as np
 import yaml
 
+from tadf_ros.allocator import keep_freed_memory
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
 from tadf_ros.data.phantom import reference_positions, write_phantom
 from tadf_ros.data.phantom_scene import TOOL_ENTRIES, PhantomConfig
@@ -448,6 +450,7 @@ def main() -> None:
         help='LucasKanadeConfig fields to change',
     )
     args = parser.parse_args()
+    keep_freed_memory()
     fit_config = _changed(FitConfig, args.fit)
     tracker_config = _changed(LucasKanadeConfig, args.lk)
     for root in args.sequences:

@@ -61,30 +61,68 @@ def local_median(
     return np.where(enough, median, np.nan).reshape(np.shape(rows))
 
 
+def _centre(values: np.ndarray, radius_px: int, centre_px: int) -> np.ndarray:
+    """(pixels, (2 c + 1)²) the centre squares of radius ``centre_px`` of ``_windows``'s."""
+    side = 2 * radius_px + 1
+    inner = values.reshape(-1, side, side)[
+        :,
+        radius_px - centre_px : radius_px + centre_px + 1,
+        radius_px - centre_px : radius_px + centre_px + 1,
+    ]
+    return inner.reshape(len(values), -1)
+
+
+def _robust_mean(
+    depth_m: np.ndarray,
+    rows: np.ndarray,
+    columns: np.ndarray,
+    values: np.ndarray,
+    centre_median: np.ndarray,
+    max_deviation: float,
+) -> np.ndarray:
+    median = np.asarray(centre_median).reshape(-1, 1)
+    near = np.abs(values - median) <= max_deviation * median  # False for NaN
+    mean = values.sum(axis=-1, where=near) / np.maximum(near.sum(axis=-1), 1)
+    own = depth_m[rows, columns].reshape(-1)
+    return np.where(np.isfinite(own), mean, np.nan).reshape(np.shape(rows))
+
+
 def robust_local_depth(
     depth_m: np.ndarray,
     rows: np.ndarray,
     columns: np.ndarray,
     radius_px: int,
     max_deviation: float = 0.05,
-    centre_median: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
     ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the smaller
     square within ``CENTRE_RADIUS_PX`` (the whole square's median would sort (2 r + 1)² values
-    per pixel; ``centre_median`` where the caller has it); NaN where the pixel's own depth is
-    NaN."""
+    per pixel); NaN where the pixel's own depth is NaN."""
     values = _windows(depth_m, rows, columns, radius_px)
-    if centre_median is None:
-        side, centre = 2 * radius_px + 1, min(radius_px, CENTRE_RADIUS_PX)
-        inner = values.reshape(-1, side, side)[
-            :,
-            radius_px - centre : radius_px + centre + 1,
-            radius_px - centre : radius_px + centre + 1,
-        ]
-        centre_median = nan_median(inner.reshape(len(values), -1), axis=-1)
-    median = np.asarray(centre_median).reshape(-1, 1)
-    near = np.abs(values - median) <= max_deviation * median  # False for NaN
-    mean = values.sum(axis=-1, where=near) / np.maximum(near.sum(axis=-1), 1)
-    own = depth_m[rows, columns].reshape(-1)
-    return np.where(np.isfinite(own), mean, np.nan).reshape(np.shape(rows))
+    centre = nan_median(_centre(values, radius_px, min(radius_px, CENTRE_RADIUS_PX)), axis=-1)
+    return _robust_mean(depth_m, rows, columns, values, centre, max_deviation)
+
+
+def median_and_robust_depth(
+    depth_m: np.ndarray, rows: np.ndarray, columns: np.ndarray, radius_px: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``local_median`` and, centred on it, ``robust_local_depth`` (``radius_px`` at least
+    ``CENTRE_RADIUS_PX``) of the same pixels from one gather of their squares."""
+    values = _windows(depth_m, rows, columns, radius_px)
+    inner = _centre(values, radius_px, CENTRE_RADIUS_PX)
+    height, width = depth_m.shape
+    flat_rows, flat_columns = np.asarray(rows).reshape(-1), np.asarray(columns).reshape(-1)
+    border = (np.minimum(flat_rows, height - 1 - flat_rows) < CENTRE_RADIUS_PX) | (
+        np.minimum(flat_columns, width - 1 - flat_columns) < CENTRE_RADIUS_PX
+    )
+    if border.any():  # local_median repeats the image's border pixels beyond it
+        offsets = np.arange(-CENTRE_RADIUS_PX, CENTRE_RADIUS_PX + 1)
+        near_rows = np.clip(flat_rows[border, None, None] + offsets[:, None], 0, height - 1)
+        near_columns = np.clip(flat_columns[border, None, None] + offsets, 0, width - 1)
+        inner = inner.copy()
+        inner[border] = depth_m[near_rows, near_columns].reshape(int(border.sum()), -1)
+    median = nan_median(inner, axis=-1)
+    enough = 2 * np.isfinite(inner).sum(axis=-1) >= inner.shape[1]
+    local = np.where(enough, median, np.nan)
+    smoothed = _robust_mean(depth_m, rows, columns, values, local, 0.05)
+    return local.reshape(np.shape(rows)), smoothed

@@ -8,6 +8,7 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.depth_smoothing import (
     CENTRE_RADIUS_PX,
     local_median,
+    median_and_robust_depth,
     nan_median,
     robust_local_depth,
 )
@@ -38,14 +39,14 @@ def depth_at(
     nearest pixel instead."""
     depth = sample_bilinear(depth_m, uv)
     column, row = nearest_pixel(uv, depth_m.shape[1], depth_m.shape[0])
-    local = local_median(depth_m, row, column)
+    if radius_px >= CENTRE_RADIUS_PX:
+        local, smoothed = median_and_robust_depth(depth_m, row, column, radius_px)
+    else:
+        local = local_median(depth_m, row, column)
+        smoothed = robust_local_depth(depth_m, row, column, radius_px) if radius_px else depth
     with np.errstate(invalid='ignore'):
         depth[~(np.abs(depth - local) <= speckle_fraction * local)] = np.nan
-    if radius_px > 0:
-        centre = local if radius_px >= CENTRE_RADIUS_PX else None
-        smoothed = robust_local_depth(depth_m, row, column, radius_px, centre_median=centre)
-        depth = np.where(np.isfinite(depth), smoothed, np.nan)
-    return depth
+    return np.where(np.isfinite(depth), smoothed, np.nan)
 
 
 def direct_deformation(

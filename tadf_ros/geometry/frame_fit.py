@@ -204,7 +204,7 @@ class FrameFitter:
         depth_pixel = moved.copy()
         if untracked.any():
             depth_pixel[untracked] = project(
-                self.x_ref[untracked] + self.basis[untracked] @ self.nodes, intrinsics
+                self.x_ref[untracked] + (self.basis @ self.nodes)[untracked], intrinsics
             )
         sampled = tissue & np.isfinite(depth_pixel).all(axis=1)
         sampled &= (

@@ -83,6 +83,10 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     values = image[..., None] if planar else image
     height, width = values.shape[:2]
     inside, u0, v0, fu, fv = bilinear_corners((height, width), uv)
+    if not (fu.any() or fv.any()):  # whole pixels: each sample is its pixel's value
+        result = values[v0, u0].astype(np.float64)
+        result[~(inside[:, None] & np.isfinite(result))] = np.nan
+        return result[:, 0] if planar else result
     total = np.zeros((len(u0), values.shape[2]))
     weight_sum = np.zeros((len(u0), values.shape[2]))
     for du, dv, weight in (
