@@ -9,8 +9,9 @@ backwards (the motion stays continuous) with fresh stamps, --rate apart.
 
 Prints the share of frames published on deformation/points; the latency the nodes add (from
 the frame's last input published here, its depth, to its cloud received here) and from its
-image, median and p95; each node's drops by cause and work per frame (its /diagnostics); the
-CPU time per frame of both nodes, the trainer, the recorder and this feeder.
+image, median and p95; each node's drops by cause and work per frame, its decoding and
+publishing within it (its /diagnostics); the CPU time per frame of both nodes, the trainer,
+the recorder and this feeder.
 
 Run: .venv/bin/python bench/bench_rate.py [SEQUENCE_DIR] [--rate 30] [--frames 300]
      [--no-recorder] [--json FILE] [--tracker-param NAME:=VALUE] [--deformation-param NAME:=VALUE]
@@ -188,7 +189,14 @@ def run(args: argparse.Namespace, bag: Path, out: Path) -> None:
                 }
             )
         )
-    timings = ('work_median_ms', 'work_p95_ms', 'latency_median_ms', 'latency_p95_ms')
+    timings = (
+        'work_median_ms',
+        'work_p95_ms',
+        'decode_median_ms',
+        'publish_median_ms',
+        'latency_median_ms',
+        'latency_p95_ms',
+    )
     for name, shown in diagnostics.shown(timings).items():
         print(f'  {name}: {shown}')
 

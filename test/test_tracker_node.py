@@ -212,6 +212,8 @@ def test_bad_inputs_are_counted_and_skipped_and_reset_restarts(ros_node):
     assert final['skipped.image_encoding'] == '1'
     assert final['skipped.size_mismatch'] == '1'
     assert final['skipped.mask_all_excluded'] == '1'
+    stages = [float(final[key]) for key in ('decode_median_ms', 'publish_median_ms')]
+    assert all(0 <= stage <= 1e3 for stage in stages), final
     assert 'skipped input (image_encoding' in log
     assert tracker.returncode == 0, log
 

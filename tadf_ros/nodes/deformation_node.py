@@ -159,6 +159,20 @@ class DeformationNode(StreamNode):
                 f'new reference at {stamp_ns / 1e9:.3f} s: {estimate.measured_points} of '
                 f'{len(estimate.uv)} points have depth'
             )
+        with self.publish_time.timing():
+            self._publish(estimate, stamp_ns)
+        self._export_mesh(estimate)
+        self.output_rate.record(time.monotonic() - arrival)
+        known = np.isfinite(estimate.delta).all(axis=1)
+        self.get_logger().debug(
+            f'frame {stamp_ns / 1e9:.3f} s: estimate from {estimate.source}'
+            f'{" (model: " + ", ".join(estimate.model_parts) + ")" if estimate.model_parts else ""}'
+            f', {int(known.sum())} of {len(known)} points, largest |dx| '
+            f'{estimate.max_displacement_m * 1e3:.2f} mm, '
+            f'{(time.monotonic() - arrival) * 1e3:.0f} ms after its inputs were complete'
+        )
+
+    def _publish(self, estimate: Any, stamp_ns: int) -> None:
         self._points_publisher.publish(
             points_cdr(
                 estimate.uv,
@@ -172,7 +186,6 @@ class DeformationNode(StreamNode):
         self.targets.publish(
             estimate.x_ref + estimate.delta, estimate.new_reference, stamp_ns, estimate.frame_id
         )
-        self._export_mesh(estimate)
         rate = float(self.values['mesh.publish_rate_hz'])
         now = time.monotonic()
         if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
@@ -186,15 +199,6 @@ class DeformationNode(StreamNode):
                     estimate.camera_motion,
                 )
             )
-        self.output_rate.record(time.monotonic() - arrival)
-        known = np.isfinite(estimate.delta).all(axis=1)
-        self.get_logger().debug(
-            f'frame {stamp_ns / 1e9:.3f} s: estimate from {estimate.source}'
-            f'{" (model: " + ", ".join(estimate.model_parts) + ")" if estimate.model_parts else ""}'
-            f', {int(known.sum())} of {len(known)} points, largest |dx| '
-            f'{estimate.max_displacement_m * 1e3:.2f} mm, '
-            f'{(time.monotonic() - arrival) * 1e3:.0f} ms after its inputs were complete'
-        )
 
     def _diagnose(self) -> None:
         statistics = self.session.statistics()

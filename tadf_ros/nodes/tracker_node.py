@@ -238,6 +238,12 @@ class TrackerNode(StreamNode):
         )
 
     def _publish(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any, arrival: float) -> None:
+        with self.publish_time.timing():
+            self._publish_outputs(result, stamp_ns, frame_id, rgb)
+        self._last_visible_fraction = result.visible_fraction
+        self.output_rate.record(time.monotonic() - arrival)
+
+    def _publish_outputs(self, result: Any, stamp_ns: int, frame_id: str, rgb: Any) -> None:
         # the dense field is interpolated only while someone subscribes (the deformation node
         # interpolates its own from the key points)
         displacement = self._outputs[contract.TRACKING_DISPLACEMENT]
@@ -260,8 +266,6 @@ class TrackerNode(StreamNode):
                 heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id), strict=True
             ):
                 publisher.publish(data)
-        self._last_visible_fraction = result.visible_fraction
-        self.output_rate.record(time.monotonic() - arrival)
 
     def _diagnose(self) -> None:
         _, processing, _ = self.processing_time.summary()

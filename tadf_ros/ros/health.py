@@ -5,6 +5,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 
@@ -44,6 +46,13 @@ class RateMeter:
             self.count += 1
             while self._events and self._events[0][0] < now - self.window_s:
                 self._events.popleft()
+
+    @contextmanager
+    def timing(self) -> Iterator[None]:
+        """Records how long the ``with`` block took, as its latency."""
+        started = time.monotonic()
+        yield
+        self.record(time.monotonic() - started)
 
     def summary(self) -> tuple[float, float, float]:
         """(rate Hz, median latency s, p95 latency s) over the window."""

@@ -47,6 +47,7 @@ class StreamNode(LifecycleNode):
         warn_unknown(self, self.PARAMETERS, self.given_parameters)
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
+        self.decode_time, self.publish_time = RateMeter(), RateMeter()
         self._reset_requested = False
         self._warned: set[str] = set()
         self._failures_logged: set[tuple] = set()  # (exception type, where it was raised)
@@ -215,7 +216,8 @@ class StreamNode(LifecycleNode):
 
     def _decode(self, messages: dict[str, Any]) -> InputFrame:
         """The synchronised set decoded, with detected instruments excluded where asked."""
-        frame = decode(messages, self._rectifiers)
+        with self.decode_time.timing():
+            frame = decode(messages, self._rectifiers)
         depth = messages.get('depth')
         if depth is not None and depth.header.frame_id != frame.frame_id:
             self._warn_once(
@@ -320,6 +322,8 @@ class StreamNode(LifecycleNode):
             'latency_p95_ms': f'{latency_p95 * 1e3:.1f}',
             'work_median_ms': f'{work * 1e3:.1f}',
             'work_p95_ms': f'{work_p95 * 1e3:.1f}',
+            'decode_median_ms': f'{self.decode_time.summary()[1] * 1e3:.1f}',
+            'publish_median_ms': f'{self.publish_time.summary()[1] * 1e3:.1f}',
             'frames_published': self.output_rate.count,
             'input_delay_median_ms': f'{delay * 1e3:.1f}',
             'input_delay_p95_ms': f'{delay_p95 * 1e3:.1f}',
