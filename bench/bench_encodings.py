@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from test_model import _rigid_scene, small_config  # noqa: E402
 
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid  # noqa: E402
+from tadf_ros.geometry.track_field import DenseTrackField
 from tadf_ros.model.trainer import Trainer  # noqa: E402
 
 
@@ -29,7 +30,7 @@ def run(encoding: str, iterations: int) -> tuple[float, float, float]:
     trainer = Trainer.for_reference(config, intrinsics, depth, 0, recent_ray_fraction=0.0)
     excluded = np.zeros(depth.shape, bool)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
-        trainer.add_frame(t * 10**8, image, depth, excluded, field)
+        trainer.add_frame(t * 10**8, image, depth, excluded, DenseTrackField(field))
     start = time.perf_counter()
     for _ in range(iterations):
         losses = trainer.step()

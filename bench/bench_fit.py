@@ -47,7 +47,7 @@ from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, ref
 from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.frame_fit import FrameFitter
 from tadf_ros.geometry.mesh import MeshColouring, depth_mesh
-from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
+from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid, sample_bilinear
 from tadf_ros.tracking import GridSpec, LucasKanadeConfig
 
 MOVED_M = 0.002
@@ -175,12 +175,13 @@ def score(
     truth = truth_at.deformation
     direct, fit, sigma, seconds, canonical, canonical_seconds = [], [], [], [], [], []
     for index, frame in enumerate(frames):
+        tracks = sample_bilinear(data.fields[index], uv)
         direct.append(
             check(
                 direct_deformation(
                     uv,
                     x_ref,
-                    data.fields[index],
+                    tracks,
                     frame.depth_m,
                     intrinsics,
                     frame.excluded,
@@ -189,7 +190,7 @@ def score(
             )
         )
         started = time.perf_counter()
-        result = fitter.fit(data.fields[index], frame.depth_m, frame.excluded, frame.depth_error_m)
+        result = fitter.fit(tracks, frame.depth_m, frame.excluded, frame.depth_error_m)
         seconds.append(time.perf_counter() - started)
         fit.append(result.delta)
         sigma.append(result.sigma)

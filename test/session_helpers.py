@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from tadf_ros.contract import LEFT_FRAME_ID
 from tadf_ros.data.endonerf import EndoNerfSequence
+from tadf_ros.geometry.track_field import DenseTrackField
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeTracker
@@ -38,7 +39,7 @@ def phantom_input_frames(root) -> list[InputFrame]:
                 excluded=frame.excluded,
                 intrinsics=sequence.intrinsics,
                 depth_m=frame.depth_m,
-                displacement=field,
+                displacement=DenseTrackField(field),
             )
         )
     return frames

@@ -2,6 +2,7 @@ import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.direct import NeighbourhoodCheck, direct_deformation, reference_points
+from tadf_ros.geometry.pinhole import sample_bilinear
 
 INTRINSICS = CameraIntrinsics.pinhole(40, 30, 50.0, 50.0, 19.5, 14.5)
 
@@ -14,7 +15,7 @@ def test_direct_follows_the_tracks_and_refuses_depth_speckles():
     field[..., 0] = 2.0
     later = depth + 0.002
     later[15, 22] = 0.15  # a stereo speckle where the second point is tracked to
-    delta = direct_deformation(uv, x_ref, field, later, INTRINSICS)
+    delta = direct_deformation(uv, x_ref, sample_bilinear(field, uv), later, INTRINSICS)
     np.testing.assert_allclose(
         delta[0],
         [2.0 * 0.052 / 50 + (10 - 19.5) * 0.002 / 50, (10 - 14.5) * 0.002 / 50, 0.002],
@@ -59,7 +60,9 @@ def test_a_depth_radius_takes_the_millimetre_steps_out_of_direct():
     errors = {}
     for radius in (0, 4):
         x_ref = reference_points(uv, tilted(0), camera, depth_radius_px=radius)
-        delta = direct_deformation(uv, x_ref, field, tilted(3), camera, depth_radius_px=radius)
+        delta = direct_deformation(
+            uv, x_ref, sample_bilinear(field, uv), tilted(3), camera, depth_radius_px=radius
+        )
         errors[radius] = np.sqrt(((x_ref[:, 2] + delta[:, 2] - true_z) ** 2).mean())
     assert errors[0] > 0.2e-3  # the steps' error, about 1 mm / sqrt(12)
     assert errors[4] < 0.5 * errors[0]

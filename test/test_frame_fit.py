@@ -9,9 +9,10 @@ from scipy.interpolate import griddata
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.fit_config import FitConfig
-from tadf_ros.geometry.frame_fit import FrameFitter
+from tadf_ros.geometry.frame_fit import FitResult, FrameFitter
 from tadf_ros.geometry.instrument_tips import instrument_tips
-from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid
+from tadf_ros.geometry.pinhole import nearest_pixel, project, regular_query_grid, sample_bilinear
+from tadf_ros.geometry.track_field import DenseTrackField
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.pipeline.session import DeformationSession
 from tadf_ros.pipeline.session_config import SessionConfig
@@ -70,13 +71,18 @@ def _fitter(scene, x_ref=None) -> FrameFitter:
     )
 
 
+def _fit(fitter: FrameFitter, field: np.ndarray, *rest) -> FitResult:
+    """The fit of frame t from its dense P̂_t (H, W, 2)."""
+    return fitter.fit(sample_bilinear(field, fitter.uv), *rest)
+
+
 def _errors(delta: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.linalg.norm(delta - truth, axis=1)
 
 
 def _warm(fitter: FrameFitter, frames, upto: int) -> None:
     for field, depth, _ in frames[:upto]:
-        fitter.fit(field, depth)
+        _fit(fitter, field, depth)
 
 
 def _inside(uv: np.ndarray) -> np.ndarray:
@@ -121,7 +127,7 @@ def test_clean_observations_give_the_motion_everywhere(scene):
     fitter = _fitter(scene)
     _warm(fitter, frames, 3)
     field, depth, truth = frames[3]
-    result = fitter.fit(field, depth)
+    result = _fit(fitter, field, depth)
     inside = _inside(uv)
     # measured: median 0.05 mm, 95th percentile 0.26 mm (the membrane flattens the bulge's
     # peak) of a motion of 1.3-3 mm
@@ -139,8 +145,8 @@ def test_a_bad_track_does_not_move_its_neighbours(scene):
     bad[v0 - 2 : v0 + 3, u0 - 2 : u0 + 3] += np.float32([12.0, -9.0])
     fitter = _fitter(scene)
     _warm(fitter, frames, 3)
-    result = fitter.fit(bad, depth)
-    direct = direct_deformation(uv, x_ref, bad, depth, INTRINSICS)
+    result = _fit(fitter, bad, depth)
+    direct = direct_deformation(uv, x_ref, sample_bilinear(bad, uv), depth, INTRINSICS)
     assert _errors(direct, truth)[40] > 2e-3  # the bad track throws direct off
     assert _errors(result.delta, truth)[40] < 0.3e-3
     around = _near(uv, centre, 3 * STRIDE)
@@ -157,9 +163,11 @@ def test_tracks_dragged_beside_an_instrument_are_outvoted(scene):
     dragged[84:100, 40:100] += np.float32([6.0, 0.0])  # the tissue beside it "moves with it"
     fitter = _fitter(scene)
     _warm(fitter, frames, 3)
-    result = fitter.fit(dragged, depth, excluded)
+    result = _fit(fitter, dragged, depth, excluded)
     beside = (uv[:, 1] >= 84) & (uv[:, 1] < 100) & (uv[:, 0] >= 40) & (uv[:, 0] < 100)
-    direct = direct_deformation(uv, x_ref, dragged, depth, INTRINSICS, excluded)
+    direct = direct_deformation(
+        uv, x_ref, sample_bilinear(dragged, uv), depth, INTRINSICS, excluded
+    )
     assert np.nanmedian(_errors(direct, truth)[beside]) > 2e-3
     assert np.percentile(_errors(result.delta, truth)[beside], 95) < 0.5e-3
 
@@ -174,11 +182,11 @@ def test_tissue_hidden_at_an_instrument_tip_is_not_trusted(scene):
     excluded[52:77, 90:] = True
     fitter = _fitter(scene)
     for field, depth, _ in frames[:3]:
-        fitter.fit(field, depth, excluded)
+        _fit(fitter, field, depth, excluded)
     field, depth, truth = frames[3]
     tent = 3e-3 * np.exp(-0.5 * (np.linalg.norm(uv - [96.0, 64.0], axis=1) / 6.0) ** 2)
     truth = truth - tent[:, None] * np.array([0.0, 0.0, 1.0])
-    result = fitter.fit(field, depth, excluded)
+    result = _fit(fitter, field, depth, excluded)
     errors = _errors(result.delta, truth)
     at_tip = _near(uv, (96, 64), 8)
     under_shaft = (uv[:, 0] >= 136) & (uv[:, 1] >= 60) & (uv[:, 1] <= 68)
@@ -205,7 +213,7 @@ def test_how_far_behind_a_tip_hidden_tissue_is_untrusted_is_millimetres_of_tissu
     fitter = FrameFitter(uv, x_ref, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11))
     still = np.zeros((HEIGHT, WIDTH, 2), np.float32)
     for _ in range(3):
-        result = fitter.fit(still, depth, excluded)
+        result = _fit(fitter, still, depth, excluded)
     on_row = np.flatnonzero(uv[:, 1] == row)
 
     def behind_tip(mm: float) -> float:
@@ -240,13 +248,13 @@ def test_points_without_depth_or_with_wrong_depth_follow_their_neighbours(scene,
             damaged[region] -= 0.004
             field = field.copy()
             field[region] = np.nan
-        result = fitter.fit(field, damaged)
+        result = _fit(fitter, field, damaged)
     truth = frames[-1][2]
     inside = (uv[:, 0] >= u0) & (uv[:, 0] < u0 + 32) & (uv[:, 1] >= 40) & (uv[:, 1] < 72)
     assert inside.sum() >= 12 and np.isfinite(result.delta[inside]).all()
     assert np.percentile(_errors(result.delta, truth)[inside], 95) < 0.4e-3
     if hole == 'moving_depth_hole':
-        direct = direct_deformation(uv, x_ref, field, damaged, INTRINSICS)
+        direct = direct_deformation(uv, x_ref, sample_bilinear(field, uv), damaged, INTRINSICS)
         assert not np.isfinite(direct[inside]).any()
     # the points without their own observation are trusted less than those with
     outside = ~_near(uv, (u0 + 16, 56), 40)
@@ -262,7 +270,7 @@ def _session_frame(index: int, depth: np.ndarray, field: np.ndarray) -> InputFra
         excluded=np.zeros((HEIGHT, WIDTH), bool),
         intrinsics=INTRINSICS,
         depth_m=depth,
-        displacement=field,
+        displacement=DenseTrackField(field),
     )
 
 
@@ -271,7 +279,7 @@ def test_a_frame_without_depth_is_estimated_from_its_tracks(scene):
     fitter = _fitter(scene)
     _warm(fitter, frames, 3)
     field, depth, truth = frames[3]
-    result = fitter.fit(field, np.full_like(depth, np.nan))
+    result = _fit(fitter, field, np.full_like(depth, np.nan))
     assert np.isfinite(result.delta).all()
     previous = frames[2][2]
     depth_step = np.abs(truth[:, 2] - previous[:, 2]).max()  # what only depth could tell
@@ -287,7 +295,7 @@ def test_reference_points_without_depth_start_on_the_fitted_surface(scene):
     assert np.abs(fitter.x_ref[missing, 2] - x_ref[missing, 2]).max() < 1e-3
     _warm(fitter, frames, 3)
     field, depth_t, truth = frames[3]
-    result = fitter.fit(field, depth_t)
+    result = _fit(fitter, field, depth_t)
     assert np.percentile(_errors(result.delta, truth)[missing], 95) < 0.8e-3  # measured 0.47
 
 
@@ -344,11 +352,11 @@ def test_a_first_measurement_stated_as_poor_does_not_move_an_unmeasured_point_fa
     field, depth_t, _ = frames[1]
     hole = _depth_hole(depth_t)
     stated = np.where(hole, 4.0, 1e-4).astype(np.float32)
-    fitter.fit(field, np.where(hole, 1.6, depth_t).astype(np.float32), None, stated)
+    _fit(fitter, field, np.where(hole, 1.6, depth_t).astype(np.float32), None, stated)
     # taken as it was, it put them 1.5 m off
     assert np.abs(fitter.x_ref[missing, 2] - x_ref[missing, 2]).max() < 2e-3
     for field, depth_t, _ in frames[2:]:
-        fitter.fit(field, depth_t)
+        _fit(fitter, field, depth_t)
     assert np.abs(fitter.x_ref[missing, 2] - x_ref[missing, 2]).max() < 1e-3
 
 
@@ -360,11 +368,11 @@ def test_a_canonical_depth_no_frame_measured_gets_a_larger_sigma(scene):
     fitter = _fitter(scene, holed)
     field, depth_t, _ = frames[1]
     hole = _depth_hole(depth_t)
-    hidden = fitter.fit(field, np.where(hole, np.nan, depth_t))
+    hidden = _fit(fitter, field, np.where(hole, np.nan, depth_t))
     assert np.min(hidden.sigma[missing]) > 0.4e-3
     assert np.median(hidden.sigma[~missing]) < 0.2e-3
-    fitter.fit(*frames[2][:2])  # measures them: their sigma drops from the next frame on
-    seen = fitter.fit(*frames[3][:2])
+    _fit(fitter, *frames[2][:2])  # measures them: their sigma drops from the next frame on
+    seen = _fit(fitter, *frames[3][:2])
     assert np.median(seen.sigma[missing]) < 0.5e-3  # 0.23 mm
 
 
@@ -382,7 +390,7 @@ def test_sigma_follows_the_bend_of_the_motion_not_its_slope(scene):
         tracked = project(moved, INTRINSICS)
         field = (tracked - pixels).reshape(HEIGHT, WIDTH, 2).astype(np.float32)
         depth_t = griddata(tracked, moved[:, 2], (u, v), method='linear').astype(np.float32)
-        return _fitter(scene).fit(field, depth_t).sigma
+        return _fit(_fitter(scene), field, depth_t).sigma
 
     def ramp(points):
         return np.column_stack([0 * points[:, :2], -0.002 - 0.002 * points[:, 0] / 0.03])
@@ -415,7 +423,7 @@ def test_a_strip_without_depth_is_less_sure_where_the_surface_continued_into_it_
             uv, x_ref, np.zeros(len(uv), bool), INTRINSICS, FitConfig(node_columns=11)
         )
         unseen = np.where(u < 24, np.nan, depth).astype(np.float32)
-        result = fitter.fit(np.zeros((HEIGHT, WIDTH, 2), np.float32), unseen)
+        result = _fit(fitter, np.zeros((HEIGHT, WIDTH, 2), np.float32), unseen)
         return float(np.median(result.sigma[strip]))
 
     level, steep = strip_sigma(0.0), strip_sigma(2e-4)  # flat; 32 mm across the image
@@ -470,7 +478,7 @@ def test_whole_millimetre_depth_fused_over_frames_comes_closer_to_the_surface(
         )
         errors = []
         for field, depth, motion in quantised:
-            result = fitter.fit(field, depth)
+            result = _fit(fitter, field, depth)
             errors.append(_errors(fitter.x_ref + result.delta, truth + motion)[inside])
         rmse = float(np.sqrt(np.mean(_errors(fitter.x_ref, truth)[inside] ** 2)))
         return rmse, float(np.sqrt(np.mean(np.concatenate(errors[-4:]) ** 2)))

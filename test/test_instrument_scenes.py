@@ -12,7 +12,7 @@ from tadf_ros.data.phantom_scene import PhantomConfig
 from tadf_ros.evaluation.sequence_data import SequenceData
 from tadf_ros.geometry.direct import direct_deformation, reference_points
 from tadf_ros.geometry.frame_fit import FrameFitter
-from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid
+from tadf_ros.geometry.pinhole import nearest_pixel, regular_query_grid, sample_bilinear
 from tadf_ros.tracking import GridSpec
 
 # 7 mm within a radius of 3 mm (the pull falls to 1/e within 4.2 mm), grasped left of the
@@ -45,9 +45,11 @@ def _estimates(data: SequenceData):
     fitter = FrameFitter(uv, x_ref, frames[0].excluded[row, column], intrinsics)
     fit, direct = [], []
     for field, frame in zip(data.fields, frames, strict=True):
-        fit.append(fitter.fit(field, frame.depth_m, frame.excluded).delta)
+        fit.append(fitter.fit(sample_bilinear(field, uv), frame.depth_m, frame.excluded).delta)
         direct.append(
-            direct_deformation(uv, x_ref, field, frame.depth_m, intrinsics, frame.excluded)
+            direct_deformation(
+                uv, x_ref, sample_bilinear(field, uv), frame.depth_m, intrinsics, frame.excluded
+            )
         )
     return uv, np.stack(fit), np.stack(direct)
 

@@ -9,6 +9,7 @@ from tadf_ros.data.export import DeformationExport
 from tadf_ros.errors import CheckpointError
 from tadf_ros.evaluation.paper_metrics import ground_truth_errors, point_cloud_errors, psnr, ssim
 from tadf_ros.geometry.pinhole import depth_to_points, regular_query_grid
+from tadf_ros.geometry.track_field import DenseTrackField
 from tadf_ros.model.config import TADFConfig, endosurf_config
 from tadf_ros.model.frame_buffer import training_frame
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup
@@ -99,7 +100,11 @@ def _rigid_shift_error(config, shift_px: float, iterations: int, later_depth: bo
     no_depth = np.full_like(depth, np.nan)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
         trainer.add_frame(
-            t * 10**8, image, depth if t == 0 or later_depth else no_depth, excluded, field
+            t * 10**8,
+            image,
+            depth if t == 0 or later_depth else no_depth,
+            excluded,
+            DenseTrackField(field),
         )
     for _ in range(iterations):
         trainer.step()
@@ -141,7 +146,11 @@ def test_track_pairs_take_reference_depths_where_the_reference_has_none():
     trainer = Trainer.for_reference(small_model_config(train_scale=1.0), intrinsics, depth, 0)
     for t, (image, field) in enumerate(zip(images, fields, strict=True)):
         trainer.add_frame(
-            t * 10**8, image, left_unknown if t == 0 else depth, np.zeros(depth.shape, bool), field
+            t * 10**8,
+            image,
+            left_unknown if t == 0 else depth,
+            np.zeros(depth.shape, bool),
+            DenseTrackField(field),
         )
     buffer, generator = trainer.buffer, torch.Generator().manual_seed(0)
     pixels = buffer.reference_pixels_without_depth()
@@ -222,7 +231,7 @@ def test_checkpoint_restores_identical_outputs_and_training(phantom_frames, tmp_
     x_ref = depth_to_points(frames[0].depth_m, frames[0].intrinsics)[
         uv[:, 1].astype(int), uv[:, 0].astype(int)
     ]
-    field = frames[5].displacement
+    field = frames[5].tracks.dense
     np.testing.assert_array_equal(
         trainer.deformation(x_ref, 5 * 66_666_667, field),
         restored.deformation(x_ref, 5 * 66_666_667, field),

@@ -7,6 +7,7 @@ from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.errors import InputError
 from tadf_ros.evaluation.track_metrics import forward_backward, track_accuracy
+from tadf_ros.geometry.pinhole import regular_query_grid, sample_bilinear
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.tracker_outputs import KEYPOINT_DTYPE, keypoints_cdr
 from tadf_ros.tracking import (
@@ -348,6 +349,9 @@ def test_the_field_from_the_key_points_is_the_trackers_field(small_phantom):
     tracker = GridTracker(GridSpec(12, 16, margin_px=6), LucasKanadeTracker(grid_shape=(12, 16)))
     intrinsics = sequence.intrinsics
     hidden, reference_excluded = 0, None
+    whole = regular_query_grid(intrinsics.width, intrinsics.height, 7).astype(np.float64)
+    pixels = np.concatenate([whole, whole + [0.37, 0.81], [[-1.0, 3.0], [2.5, 1e9]]])
+    columns, rows = np.arange(0, intrinsics.width, 5), np.arange(1, intrinsics.height, 3)
     for frame in sequence:
         result = tracker.process(frame.rgb, frame.excluded)
         if reference_excluded is None:
@@ -358,10 +362,17 @@ def test_the_field_from_the_key_points_is_the_trackers_field(small_phantom):
             'camera_info': intrinsics_to_camera_info(intrinsics, stamp_ns=1, frame_id='cam'),
             'keypoints': deserialize(keypoints_cdr(result, 1, 'cam'), POINTCLOUD),
         }
-        field = decode(messages).tracks
+        tracks = decode(messages).tracks
+        field = tracks.dense
         known = np.isfinite(result.dense_displacement).all(axis=-1)
         np.testing.assert_array_equal(field[known], result.dense_displacement[known])
         np.testing.assert_array_equal(np.isnan(field).any(axis=-1), ~known & ~reference_excluded)
+        # read where it is needed, it is the dense field sampled there (to float32 rounding)
+        np.testing.assert_allclose(tracks.at(pixels), sample_bilinear(field, pixels), atol=1e-4)
+        np.testing.assert_allclose(tracks.at(whole), sample_bilinear(field, whole), atol=1e-4)
+        np.testing.assert_allclose(
+            tracks.on_lattice(columns, rows), field[rows][:, columns], atol=1e-4
+        )
     assert hidden > 0
 
 

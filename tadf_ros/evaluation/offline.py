@@ -20,6 +20,7 @@ from tadf_ros.evaluation.report import deformation_metrics, write_figures
 from tadf_ros.evaluation.sequence_data import SequenceData, input_frame
 from tadf_ros.geometry.depth_smoothing import DEFAULT_DEPTH_RADIUS_PX
 from tadf_ros.geometry.fit_config import FitConfig
+from tadf_ros.geometry.track_field import DenseTrackField
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.trainer import Trainer
 from tadf_ros.pipeline.depth import DepthStage
@@ -212,7 +213,7 @@ def evaluate(
                     frame.rgb,
                     frame.depth_m,
                     frame.excluded,
-                    data.fields[index],
+                    DenseTrackField(data.fields[index]),
                 )
         result['quality_over_time'] = _train(trainer, options, data, uv, x_ref, progress)
         result['iterations'] = trainer.iteration
@@ -270,5 +271,8 @@ def _no_training(error: Exception) -> None:
 
 def _live_input(data: SequenceData, index: int) -> InputFrame:
     return input_frame(
-        data.sequence, data.frames[index], int(data.stamps[index]), data.fields[index]
+        data.sequence,
+        data.frames[index],
+        int(data.stamps[index]),
+        DenseTrackField(data.fields[index]),
     )

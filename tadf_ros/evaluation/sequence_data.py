@@ -14,6 +14,7 @@ from tadf_ros.errors import ConfigError, InputError, SequenceError
 from tadf_ros.evaluation.track_metrics import ForwardBackward, forward_backward
 from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX
 from tadf_ros.geometry.stereo import StereoConfig
+from tadf_ros.geometry.track_field import TrackField
 from tadf_ros.pipeline.depth import DepthSource, DepthStage
 from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.tracking import GridSpec, GridTracker, LucasKanadeConfig, LucasKanadeTracker
@@ -125,7 +126,7 @@ def input_frame(
     sequence: EndoNerfSequence,
     frame: Frame,
     stamp_ns: int = 0,
-    displacement: np.ndarray | None = None,
+    displacement: TrackField | None = None,
 ) -> InputFrame:
     """The frame as the deformation node would have it."""
     return InputFrame(

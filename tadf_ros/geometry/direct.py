@@ -52,7 +52,7 @@ def depth_at(
 def direct_deformation(
     uv: np.ndarray,
     x_reference: np.ndarray,
-    displacement_px: np.ndarray,
+    tracks_px: np.ndarray,
     depth_m: np.ndarray,
     intrinsics: CameraIntrinsics,
     excluded: np.ndarray | None = None,
@@ -61,13 +61,13 @@ def direct_deformation(
 ) -> np.ndarray:
     """Δx (N, 3) metres: back-project uv + P̂_t(uv) with depth_t, minus x_reference.
 
-    ``displacement_px`` is the dense field P̂_t (H, W, 2). NaN where any input is unknown, and
+    ``tracks_px`` is P̂_t at ``uv`` (N, 2). NaN where any input is unknown, and
     where the tracked pixel falls on ``excluded`` pixels of frame t (the tool hides it: its
     depth is the tool's), and where the depth there differs from its neighbourhood's median by
     more than ``speckle_fraction``. With ``depth_radius_px`` the depth is the robust mean of
     the depths around the tracked pixel (see depth_smoothing), not its own.
     """
-    moved_uv = uv + sample_bilinear(displacement_px, uv)
+    moved_uv = uv + tracks_px
     depth = depth_m
     if excluded is not None:
         depth = np.where(excluded, np.nan, depth_m)

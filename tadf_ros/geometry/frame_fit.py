@@ -42,7 +42,7 @@ from tadf_ros.geometry.direct import depth_at
 from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.fit_sigma import fit_sigma
 from tadf_ros.geometry.instrument_tips import instrument_tips
-from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project, sample_bilinear
+from tadf_ros.geometry.pinhole import backproject, nearest_pixel, project
 from tadf_ros.geometry.stereo import stated_error_at
 
 
@@ -172,17 +172,17 @@ class FrameFitter:
 
     def fit(
         self,
-        displacement_px: np.ndarray,
+        tracks_px: np.ndarray,
         depth_m: np.ndarray,
         excluded: np.ndarray | None = None,
         depth_error_m: np.ndarray | None = None,
     ) -> FitResult:
-        """Frame t's estimate from its dense track field P̂_t (H, W, 2, NaN unknown), depth
+        """Frame t's estimate from P̂_t at the points' reference pixels (N, 2, NaN unknown), depth
         (H, W, NaN invalid), excluded pixels (H, W) bool and the depth's stated error (H, W,
         m; stereo's), which widens each depth sample's scale beyond depth_m."""
         config, intrinsics = self.config, self.intrinsics
         tissue = ~self.excluded_points
-        moved = self.uv + sample_bilinear(displacement_px, self.uv)
+        moved = self.uv + tracks_px
         tracked = tissue & np.isfinite(moved).all(axis=1)
         inside = (
             (moved[:, 0] >= 0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
@@ -81,28 +83,37 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     planar = image.ndim == 2
     values = image[..., None] if planar else image
-    height, width = values.shape[:2]
-    inside, u0, v0, fu, fv = bilinear_corners((height, width), uv)
+    result = bilinear_from(lambda rows, columns: values[rows, columns], values.shape[:2], uv)
+    return result[:, 0] if planar else result
+
+
+def bilinear_from(
+    read: Callable[[np.ndarray, np.ndarray], np.ndarray], shape: tuple[int, int], uv: np.ndarray
+) -> np.ndarray:
+    """``sample_bilinear`` (N, C) of an image of ``shape`` (H, W) whose pixels ``read(rows,
+    columns)`` gives ((N, C)), reading only the pixels the samples need."""
+    height, width = shape
+    inside, u0, v0, fu, fv = bilinear_corners(shape, uv)
     if not (fu.any() or fv.any()):  # whole pixels: each sample is its pixel's value
-        result = values[v0, u0].astype(np.float64)
+        result = np.asarray(read(v0, u0), np.float64)
         result[~(inside[:, None] & np.isfinite(result))] = np.nan
-        return result[:, 0] if planar else result
-    total = np.zeros((len(u0), values.shape[2]))
-    weight_sum = np.zeros((len(u0), values.shape[2]))
+        return result
+    total = weight_sum = np.zeros((len(u0), 1))  # (N, C) once the first corner is added
     for du, dv, weight in (
         (0, 0, (1 - fu) * (1 - fv)),
         (1, 0, fu * (1 - fv)),
         (0, 1, (1 - fu) * fv),
         (1, 1, fu * fv),
     ):
-        sample = values[np.minimum(v0 + dv, height - 1), np.minimum(u0 + du, width - 1)]
-        sample = sample.astype(np.float64)
+        sample = np.asarray(
+            read(np.minimum(v0 + dv, height - 1), np.minimum(u0 + du, width - 1)), np.float64
+        )
         valid = np.isfinite(sample)
-        total += np.where(valid, sample, 0.0) * weight[:, None]
-        weight_sum += valid * weight[:, None]
+        total = total + np.where(valid, sample, 0.0) * weight[:, None]
+        weight_sum = weight_sum + valid * weight[:, None]
     result = np.where(weight_sum > 1e-9, total / np.maximum(weight_sum, 1e-12), np.nan)
     result[~inside] = np.nan
-    return result[:, 0] if planar else result
+    return result
 
 
 def regular_query_grid(width: int, height: int, stride_px: int) -> np.ndarray:

@@ -29,6 +29,7 @@ import torch
 
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError
+from tadf_ros.geometry.track_field import TrackField
 from tadf_ros.model import trainer_process
 from tadf_ros.model.config import TADFConfig
 from tadf_ros.model.frame_buffer import training_frame
@@ -209,14 +210,14 @@ class BackgroundTraining:
         rgb: np.ndarray,
         depth_m: np.ndarray,
         excluded: np.ndarray,
-        displacement_px: np.ndarray | None,
+        tracks: TrackField | None,
     ) -> None:
         """Queue a frame for training (reduced here); never waits."""
         reference = self._reference
         if reference is None:
             raise RuntimeError('add_frame before new_reference')
         frame = training_frame(
-            rgb, depth_m, excluded, displacement_px, reference.intrinsics, reference.small
+            rgb, depth_m, excluded, tracks, reference.intrinsics, reference.small
         )
         try:
             self._channels.frames.put_nowait(QueuedFrame(self._generation, int(stamp_ns), frame))

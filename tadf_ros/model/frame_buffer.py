@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import CheckpointError, ConfigError
+from tadf_ros.geometry.track_field import TrackField
 from tadf_ros.model.model import RayBatch
 from tadf_ros.model.scene import SceneNormalisation, TrackLookup, ray_directions
 
@@ -27,10 +28,11 @@ FRAME_TENSORS = ('colors', 'depths', 'valid', 'fields', 'times')
 DEPTH_SPREAD_FRACTION = 0.02
 
 
-def at_pixel_centres(
-    array: np.ndarray, intrinsics: CameraIntrinsics, small: CameraIntrinsics
-) -> np.ndarray:
-    """Nearest full-resolution samples at the pixel centres of a smaller image."""
+def pixel_centres(
+    intrinsics: CameraIntrinsics, small: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray]:
+    """The full-resolution columns and rows (int) nearest the pixel centres of a smaller
+    image."""
     u = np.clip(
         np.rint((np.arange(small.width) + 0.5) * intrinsics.width / small.width - 0.5),
         0,
@@ -41,7 +43,7 @@ def at_pixel_centres(
         0,
         intrinsics.height - 1,
     ).astype(int)
-    return array.take(v, axis=0).take(u, axis=1)
+    return u, v
 
 
 @dataclass
@@ -58,7 +60,7 @@ def training_frame(
     rgb: np.ndarray,
     depth_m: np.ndarray,
     excluded: np.ndarray,
-    displacement_px: np.ndarray | None,
+    tracks: TrackField | None,
     intrinsics: CameraIntrinsics,
     small: CameraIntrinsics,
 ) -> TrainingFrame:
@@ -89,8 +91,8 @@ def training_frame(
         spread = np.sqrt(np.maximum(square_sum / known_share - mean * mean, 0.0))
     keep = tissue & (known_share >= 0.5) & (spread <= DEPTH_SPREAD_FRACTION * mean)
     field = np.zeros((small.height, small.width, 2), np.float32)
-    if displacement_px is not None:
-        field = np.nan_to_num(at_pixel_centres(displacement_px, intrinsics, small))
+    if tracks is not None:
+        field = np.nan_to_num(tracks.on_lattice(*pixel_centres(intrinsics, small)))
     return TrainingFrame(
         colors=(colours.reshape(-1, 3) / 255.0).astype(np.float32),
         depth_m=np.where(keep, mean, np.nan).reshape(-1).astype(np.float32),

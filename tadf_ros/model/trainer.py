@@ -16,6 +16,7 @@ import torch
 from tadf_ros.camera import CameraIntrinsics, scaled_intrinsics
 from tadf_ros.errors import CheckpointError, TadfError, TrainingError
 from tadf_ros.geometry.pinhole import depth_to_points
+from tadf_ros.geometry.track_field import TrackField
 from tadf_ros.model.checkpoint import TrainerCheckpoint, load_checkpoint, save_checkpoint
 from tadf_ros.model.config import Device, TADFConfig
 from tadf_ros.model.frame_buffer import FrameBuffer, TrainingFrame, training_frame
@@ -116,14 +117,12 @@ class Trainer:
         rgb: np.ndarray,
         depth_m: np.ndarray,
         excluded: np.ndarray,
-        displacement_px: np.ndarray | None,
+        tracks: TrackField | None,
     ) -> int:
         """Append a frame (full resolution inputs); returns its buffer slot."""
         return self.add_training_frame(
             stamp_ns,
-            training_frame(
-                rgb, depth_m, excluded, displacement_px, self.intrinsics, self.buffer.small
-            ),
+            training_frame(rgb, depth_m, excluded, tracks, self.intrinsics, self.buffer.small),
         )
 
     def add_training_frame(self, stamp_ns: int, frame: TrainingFrame) -> int:

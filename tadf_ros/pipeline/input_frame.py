@@ -8,6 +8,7 @@ import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import InputError
+from tadf_ros.geometry.track_field import TrackField
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,7 @@ class InputFrame:
     depth_error_m: np.ndarray | None = None
     right_rgb: np.ndarray | None = None
     right_intrinsics: CameraIntrinsics | None = None
-    displacement: np.ndarray | None = None  # (H, W, 2) float32 px
+    displacement: TrackField | None = None  # P̂_t (px)
     camera_pose: np.ndarray | None = None  # (4, 4) fixed frame <- left camera optical frame
 
     @property
@@ -44,7 +45,7 @@ class InputFrame:
         return self.depth_m
 
     @property
-    def tracks(self) -> np.ndarray:
+    def tracks(self) -> TrackField:
         """The displacement P̂_t (px); InputError where the frame has none."""
         if self.displacement is None:
             raise InputError('displacement', 'the frame has no displacement')

@@ -188,7 +188,7 @@ class ModelPart:
         # the gate's agreement from a spread sample of the points: the model's query costs
         # about 15 us of CPU a point (80 ms for 5120), all of them only while it is trusted
         sample = slice(None, None, max(1, len(x_model) // GATE_CHECK_POINTS))
-        checked = query.deformation(x_model[sample], frame.stamp_ns, frame.tracks)
+        checked = query.deformation(x_model[sample], frame.stamp_ns, frame.tracks.dense)
         live_checked, x_checked = live.delta[sample], x_model[sample]
         x_live_checked = live.x_ref[sample]
         both = np.isfinite(live_checked).all(axis=1) & np.isfinite(checked).all(axis=1)
@@ -217,7 +217,7 @@ class ModelPart:
             return live
         if self.deformation_since_ns is None:
             self.deformation_since_ns = frame.stamp_ns
-        model = query.deformation(x_model, frame.stamp_ns, frame.tracks)
+        model = query.deformation(x_model, frame.stamp_ns, frame.tracks.dense)
         sigma = np.sqrt(live.sigma**2 + np.sum((model - live.delta) ** 2, axis=1))
         return FrameDeformation(model, x_model, 'model', sigma, (*parts, 'deformation'))
 

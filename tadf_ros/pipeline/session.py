@@ -224,14 +224,16 @@ class DeformationSession:
         if fitter is not None:
             if query is not None:
                 model.adopt_surface(self.config, reference, fitter, query, frame.stamp_ns)
-            fitted = fitter.fit(frame.tracks, frame.depth, frame.excluded, frame.depth_error_m)
+            fitted = fitter.fit(
+                frame.tracks.at(reference.uv), frame.depth, frame.excluded, frame.depth_error_m
+            )
             live = FrameDeformation(fitted.delta, fitter.canonical, 'fit', fitted.sigma, ())
         else:
             delta = reference.neighbourhood(
                 direct_deformation(
                     reference.uv,
                     reference.x_ref,
-                    frame.tracks,
+                    frame.tracks.at(reference.uv),
                     frame.depth,
                     frame.camera,
                     frame.excluded,

@@ -23,7 +23,7 @@ from tadf_ros.camera import CameraIntrinsics
 from tadf_ros.errors import ConfigError, InputError
 from tadf_ros.geometry.rectification import Rectifier, Rectifiers
 from tadf_ros.pipeline.input_frame import InputFrame
-from tadf_ros.tracking.interpolation import keypoint_field
+from tadf_ros.tracking.interpolation import GridTrackField, keypoint_field
 
 
 def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -36,9 +36,10 @@ def _same_size(name: str, array: np.ndarray, shape: tuple[int, int]) -> np.ndarr
     return array
 
 
-def _keypoint_field(message: Any, shape: tuple[int, int]) -> np.ndarray:
-    """P̂_t (H, W, 2) from the tracker's key points, interpolated as the tracker interpolates
-    tracking/displacement (which is 100 times the size: 2.6 MB a 640 x 512 frame)."""
+def _keypoint_field(message: Any, shape: tuple[int, int]) -> GridTrackField:
+    """P̂_t from the tracker's key points, interpolated as the tracker interpolates
+    tracking/displacement (which is 100 times the size: 2.6 MB a 640 x 512 frame), at only
+    the pixels the frame's work reads."""
     try:
         points = pointcloud_to_array(message).reshape(-1)
     except MessageConversionError as error:

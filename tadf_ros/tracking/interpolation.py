@@ -10,23 +10,35 @@ motion is reproduced exactly everywhere.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+
+from tadf_ros.geometry.pinhole import bilinear_from
 
 # the dense field is interpolated from the visible key points alone (their weights
 # renormalised), and unknown where their interpolation weight is under this
 MIN_SEEN_WEIGHT = 0.5
 
 
-def interpolation_matrix(positions: np.ndarray, samples: np.ndarray) -> np.ndarray:
-    """(len(positions), len(samples)) linear interpolation weights on a uniform sample axis."""
+def interpolation_weights(
+    positions: np.ndarray, samples: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation on a uniform sample axis: each position's lower sample (int) and
+    the weight of the one after it (outside the axis, below 0 or above 1: extrapolated)."""
     count = len(samples)
     normalised = 2 * (positions - samples[0]) / (samples[-1] - samples[0]) - 1
     index = (normalised + 1) / 2 * (count - 1)
     low = np.clip(np.floor(index), 0, count - 2).astype(int)
-    weight = index - low
-    matrix = np.zeros((len(positions), count))
+    return low, index - low
+
+
+def interpolation_matrix(positions: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """(len(positions), len(samples)) linear interpolation weights on a uniform sample axis."""
+    low, weight = interpolation_weights(positions, samples)
+    matrix = np.zeros((len(positions), len(samples)))
     rows = np.arange(len(positions))
     matrix[rows, low] = 1 - weight
     matrix[rows, low + 1] += weight
@@ -39,12 +51,18 @@ class Densifier:
     def __init__(self, grid_u: np.ndarray, grid_v: np.ndarray, width: int, height: int) -> None:
         self.along_u = interpolation_matrix(np.arange(width, dtype=np.float64), grid_u)
         self.along_v = interpolation_matrix(np.arange(height, dtype=np.float64), grid_v)
-        self._along_u_t = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
-        self._along_v = self.along_v.astype(np.float32)
+        self.along_u_t_f32 = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
+        self.along_v_f32 = self.along_v.astype(np.float32)
+        # the same, per pixel column and row: its lower grid column (row) and the next one's
+        # weight, for the pixels one at a time
+        low, weight = interpolation_weights(np.arange(width, dtype=np.float64), grid_u)
+        self.low_u, self.weight_u = low, weight.astype(np.float32)
+        low, weight = interpolation_weights(np.arange(height, dtype=np.float64), grid_v)
+        self.low_v, self.weight_v = low, weight.astype(np.float32)
 
     def plane(self, grid_values: np.ndarray) -> np.ndarray:
         """(rows, cols) -> (H, W) float32."""
-        return self._along_v @ np.asarray(grid_values, np.float32) @ self._along_u_t
+        return self.along_v_f32 @ np.asarray(grid_values, np.float32) @ self.along_u_t_f32
 
     def __call__(self, grid_values: np.ndarray) -> np.ndarray:
         grid_values = np.asarray(grid_values, dtype=np.float32)
@@ -64,17 +82,62 @@ def visible_field(
     """(H, W, 2) float32: the displacement (rows, cols, 2) of the key points ``visible``
     (rows, cols) interpolated (a hidden key point's value is a guess, not an observation), NaN
     where less than MIN_SEEN_WEIGHT of a pixel's interpolation weight is on visible ones."""
-    if visible.all():
-        return densifier(displacement)
-    seen = visible.astype(np.float32)
-    weight = densifier.plane(seen)
-    with np.errstate(divide='ignore'):
-        scale = np.where(weight >= MIN_SEEN_WEIGHT, np.reciprocal(weight), np.float32(np.nan))
-    # one contiguous plane per axis, stacked once (writing into a strided (H, W, 2) costs 2 x)
-    return np.stack(
-        [densifier.plane(np.where(visible, displacement[..., k], 0.0)) * scale for k in range(2)],
-        -1,
-    )
+    return GridTrackField(densifier, displacement, visible).dense
+
+
+@dataclass(frozen=True)
+class GridTrackField:
+    """The TrackField of a key-point grid's displacement as ``visible_field`` interpolates it,
+    at only the pixels asked for."""
+
+    densifier: Densifier
+    displacement: np.ndarray  # (rows, cols, 2) px
+    visible: np.ndarray  # (rows, cols) bool
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.densifier.along_v), len(self.densifier.along_u)
+
+    def at(self, uv: np.ndarray) -> np.ndarray:
+        return bilinear_from(self._pixels, self.shape, uv)
+
+    def on_lattice(self, columns: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        along_v = self.densifier.along_v_f32[rows]
+        along_u_t = self.densifier.along_u_t_f32[:, columns]
+        return self._interpolated(lambda grid: along_v @ grid @ along_u_t)
+
+    @functools.cached_property
+    def dense(self) -> np.ndarray:
+        return self._interpolated(self.densifier.plane)
+
+    def _pixels(self, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """(N, 2) float32 at the whole pixels (rows, columns)."""
+        densifier = self.densifier
+        low_v, weight_v = densifier.low_v[rows], densifier.weight_v[rows]
+        low_u, weight_u = densifier.low_u[columns], densifier.weight_u[columns]
+
+        def plane(grid: np.ndarray) -> np.ndarray:
+            top = grid[low_v, low_u] * (1 - weight_u) + grid[low_v, low_u + 1] * weight_u
+            bottom = grid[low_v + 1, low_u] * (1 - weight_u) + grid[low_v + 1, low_u + 1] * weight_u
+            return top * (1 - weight_v) + bottom * weight_v
+
+        return self._interpolated(plane)
+
+    def _interpolated(self, plane: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """The visible key points' displacement through ``plane`` (float32 grid values (rows,
+        cols) to the pixels'), NaN where less than MIN_SEEN_WEIGHT of a pixel's weight is on
+        visible key points; the last axis: u, v."""
+        displacement = np.asarray(self.displacement, np.float32)
+        if self.visible.all():
+            return np.stack([plane(displacement[..., k]) for k in range(2)], -1)
+        weight = plane(self.visible.astype(np.float32))
+        with np.errstate(divide='ignore'):
+            scale = np.where(weight >= MIN_SEEN_WEIGHT, np.reciprocal(weight), np.float32(np.nan))
+        # one contiguous plane per axis, stacked once (writing into a strided (H, W, 2) costs 2 x)
+        return np.stack(
+            [plane(np.where(self.visible, displacement[..., k], 0.0)) * scale for k in range(2)],
+            -1,
+        )
 
 
 def keypoint_field(
@@ -83,8 +146,8 @@ def keypoint_field(
     visible: np.ndarray,
     width: int,
     height: int,
-) -> np.ndarray:
-    """The dense field of a key-point grid's tracks (the layout of tracking/keypoints: (N, 2)
+) -> GridTrackField:
+    """The field of a key-point grid's tracks (the layout of tracking/keypoints: (N, 2)
     reference and current positions of a uniform grid, row-major, and (N,) visibility) as the
     tracker interpolates it, for an image of ``width`` x ``height``; ValueError where the
     reference points are no such grid."""
@@ -107,7 +170,7 @@ def keypoint_field(
         raise ValueError(f'{count} key points are no row-major uniform grid')
     densifier = _grid_densifier(u_axis.tobytes(), v_axis.tobytes(), width, height)
     displacement = (np.asarray(points, np.float32) - reference_points).reshape(rows, cols, 2)
-    return visible_field(densifier, displacement, np.asarray(visible, bool).reshape(rows, cols))
+    return GridTrackField(densifier, displacement, np.asarray(visible, bool).reshape(rows, cols))
 
 
 @functools.lru_cache(maxsize=4)
