@@ -9,10 +9,15 @@ from typing import Any
 
 
 def described(
-    default: object, description: str, minimum: float | None = None, maximum: float | None = None
+    default: object,
+    description: str,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    choices: tuple[str, ...] | None = None,
 ) -> Any:
-    """A dataclass field with ``default`` and its parameter's one-sentence description and
-    range (none for a flag or a string)."""
+    """A dataclass field with ``default`` and its parameter's one-sentence description, range
+    (none for a flag or a string) and choices (for a string)."""
     return field(
-        default=default, metadata={'description': description, 'range': (minimum, maximum)}
+        default=default,
+        metadata={'description': description, 'range': (minimum, maximum), 'choices': choices},
     )

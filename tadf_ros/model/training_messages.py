@@ -12,6 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from tadf_ros.camera import CameraIntrinsics
+from tadf_ros.described import described
 from tadf_ros.model.config import Device, TADFConfig
 from tadf_ros.model.frame_buffer import TrainingFrame
 from tadf_ros.model.trainer import Trainer
@@ -19,21 +20,44 @@ from tadf_ros.model.trainer import Trainer
 
 @dataclass(frozen=True)
 class TrainingSchedule:
-    iterations_per_frame: int = 0  # 0: train continuously
-    # frames offered to training at most at this rate by their stamps (Hz; 0: every frame):
-    # reducing a frame costs the live worker 5-8 ms of a 640 x 512 frame
-    frame_rate_hz: float = 15.0
+    iterations_per_frame: int = described(
+        0, 'training iterations allowed per received frame (0: train continuously)', 0, 100000
+    )
+    frame_rate_hz: float = described(
+        15.0,
+        'largest rate, by their stamps, of the frames offered to training (Hz; 0: every frame): '
+        'reducing one costs the live worker 5-8 ms at 640 x 512',
+        0.0,
+        1000.0,
+    )
     snapshot_every: int = 25
-    takeover_iterations: int = 100
-    mesh_every: int = 500
-    mesh_resolution: int = 64
-    nice: int = 10  # scheduling niceness of the training worker (Linux), so inputs go first
-    # Linux SCHED_IDLE for a trainer process: it runs only on CPU time nothing else wants (a
-    # thread keeps its policy: holding the interpreter lock at idle priority stalls the others)
-    idle_policy: bool = True
-    # torch CPU threads (0: torch's default); torch has one pool per process, so this is the
-    # process's setting, made by the component that does its heavy work
-    torch_threads: int = 1
+    takeover_iterations: int = described(
+        100, 'iterations after which the model may replace the live estimate', 1, 10000000
+    )
+    mesh_every: int = described(
+        500,
+        'training iterations between SDF meshes; one replaces the depth-map mesh once the model '
+        'is trusted (0: never)',
+        0,
+        1000000,
+    )
+    mesh_resolution: int = described(64, 'marching-cubes grid of the SDF mesh', 16, 256)
+    nice: int = described(
+        10,
+        'niceness of the training thread or process (0..19), so that inputs and outputs go '
+        'first on a busy CPU',
+        0,
+        19,
+    )
+    # a thread keeps its policy: holding the interpreter lock at idle priority stalls the others
+    idle_policy: bool = described(
+        True,
+        "run the trainer process under Linux's SCHED_IDLE policy: it trains only on CPU time "
+        'the nodes leave (false: by its niceness alone)',
+    )
+    # torch has one pool per process, so this is the process's setting, made by the component
+    # that does its heavy work
+    torch_threads: int = described(1, 'CPU threads for training (0: torch default)', 0, 256)
 
 
 # what a trainer is built from ---------------------------------------------------------------

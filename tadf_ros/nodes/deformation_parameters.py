@@ -7,8 +7,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from tadf_ros.geometry.depth_fill import LARGEST_MAX_HOLE_PX
-from tadf_ros.geometry.depth_smoothing import MAX_DEPTH_RADIUS_PX
 from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.geometry.stereo import StereoConfig
 from tadf_ros.nodes.model_parameters import MODEL_PARAMETERS, model_file_config, with_model_file
@@ -26,43 +24,12 @@ from tadf_ros.ros.stream_parameters import AUTOSTART, DIAGNOSTICS_PERIOD
 from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
 
 PARAMETERS = [
-    filling(
-        'points.stride_px',
-        'points_stride_px',
-        'spacing of the sampled reference points (px)',
-        1,
-        64,
-    ),
-    filling(
-        'estimator',
-        'estimator',
-        'the live estimate: each frame fitted to its tracks and '
-        'depth (fit), or tracked pixels back-projected with their depth (direct)',
-        choices=('fit', 'direct'),
-    ),
+    filling('points.stride_px', 'points_stride_px'),
+    filling('estimator', 'estimator'),
     *described_parameters('fit', FitConfig),
-    filling(
-        'direct.max_neighbour_difference_m',
-        'direct_max_neighbour_difference_m',
-        'the direct estimate of a point '
-        'is refused (NaN) where it differs from the median of its 8 nearest '
-        "neighbours' by more than this (m; 0: never): a point tracked or depth-sampled "
-        'across an edge jumps alone',
-        0.0,
-        1.0,
-    ),
-    filling(
-        'depth.radius_px',
-        ('depth_radius_px', 'fit.depth_radius_px'),
-        'the reference points, '
-        "the direct estimate and the fit's depth samples take the robust mean of the "
-        "depths within this of their pixel (px; 0: the pixel's own)",
-        0,
-        MAX_DEPTH_RADIUS_PX,
-    ),
-    filling(
-        'mesh.stride_px', 'mesh_stride_px', 'spacing of the depth-map mesh vertices (px)', 1, 64
-    ),
+    filling('direct.max_neighbour_difference_m', 'direct_max_neighbour_difference_m'),
+    filling('depth.radius_px', ('depth_radius_px', 'fit.depth_radius_px')),
+    filling('mesh.stride_px', 'mesh_stride_px'),
     ParameterSpec(
         'mesh.publish_rate_hz',
         2.0,
@@ -72,46 +39,12 @@ PARAMETERS = [
         1000.0,
         read_only=False,
     ),
-    filling(
-        'mesh.max_triangles',
-        'mesh_max_triangles',
-        'triangles of deformation/mesh at most (vertex '
-        'clustering beyond; the PLY export keeps the full mesh); about 120 bytes each',
-        100,
-        10000000,
-    ),
-    filling(
-        'mesh.sdf_resolution',
-        'schedule.mesh_resolution',
-        'marching-cubes grid of the SDF mesh',
-        16,
-        256,
-    ),
-    filling(
-        'mesh.refresh_iterations',
-        'schedule.mesh_every',
-        'training iterations between SDF meshes; '
-        'one replaces the depth-map mesh once the model is trusted (0: never)',
-        0,
-        1000000,
-    ),
-    filling(
-        'depth_source',
-        'depth.source',
-        'depth from depth/image, or from the stereo pair '
-        '(semi-global matching; baseline from right/camera_info)',
-        choices=('topic', 'stereo'),
-    ),
+    filling('mesh.max_triangles', 'mesh_max_triangles'),
+    filling('mesh.sdf_resolution', 'schedule.mesh_resolution'),
+    filling('mesh.refresh_iterations', 'schedule.mesh_every'),
+    filling('depth_source', 'depth.source'),
     *described_parameters('stereo', StereoConfig, 'depth.stereo'),
-    filling(
-        'depth.fill_holes_px',
-        'depth.fill_holes_px',
-        'holes in the depth (highlights, '
-        'stereo mismatches) whose every pixel lies within this of valid depth are '
-        'filled from their rim; wider regions stay invalid (px; 0: none)',
-        0.0,
-        LARGEST_MAX_HOLE_PX,
-    ),
+    filling('depth.fill_holes_px', 'depth.fill_holes_px'),
     ParameterSpec(
         'camera_pose.enabled',
         False,

@@ -17,9 +17,7 @@ MODEL_CONFIG_FILE = ParameterSpec(
 )
 
 MODEL_PARAMETERS = [
-    filling(
-        'model.enabled', 'model_enabled', 'train the TADF model (false: the live estimate only)'
-    ),
+    filling('model.enabled', 'model_enabled'),
     MODEL_CONFIG_FILE,
     filling(
         'model.use_tracks',
@@ -66,21 +64,8 @@ MODEL_PARAMETERS = [
         64,
         65536,
     ),
-    filling(
-        'model.frame_rate_hz',
-        'schedule.frame_rate_hz',
-        'largest rate, by their stamps, of the frames offered to training (Hz; 0: every '
-        'frame): reducing one costs the live worker 5-8 ms at 640 x 512',
-        0.0,
-        1000.0,
-    ),
-    filling(
-        'model.iterations_per_frame',
-        'schedule.iterations_per_frame',
-        'training iterations allowed per received frame (0: train continuously)',
-        0,
-        100000,
-    ),
+    filling('model.frame_rate_hz', 'schedule.frame_rate_hz'),
+    filling('model.iterations_per_frame', 'schedule.iterations_per_frame'),
     filling(
         'model.buffer_frames',
         'model.trainer.max_frames',
@@ -88,78 +73,15 @@ MODEL_PARAMETERS = [
         2,
         100000,
     ),
-    filling(
-        'model.takeover_iterations',
-        'schedule.takeover_iterations',
-        'iterations after which the model may replace the live estimate',
-        1,
-        10000000,
-    ),
-    filling(
-        'model.takeover_agreement_m',
-        'takeover_agreement_m',
-        'the model takes over only while its '
-        'median difference from the live estimate is below this (m; it hands back '
-        'above twice this)',
-        0.0,
-        1.0,
-        read_only=False,
-    ),
-    filling(
-        'model.takeover_image_agreement_px',
-        'takeover_image_agreement_px',
-        'and only while its points lie '
-        'within this of the tracked pixels, median over the window and in the frame '
-        '(px; 0: not checked; it hands back above 1.5 x this)',
-        0.0,
-        1000.0,
-        read_only=False,
-    ),
-    filling(
-        'model.takeover_window_frames',
-        'takeover_window_frames',
-        'frames over which the image distance of model.takeover_image_agreement_px is taken',
-        1,
-        10000,
-    ),
-    filling(
-        'model.fill_without_depth',
-        'fill_without_depth',
-        'reference points without measured depth are placed where their pixel ray meets '
-        "the model's surface (not those on an excluded pixel of the reference frame): with "
-        'the fit once that surface agrees with the measured reference depth (else they stay '
-        "on the fit's own surface through it), with direct once the model is in use (else "
-        'they are not estimated)',
-    ),
-    filling(
-        'model.training_process',
-        'training_process',
-        'train in a child process of its own, one for '
-        "the node's life (false: a thread of the node, which shares the interpreter "
-        'lock with its work)',
-    ),
-    filling(
-        'model.torch_threads',
-        'schedule.torch_threads',
-        'CPU threads for training (0: torch default)',
-        0,
-        256,
-    ),
-    filling(
-        'model.training_nice',
-        'schedule.nice',
-        'niceness of the training thread or process '
-        '(0..19), so that inputs and outputs go first on a busy CPU',
-        0,
-        19,
-    ),
-    filling(
-        'model.training_idle_policy',
-        'schedule.idle_policy',
-        "run the trainer process under Linux's "
-        'SCHED_IDLE policy: it trains only on CPU time the nodes leave (false: by its '
-        'niceness alone)',
-    ),
+    filling('model.takeover_iterations', 'schedule.takeover_iterations'),
+    filling('model.takeover_agreement_m', 'takeover_agreement_m', read_only=False),
+    filling('model.takeover_image_agreement_px', 'takeover_image_agreement_px', read_only=False),
+    filling('model.takeover_window_frames', 'takeover_window_frames'),
+    filling('model.fill_without_depth', 'fill_without_depth'),
+    filling('model.training_process', 'training_process'),
+    filling('model.torch_threads', 'schedule.torch_threads'),
+    filling('model.training_nice', 'schedule.nice'),
+    filling('model.training_idle_policy', 'schedule.idle_policy'),
     filling('model.seed', 'model.trainer.seed', 'seed of the model and its sampling', 0, 2**31 - 1),
 ]
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Any
 
 from tadf_ros.pipeline.session_config import SessionConfig
@@ -21,14 +21,21 @@ def field_at(config: Any, dotted: str) -> Any:
 def filling(
     name: str,
     fills: str | tuple[str, ...],
-    description: str,
+    description: str | None = None,
     minimum: float | None = None,
     maximum: float | None = None,
     **options: Any,
 ) -> ParameterSpec:
     """A parameter that sets ``fills`` (SessionConfig fields, dotted for a field of a nested
-    configuration), with the default of the first."""
+    configuration), with the default of the first, and its description, range and choices
+    where that field carries them (``tadf_ros.described``)."""
     targets = (fills,) if isinstance(fills, str) else fills
+    if description is None:
+        parent, _, own = targets[0].rpartition('.')
+        config = field_at(SESSION, parent) if parent else SESSION
+        metadata = {spec.name: spec.metadata for spec in fields(config)}[own]
+        description, (minimum, maximum) = metadata['description'], metadata['range']
+        options.setdefault('choices', metadata['choices'])
     return ParameterSpec(
         name, field_at(SESSION, targets[0]), description, minimum, maximum, fills=targets, **options
     )

@@ -9,8 +9,9 @@ from typing import Literal
 
 import numpy as np
 
+from tadf_ros.described import described
 from tadf_ros.errors import InputError
-from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, fill_depth_holes
+from tadf_ros.geometry.depth_fill import DEFAULT_MAX_HOLE_PX, LARGEST_MAX_HOLE_PX, fill_depth_holes
 from tadf_ros.geometry.stereo import StereoConfig, stereo_depth
 from tadf_ros.pipeline.input_frame import InputFrame
 
@@ -19,10 +20,20 @@ DepthSource = Literal['topic', 'stereo']
 
 @dataclass(frozen=True)
 class DepthStage:
-    source: DepthSource = 'topic'
+    source: DepthSource = described(
+        'topic',
+        'depth from depth/image, or from the stereo pair (semi-global matching; baseline from '
+        'right/camera_info)',
+        choices=('topic', 'stereo'),
+    )
     stereo: StereoConfig = field(default_factory=StereoConfig)
-    # holes in the depth whose every pixel is within this of valid depth are filled (px; 0: none)
-    fill_holes_px: float = DEFAULT_MAX_HOLE_PX
+    fill_holes_px: float = described(
+        DEFAULT_MAX_HOLE_PX,
+        'holes in the depth (highlights, stereo mismatches) whose every pixel lies within this '
+        'of valid depth are filled from their rim; wider regions stay invalid (px; 0: none)',
+        0.0,
+        LARGEST_MAX_HOLE_PX,
+    )
 
     def prepared(self, frame: InputFrame) -> InputFrame:
         """The frame with its ``measured`` depth and stated error, their small holes filled."""

@@ -54,6 +54,7 @@ def config_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
             spec.default,
             spec.metadata['description'],
             *spec.metadata['range'],
+            choices=spec.metadata['choices'],
         )
         for spec in fields(config_type)
         if 'description' in spec.metadata
