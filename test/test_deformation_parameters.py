@@ -11,10 +11,11 @@ from tadf_ros.geometry.fit_config import FitConfig
 from tadf_ros.model.config import TADFConfig, live_config
 from tadf_ros.nodes.deformation_parameters import PARAMETERS, parameter_values, session_config
 from tadf_ros.nodes.session_filling import SESSION
+from tadf_ros.ros.parameters import ParameterValues
 
 
-def _defaults() -> dict:
-    return {spec.name: spec.default for spec in PARAMETERS}
+def _defaults() -> ParameterValues:
+    return parameter_values({})
 
 
 def test_the_defaults_are_the_configs_the_model_the_live_preset():
@@ -43,7 +44,7 @@ def test_each_session_parameter_defaults_to_its_field_and_sets_it():
     for spec in filling:
         assert spec.default == _field(SESSION, spec.fills[0]), spec.name
         changed = _other_value(spec)
-        config = session_config({**_defaults(), spec.name: changed})
+        config = session_config(parameter_values({spec.name: changed}))
         for target in spec.fills:
             assert _field(config, target) == changed, (spec.name, target)
 
@@ -66,7 +67,9 @@ def test_a_model_file_gives_the_defaults_and_a_parameter_given_wins_whatever_its
         )
     )
     values = parameter_values({'model.config_file': str(path)})
-    assert (values['model.samples_near_surface'], values['model.rays_per_batch']) == (24, 256)
+    assert (values.model.samples_near_surface, values.model.rays_per_batch) == (24, 256)
+    with pytest.raises(AttributeError, match='no parameter model.samples_near_surfce'):
+        values.model.samples_near_surfce  # noqa: B018 - the lookup is what is tested
     config = session_config(values).model
     assert config.renderer.samples_near_surface == 24 and config.trainer.rays_per_batch == 256
     assert (

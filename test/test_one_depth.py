@@ -8,7 +8,7 @@ from bags.reading import topic_messages
 from msg_adapters import deserialize, stamp_ns
 from tadf_ros import contract
 from tadf_ros.evaluation.sequence_data import SequenceData
-from tadf_ros.nodes.deformation_parameters import PARAMETERS, session_config
+from tadf_ros.nodes.deformation_parameters import parameter_values, session_config
 from tadf_ros.pipeline.session import DeformationSession
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.tracking.grid import GridSpec
@@ -28,9 +28,7 @@ def _node_frames(bag):
 
 def test_evaluation_and_the_node_prepare_the_same_depth(small_phantom, phantom_bag):
     data = SequenceData.load(small_phantom, GridSpec(rows=12, cols=16, margin_px=6.0))
-    session = DeformationSession(
-        session_config({spec.name: spec.default for spec in PARAMETERS}), lambda *_: None
-    )
+    session = DeformationSession(session_config(parameter_values({})), lambda *_: None)
     node_frames = [session.config.depth.prepared(frame) for frame in _node_frames(phantom_bag)]
     assert len(node_frames) == len(data.frames)
     for offline, node in zip(data.frames, node_frames, strict=True):

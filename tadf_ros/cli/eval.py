@@ -183,7 +183,7 @@ def _main(argv: list[str] | None = None) -> int:
     data = SequenceData.load(
         args.data_dir,
         GridSpec(),
-        deformation_values['inputs.instrument_detection'],
+        deformation_values.inputs.instrument_detection,
         depth_fill_holes_px=session.depth.fill_holes_px,
         depth_source='stereo' if session.depth.source == 'stereo' else 'files',
         stereo=session.depth.stereo,

@@ -23,7 +23,7 @@ from tadf_ros.ros.deformation_outputs import mesh_cdr, points_cdr
 from tadf_ros.ros.health import ERROR, ERROR_HOLD_S, OK, WARN
 from tadf_ros.ros.inputs import InputSet
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.parameters import declare
+from tadf_ros.ros.parameters import ParameterValues, declare
 from tadf_ros.ros.qos import output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.target_topics import TargetTopics
@@ -41,7 +41,7 @@ class DeformationNode(StreamNode):
         self.session: DeformationSession | None = None
         self.checkpoints: NodeCheckpoints | None = None  # from configure to close
 
-    def _declare_parameters(self) -> dict[str, Any]:
+    def _declare_parameters(self) -> ParameterValues:
         """model.config_file first: the file's values are the model.* parameters' defaults."""
         first = declare(self, [MODEL_CONFIG_FILE], self.given_parameters)
         rest = [
@@ -49,7 +49,7 @@ class DeformationNode(StreamNode):
             for spec in with_model_file(PARAMETERS, first[MODEL_CONFIG_FILE.name])
             if spec.name != MODEL_CONFIG_FILE.name
         ]
-        return {**first, **declare(self, rest, self.given_parameters)}
+        return ParameterValues({**first, **declare(self, rest, self.given_parameters)})
 
     def _configure(self) -> None:
         values = self.values
@@ -80,32 +80,30 @@ class DeformationNode(StreamNode):
         self.export_failures = 0
         self.targets = TargetTopics(self, self._reference_frame_id)
         streams = ['image', 'camera_info', 'keypoints'] + (
-            ['mask'] if values['inputs.use_mask'] else []
+            ['mask'] if values.inputs.use_mask else []
         )
         streams += (
-            ['right_image', 'right_camera_info']
-            if values['depth_source'] == 'stereo'
-            else ['depth']
+            ['right_image', 'right_camera_info'] if values.depth_source == 'stereo' else ['depth']
         )
-        streams += ['camera_pose'] if values['camera_pose.enabled'] else []
+        streams += ['camera_pose'] if values.camera_pose.enabled else []
         self._follower = (
             TrackerFollower(
                 self,
-                values['worker.queue_size'],
-                values['reference.tracker_reset_service'],
+                values.worker.queue_size,
+                values.reference.tracker_reset_service,
                 lambda item: self.worker.put(item),
             )
-            if values['reference.follow_tracker']
+            if values.reference.follow_tracker
             else None
         )
         self.checkpoints = NodeCheckpoints(self, self.session, values)
         self._start_streams(values, streams)
         for name in ('takeover_agreement_m', 'takeover_image_agreement_px'):
             self.runtime_handlers[f'model.{name}'] = functools.partial(self._set_gate, name)
-        model = self.session.config.model.trainer.device if values['model.enabled'] else None
+        model = self.session.config.model.trainer.device if values.model.enabled else None
         self.get_logger().info(
             f'deformation from {self.inputs.topic("keypoints")} with depth from '
-            f'{values["depth_source"]}; model {"on " + model if model else "off"}'
+            f'{values.depth_source}; model {"on " + model if model else "off"}'
         )
 
     def _export_mesh(self, estimate: Any) -> None:
@@ -186,7 +184,7 @@ class DeformationNode(StreamNode):
         self.targets.publish(
             estimate.x_ref + estimate.delta, estimate.new_reference, stamp_ns, estimate.frame_id
         )
-        rate = float(self.values['mesh.publish_rate_hz'])
+        rate = float(self.values.mesh.publish_rate_hz)
         now = time.monotonic()
         if estimate.new_reference or rate <= 0 or now - self._mesh_published_at >= 1 / rate:
             self._mesh_published_at = now
@@ -203,7 +201,7 @@ class DeformationNode(StreamNode):
     def _diagnose(self) -> None:
         statistics = self.session.statistics()
         maximum = statistics.max_displacement_m
-        alert = float(self.values['alert_displacement_m'])
+        alert = float(self.values.alert_displacement_m)
         tracker_ns = self._follower.latest_ns if self._follower is not None else None
         autosave = self.checkpoints.autosave if self.checkpoints is not None else None
         level, message = OK, f'estimate from {statistics.source}'

@@ -18,7 +18,7 @@ from tadf_ros.ros.inputs import (
     MASK_PARAMETERS,
     SYNC_PARAMETERS,
 )
-from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.parameters import ParameterSpec, ParameterValues
 from tadf_ros.ros.qos import QOS_PARAMETERS
 from tadf_ros.ros.stream_parameters import AUTOSTART, DIAGNOSTICS_PERIOD
 from tadf_ros.ros.worker import BLAS_THREADS, MAX_WAIT
@@ -120,18 +120,18 @@ PARAMETERS = [
 ]
 
 
-def session_config(values: dict[str, Any]) -> SessionConfig:
+def session_config(values: ParameterValues) -> SessionConfig:
     """The session's configuration: SESSION, its model from ``model.config_file`` where one is
     given, with every parameter in the field it fills."""
     fields = {target: values[spec.name] for spec in PARAMETERS for target in spec.fills}
-    ply_dir = values['export.ply_dir']
-    base = replace(SESSION, model=model_file_config(values['model.config_file']))
+    ply_dir = values.export.ply_dir
+    base = replace(SESSION, model=model_file_config(values.model.config_file))
     return replace(with_fields(base, fields), ply_dir=Path(ply_dir) if ply_dir else None)
 
 
-def parameter_values(overrides: dict[str, Any]) -> dict[str, Any]:
+def parameter_values(overrides: dict[str, Any]) -> ParameterValues:
     """The parameters' values as the node declares them: ``overrides`` over the defaults
     (those of the model.* parameters from ``model.config_file`` where it is given)."""
     path = overrides.get('model.config_file', '')
     specs = with_model_file(PARAMETERS, path)
-    return {spec.name: overrides.get(spec.name, spec.default) for spec in specs}
+    return ParameterValues({spec.name: overrides.get(spec.name, spec.default) for spec in specs})

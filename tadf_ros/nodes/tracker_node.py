@@ -17,7 +17,7 @@ from tadf_ros.ros.inputs import (
     InputSet,
 )
 from tadf_ros.ros.node_main import spin_node
-from tadf_ros.ros.parameters import ParameterSpec, config_from, config_parameters
+from tadf_ros.ros.parameters import ParameterSpec, ParameterValues, config_from, config_parameters
 from tadf_ros.ros.qos import QOS_PARAMETERS, latched_qos, output_qos, overridable
 from tadf_ros.ros.stream_node import StreamNode
 from tadf_ros.ros.stream_parameters import AUTOSTART, DIAGNOSTICS_PERIOD
@@ -112,7 +112,7 @@ class TrackerNode(StreamNode):
 
     def _configure(self) -> None:
         values = self.values
-        spec = GridSpec(values['grid.rows'], values['grid.cols'], values['grid.margin_px'])
+        spec = GridSpec(values.grid.rows, values.grid.cols, values.grid.margin_px)
         config = config_from(values, 'lk', LucasKanadeConfig)
         self.tracker = GridTracker(spec, self._backend(values, config, spec))
         self._warm_up(config)
@@ -139,8 +139,8 @@ class TrackerNode(StreamNode):
         )
         streams = (
             ['image']
-            + (['camera_info'] if values['inputs.use_camera_info'] else [])
-            + (['mask'] if values['inputs.use_mask'] else [])
+            + (['camera_info'] if values.inputs.use_camera_info else [])
+            + (['mask'] if values.inputs.use_mask else [])
         )
         self._start_streams(values, streams)
         self.get_logger().info(
@@ -169,8 +169,8 @@ class TrackerNode(StreamNode):
         heatmap_cdrs(result, rgb, 0, '')
 
     @staticmethod
-    def _backend(values: dict, config: LucasKanadeConfig, spec: GridSpec) -> object:
-        if values['backend'] == 'lucas_kanade':
+    def _backend(values: ParameterValues, config: LucasKanadeConfig, spec: GridSpec) -> object:
+        if values.backend == 'lucas_kanade':
             return LucasKanadeTracker(config, (spec.rows, spec.cols))
         from tadf_ros.torch_device import select_device
         from tadf_ros.tracking.cotracker3.backend import (
@@ -179,20 +179,20 @@ class TrackerNode(StreamNode):
             load_checkpoint,
         )
 
-        if not values['cotracker3.checkpoint']:
+        if not values.cotracker3.checkpoint:
             raise ConfigError(
                 f'backend cotracker3: cotracker3.checkpoint is not set. {CHECKPOINT_HELP}'
             )
-        resolution = (values['cotracker3.height'], values['cotracker3.width'])
+        resolution = (values.cotracker3.height, values.cotracker3.width)
         if resolution[0] % 4 or resolution[1] % 4:
             raise ConfigError(
                 f'cotracker3.height and width must be multiples of 4, got {resolution}'
             )
-        device = str(select_device(values['cotracker3.device']))
+        device = str(select_device(values.cotracker3.device))
         return CoTracker3Backend(
-            load_checkpoint(values['cotracker3.checkpoint'], device),
+            load_checkpoint(values.cotracker3.checkpoint, device),
             resolution,
-            visibility_threshold=values['cotracker3.visibility_threshold'],
+            visibility_threshold=values.cotracker3.visibility_threshold,
         )
 
     def _process(self, item: InputSet) -> None:
@@ -258,9 +258,9 @@ class TrackerNode(StreamNode):
         ]
         # drawn only while someone subscribes (10 ms of a 640 x 512 frame), as image_transport
         if (
-            self.values['publish_heatmap']
+            self.values.publish_heatmap
             and any(publisher.get_subscription_count() for publisher in heatmaps)
-            and self._heatmap_rate.passes(stamp_ns, self.values['heatmap.publish_rate_hz'])
+            and self._heatmap_rate.passes(stamp_ns, self.values.heatmap.publish_rate_hz)
         ):
             for publisher, data in zip(
                 heatmaps, heatmap_cdrs(result, rgb, stamp_ns, frame_id), strict=True

@@ -10,6 +10,7 @@ from typing import Any
 
 from tadf_ros.errors import CheckpointError, ConfigError, TadfError
 from tadf_ros.pipeline.session import DeformationSession
+from tadf_ros.ros.parameters import ParameterValues
 
 
 class Autosave:
@@ -55,15 +56,15 @@ class Autosave:
 class NodeCheckpoints:
     """Created by the node's configure from its ``checkpoint.*`` values, after its session."""
 
-    def __init__(self, node: Any, session: DeformationSession, values: dict[str, Any]) -> None:
+    def __init__(self, node: Any, session: DeformationSession, values: ParameterValues) -> None:
         from std_srvs.srv import Trigger
 
         self._node, self._session = node, session
-        self._save_path = values['checkpoint.save_path']
+        self._save_path = values.checkpoint.save_path
         self._lock = threading.Lock()  # the autosave, the service and the close write one file
-        if values['checkpoint.resume_path']:
-            self._resume(Path(values['checkpoint.resume_path']), values)
-        period = values['checkpoint.autosave_period_s']
+        if values.checkpoint.resume_path:
+            self._resume(Path(values.checkpoint.resume_path), values)
+        period = values.checkpoint.autosave_period_s
         self.autosave = (
             Autosave(period, self.save, self._trained_iteration, node.get_logger())
             if self._save_path and period > 0
@@ -71,12 +72,12 @@ class NodeCheckpoints:
         )
         node.create_service(Trigger, '~/save_checkpoint', self._service)
 
-    def _resume(self, path: Path, values: dict[str, Any]) -> None:
+    def _resume(self, path: Path, values: ParameterValues) -> None:
         logger = self._node.get_logger()
         try:
             iteration = self._session.resume(path)
         except CheckpointError as error:
-            if not values['checkpoint.start_fresh_if_unreadable']:
+            if not values.checkpoint.start_fresh_if_unreadable:
                 raise
             logger.error(f'{error}; starting fresh (checkpoint.start_fresh_if_unreadable)')
             return

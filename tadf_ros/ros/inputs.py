@@ -12,7 +12,7 @@ from msg_adapters.flavours import rclpy_class
 from tadf_ros.contract import TRANSPORT_PARAMETER, TRANSPORTS, stream_topic
 from tadf_ros.pipeline.sync import ApproximateTimeSync
 from tadf_ros.ros.health import DropCounter, LossMeter, RateMeter
-from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.parameters import ParameterSpec, ParameterValues
 from tadf_ros.ros.qos import latched_qos, overridable
 from tadf_ros.tracking.instruments import DETECTION_MODES
 
@@ -129,7 +129,7 @@ class SynchronisedInputs:
         node: Any,
         streams: list[str],
         qos: Any,
-        values: dict[str, Any],
+        values: ParameterValues,
         on_set: Callable[[InputSet], None],
         drops: DropCounter,
         on_time_jump: Callable[[int, int], None],
@@ -148,18 +148,18 @@ class SynchronisedInputs:
         self._frames_at_last_set = 0
         self._last_set_wall = time.monotonic()
         self._last_warning_wall = 0.0
-        self._warn_after_s = float(values['sync.warn_after_s'])
+        self._warn_after_s = float(values.sync.warn_after_s)
         self._reported_drops = 0
         self._latest_streams = [name for name in streams if name in LATEST_STREAMS]
         self._latest: dict[str, Any] = {}
         # sets that came before the first camera_info, kept (bounded) until it arrives
         self._before_latest: deque[InputSet] = deque()
-        self._queue_size = int(values['sync.queue_size'])
+        self._queue_size = int(values.sync.queue_size)
         self.sync = ApproximateTimeSync(
             [name for name in streams if name not in LATEST_STREAMS],
             self._emit,
-            queue_size=int(values['sync.queue_size']),
-            slop_ns=round(float(values['sync.slop_s']) * 1e9),
+            queue_size=int(values.sync.queue_size),
+            slop_ns=round(float(values.sync.slop_s) * 1e9),
             on_time_jump=on_time_jump,
         )
         self._topics = {name: input_topic(name, values) for name in streams}

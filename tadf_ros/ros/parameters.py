@@ -45,6 +45,32 @@ class ParameterSpec:
         return value
 
 
+class ParameterValues(dict[str, Any]):
+    """A node's parameter values by name, and by attribute: ``values.fit.track_px`` reads
+    ``values['fit.track_px']``."""
+
+    def __getattr__(self, name: str) -> Any:
+        return _lookup(self, name)
+
+
+class _ParameterGroup:
+    """The parameters under one prefix ('fit.'), by attribute."""
+
+    def __init__(self, values: ParameterValues, prefix: str) -> None:
+        self._values, self._prefix = values, prefix
+
+    def __getattr__(self, name: str) -> Any:
+        return _lookup(self._values, self._prefix + name)
+
+
+def _lookup(values: ParameterValues, name: str) -> Any:
+    if name in values:
+        return values[name]
+    if any(key.startswith(f'{name}.') for key in values):
+        return _ParameterGroup(values, f'{name}.')
+    raise AttributeError(f'no parameter {name}')
+
+
 def config_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
     """A parameter ``<prefix>.<field>`` for every field of ``config_type`` whose metadata
     describes it (``tadf_ros.described``), with the field's default."""
@@ -77,28 +103,29 @@ def config_from(values: dict[str, Any], prefix: str, config_type: type) -> Any:
 RCLPY_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 
-def take_given(node: Any) -> dict[str, Any]:
+def take_given(node: Any, specs: list[ParameterSpec]) -> dict[str, Any]:
     """The parameters --ros-args, a params file or the constructor gave ``node`` (a node
     built with automatically_declare_parameters_from_overrides): name -> value, each
     undeclared again so that ``declare`` and the QoS overrides declare it with its descriptor
-    (the value it was given still wins)."""
+    (the value it was given still wins); those none of ``specs`` declares are logged."""
     given = {}
     for name in node.list_parameters([], 0).names:
         if name in RCLPY_PARAMETERS:
             continue
         given[name] = node.get_parameter(name).value
         node.undeclare_parameter(name)
+    _warn_unknown(node, specs, given)
     return given
 
 
-def declare(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> dict[str, Any]:
+def declare(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> ParameterValues:
     """Declare every parameter of ``specs`` on ``node`` (values from --params-file or overrides,
     ``given``, win) and return name -> value; ConfigError naming the parameter for an invalid
     value."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-    values = {}
+    values = ParameterValues()
     for spec in specs:
         descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
         if spec.choices:
@@ -133,9 +160,7 @@ def declare(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> dic
     return values
 
 
-def warn_unknown(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> None:
-    """Log the parameters ``given`` to ``node`` (``take_given``) that none of ``specs``
-    declares."""
+def _warn_unknown(node: Any, specs: list[ParameterSpec], given: dict[str, Any]) -> None:
     unknown = sorted(
         set(given)
         - {spec.name for spec in specs}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tadf_ros.ros.parameters import ParameterSpec
+from tadf_ros.ros.parameters import ParameterSpec, ParameterValues
 
 QOS_PARAMETERS = [
     ParameterSpec(
@@ -18,17 +18,17 @@ QOS_PARAMETERS = [
 ]
 
 
-def input_qos(values: dict[str, Any]) -> Any:
+def input_qos(values: ParameterValues) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     reliability = (
         ReliabilityPolicy.RELIABLE
-        if values['qos.reliability'] == 'reliable'
+        if values.qos.reliability == 'reliable'
         else ReliabilityPolicy.BEST_EFFORT
     )
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=int(values['qos.depth']),
+        depth=int(values.qos.depth),
         reliability=reliability,
         durability=DurabilityPolicy.VOLATILE,
     )

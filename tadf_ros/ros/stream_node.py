@@ -24,7 +24,7 @@ from tadf_ros.pipeline.input_frame import InputFrame
 from tadf_ros.ros.health import OK, DropCounter, RateMeter, diagnostic_array
 from tadf_ros.ros.input_decoding import decode
 from tadf_ros.ros.inputs import InputSet, SynchronisedInputs
-from tadf_ros.ros.parameters import ParameterSpec, declare, take_given, warn_unknown
+from tadf_ros.ros.parameters import ParameterSpec, ParameterValues, declare, take_given
 from tadf_ros.ros.qos import input_qos
 from tadf_ros.ros.worker import LatestWorker, limit_blas_threads, limit_opencv_threads
 from tadf_ros.tracking.instruments import InstrumentDetector, detects
@@ -42,9 +42,8 @@ class StreamNode(LifecycleNode):
         super().__init__(name, automatically_declare_parameters_from_overrides=True, **kwargs)
         from diagnostic_msgs.msg import DiagnosticArray
 
-        self.given_parameters = take_given(self)
+        self.given_parameters = take_given(self, self.PARAMETERS)
         self.values = self._declare_parameters()
-        warn_unknown(self, self.PARAMETERS, self.given_parameters)
         self.drops = DropCounter(self.get_logger())
         self.output_rate = RateMeter()
         self.decode_time, self.publish_time = RateMeter(), RateMeter()
@@ -55,7 +54,7 @@ class StreamNode(LifecycleNode):
         # detector, the session's configuration); the read-only ones rclpy refuses
         self.runtime_handlers: dict[str, Callable[[Any], None]] = {}
         self._diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS, 10)
-        self.create_timer(self.values['diagnostics_period_s'], self._diagnose_safely)
+        self.create_timer(self.values.diagnostics_period_s, self._diagnose_safely)
         self.add_on_set_parameters_callback(self._parameters_set)
         self.worker: LatestWorker | None = None
         self.inputs: SynchronisedInputs | None = None
@@ -68,7 +67,7 @@ class StreamNode(LifecycleNode):
     def autostart(self) -> None:
         """With ``lifecycle.autostart``, configure and activate (once built); TadfError with
         the reason when configure fails (spin_node ends the process with it)."""
-        if not self.values['lifecycle.autostart']:
+        if not self.values.lifecycle.autostart:
             return
         self._autostarting = True  # configure's failure is raised here, not logged
         configured = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -77,7 +76,7 @@ class StreamNode(LifecycleNode):
             raise self._configure_error or TadfError('configure failed')
         self.trigger_activate()
 
-    def _declare_parameters(self) -> dict[str, Any]:
+    def _declare_parameters(self) -> ParameterValues:
         """Declare PARAMETERS; name -> value."""
         return declare(self, self.PARAMETERS, self.given_parameters)
 
@@ -163,20 +162,20 @@ class StreamNode(LifecycleNode):
     def _configure(self) -> None:
         raise NotImplementedError
 
-    def _start_streams(self, values: dict[str, Any], streams: list[str]) -> None:
+    def _start_streams(self, values: ParameterValues, streams: list[str]) -> None:
         """Subscribe to ``streams``; synchronised sets go to ``_process`` in the worker."""
         from std_srvs.srv import Trigger
 
         self._instruments = (
-            InstrumentDetector(values['instruments.max_saturation'])
-            if detects(values['inputs.instrument_detection'], 'mask' in streams)
+            InstrumentDetector(values.instruments.max_saturation)
+            if detects(values.inputs.instrument_detection, 'mask' in streams)
             else None
         )
-        self._rectifiers = Rectifiers() if values['inputs.rectify'] else None
-        limit_blas_threads(values['worker.blas_threads'])
-        limit_opencv_threads(values['worker.blas_threads'])
+        self._rectifiers = Rectifiers() if values.inputs.rectify else None
+        limit_blas_threads(values.worker.blas_threads)
+        limit_opencv_threads(values.worker.blas_threads)
         self.worker = LatestWorker(
-            self._process, values['worker.queue_size'], self._failed, values['worker.max_wait_s']
+            self._process, values.worker.queue_size, self._failed, values.worker.max_wait_s
         )
         self.inputs = SynchronisedInputs(
             self, streams, input_qos(values), values, self._queue, self.drops, self._time_jumped
