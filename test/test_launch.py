@@ -68,6 +68,9 @@ def launch_environment(tmp_path_factory) -> dict[str, str]:
         [str(prefix), *filter(None, [os.environ.get('AMENT_PREFIX_PATH')])]
     )
     environment['ROS_DOMAIN_ID'] = str(60 + os.getpid() % 40)
+    # launch_ros writes each node's parameters to a temporary file it never removes
+    (root / 'tmp').mkdir()
+    environment['TMPDIR'] = str(root / 'tmp')
     return environment
 
 
