@@ -16,6 +16,7 @@ CENTRE_RADIUS_PX = 2  # the robust mean keeps the depths near the median of this
 # the nodes' and tadf-eval's radius for direct and the reference points (docs/RESULTS.md,
 # "Which depth radius": better against ground truth on both phantoms and the SCARED frame)
 DEFAULT_DEPTH_RADIUS_PX = 4
+MAX_DEVIATION = 0.05  # the robust mean's: depths this share off the centre median left out
 
 
 def nan_median(values: np.ndarray, axis: int) -> np.ndarray:
@@ -36,17 +37,18 @@ def _windows(
     replicate_border: bool = False,
 ) -> np.ndarray:
     """(pixels, (2 r + 1)²) the depths of each pixel's square of radius ``radius_px``; outside
-    the image NaN, or the nearest border pixel's with ``replicate_border``."""
-    padded = (
-        np.pad(depth_m, radius_px, mode='edge')
-        if replicate_border
-        else np.pad(depth_m, radius_px, constant_values=np.nan)
-    )
+    the image NaN, or the nearest border pixel's with ``replicate_border`` (read at clipped
+    indices)."""
+    rows, columns = np.asarray(rows).reshape(-1), np.asarray(columns).reshape(-1)
+    if replicate_border:
+        height, width = depth_m.shape
+        offsets = np.arange(-radius_px, radius_px + 1)
+        near_rows = np.clip(rows[:, None, None] + offsets[:, None], 0, height - 1)
+        near_columns = np.clip(columns[:, None, None] + offsets, 0, width - 1)
+        return depth_m.ravel().take(near_rows * width + near_columns).reshape(len(rows), -1)
     side = 2 * radius_px + 1
-    squares = sliding_window_view(padded, (side, side))
-    return squares[np.asarray(rows).reshape(-1), np.asarray(columns).reshape(-1)].reshape(
-        -1, side**2
-    )
+    padded = np.pad(depth_m, radius_px, constant_values=np.nan)
+    return sliding_window_view(padded, (side, side))[rows, columns].reshape(-1, side**2)
 
 
 def local_median(
@@ -56,9 +58,13 @@ def local_median(
     ``radius_px`` (a square, the image's border pixels repeated beyond it), NaN where fewer
     than half of them are valid."""
     values = _windows(depth_m, rows, columns, radius_px, replicate_border=True)
-    median = nan_median(values, axis=-1)
+    return _median_of_enough(values).reshape(np.shape(rows))
+
+
+def _median_of_enough(values: np.ndarray) -> np.ndarray:
+    """(pixels,) the median of each row's valid values, NaN where fewer than half are valid."""
     enough = 2 * np.isfinite(values).sum(axis=-1) >= values.shape[1]
-    return np.where(enough, median, np.nan).reshape(np.shape(rows))
+    return np.where(enough, nan_median(values, axis=-1), np.nan)
 
 
 def _centre(values: np.ndarray, radius_px: int, centre_px: int) -> np.ndarray:
@@ -92,7 +98,7 @@ def robust_local_depth(
     rows: np.ndarray,
     columns: np.ndarray,
     radius_px: int,
-    max_deviation: float = 0.05,
+    max_deviation: float = MAX_DEVIATION,
 ) -> np.ndarray:
     """Per pixel (rows, columns: int arrays of one shape) the mean of the valid depths within
     ``radius_px`` (a square) that lie within ``max_deviation`` of the median of the smaller
@@ -116,13 +122,14 @@ def median_and_robust_depth(
         np.minimum(flat_columns, width - 1 - flat_columns) < CENTRE_RADIUS_PX
     )
     if border.any():  # local_median repeats the image's border pixels beyond it
-        offsets = np.arange(-CENTRE_RADIUS_PX, CENTRE_RADIUS_PX + 1)
-        near_rows = np.clip(flat_rows[border, None, None] + offsets[:, None], 0, height - 1)
-        near_columns = np.clip(flat_columns[border, None, None] + offsets, 0, width - 1)
         inner = inner.copy()
-        inner[border] = depth_m[near_rows, near_columns].reshape(int(border.sum()), -1)
-    median = nan_median(inner, axis=-1)
-    enough = 2 * np.isfinite(inner).sum(axis=-1) >= inner.shape[1]
-    local = np.where(enough, median, np.nan)
-    smoothed = _robust_mean(depth_m, rows, columns, values, local, 0.05)
+        inner[border] = _windows(
+            depth_m,
+            flat_rows[border],
+            flat_columns[border],
+            CENTRE_RADIUS_PX,
+            replicate_border=True,
+        )
+    local = _median_of_enough(inner)
+    smoothed = _robust_mean(depth_m, rows, columns, values, local, MAX_DEVIATION)
     return local.reshape(np.shape(rows)), smoothed

@@ -18,11 +18,6 @@ from tadf_ros.geometry.pinhole import sample_bilinear
 
 
 class TrackField(Protocol):
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(H, W) of the image the field is of."""
-        ...
-
     def at(self, uv: np.ndarray) -> np.ndarray:
         """(N, 2) float64 at (N, 2) pixels: ``sample_bilinear`` of the dense field."""
         ...
@@ -41,10 +36,6 @@ class TrackField(Protocol):
 @dataclass(frozen=True)
 class DenseTrackField:
     field: np.ndarray  # (H, W, 2) float32 px, NaN unknown
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.field.shape[:2]
 
     def at(self, uv: np.ndarray) -> np.ndarray:
         return sample_bilinear(self.field, uv)

@@ -6,7 +6,7 @@ from dataclasses import fields, replace
 from typing import Any
 
 from tadf_ros.pipeline.session_config import SessionConfig
-from tadf_ros.ros.parameters import ParameterSpec, config_parameters
+from tadf_ros.ros.parameters import ParameterSpec, config_parameters, described_parameter
 
 SESSION = SessionConfig()
 
@@ -30,15 +30,13 @@ def filling(
     configuration), with the default of the first, and its description, range and choices
     where that field carries them (``tadf_ros.described``)."""
     targets = (fills,) if isinstance(fills, str) else fills
+    default = field_at(SESSION, targets[0])
     if description is None:
         parent, _, own = targets[0].rpartition('.')
         config = field_at(SESSION, parent) if parent else SESSION
-        metadata = {spec.name: spec.metadata for spec in fields(config)}[own]
-        description, (minimum, maximum) = metadata['description'], metadata['range']
-        options.setdefault('choices', metadata['choices'])
-    return ParameterSpec(
-        name, field_at(SESSION, targets[0]), description, minimum, maximum, fills=targets, **options
-    )
+        field = next(spec for spec in fields(config) if spec.name == own)
+        return described_parameter(name, field, default, fills=targets, **options)
+    return ParameterSpec(name, default, description, minimum, maximum, fills=targets, **options)
 
 
 def with_fields(config: Any, fields: dict[str, Any]) -> Any:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import Field, dataclass, fields
 from typing import Any
 
 from tadf_ros.errors import ConfigError
@@ -75,16 +75,24 @@ def config_parameters(prefix: str, config_type: type) -> list[ParameterSpec]:
     """A parameter ``<prefix>.<field>`` for every field of ``config_type`` whose metadata
     describes it (``tadf_ros.described``), with the field's default."""
     return [
-        ParameterSpec(
-            f'{prefix}.{spec.name}',
-            spec.default,
-            spec.metadata['description'],
-            *spec.metadata['range'],
-            choices=spec.metadata['choices'],
-        )
+        described_parameter(f'{prefix}.{spec.name}', spec, spec.default)
         for spec in fields(config_type)
         if 'description' in spec.metadata
     ]
+
+
+def described_parameter(name: str, field: Field, default: Any, **options: Any) -> ParameterSpec:
+    """The parameter ``name`` with ``default`` and the description, range and choices that a
+    ``described`` dataclass field carries."""
+    metadata = field.metadata
+    return ParameterSpec(
+        name,
+        default,
+        metadata['description'],
+        *metadata['range'],
+        choices=metadata['choices'],
+        **options,
+    )
 
 
 def config_from(values: dict[str, Any], prefix: str, config_type: type) -> Any:

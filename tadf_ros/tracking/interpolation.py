@@ -35,11 +35,10 @@ def interpolation_weights(
     return low, index - low
 
 
-def interpolation_matrix(positions: np.ndarray, samples: np.ndarray) -> np.ndarray:
-    """(len(positions), len(samples)) linear interpolation weights on a uniform sample axis."""
-    low, weight = interpolation_weights(positions, samples)
-    matrix = np.zeros((len(positions), len(samples)))
-    rows = np.arange(len(positions))
+def interpolation_matrix(low: np.ndarray, weight: np.ndarray, samples: int) -> np.ndarray:
+    """(len(low), samples) the matrix of ``interpolation_weights``' interpolation."""
+    matrix = np.zeros((len(low), samples))
+    rows = np.arange(len(low))
     matrix[rows, low] = 1 - weight
     matrix[rows, low + 1] += weight
     return matrix
@@ -49,16 +48,15 @@ class Densifier:
     """Bilinear upsampling of (rows, cols, C) grid values to (H, W, C) for fixed grid axes."""
 
     def __init__(self, grid_u: np.ndarray, grid_v: np.ndarray, width: int, height: int) -> None:
-        self.along_u = interpolation_matrix(np.arange(width, dtype=np.float64), grid_u)
-        self.along_v = interpolation_matrix(np.arange(height, dtype=np.float64), grid_v)
+        # per pixel column (row): its lower grid column (row) and the next one's weight, for
+        # the pixels one at a time; as matrices, for whole planes
+        self.low_u, weight_u = interpolation_weights(np.arange(width, dtype=np.float64), grid_u)
+        self.low_v, weight_v = interpolation_weights(np.arange(height, dtype=np.float64), grid_v)
+        self.weight_u, self.weight_v = weight_u.astype(np.float32), weight_v.astype(np.float32)
+        self.along_u = interpolation_matrix(self.low_u, weight_u, len(grid_u))
+        self.along_v = interpolation_matrix(self.low_v, weight_v, len(grid_v))
         self.along_u_t_f32 = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
         self.along_v_f32 = self.along_v.astype(np.float32)
-        # the same, per pixel column and row: its lower grid column (row) and the next one's
-        # weight, for the pixels one at a time
-        low, weight = interpolation_weights(np.arange(width, dtype=np.float64), grid_u)
-        self.low_u, self.weight_u = low, weight.astype(np.float32)
-        low, weight = interpolation_weights(np.arange(height, dtype=np.float64), grid_v)
-        self.low_v, self.weight_v = low, weight.astype(np.float32)
 
     def plane(self, grid_values: np.ndarray) -> np.ndarray:
         """(rows, cols) -> (H, W) float32."""
@@ -94,12 +92,9 @@ class GridTrackField:
     displacement: np.ndarray  # (rows, cols, 2) px
     visible: np.ndarray  # (rows, cols) bool
 
-    @property
-    def shape(self) -> tuple[int, int]:
-        return len(self.densifier.along_v), len(self.densifier.along_u)
-
     def at(self, uv: np.ndarray) -> np.ndarray:
-        return bilinear_from(self._pixels, self.shape, uv)
+        shape = len(self.densifier.low_v), len(self.densifier.low_u)
+        return bilinear_from(self._pixels, shape, uv)
 
     def on_lattice(self, columns: np.ndarray, rows: np.ndarray) -> np.ndarray:
         along_v = self.densifier.along_v_f32[rows]
