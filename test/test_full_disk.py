@@ -84,6 +84,11 @@ def test_the_recorder_stops_with_one_line_on_a_full_disk(phantom_bag, tmp_path):
     print(errors[0], note, sep='\n')
 
 
+def _failures(collector) -> tuple[int, int]:
+    values = collector.last_status('tadf_deformation')
+    return int(values.get('ply_export_failures', 0)), int(values.get('autosave_failures', 0))
+
+
 @pytest.mark.slow
 def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(
     phantom_bag, tmp_path, ros_node
@@ -120,7 +125,9 @@ def test_the_node_keeps_publishing_when_checkpoint_and_ply_do_not_fit(
                 deformation
             )
             assert player.wait(timeout=30) == 0
-            spin_until(executor, lambda: False, 3.0)  # one more autosave period and report
+            # the autosave has something to write once the trainer process has trained: on a
+            # loaded machine that can be well after the last frame
+            spin_until(executor, lambda: min(_failures(collector)) >= 1, 60)
         finally:
             logs = stop(deformation, timeout=60) + stop(tracker)
         disk_copy = {p.name: io.BytesIO(p.read_bytes()) for p in disk.iterdir()}

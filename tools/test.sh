@@ -10,7 +10,8 @@ bash tools/install.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-# two workers (pytest-xdist), then alone the tests that assert latency or drops under load
-.venv/bin/python -m pytest -q -n 2 -m "not serial" test "$@"
+# three workers (pytest-xdist: the ROS tests wait on processes and DDS much of the time, so a third
+# keeps the two cores busy), then alone the tests that assert latency or drops under load
+.venv/bin/python -m pytest -q -n 3 -m "not serial" test "$@"
 .venv/bin/python -m pytest -q -m serial test "$@"
 bash tools/check_install.sh
