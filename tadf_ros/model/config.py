@@ -8,6 +8,7 @@ from typing import Any, Literal
 
 import yaml
 
+from tadf_ros.described import described
 from tadf_ros.errors import ConfigError
 
 Device = Literal['auto', 'cpu', 'cuda']
@@ -15,7 +16,9 @@ Device = Literal['auto', 'cpu', 'cuda']
 
 @dataclass
 class DeformationConfig:
-    use_tracks: bool = True  # False: the EndoSurf baseline, Ψ_d(x_o, t)
+    use_tracks: bool = described(
+        True, 'feed P̂_t to the deformation field (false: the EndoSurf baseline, Ψ_d(x_o, t))'
+    )
     width: int = 64
     depth: int = 4
     position_frequencies: int = 6
@@ -50,8 +53,12 @@ class RadianceConfig:
 
 @dataclass
 class RendererConfig:
-    samples_near_surface: int = 16
-    samples_uniform: int = 8
+    samples_near_surface: int = described(
+        16, 'samples per ray in the band around the measured depth (offline 16, live 8)', 1, 256
+    )
+    samples_uniform: int = described(
+        8, 'samples per ray spread between near and far (offline 8, live 4)', 0, 256
+    )
     surface_band: float = 0.08  # half width of the depth-guided band, normalised units
     jvp_epsilon: float = 1e-3  # finite-difference step of (I + J) v
 
@@ -63,9 +70,14 @@ class LossConfig:
     sdf_surface: float = 1.0
     eikonal: float = 0.1
     angle: float = 0.02
-    # Not in the paper: Ψ_d supervised by back-projected tracked points (the direct estimate);
-    # 0 switches it off. It applies to TADF and EndoSurf alike.
-    track: float = 0.0
+    # applies to TADF and EndoSurf alike
+    track: float = described(
+        0.0,
+        'weight of the loss that ties the deformation field to back-projected tracked points '
+        '(not in the paper; offline 0: off, live 3)',
+        0.0,
+        1000.0,
+    )
     track_pairs_per_batch: int = 512
     # Not in the paper: track pairs without measured depth at the tracked pixel take the
     # model's own depth there, and from iteration track_model_depth_from on those without
@@ -79,15 +91,20 @@ class LossConfig:
 
 @dataclass
 class TrainerConfig:
-    rays_per_batch: int = 1024
+    rays_per_batch: int = described(1024, 'rays per training iteration', 64, 65536)
     learning_rate: float = 2e-3
     learning_rate_decay_iterations: int = 4000
     train_scale: float = 0.25  # image resolution used for training
     time_scale_s: float = 10.0  # seconds of input per unit of normalised time
     noise_fraction: float = 0.0  # "w/ noise": share of x_o cleared at random
-    seed: int = 0
-    device: Device = 'auto'
-    max_frames: int = 200  # bounded frame buffer of the incremental trainer
+    seed: int = described(0, 'seed of the model and its sampling', 0, 2**31 - 1)
+    device: Device = described('auto', 'torch device', choices=('auto', 'cpu', 'cuda'))
+    max_frames: int = described(
+        200,
+        'frames kept for training (reference always kept; older frames replaced at random)',
+        2,
+        100000,
+    )
 
 
 @dataclass

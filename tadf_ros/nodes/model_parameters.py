@@ -19,37 +19,11 @@ MODEL_CONFIG_FILE = ParameterSpec(
 MODEL_PARAMETERS = [
     filling('model.enabled', 'model_enabled'),
     MODEL_CONFIG_FILE,
-    filling(
-        'model.use_tracks',
-        'model.deformation.use_tracks',
-        'feed P̂_t to the deformation field (false: the EndoSurf baseline)',
-    ),
-    filling(
-        'model.device', 'model.trainer.device', 'torch device', choices=('auto', 'cpu', 'cuda')
-    ),
-    filling(
-        'model.track_loss_weight',
-        'model.loss.track',
-        'weight of the loss that ties the '
-        'deformation field to back-projected tracked points (not in the paper; 0: '
-        'off)',
-        0.0,
-        1000.0,
-    ),
-    filling(
-        'model.samples_near_surface',
-        'model.renderer.samples_near_surface',
-        'samples per ray in the band around the measured depth (the offline configuration has 16)',
-        1,
-        256,
-    ),
-    filling(
-        'model.samples_uniform',
-        'model.renderer.samples_uniform',
-        'samples per ray spread between near and far (the offline configuration has 8)',
-        0,
-        256,
-    ),
+    filling('model.use_tracks', 'model.deformation.use_tracks'),
+    filling('model.device', 'model.trainer.device'),
+    filling('model.track_loss_weight', 'model.loss.track'),
+    filling('model.samples_near_surface', 'model.renderer.samples_near_surface'),
+    filling('model.samples_uniform', 'model.renderer.samples_uniform'),
     filling(
         'model.width',
         ('model.deformation.width', 'model.sdf.width', 'model.radiance.width'),
@@ -57,22 +31,10 @@ MODEL_PARAMETERS = [
         8,
         1024,
     ),
-    filling(
-        'model.rays_per_batch',
-        'model.trainer.rays_per_batch',
-        'rays per training iteration',
-        64,
-        65536,
-    ),
+    filling('model.rays_per_batch', 'model.trainer.rays_per_batch'),
     filling('model.frame_rate_hz', 'schedule.frame_rate_hz'),
     filling('model.iterations_per_frame', 'schedule.iterations_per_frame'),
-    filling(
-        'model.buffer_frames',
-        'model.trainer.max_frames',
-        'frames kept for training (reference always kept; older frames replaced at random)',
-        2,
-        100000,
-    ),
+    filling('model.buffer_frames', 'model.trainer.max_frames'),
     filling('model.takeover_iterations', 'schedule.takeover_iterations'),
     filling('model.takeover_agreement_m', 'takeover_agreement_m', read_only=False),
     filling('model.takeover_image_agreement_px', 'takeover_image_agreement_px', read_only=False),
@@ -82,7 +44,7 @@ MODEL_PARAMETERS = [
     filling('model.torch_threads', 'schedule.torch_threads'),
     filling('model.training_nice', 'schedule.nice'),
     filling('model.training_idle_policy', 'schedule.idle_policy'),
-    filling('model.seed', 'model.trainer.seed', 'seed of the model and its sampling', 0, 2**31 - 1),
+    filling('model.seed', 'model.trainer.seed'),
 ]
 
 
