@@ -15,8 +15,12 @@ them (the tracker's dense fields, default parameters), from a third of the seque
 - on phantoms (their phantom.yaml), the published positions (x y z) against the exact surface,
   and the reference points as measured and as fused by the last frame.
 
+With `--masks detected` the estimates see no mask files, as from a driver that gives none:
+the instruments are found by colour as the nodes find them (`inputs.instrument_detection`'s
+default), while the scores still take the instrument from the sequence's masks.
+
 Run: .venv/bin/python bench/bench_fit.py PHANTOM_DIR [PHANTOM_DIR ...] [--fit FIELD=VALUE ...]
-  [--lk FIELD=VALUE ...]
+  [--lk FIELD=VALUE ...] [--masks detected]
   or .venv/bin/python bench/bench_fit.py --family SEED [--members 8] [--cache DIR]
 The family: phantoms whose parameters are drawn from wide ranges with the family's seed (pull
 radius 2-10 mm, pull 2-8 mm, the tool from each side and corner, depth in whole mm with or
@@ -29,6 +33,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import tempfile
 import time
 from dataclasses import asdict
 from multiprocessing import Pool
@@ -39,6 +44,7 @@ import numpy as np
 import yaml
 
 from tadf_ros.allocator import keep_freed_memory
+from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels
 from tadf_ros.data.phantom import reference_positions, write_phantom
 from tadf_ros.data.phantom_scene import TOOL_ENTRIES, PhantomConfig
@@ -105,7 +111,9 @@ def _materialised(config: PhantomConfig, cache: Path) -> Path:
     return root
 
 
-def _reacquired(data: SequenceData, grid: GridSpec, config: PhantomConfig | None) -> dict:
+def _reacquired(
+    data: SequenceData, grid: GridSpec, config: PhantomConfig | None, instrument: list
+) -> dict:
     """Key points uncovered by an instrument (truly visible again after frames hidden), and
     how many of those the tracker saw within REACQUIRE_FRAMES frames; on phantoms also both
     counts for the events whose point stays at least CLEAR_PX (the tracker's window) from the
@@ -121,8 +129,8 @@ def _reacquired(data: SequenceData, grid: GridSpec, config: PhantomConfig | None
         positions = reference_positions(config, keypoints)[None] + truth.deformation
         clearance = np.stack(
             [
-                _distance_to_instrument(frame.excluded, project(points, config.intrinsics))
-                for frame, points in zip(data.frames, positions, strict=True)
+                _distance_to_instrument(excluded, project(points, config.intrinsics))
+                for excluded, points in zip(instrument, positions, strict=True)
             ]
         )
     counts = {'uncovered': 0, 'reacquired': 0, 'uncovered_clear': 0, 'reacquired_clear': 0}
@@ -153,9 +161,16 @@ def score(
     depth_source: str = 'files',
     fit_config: FitConfig | None = None,
     tracker_config: LucasKanadeConfig | None = None,
+    masks: str = 'files',
 ) -> dict:
     grid = GridSpec()
-    data = SequenceData.load(root, grid, depth_source=depth_source, tracker_config=tracker_config)
+    # the instrument as the sequence's masks have it: what the scores take
+    instrument = [frame.excluded for frame in EndoNerfSequence(root)]
+    with tempfile.TemporaryDirectory() as folder:
+        source = root if masks == 'files' else _without_masks(root, Path(folder))
+        data = SequenceData.load(
+            source, grid, depth_source=depth_source, tracker_config=tracker_config
+        )
     frames, intrinsics = data.frames, data.sequence.intrinsics
     width, height = data.sequence.width, data.sequence.height
     uv = regular_query_grid(width, height, 8)
@@ -203,7 +218,7 @@ def score(
     motion = np.linalg.norm(np.nan_to_num(truth), axis=-1)
     near = np.zeros_like(tissue)
     for t in range(start, len(frames)):
-        mask = frames[t].excluded.astype(np.uint8)
+        mask = instrument[t].astype(np.uint8)
         if mask.any():
             distance = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 5)
             pixel = np.clip(np.rint(truth_at.tracks[t]).astype(int), 0, [width - 1, height - 1])
@@ -266,9 +281,22 @@ def score(
         float(np.median(canonical_seconds[1:]) * 1e3),
     )
     scores['sigma_against'] = 'position' if config is not None else 'displacement'
-    scores.update(sigma_scores(sigma_error[tissue], np.stack(sigma)[start:][tissue]))
-    scores.update(_reacquired(data, grid, config))
+    # sigma of the points estimated (a point excluded in the reference frame has none)
+    stated = np.stack(sigma)[start:]
+    estimated = tissue & np.isfinite(stated) & np.isfinite(sigma_error)
+    scores.update(sigma_scores(sigma_error[estimated], stated[estimated]))
+    scores.update(_reacquired(data, grid, config, instrument))
     return scores
+
+
+def _without_masks(root: Path, folder: Path) -> Path:
+    """A view of the sequence ``root`` without its masks/ (links to everything else)."""
+    view = folder / root.name
+    view.mkdir()
+    for entry in root.iterdir():
+        if entry.name != 'masks':
+            (view / entry.name).symlink_to(entry.resolve())
+    return view
 
 
 def sigma_scores(error: np.ndarray, predicted: np.ndarray) -> dict:
@@ -357,10 +385,10 @@ def _clear_text(uncovered: int, found: int) -> str:
 
 
 def _family_member(
-    job: tuple[PhantomConfig, str, Path, FitConfig, LucasKanadeConfig],
+    job: tuple[PhantomConfig, str, Path, FitConfig, LucasKanadeConfig, str],
 ) -> dict:
-    config, depth_source, cache, fit_config, tracker_config = job
-    scores = score(_materialised(config, cache), depth_source, fit_config, tracker_config)
+    config, depth_source, cache, fit_config, tracker_config, masks = job
+    scores = score(_materialised(config, cache), depth_source, fit_config, tracker_config, masks)
     scores['config'] = (
         f'pull {config.pull_m * 1e3:.1f} mm radius {config.pull_radius_m * 1e3:.1f} mm, tool '
         f'{config.tool_entry} r {config.tool_radius_m * 1e3:.1f} mm, noise '
@@ -450,15 +478,21 @@ def main() -> None:
         metavar='FIELD=VALUE',
         help='LucasKanadeConfig fields to change',
     )
+    parser.add_argument(
+        '--masks',
+        choices=('files', 'detected'),
+        default='files',
+        help="the estimates' instruments: the mask files, or found by colour without them",
+    )
     args = parser.parse_args()
     keep_freed_memory()
     fit_config = _changed(FitConfig, args.fit)
     tracker_config = _changed(LucasKanadeConfig, args.lk)
     for root in args.sequences:
-        _print(score(root, fit_config=fit_config, tracker_config=tracker_config))
+        _print(score(root, fit_config=fit_config, tracker_config=tracker_config, masks=args.masks))
     if args.family is not None:
         jobs = [
-            (config, depth, args.cache, fit_config, tracker_config)
+            (config, depth, args.cache, fit_config, tracker_config, args.masks)
             for config, depth in family(args.family, args.members)
         ]
         with Pool(args.jobs) as pool:
