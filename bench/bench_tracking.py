@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tadf_ros.allocator import keep_freed_memory
 from tadf_ros.data.endonerf import EndoNerfSequence
 from tadf_ros.data.ground_truth import ground_truth_at_pixels, load_ground_truth
 from tadf_ros.data.phantom import write_phantom
@@ -58,6 +59,7 @@ def main() -> None:
     parser.add_argument('--clean', type=Path)
     parser.add_argument('--noisy', type=Path)
     args = parser.parse_args()
+    keep_freed_memory()  # as the nodes keep it: a frame's temporaries do not fault in again
     with tempfile.TemporaryDirectory() as folder:
         clean = args.clean or write_phantom(Path(folder) / 'clean', PhantomConfig(seed=0))
         noisy = args.noisy or write_phantom(
