@@ -164,13 +164,14 @@ def score(
     masks: str = 'files',
 ) -> dict:
     grid = GridSpec()
-    # the instrument as the sequence's masks have it: what the scores take
-    instrument = [frame.excluded for frame in EndoNerfSequence(root)]
     with tempfile.TemporaryDirectory() as folder:
         source = root if masks == 'files' else _without_masks(root, Path(folder))
         data = SequenceData.load(
             source, grid, depth_source=depth_source, tracker_config=tracker_config
         )
+    # the instrument as the sequence's masks have it: what the scores take
+    with_masks = data.frames if masks == 'files' else EndoNerfSequence(root)
+    instrument = [frame.excluded for frame in with_masks]
     frames, intrinsics = data.frames, data.sequence.intrinsics
     width, height = data.sequence.width, data.sequence.height
     uv = regular_query_grid(width, height, 8)

@@ -53,10 +53,11 @@ class Densifier:
         self.low_u, weight_u = interpolation_weights(np.arange(width, dtype=np.float64), grid_u)
         self.low_v, weight_v = interpolation_weights(np.arange(height, dtype=np.float64), grid_v)
         self.weight_u, self.weight_v = weight_u.astype(np.float32), weight_v.astype(np.float32)
-        self.along_u = interpolation_matrix(self.low_u, weight_u, len(grid_u))
-        self.along_v = interpolation_matrix(self.low_v, weight_v, len(grid_v))
-        self.along_u_t_f32 = np.ascontiguousarray(self.along_u.T, dtype=np.float32)
-        self.along_v_f32 = self.along_v.astype(np.float32)
+        along_u = interpolation_matrix(self.low_u, weight_u, len(grid_u))
+        self.along_u_t_f32 = np.ascontiguousarray(along_u.T, dtype=np.float32)
+        self.along_v_f32 = interpolation_matrix(self.low_v, weight_v, len(grid_v)).astype(
+            np.float32
+        )
 
     def plane(self, grid_values: np.ndarray) -> np.ndarray:
         """(rows, cols) -> (H, W) float32."""

@@ -303,8 +303,8 @@ class LucasKanadeTracker:
             )
         visible = tracked & ~self._excluded(dilated, points)
         confidence = np.where(visible, confidence, 0.0).astype(np.float32)
-        # a hidden point's position is where it was last matched: the next frame predicts it
-        # from its visible neighbours, as GridTracker fills it for the result
+        # a hidden point keeps this frame's match or prediction: the next frame's prediction
+        # fills it from the visible points, as GridTracker's result does
         state.checked_error = np.where(anchored_ok & visible, error, np.inf)
         state.unchecked_frames = np.where(settled, state.unchecked_frames + 1, 0)
         state.sequential_frames = sequential_frames
