@@ -359,7 +359,10 @@ def test_a_saved_session_resumes_with_its_reference(frames, tmp_path):
         session.stop_training()
     resumed, errors = _session(agreement_m=1.0)
     try:
-        assert resumed.resume(path) >= iteration
+        resumed_at = resumed.resume(path)
+        assert resumed_at >= iteration
+        # what the diagnostics say before the trainer's first step: the checkpoint's iteration
+        assert resumed.statistics().model_iterations == resumed_at
         assert resumed.reference.stamp_ns == session.reference.stamp_ns
         np.testing.assert_array_equal(resumed.reference.x_ref, session.reference.x_ref)
         # and the canonical positions as the fit had fused them

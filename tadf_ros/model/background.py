@@ -142,12 +142,12 @@ class BackgroundTraining:
         self._reader = threading.Thread(target=self._read, daemon=True, name='tadf-training')
         self._reader.start()
 
-    def _clear_reference_state(self, max_frames: int) -> None:
+    def _clear_reference_state(self, max_frames: int, start_iteration: int = 0) -> None:
         """What the reader learns about a reference, before it has learnt anything."""
         self.query: DeformationQuery | None = None
         self.mesh: tuple[np.ndarray, np.ndarray] | None = None
         self.iterations_per_second = 0.0
-        self.progress = TrainingProgress(0, float('nan'), 0, max_frames)
+        self.progress = TrainingProgress(start_iteration, float('nan'), 0, max_frames)
         self._ready: JobReady | None = None
         self._last_snapshot: Snapshot | None = None
 
@@ -200,7 +200,7 @@ class BackgroundTraining:
         with self._lock:
             self._generation += 1
             self._reference = _Reference(source, config, intrinsics, small, reference_points_m)
-            self._clear_reference_state(config.trainer.max_frames)
+            self._clear_reference_state(config.trainer.max_frames, source.start_iteration)
             job = TrainingJob(self._generation, source, reference_points_m)
         self._channels.commands.put(NewJob(job))
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -65,6 +65,7 @@ class TrainingSchedule:
 class ReferenceSource:
     """A new trainer normalised on a reference frame."""
 
+    start_iteration: ClassVar[int] = 0  # what the trainer starts at
     config: TADFConfig
     intrinsics: CameraIntrinsics
     depth_m: np.ndarray
@@ -83,6 +84,7 @@ class CheckpointSource:
 
     path: Path
     device: Device
+    start_iteration: int  # the checkpoint's: its progress until the worker's first step
 
     def build(self) -> Trainer:
         return Trainer.load(self.path, device=self.device)

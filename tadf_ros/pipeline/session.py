@@ -274,7 +274,7 @@ class DeformationSession:
         self.reference = reference
         training = self.model.train(
             self.config,
-            CheckpointSource(path, self.config.model.trainer.device),
+            CheckpointSource(path, self.config.model.trainer.device, trainer.iteration),
             trainer.config,
             trainer.intrinsics,
             reference.x_ref,
